@@ -1,0 +1,11 @@
+//! ECMSim: a laparoscope simulator over surgical scenes reconstructed as coloured point clouds.
+//!
+//! Layout (one line per module in ARCHITECTURE.md): [`pose`] and [`camera`] hold the shared maths,
+//! [`points`] the resident cloud, [`scene`] and [`trajectory`] the on-disk formats, [`generate`]
+//! the synthetic benchmark, [`render`] the batched RGB-D renderers, [`picture`] PNG output.
+
+pub mod camera;
+pub mod points;
+pub mod pose;
+pub mod scene;
+pub mod trajectory;
