@@ -7,5 +7,6 @@
 pub mod camera;
 pub mod points;
 pub mod pose;
+pub mod render;
 pub mod scene;
 pub mod trajectory;
