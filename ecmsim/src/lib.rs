@@ -4,9 +4,13 @@
 //! [`points`] the resident cloud, [`scene`] and [`trajectory`] the on-disk formats, [`generate`]
 //! the synthetic benchmark, [`render`] the batched RGB-D renderers, [`picture`] PNG output.
 
+pub mod bench;
 pub mod camera;
+pub mod generate;
+pub mod picture;
 pub mod points;
 pub mod pose;
 pub mod render;
 pub mod scene;
+pub mod stats;
 pub mod trajectory;

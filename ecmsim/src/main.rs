@@ -1,1 +1,351 @@
-fn main() {}
+//! The `ecmsim` command line: generate and inspect scenes, render pictures, benchmark.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use ecmsim::generate::{GenerateConfig, generate_set};
+use ecmsim::picture::{colorize_depth, contact_sheet, write_rgb_png};
+use ecmsim::pose::{Pose, pose_from_tum};
+use ecmsim::render::{RendererKind, RgbdBatch, View, create};
+use ecmsim::scene::{Scene, SceneSet};
+
+/// ECMSim: laparoscope simulator over point-cloud surgical scenes.
+#[derive(Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Scene sets: generate the synthetic benchmark, print statistics.
+    Scenes {
+        #[command(subcommand)]
+        command: ScenesCommand,
+    },
+    /// Render a scene to PNG files (RGB and colour-mapped depth).
+    Render(RenderArgs),
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ScenesCommand {
+    /// Generate synthetic laparoscopy scenes (deterministic per seed).
+    Generate {
+        /// Number of scenes.
+        #[arg(long, default_value_t = 95)]
+        count: usize,
+        /// How many (the last ones) form the test split.
+        #[arg(long, default_value_t = 15)]
+        test: usize,
+        /// Master seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder (created; existing scenes of the same names are overwritten).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Print the paper's Table I (num, duration, points, distance) per split.
+    Stats {
+        /// Scene set folder (with manifest.toml).
+        dir: PathBuf,
+        /// Print JSON instead of a markdown table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(clap::Args)]
+struct RenderArgs {
+    /// Scene folder.
+    #[arg(long)]
+    scene: PathBuf,
+    /// Camera pose "tx ty tz qx qy qz qw" (world_from_camera, mm).
+    #[arg(long, group = "what")]
+    pose: Option<String>,
+    /// Frame K of the expert trajectory (negative counts from the end: -1 is the final view).
+    #[arg(long, group = "what", allow_hyphen_values = true)]
+    frame: Option<i64>,
+    /// Every frame of the expert trajectory, plus a contact sheet.
+    #[arg(long, group = "what")]
+    trajectory: bool,
+    /// Output path: `X.png` writes X.png and X_depth.png; with --trajectory, a folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Image width.
+    #[arg(long, default_value_t = 160)]
+    width: u32,
+    /// Image height.
+    #[arg(long, default_value_t = 128)]
+    height: u32,
+    /// Renderer backend.
+    #[arg(long, value_enum, default_value_t = RendererKind::Auto)]
+    renderer: RendererKind,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Render throughput (frames/s) per batch size, on one scene and on mixed scenes.
+    Render {
+        /// Scene set folder.
+        #[arg(long)]
+        scenes: PathBuf,
+        /// Batch sizes, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,16,64")]
+        batch: Vec<usize>,
+        /// Renderer backend.
+        #[arg(long, value_enum, default_value_t = RendererKind::Cpu)]
+        renderer: RendererKind,
+        /// Scenes in the mixed-scene batches.
+        #[arg(long, default_value_t = 8)]
+        mixed: usize,
+        /// Minimum seconds per measurement.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        /// Image width.
+        #[arg(long, default_value_t = 160)]
+        width: u32,
+        /// Image height.
+        #[arg(long, default_value_t = 128)]
+        height: u32,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,wgpu=warn,naga=warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Scenes { command } => match command {
+            ScenesCommand::Generate {
+                count,
+                test,
+                seed,
+                out,
+            } => generate(count, test, seed, &out),
+            ScenesCommand::Stats { dir, json } => stats(&dir, json),
+        },
+        Command::Render(args) => render(&args),
+        Command::Bench { command } => match command {
+            BenchCommand::Render {
+                scenes,
+                batch,
+                renderer,
+                mixed,
+                seconds,
+                width,
+                height,
+                json,
+            } => bench_render(
+                &scenes,
+                &batch,
+                renderer,
+                mixed,
+                seconds,
+                (width, height),
+                json,
+            ),
+        },
+    }
+}
+
+fn generate(count: usize, test: usize, seed: u64, out: &Path) -> Result<()> {
+    if test > count {
+        bail!("--test {test} exceeds --count {count}");
+    }
+    let cfg = GenerateConfig {
+        count,
+        test,
+        seed,
+        ..GenerateConfig::default()
+    };
+    let bar = indicatif::ProgressBar::new(count as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:40}] {pos}/{len} scenes, {elapsed} (eta {eta})",
+        )?
+        .progress_chars("=> "),
+    );
+    bar.set_prefix("generating");
+    let t = std::time::Instant::now();
+    generate_set(&cfg, out, || bar.inc(1))?;
+    bar.finish_and_clear();
+    eprintln!(
+        "wrote {count} scenes ({} train, {test} test) to {} in {:.1} s",
+        count - test,
+        out.display(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn stats(dir: &Path, json: bool) -> Result<()> {
+    let set = SceneSet::load(dir)?;
+    let rows = ecmsim::stats::table(&set);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        print!("{}", ecmsim::stats::markdown(&rows));
+    }
+    Ok(())
+}
+
+fn parse_pose(s: &str) -> Result<Pose> {
+    let v: Vec<f64> = s
+        .split(|c: char| c.is_whitespace() || c == ',')
+        .filter(|t| !t.is_empty())
+        .map(|t| {
+            t.parse::<f64>()
+                .with_context(|| format!("--pose: `{t}` is not a number"))
+        })
+        .collect::<Result<_>>()?;
+    if v.len() != 7 {
+        bail!(
+            "--pose needs 7 numbers \"tx ty tz qx qy qz qw\", got {}",
+            v.len()
+        );
+    }
+    pose_from_tum([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]], 1e-3)
+        .context("--pose: the quaternion must have unit norm and all values must be finite")
+}
+
+fn render(args: &RenderArgs) -> Result<()> {
+    let scene = Scene::load(&args.scene)?;
+    let poses: Vec<Pose> = if let Some(p) = &args.pose {
+        vec![parse_pose(p)?]
+    } else if let Some(k) = args.frame {
+        let n = scene.trajectory.len() as i64;
+        let i = if k < 0 { n + k } else { k };
+        if !(0..n).contains(&i) {
+            bail!("--frame {k} is outside the trajectory's {n} frames");
+        }
+        vec![scene.trajectory.poses[i as usize]]
+    } else if args.trajectory {
+        scene.trajectory.poses.clone()
+    } else {
+        bail!("give one of --pose, --frame or --trajectory");
+    };
+    let mut renderer = create(args.renderer, args.width, args.height)?;
+    let slot = renderer.add_scene(Arc::new(scene.cloud.clone()))?;
+    let intrinsics = scene.meta.intrinsics.scaled_to(args.width, args.height);
+    let views: Vec<View> = poses
+        .iter()
+        .map(|p| View {
+            scene: slot,
+            world_from_camera: *p,
+            intrinsics,
+            near: scene.meta.near as f32,
+            far: scene.meta.far as f32,
+        })
+        .collect();
+    let mut batch = RgbdBatch::default();
+    renderer.render(&views, &mut batch)?;
+    let (w, h) = (args.width, args.height);
+    if args.trajectory {
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        for f in 0..batch.frames {
+            write_pair(&args.out.join(format!("frame_{f:03}.png")), w, h, &batch, f)?;
+        }
+        let (sw, sh, sheet) = contact_sheet(&batch, 8);
+        let path = args.out.join("contact_sheet.png");
+        write_rgb_png(&path, sw, sh, &sheet)?;
+        eprintln!("wrote {} frames and {}", batch.frames, path.display());
+    } else {
+        if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating {}", parent.display()))?;
+        }
+        write_pair(&args.out, w, h, &batch, 0)?;
+        eprintln!("wrote {} and its _depth.png", args.out.display());
+    }
+    Ok(())
+}
+
+/// Writes `X.png` (RGB) and `X_depth.png` (colour-mapped depth).
+fn write_pair(path: &Path, w: u32, h: u32, batch: &RgbdBatch, frame: usize) -> Result<()> {
+    write_rgb_png(path, w, h, batch.rgb_frame(frame))
+        .with_context(|| format!("writing {}", path.display()))?;
+    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+    let depth_path = path.with_file_name(format!("{stem}_depth.png"));
+    write_rgb_png(&depth_path, w, h, &colorize_depth(batch.depth_frame(frame)))
+        .with_context(|| format!("writing {}", depth_path.display()))?;
+    Ok(())
+}
+
+#[derive(serde::Serialize)]
+struct BenchReport {
+    renderer: String,
+    width: u32,
+    height: u32,
+    threads: usize,
+    points_per_scene: f64,
+    one_scene: Vec<ecmsim::bench::BatchResult>,
+    mixed_scenes: Vec<ecmsim::bench::BatchResult>,
+    mixed_count: usize,
+}
+
+fn bench_render(
+    dir: &Path,
+    batches: &[usize],
+    kind: RendererKind,
+    mixed: usize,
+    seconds: f64,
+    (width, height): (u32, u32),
+    json: bool,
+) -> Result<()> {
+    let set = SceneSet::load(dir)?;
+    let mut renderer = create(kind, width, height)?;
+    let scenes: Vec<&Scene> = set.scenes.iter().take(mixed.max(1)).collect();
+    let slots = ecmsim::bench::add_scenes(renderer.as_mut(), &scenes)?;
+    let max_batch = batches.iter().copied().max().unwrap_or(1);
+    let one = ecmsim::bench::sample_views(&scenes[..1], &slots[..1], max_batch, width, height, 1);
+    let many = ecmsim::bench::sample_views(&scenes, &slots, max_batch, width, height, 2);
+    let report = BenchReport {
+        renderer: renderer.name(),
+        width,
+        height,
+        threads: rayon::current_num_threads(),
+        points_per_scene: scenes.iter().map(|s| s.cloud.len() as f64).sum::<f64>()
+            / scenes.len() as f64,
+        one_scene: ecmsim::bench::time_batches(renderer.as_mut(), &one, batches, seconds)?,
+        mixed_scenes: ecmsim::bench::time_batches(renderer.as_mut(), &many, batches, seconds)?,
+        mixed_count: scenes.len(),
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "renderer: {} ({}x{}, {:.0} points/scene)",
+            report.renderer, width, height, report.points_per_scene
+        );
+        for (name, rows) in [
+            ("one scene", &report.one_scene),
+            ("mixed scenes", &report.mixed_scenes),
+        ] {
+            for r in rows {
+                println!(
+                    "{name:>12}  batch {:>5}: {:>9.1} frames/s  ({:.2} ms/call, {} repeats)",
+                    r.batch,
+                    r.median_fps,
+                    r.median_s * 1e3,
+                    r.repeats
+                );
+            }
+        }
+    }
+    Ok(())
+}

@@ -5,7 +5,9 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use super::{EMPTY_KEY, FILL_RATIO, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views};
+use super::{
+    EMPTY_KEY, FILL_RATIO, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views,
+};
 use crate::points::{CHUNK, PointCloud, unpack_rgb};
 
 /// Renders on the CPU with rayon (the fast path on machines without a GPU).
@@ -51,7 +53,7 @@ impl Renderer for CpuRenderer {
             .zip(out.rgb.par_chunks_mut(px * 3))
             .zip(out.depth.par_chunks_mut(px))
             .for_each_init(
-                || vec![EMPTY_KEY; px],
+                || vec![EMPTY_KEY; px + 1],
                 |zbuf, ((view, rgb), depth)| {
                     let cloud = &self.scenes[view.scene];
                     let params = ViewParams::new(view);
@@ -63,35 +65,74 @@ impl Renderer for CpuRenderer {
     }
 }
 
+/// Points projected per block: the projection runs branch-free over a block (so it vectorizes),
+/// then a scalar loop scatters the block into the z-buffer.
+const BLOCK: usize = 64;
+
 /// Splats every visible point of `cloud` into `zbuf` (cleared first), keeping the smallest key.
+///
+/// `zbuf` holds one extra slot past the image: rejected points are sent there, which keeps the
+/// scatter loop free of unpredictable branches.
 pub fn splat(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [u64]) {
     zbuf.fill(EMPTY_KEY);
+    let trash = (zbuf.len() - 1) as u32;
     let (xs, ys, zs) = (cloud.xs(), cloud.ys(), cloud.zs());
-    let [r0, r1, r2] = p.rows;
+    let mut pixel = [0u32; BLOCK];
+    let mut depth = [0u32; BLOCK];
     for (c, bounds) in cloud.chunks().iter().enumerate() {
         if !p.may_see(bounds) {
             continue;
         }
         let start = c * CHUNK;
         let end = (start + CHUNK).min(xs.len());
-        for i in start..end {
-            let (x, y, z) = (xs[i], ys[i], zs[i]);
-            let w = r2[0] * x + r2[1] * y + r2[2] * z + r2[3];
-            // The negated form also rejects NaN.
-            if !(w >= p.near && w <= p.far) {
-                continue;
+        for block in (start..end).step_by(BLOCK) {
+            let n = (end - block).min(BLOCK);
+            if n == BLOCK {
+                let r = block..block + BLOCK;
+                let (x, y, z) = (&xs[r.clone()], &ys[r.clone()], &zs[r]);
+                project_block(p, width, trash, [x, y, z].map(|a| a.try_into().expect("full block")), &mut pixel, &mut depth);
+            } else {
+                // The tail: pad with NaN points, which every frustum test rejects.
+                let pad = |a: &[f32]| {
+                    let mut b = [f32::NAN; BLOCK];
+                    b[..n].copy_from_slice(&a[block..block + n]);
+                    b
+                };
+                let (x, y, z) = (pad(xs), pad(ys), pad(zs));
+                project_block(p, width, trash, [&x, &y, &z], &mut pixel, &mut depth);
             }
-            let u = (r0[0] * x + r0[1] * y + r0[2] * z + r0[3]) / w;
-            let v = (r1[0] * x + r1[1] * y + r1[2] * z + r1[3]) / w;
-            if !(u >= 0.0 && u < p.width && v >= 0.0 && v < p.height) {
-                continue;
-            }
-            let pixel = v as usize * width + u as usize;
-            let key = (w.to_bits() as u64) << 32 | i as u64;
-            if key < zbuf[pixel] {
-                zbuf[pixel] = key;
+            for k in 0..n {
+                let key = (depth[k] as u64) << 32 | (block + k) as u64;
+                let slot = &mut zbuf[pixel[k] as usize];
+                *slot = (*slot).min(key);
             }
         }
+    }
+    zbuf[trash as usize] = EMPTY_KEY;
+}
+
+/// Projects a block of points: pixel index (or `trash` when outside the frustum) and depth bits.
+/// Fixed-size arrays let the compiler drop bounds checks and vectorize the loop.
+#[inline(always)]
+fn project_block(
+    p: &ViewParams,
+    width: usize,
+    trash: u32,
+    [xs, ys, zs]: [&[f32; BLOCK]; 3],
+    pixel: &mut [u32; BLOCK],
+    depth: &mut [u32; BLOCK],
+) {
+    let [r0, r1, r2] = p.rows;
+    for k in 0..BLOCK {
+        let (x, y, z) = (xs[k], ys[k], zs[k]);
+        let w = r2[0] * x + r2[1] * y + r2[2] * z + r2[3];
+        let u = (r0[0] * x + r0[1] * y + r0[2] * z + r0[3]) / w;
+        let v = (r1[0] * x + r1[1] * y + r1[2] * z + r1[3]) / w;
+        // Written so that NaN fails every comparison and is rejected.
+        let inside = w >= p.near && w <= p.far && u >= 0.0 && u < p.width && v >= 0.0 && v < p.height;
+        let index = (v as i32) * width as i32 + u as i32;
+        pixel[k] = if inside { index as u32 } else { trash };
+        depth[k] = w.to_bits();
     }
 }
 
@@ -100,15 +141,21 @@ pub fn key_depth(key: u64) -> f32 {
     f32::from_bits((key >> 32) as u32)
 }
 
-/// The key a pixel shows after the fill rule (see the module docs of `render`).
+/// The key a pixel shows after the fill rule (see the module docs of `render`); the reference
+/// definition, used by tests. [`resolve`] computes the same thing for a whole frame.
 pub fn filled_key(zbuf: &[u64], width: usize, height: usize, x: usize, y: usize) -> u64 {
     let own = zbuf[y * width + x];
     let mut best = own;
-    for ny in y.saturating_sub(1)..=(y + 1).min(height - 1) {
-        for nx in x.saturating_sub(1)..=(x + 1).min(width - 1) {
+    for ny in y.saturating_sub(1)..(y + 2).min(height) {
+        for nx in x.saturating_sub(1)..(x + 2).min(width) {
             best = best.min(zbuf[ny * width + nx]);
         }
     }
+    choose(own, best)
+}
+
+#[inline(always)]
+fn choose(own: u64, best: u64) -> u64 {
     if own == EMPTY_KEY || key_depth(own) > key_depth(best) * FILL_RATIO {
         best
     } else {
@@ -116,7 +163,8 @@ pub fn filled_key(zbuf: &[u64], width: usize, height: usize, x: usize, y: usize)
     }
 }
 
-/// Applies the fill rule and writes RGB and depth for one frame.
+/// Applies the fill rule and writes RGB and depth for one frame. The 3×3 minimum is separable:
+/// a horizontal 3-minimum per row, then the minimum of three such rows.
 pub fn resolve(
     cloud: &PointCloud,
     zbuf: &[u64],
@@ -126,18 +174,37 @@ pub fn resolve(
     depth: &mut [f32],
 ) {
     let colors = cloud.colors();
-    for y in 0..height {
+    let hmin = |row: &[u64], out: &mut [u64]| {
         for x in 0..width {
-            let key = filled_key(zbuf, width, height, x, y);
-            let o = y * width + x;
+            let lo = x.saturating_sub(1);
+            let hi = (x + 1).min(width - 1);
+            out[x] = row[lo].min(row[x]).min(row[hi]);
+        }
+    };
+    let mut rows = [vec![EMPTY_KEY; width], vec![EMPTY_KEY; width], vec![EMPTY_KEY; width]];
+    hmin(&zbuf[..width], &mut rows[1]);
+    for y in 0..height {
+        // rows[0], rows[1], rows[2] hold the horizontal minima of rows y-1, y, y+1.
+        if y + 1 < height {
+            hmin(&zbuf[(y + 1) * width..(y + 2) * width], &mut rows[2]);
+        } else {
+            rows[2].fill(EMPTY_KEY);
+        }
+        let own_row = &zbuf[y * width..(y + 1) * width];
+        let rgb_row = &mut rgb[y * width * 3..(y + 1) * width * 3];
+        let depth_row = &mut depth[y * width..(y + 1) * width];
+        for x in 0..width {
+            let best = rows[0][x].min(rows[1][x]).min(rows[2][x]);
+            let key = choose(own_row[x], best);
             if key == EMPTY_KEY {
-                rgb[3 * o..3 * o + 3].fill(0);
-                depth[o] = 0.0;
+                rgb_row[3 * x..3 * x + 3].fill(0);
+                depth_row[x] = 0.0;
             } else {
                 let c = unpack_rgb(colors[(key & 0xffff_ffff) as usize]);
-                rgb[3 * o..3 * o + 3].copy_from_slice(&c);
-                depth[o] = key_depth(key);
+                rgb_row[3 * x..3 * x + 3].copy_from_slice(&c);
+                depth_row[x] = key_depth(key);
             }
         }
+        rows.rotate_left(1);
     }
 }

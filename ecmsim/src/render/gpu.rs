@@ -1,36 +1,598 @@
-//! The wgpu backend (placeholder until the compute pipeline lands).
+//! The wgpu backend: the CPU backend's splat + fill rule as compute shaders (`splat.wgsl`).
+//!
+//! Each scene is uploaded once as its own storage buffer of 16-byte points (position, colour).
+//! A batch is cut into chunks that fit the device's buffer limits; within a chunk the views are
+//! grouped by scene so that each group is one dispatch with that scene's bind group. Per chunk the
+//! CPU only writes the view constants, records four kinds of dispatch (clear, depth splat, index
+//! splat, resolve) plus a copy, and reads back 8 bytes a pixel.
 
-use std::sync::Arc;
+use std::fmt;
+use std::sync::{Arc, Mutex, mpsc};
 
-use super::{RenderError, Renderer, RgbdBatch, View};
-use crate::points::PointCloud;
+use rayon::prelude::*;
+use wgpu::util::DeviceExt;
 
-/// Renders with wgpu compute shaders.
-#[derive(Debug)]
+use super::{FILL_RATIO, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views};
+use crate::points::{PointCloud, unpack_rgb};
+
+const SHADER: &str = include_str!("splat.wgsl");
+
+/// Workgroup sizes fixed in `splat.wgsl`.
+const SPLAT_GROUP: u32 = 256;
+const TILE: u32 = 16;
+
+/// Cap on any one per-chunk buffer, whatever the device allows: three of them (z-buffer, output,
+/// staging) live at once, and chunks this large already amortise the per-submit cost.
+const MAX_CHUNK_BYTES: u64 = 128 << 20;
+
+/// Bytes a pixel in the z-buffer (depth bits, index) and in the output (rgb, depth).
+const PIXEL_BYTES: u64 = 8;
+
+/// One view as the shader reads it: the shared constants plus the image slot it renders into.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuView {
+    params: ViewParams,
+    frame: u32,
+    pad: [u32; 3],
+}
+
+/// The run of views sharing one scene, bound with a dynamic offset per dispatch.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuBatch {
+    view_base: u32,
+    view_count: u32,
+    point_count: u32,
+    pad: u32,
+}
+
+/// A scene resident on the device.
+struct Scene {
+    points: u32,
+    bind_group: wgpu::BindGroup,
+}
+
+/// Per-chunk buffers, sized for the largest chunk seen so far.
+struct FrameBuffers {
+    frames: usize,
+    groups: usize,
+    views: wgpu::Buffer,
+    batches: wgpu::Buffer,
+    output: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    bind_group: wgpu::BindGroup,
+}
+
+/// Renders with wgpu compute shaders; images match [`super::CpuRenderer`] pixel for pixel except
+/// where the device's division or fused multiply-add rounds a projection differently.
 pub struct GpuRenderer {
     width: u32,
     height: u32,
+    name: String,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    frame_layout: wgpu::BindGroupLayout,
+    scene_layout: wgpu::BindGroupLayout,
+    clear: wgpu::ComputePipeline,
+    splat_depth: wgpu::ComputePipeline,
+    splat_index: wgpu::ComputePipeline,
+    resolve: wgpu::ComputePipeline,
+    scenes: Vec<Scene>,
+    buffers: Option<FrameBuffers>,
+    /// Most frames whose per-pixel buffers fit the device limits.
+    chunk_frames: usize,
+    /// Byte stride of [`GpuBatch`] entries (the dynamic-offset alignment).
+    batch_stride: u64,
+    max_groups: u32,
+    max_binding: u64,
+    /// Set by the device-lost callback and by errors that escaped every error scope; both are
+    /// reported by the next call instead of wgpu's default panic.
+    failure: Arc<Mutex<Option<String>>>,
+}
+
+impl fmt::Debug for GpuRenderer {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("GpuRenderer")
+            .field("name", &self.name)
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("scenes", &self.scenes.len())
+            .field("chunk_frames", &self.chunk_frames)
+            .finish_non_exhaustive()
+    }
+}
+
+fn gpu_err(e: impl fmt::Display) -> RenderError {
+    RenderError::Gpu(e.to_string())
+}
+
+/// Captures every validation, out-of-memory and internal error raised by `f` on this thread.
+fn scoped<T>(
+    device: &wgpu::Device,
+    f: impl FnOnce() -> Result<T, RenderError>,
+) -> Result<T, RenderError> {
+    let internal = device.push_error_scope(wgpu::ErrorFilter::Internal);
+    let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+    let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let result = f();
+    // Popped in reverse order of pushing, as wgpu requires; all three even when `f` failed.
+    let errors = [
+        pollster::block_on(validation.pop()),
+        pollster::block_on(oom.pop()),
+        pollster::block_on(internal.pop()),
+    ];
+    match errors.into_iter().flatten().next() {
+        Some(e) => Err(gpu_err(e)),
+        None => result,
+    }
+}
+
+fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
 }
 
 impl GpuRenderer {
-    /// Opens an adapter; with `real_gpu_only`, software adapters are refused.
+    /// Opens the high-performance adapter (backends from `WGPU_BACKEND` and the other `WGPU_*`
+    /// variables) and builds the pipelines for `width`×`height` images. With `real_gpu_only`,
+    /// software adapters such as lavapipe are refused with [`RenderError::NoAdapter`].
     pub fn new(width: u32, height: u32, real_gpu_only: bool) -> Result<Self, RenderError> {
-        let _ = (width, height, real_gpu_only);
-        Err(RenderError::NoAdapter("wgpu backend not built yet".into()))
+        if width == 0 || height == 0 {
+            return Err(RenderError::Gpu(format!(
+                "image size {width}x{height} must be positive"
+            )));
+        }
+        let instance =
+            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+            power_preference: wgpu::PowerPreference::HighPerformance,
+            ..Default::default()
+        }))
+        .map_err(|e| RenderError::NoAdapter(e.to_string()))?;
+        let info = adapter.get_info();
+        if real_gpu_only && info.device_type == wgpu::DeviceType::Cpu {
+            return Err(RenderError::NoAdapter(format!(
+                "only a software adapter was found: {} ({:?}, {})",
+                info.name, info.backend, info.driver_info
+            )));
+        }
+        // The adapter's own limits rather than the WebGPU defaults: larger storage bindings mean
+        // larger scenes and fewer chunks.
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("ecmsim"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .map_err(|e| RenderError::NoAdapter(format!("{}: {e}", info.name)))?;
+
+        let failure = Arc::new(Mutex::new(None::<String>));
+        let sink = failure.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut slot) = sink.lock() {
+                slot.get_or_insert_with(|| e.to_string());
+            }
+        }));
+        let sink = failure.clone();
+        device.set_device_lost_callback(move |reason, message| {
+            if let Ok(mut slot) = sink.lock() {
+                slot.get_or_insert_with(|| format!("device lost ({reason:?}): {message}"));
+            }
+        });
+
+        let max_binding = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
+        let px_bytes = width as u64 * height as u64 * PIXEL_BYTES;
+        let chunk_frames = (max_binding.min(MAX_CHUNK_BYTES) / px_bytes)
+            .min(limits.max_compute_workgroups_per_dimension as u64)
+            .min(u32::MAX as u64 / (width as u64 * height as u64 * 2))
+            as usize;
+        if chunk_frames == 0 {
+            return Err(RenderError::Gpu(format!(
+                "a {width}x{height} frame needs {px_bytes} bytes, more than one buffer may hold"
+            )));
+        }
+        let tiles = [width.div_ceil(TILE), height.div_ceil(TILE)];
+        if tiles
+            .iter()
+            .any(|&t| t > limits.max_compute_workgroups_per_dimension)
+        {
+            return Err(RenderError::Gpu(format!(
+                "{width}x{height} exceeds the device's workgroup grid"
+            )));
+        }
+
+        let built = scoped(&device, || {
+            let frame_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some("ecmsim frame"),
+                entries: &[
+                    storage_entry(0, true),
+                    wgpu::BindGroupLayoutEntry {
+                        binding: 1,
+                        visibility: wgpu::ShaderStages::COMPUTE,
+                        ty: wgpu::BindingType::Buffer {
+                            ty: wgpu::BufferBindingType::Uniform,
+                            has_dynamic_offset: true,
+                            min_binding_size: wgpu::BufferSize::new(
+                                std::mem::size_of::<GpuBatch>() as u64,
+                            ),
+                        },
+                        count: None,
+                    },
+                    storage_entry(2, false),
+                    storage_entry(3, false),
+                ],
+            });
+            let scene_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some("ecmsim scene"),
+                entries: &[storage_entry(0, true)],
+            });
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some("splat.wgsl"),
+                source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+            });
+            let clear_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("ecmsim clear"),
+                bind_group_layouts: &[Some(&frame_layout)],
+                immediate_size: 0,
+            });
+            let scene_pipeline_layout =
+                device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some("ecmsim splat"),
+                    bind_group_layouts: &[Some(&frame_layout), Some(&scene_layout)],
+                    immediate_size: 0,
+                });
+            let constants = [
+                ("image_width", width as f64),
+                ("image_height", height as f64),
+                ("fill_ratio", FILL_RATIO as f64),
+            ];
+            let pipeline = |layout: &wgpu::PipelineLayout, entry: &str| {
+                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(entry),
+                    layout: Some(layout),
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: wgpu::PipelineCompilationOptions {
+                        constants: &constants,
+                        ..Default::default()
+                    },
+                    cache: None,
+                })
+            };
+            Ok((
+                pipeline(&clear_layout, "clear"),
+                pipeline(&scene_pipeline_layout, "splat_depth"),
+                pipeline(&scene_pipeline_layout, "splat_index"),
+                pipeline(&scene_pipeline_layout, "resolve"),
+                frame_layout,
+                scene_layout,
+            ))
+        })?;
+        let (clear, splat_depth, splat_index, resolve, frame_layout, scene_layout) = built;
+
+        let align = limits.min_uniform_buffer_offset_alignment.max(1) as u64;
+        let batch_stride = (std::mem::size_of::<GpuBatch>() as u64).div_ceil(align) * align;
+        Ok(Self {
+            width,
+            height,
+            name: format!("wgpu ({}, {:?})", info.name, info.backend),
+            device,
+            queue,
+            frame_layout,
+            scene_layout,
+            clear,
+            splat_depth,
+            splat_index,
+            resolve,
+            scenes: Vec::new(),
+            buffers: None,
+            chunk_frames,
+            batch_stride,
+            max_groups: limits.max_compute_workgroups_per_dimension,
+            max_binding,
+            failure,
+        })
+    }
+
+    /// Most frames rendered per submission; larger batches are split into chunks of this size.
+    pub fn chunk_frames(&self) -> usize {
+        self.chunk_frames
+    }
+
+    fn check_failure(&self) -> Result<(), RenderError> {
+        match self.failure.lock() {
+            Ok(slot) => slot
+                .as_ref()
+                .map_or(Ok(()), |m| Err(RenderError::Gpu(m.clone()))),
+            Err(_) => Err(RenderError::Gpu("error state poisoned".into())),
+        }
+    }
+
+    /// Makes sure the per-chunk buffers hold `frames` frames and `groups` scene runs.
+    fn ensure_buffers(&mut self, frames: usize, groups: usize) {
+        if let Some(b) = &self.buffers
+            && b.frames >= frames
+            && b.groups >= groups
+        {
+            return;
+        }
+        let (old_frames, old_groups) = self
+            .buffers
+            .as_ref()
+            .map_or((0, 0), |b| (b.frames, b.groups));
+        let frames = frames.max(old_frames);
+        let groups = groups.max(old_groups);
+        let px_bytes = self.width as u64 * self.height as u64 * PIXEL_BYTES * frames as u64;
+        let buffer = |label: &str, size: u64, usage: wgpu::BufferUsages| {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        use wgpu::BufferUsages as U;
+        let views = buffer(
+            "ecmsim views",
+            (frames * std::mem::size_of::<GpuView>()) as u64,
+            U::STORAGE | U::COPY_DST,
+        );
+        let batches = buffer(
+            "ecmsim batches",
+            groups as u64 * self.batch_stride,
+            U::UNIFORM | U::COPY_DST,
+        );
+        let zbuf = buffer("ecmsim zbuf", px_bytes, U::STORAGE);
+        let output = buffer("ecmsim output", px_bytes, U::STORAGE | U::COPY_SRC);
+        let staging = buffer("ecmsim staging", px_bytes, U::MAP_READ | U::COPY_DST);
+        let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("ecmsim frame"),
+            layout: &self.frame_layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: views.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: &batches,
+                        offset: 0,
+                        size: wgpu::BufferSize::new(std::mem::size_of::<GpuBatch>() as u64),
+                    }),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: zbuf.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: output.as_entire_binding(),
+                },
+            ],
+        });
+        self.buffers = Some(FrameBuffers {
+            frames,
+            groups,
+            views,
+            batches,
+            output,
+            staging,
+            bind_group,
+        });
+    }
+
+    /// Renders `views` (at most `chunk_frames`) into frames `0..views.len()` of `rgb`/`depth`.
+    fn render_chunk(
+        &mut self,
+        views: &[View],
+        rgb: &mut [u8],
+        depth: &mut [f32],
+    ) -> Result<(), RenderError> {
+        // Sorted by scene so each scene's views are one contiguous run and one dispatch.
+        let mut order: Vec<usize> = (0..views.len()).collect();
+        order.sort_by_key(|&i| views[i].scene);
+        let gpu_views: Vec<GpuView> = order
+            .iter()
+            .map(|&i| GpuView {
+                params: ViewParams::new(&views[i]),
+                frame: i as u32,
+                pad: [0; 3],
+            })
+            .collect();
+        let mut runs: Vec<(usize, GpuBatch)> = Vec::new();
+        for (k, &i) in order.iter().enumerate() {
+            let scene = views[i].scene;
+            match runs.last_mut() {
+                Some((s, b)) if *s == scene => b.view_count += 1,
+                _ => runs.push((
+                    scene,
+                    GpuBatch {
+                        view_base: k as u32,
+                        view_count: 1,
+                        point_count: self.scenes[scene].points,
+                        pad: 0,
+                    },
+                )),
+            }
+        }
+        self.ensure_buffers(views.len(), runs.len());
+        let Some(buf) = &self.buffers else {
+            return Err(RenderError::Gpu("frame buffers missing".into()));
+        };
+
+        self.queue
+            .write_buffer(&buf.views, 0, bytemuck::cast_slice(&gpu_views));
+        let mut batch_bytes = vec![0u8; runs.len() * self.batch_stride as usize];
+        for (k, (_, b)) in runs.iter().enumerate() {
+            let at = k * self.batch_stride as usize;
+            batch_bytes[at..at + std::mem::size_of::<GpuBatch>()]
+                .copy_from_slice(bytemuck::bytes_of(b));
+        }
+        self.queue.write_buffer(&buf.batches, 0, &batch_bytes);
+
+        let frames = views.len() as u32;
+        let tiles = (self.width.div_ceil(TILE), self.height.div_ceil(TILE));
+        let offset = |k: usize| (k as u64 * self.batch_stride) as u32;
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("ecmsim render"),
+            });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("ecmsim splat"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.clear);
+            pass.set_bind_group(0, &buf.bind_group, &[0]);
+            pass.dispatch_workgroups(tiles.0, tiles.1, frames);
+            // wgpu orders dispatches in a pass with barriers on the storage buffers, so every
+            // depth splat finishes before the index splats compare against it.
+            for pipeline in [&self.splat_depth, &self.splat_index] {
+                pass.set_pipeline(pipeline);
+                for (k, (scene, b)) in runs.iter().enumerate() {
+                    if b.point_count == 0 {
+                        continue;
+                    }
+                    let groups = b.point_count.div_ceil(SPLAT_GROUP).min(self.max_groups);
+                    pass.set_bind_group(0, &buf.bind_group, &[offset(k)]);
+                    pass.set_bind_group(1, &self.scenes[*scene].bind_group, &[]);
+                    pass.dispatch_workgroups(groups, b.view_count, 1);
+                }
+            }
+            pass.set_pipeline(&self.resolve);
+            for (k, (scene, b)) in runs.iter().enumerate() {
+                pass.set_bind_group(0, &buf.bind_group, &[offset(k)]);
+                pass.set_bind_group(1, &self.scenes[*scene].bind_group, &[]);
+                pass.dispatch_workgroups(tiles.0, tiles.1, b.view_count);
+            }
+        }
+        let bytes = self.width as u64 * self.height as u64 * PIXEL_BYTES * frames as u64;
+        encoder.copy_buffer_to_buffer(&buf.output, 0, &buf.staging, 0, bytes);
+        self.queue.submit([encoder.finish()]);
+
+        let slice = buf.staging.slice(..bytes);
+        let (tx, rx) = mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(gpu_err)?;
+        rx.try_recv()
+            .map_err(|_| RenderError::Gpu("staging buffer was not mapped".into()))?
+            .map_err(gpu_err)?;
+        let px = self.width as usize * self.height as usize;
+        let read = slice.get_mapped_range().map_err(gpu_err).map(|data| {
+            data.par_chunks(px * PIXEL_BYTES as usize)
+                .zip(rgb.par_chunks_mut(px * 3))
+                .zip(depth.par_chunks_mut(px))
+                .for_each(|((src, rgb), depth)| unpack_frame(src, rgb, depth));
+        });
+        // Unmapped even after a failed read, so the next chunk can map the buffer again.
+        buf.staging.unmap();
+        read
+    }
+}
+
+/// Splits one frame of (packed rgb, depth bits) pixels into the output layout.
+fn unpack_frame(src: &[u8], rgb: &mut [u8], depth: &mut [f32]) {
+    for ((s, c), d) in src
+        .chunks_exact(PIXEL_BYTES as usize)
+        .zip(rgb.chunks_exact_mut(3))
+        .zip(depth.iter_mut())
+    {
+        let word = |k: usize| u32::from_ne_bytes([s[k], s[k + 1], s[k + 2], s[k + 3]]);
+        c.copy_from_slice(&unpack_rgb(word(0)));
+        *d = f32::from_bits(word(4));
     }
 }
 
 impl Renderer for GpuRenderer {
     fn name(&self) -> String {
-        "wgpu".into()
+        self.name.clone()
     }
+
     fn size(&self) -> (u32, u32) {
         (self.width, self.height)
     }
-    fn add_scene(&mut self, _cloud: Arc<PointCloud>) -> Result<usize, RenderError> {
-        unimplemented!()
+
+    fn add_scene(&mut self, cloud: Arc<PointCloud>) -> Result<usize, RenderError> {
+        self.check_failure()?;
+        let n = cloud.len();
+        let bytes = n as u64 * 16;
+        if n >= u32::MAX as usize || bytes > self.max_binding {
+            return Err(RenderError::Gpu(format!(
+                "a scene of {n} points needs {bytes} bytes; the device binds at most {}",
+                self.max_binding
+            )));
+        }
+        // Empty scenes still need a non-empty binding; `point_count` keeps the shader off it.
+        let mut data: Vec<[u32; 4]> = Vec::with_capacity(n.max(1));
+        data.extend(
+            cloud
+                .xs()
+                .iter()
+                .zip(cloud.ys())
+                .zip(cloud.zs())
+                .zip(cloud.colors())
+                .map(|(((x, y), z), c)| [x.to_bits(), y.to_bits(), z.to_bits(), *c]),
+        );
+        if data.is_empty() {
+            data.push([0; 4]);
+        }
+        let scene = scoped(&self.device, || {
+            let buffer = self
+                .device
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("ecmsim points"),
+                    contents: bytemuck::cast_slice(&data),
+                    usage: wgpu::BufferUsages::STORAGE,
+                });
+            let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("ecmsim scene"),
+                layout: &self.scene_layout,
+                entries: &[wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: buffer.as_entire_binding(),
+                }],
+            });
+            Ok(Scene {
+                points: n as u32,
+                bind_group,
+            })
+        })?;
+        self.scenes.push(scene);
+        Ok(self.scenes.len() - 1)
     }
-    fn render(&mut self, _views: &[View], _out: &mut RgbdBatch) -> Result<(), RenderError> {
-        unimplemented!()
+
+    fn render(&mut self, views: &[View], out: &mut RgbdBatch) -> Result<(), RenderError> {
+        check_views(views, self.scenes.len())?;
+        self.check_failure()?;
+        out.reset(self.width, self.height, views.len());
+        let px = self.width as usize * self.height as usize;
+        let device = self.device.clone();
+        let chunk = self.chunk_frames;
+        for (k, views) in views.chunks(chunk).enumerate() {
+            let first = k * chunk;
+            let last = first + views.len();
+            let rgb = &mut out.rgb[first * px * 3..last * px * 3];
+            let depth = &mut out.depth[first * px..last * px];
+            scoped(&device, || self.render_chunk(views, rgb, depth))?;
+        }
+        self.check_failure()
     }
 }

@@ -14,7 +14,7 @@
 //! nearer is there: surfaces sampled more finely than 2 px per point render without holes, and
 //! silhouettes grow by at most one pixel. Depth is the chosen point's camera z (mm); 0 = empty.
 
-mod cpu;
+pub mod cpu;
 pub mod gpu;
 mod view;
 
@@ -78,7 +78,9 @@ impl RgbdBatch {
 }
 
 /// Which backend to use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum RendererKind {
     /// A real GPU adapter if there is one, else the CPU backend.
@@ -137,7 +139,11 @@ pub trait Renderer: Send {
 ///
 /// `Auto` takes a wgpu adapter only if it is a real GPU (not a CPU/software adapter), and logs
 /// its choice.
-pub fn create(kind: RendererKind, width: u32, height: u32) -> Result<Box<dyn Renderer>, RenderError> {
+pub fn create(
+    kind: RendererKind,
+    width: u32,
+    height: u32,
+) -> Result<Box<dyn Renderer>, RenderError> {
     match kind {
         RendererKind::Cpu => Ok(Box::new(CpuRenderer::new(width, height))),
         RendererKind::Wgpu => Ok(Box::new(GpuRenderer::new(width, height, false)?)),
@@ -164,7 +170,8 @@ pub(crate) fn check_views(views: &[View], scenes: usize) -> Result<(), RenderErr
                 count: scenes,
             });
         }
-        v.check().map_err(|message| RenderError::BadView { view: i, message })?;
+        v.check()
+            .map_err(|message| RenderError::BadView { view: i, message })?;
     }
     Ok(())
 }
