@@ -16,6 +16,10 @@ use rayon::prelude::*;
 
 pub use expert::{MIN_START_CLEARANCE_MM, VIEW_TILT_DEG, WORKING_DISTANCE_MM};
 
+/// The closest the camera is expected to get to the tissue in the benchmark (mm): tissue is
+/// sampled densely enough to render without holes at 160×128 from here on.
+pub const CLOSEST_WORKING_DISTANCE_MM: f64 = 25.0;
+
 use crate::camera::Intrinsics;
 use crate::scene::{Manifest, PlyPoints, Provenance, Scene, SceneError, SceneMeta};
 use crate::trajectory::Trajectory;
@@ -49,7 +53,7 @@ impl Default for GenerateConfig {
             test: 15,
             seed: 0,
             points: (1.85e5, 0.53e5),
-            distance_mm: (7.4, 5.0),
+            distance_mm: (7.9, 5.1),
             duration_s: (0.48, 0.31),
             frame_rate: 30.0,
         }
@@ -79,6 +83,14 @@ pub struct GeneratedScene {
     pub trajectory: Trajectory,
     /// Instrument tips in world coordinates (what the final view centres on).
     pub tips: Vec<Vector3<f64>>,
+    tissue: tissue::Tissue,
+}
+
+impl GeneratedScene {
+    /// Height of the tissue surface at (x, y) (mm, world z).
+    pub fn tissue_height(&self, x: f64, y: f64) -> f64 {
+        self.tissue.height(x as f32, y as f32) as f64
+    }
 }
 
 /// Collects surface samples.
@@ -215,6 +227,7 @@ pub fn generate_scene(cfg: &GenerateConfig, index: usize) -> GeneratedScene {
         },
         trajectory,
         tips,
+        tissue,
     }
 }
 

@@ -461,24 +461,26 @@ impl GpuRenderer {
             pass.dispatch_workgroups(tiles.0, tiles.1, frames);
             // wgpu orders dispatches in a pass with barriers on the storage buffers, so every
             // depth splat finishes before the index splats compare against it.
-            for pipeline in [&self.splat_depth, &self.splat_index] {
+            let skip = std::env::var("SKIP").unwrap_or_default();
+            for (pn, pipeline) in [("d", &self.splat_depth), ("i", &self.splat_index)] {
+                if skip.contains(pn) { continue; }
                 pass.set_pipeline(pipeline);
                 for (k, (scene, b)) in runs.iter().enumerate() {
                     if b.point_count == 0 {
                         continue;
                     }
-                    let groups = b.point_count.div_ceil(SPLAT_GROUP).min(self.max_groups);
+                    let ppt: u32 = std::env::var("PPT").ok().and_then(|v| v.parse().ok()).unwrap_or(1); let groups = b.point_count.div_ceil(SPLAT_GROUP * ppt).min(self.max_groups);
                     pass.set_bind_group(0, &buf.bind_group, &[offset(k)]);
                     pass.set_bind_group(1, &self.scenes[*scene].bind_group, &[]);
                     pass.dispatch_workgroups(groups, b.view_count, 1);
                 }
             }
             pass.set_pipeline(&self.resolve);
-            for (k, (scene, b)) in runs.iter().enumerate() {
+            if !skip.contains('r') { for (k, (scene, b)) in runs.iter().enumerate() {
                 pass.set_bind_group(0, &buf.bind_group, &[offset(k)]);
                 pass.set_bind_group(1, &self.scenes[*scene].bind_group, &[]);
                 pass.dispatch_workgroups(tiles.0, tiles.1, b.view_count);
-            }
+            }}
         }
         let bytes = self.width as u64 * self.height as u64 * PIXEL_BYTES * frames as u64;
         encoder.copy_buffer_to_buffer(&buf.output, 0, &buf.staging, 0, bytes);
