@@ -38,10 +38,21 @@ fn bench(c: &mut Criterion) {
     let mut zbuf = vec![EMPTY_KEY; (w * h) as usize + 1];
     let mut group = c.benchmark_group("frame");
     group.throughput(Throughput::Elements(cloud.len() as u64));
-    group.bench_function("splat", |b| b.iter(|| splat(cloud, black_box(&params), w as usize, &mut zbuf)));
+    group.bench_function("splat", |b| {
+        b.iter(|| splat(cloud, black_box(&params), w as usize, &mut zbuf))
+    });
     let (mut rgb, mut depth) = (vec![0u8; (w * h * 3) as usize], vec![0f32; (w * h) as usize]);
     group.bench_function("resolve", |b| {
-        b.iter(|| resolve(cloud, black_box(&zbuf), w as usize, h as usize, &mut rgb, &mut depth))
+        b.iter(|| {
+            resolve(
+                cloud,
+                black_box(&zbuf),
+                w as usize,
+                h as usize,
+                &mut rgb,
+                &mut depth,
+            )
+        })
     });
     group.finish();
 
@@ -52,9 +63,13 @@ fn bench(c: &mut Criterion) {
     group.throughput(Throughput::Elements(64));
     group.sample_size(20);
     let one = sample_views(&refs[..1], &slots[..1], 64, w, h, 1);
-    group.bench_function("one_scene", |b| b.iter(|| renderer.render(black_box(&one), &mut out).unwrap()));
+    group.bench_function("one_scene", |b| {
+        b.iter(|| renderer.render(black_box(&one), &mut out).unwrap())
+    });
     let mixed = sample_views(&refs, &slots, 64, w, h, 2);
-    group.bench_function("mixed_scenes", |b| b.iter(|| renderer.render(black_box(&mixed), &mut out).unwrap()));
+    group.bench_function("mixed_scenes", |b| {
+        b.iter(|| renderer.render(black_box(&mixed), &mut out).unwrap())
+    });
     group.finish();
 }
 

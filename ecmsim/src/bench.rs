@@ -28,11 +28,7 @@ pub fn sample_views(
             let poses = &scene.trajectory.poses;
             let s: f64 = rng.random();
             let j = ((poses.len() - 1) as f64 * s) as usize;
-            let base: Pose = interpolate(
-                &poses[j],
-                &poses[(j + 1).min(poses.len() - 1)],
-                rng.random(),
-            );
+            let base: Pose = interpolate(&poses[j], &poses[(j + 1).min(poses.len() - 1)], rng.random());
             let jitter = crate::pose::camera_from_next(
                 &std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
                 &crate::pose::ActionLimits::default(),
@@ -94,10 +90,7 @@ pub fn time_batches(
 }
 
 /// Adds the scenes to the renderer and returns their slots.
-pub fn add_scenes(
-    renderer: &mut dyn Renderer,
-    scenes: &[&Scene],
-) -> Result<Vec<usize>, RenderError> {
+pub fn add_scenes(renderer: &mut dyn Renderer, scenes: &[&Scene]) -> Result<Vec<usize>, RenderError> {
     scenes
         .iter()
         .map(|s| renderer.add_scene(Arc::new(s.cloud.clone())))

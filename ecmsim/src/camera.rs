@@ -66,11 +66,7 @@ impl Intrinsics {
         }
         for (field, value, limit) in [("cx", self.cx, self.width), ("cy", self.cy, self.height)] {
             if !(value.is_finite() && value >= -0.5 && value <= limit as f64 - 0.5) {
-                return Err(IntrinsicsError::BadPrincipalPoint {
-                    field,
-                    value,
-                    limit,
-                });
+                return Err(IntrinsicsError::BadPrincipalPoint { field, value, limit });
             }
         }
         Ok(())
@@ -93,10 +89,7 @@ impl Intrinsics {
 
     /// Projects a point in camera coordinates (mm) to continuous pixel coordinates.
     pub fn project(&self, p: &nalgebra::Vector3<f64>) -> (f64, f64) {
-        (
-            self.fx * p.x / p.z + self.cx,
-            self.fy * p.y / p.z + self.cy,
-        )
+        (self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy)
     }
 
     /// Horizontal field of view (radians).
@@ -132,7 +125,10 @@ mod tests {
     fn validation_names_the_field() {
         let mut c = cam();
         c.fy = -1.0;
-        assert!(matches!(c.validate(), Err(IntrinsicsError::BadFocal { field: "fy", .. })));
+        assert!(matches!(
+            c.validate(),
+            Err(IntrinsicsError::BadFocal { field: "fy", .. })
+        ));
         let mut c = cam();
         c.cx = 5000.0;
         assert!(matches!(

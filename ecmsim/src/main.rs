@@ -150,15 +150,7 @@ fn main() -> Result<()> {
                 width,
                 height,
                 json,
-            } => bench_render(
-                &scenes,
-                &batch,
-                renderer,
-                mixed,
-                seconds,
-                (width, height),
-                json,
-            ),
+            } => bench_render(&scenes, &batch, renderer, mixed, seconds, (width, height), json),
         },
     }
 }
@@ -213,10 +205,7 @@ fn parse_pose(s: &str) -> Result<Pose> {
         })
         .collect::<Result<_>>()?;
     if v.len() != 7 {
-        bail!(
-            "--pose needs 7 numbers \"tx ty tz qx qy qz qw\", got {}",
-            v.len()
-        );
+        bail!("--pose needs 7 numbers \"tx ty tz qx qy qz qw\", got {}", v.len());
     }
     pose_from_tum([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]], 1e-3)
         .context("--pose: the quaternion must have unit norm and all values must be finite")
@@ -255,8 +244,7 @@ fn render(args: &RenderArgs) -> Result<()> {
     renderer.render(&views, &mut batch)?;
     let (w, h) = (args.width, args.height);
     if args.trajectory {
-        std::fs::create_dir_all(&args.out)
-            .with_context(|| format!("creating {}", args.out.display()))?;
+        std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
         for f in 0..batch.frames {
             write_pair(&args.out.join(format!("frame_{f:03}.png")), w, h, &batch, f)?;
         }
@@ -266,8 +254,7 @@ fn render(args: &RenderArgs) -> Result<()> {
         eprintln!("wrote {} frames and {}", batch.frames, path.display());
     } else {
         if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent)
-                .with_context(|| format!("creating {}", parent.display()))?;
+            std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
         }
         write_pair(&args.out, w, h, &batch, 0)?;
         eprintln!("wrote {} and its _depth.png", args.out.display());
@@ -319,8 +306,7 @@ fn bench_render(
         width,
         height,
         threads: rayon::current_num_threads(),
-        points_per_scene: scenes.iter().map(|s| s.cloud.len() as f64).sum::<f64>()
-            / scenes.len() as f64,
+        points_per_scene: scenes.iter().map(|s| s.cloud.len() as f64).sum::<f64>() / scenes.len() as f64,
         one_scene: ecmsim::bench::time_batches(renderer.as_mut(), &one, batches, seconds)?,
         mixed_scenes: ecmsim::bench::time_batches(renderer.as_mut(), &many, batches, seconds)?,
         mixed_count: scenes.len(),

@@ -19,9 +19,7 @@ pub fn write_rgb_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> std::i
 /// empty pixels are black.
 pub fn colorize_depth(depth: &[f32]) -> Vec<u8> {
     let valid = depth.iter().copied().filter(|&d| d > 0.0);
-    let (lo, hi) = valid.fold((f32::INFINITY, 0.0f32), |(lo, hi), d| {
-        (lo.min(d), hi.max(d))
-    });
+    let (lo, hi) = valid.fold((f32::INFINITY, 0.0f32), |(lo, hi), d| (lo.min(d), hi.max(d)));
     let span = (hi - lo).max(1e-3);
     depth
         .iter()
@@ -39,14 +37,11 @@ pub fn colorize_depth(depth: &[f32]) -> Vec<u8> {
 fn turbo(t: f32) -> [u8; 3] {
     let t = t.clamp(0.0, 1.0) as f64;
     let r = 0.13572138
-        + t * (4.61539260
-            + t * (-42.66032258 + t * (132.13108234 + t * (-152.94239396 + t * 59.28637943))));
+        + t * (4.61539260 + t * (-42.66032258 + t * (132.13108234 + t * (-152.94239396 + t * 59.28637943))));
     let g = 0.09140261
-        + t * (2.19418839
-            + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));
+        + t * (2.19418839 + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));
     let b = 0.10667330
-        + t * (12.64194608
-            + t * (-60.58204836 + t * (110.36276771 + t * (-89.90310912 + t * 27.34824973))));
+        + t * (12.64194608 + t * (-60.58204836 + t * (110.36276771 + t * (-89.90310912 + t * 27.34824973))));
     [r, g, b].map(|v| (v.clamp(0.0, 1.0) * 255.0) as u8)
 }
 

@@ -169,7 +169,10 @@ fn morton_order(positions: &[[f32; 3]]) -> Vec<u32> {
         .enumerate()
         .map(|(i, p)| {
             let q: [u32; 3] = std::array::from_fn(|k| ((p[k] - lo[k]) * scale[k]) as u32);
-            (spread_bits(q[0]) | spread_bits(q[1]) << 1 | spread_bits(q[2]) << 2, i as u32)
+            (
+                spread_bits(q[0]) | spread_bits(q[1]) << 1 | spread_bits(q[2]) << 2,
+                i as u32,
+            )
         })
         .collect();
     keyed.sort_unstable();
@@ -201,8 +204,11 @@ mod tests {
         let mut seen: Vec<([u32; 3], [u8; 3])> = (0..cloud.len())
             .map(|i| (cloud.position(i).map(f32::to_bits), unpack_rgb(cloud.colors()[i])))
             .collect();
-        let mut want: Vec<([u32; 3], [u8; 3])> =
-            pos.iter().zip(&col).map(|(p, c)| (p.map(f32::to_bits), *c)).collect();
+        let mut want: Vec<([u32; 3], [u8; 3])> = pos
+            .iter()
+            .zip(&col)
+            .map(|(p, c)| (p.map(f32::to_bits), *c))
+            .collect();
         seen.sort();
         want.sort();
         assert_eq!(seen, want);

@@ -53,8 +53,7 @@ pub struct SplitStats {
 /// Table I rows: each split of the manifest, then `total`.
 pub fn table(set: &SceneSet) -> Vec<SplitStats> {
     let row = |split: &str, ids: &[usize]| {
-        let f =
-            |g: &dyn Fn(usize) -> f64| MeanStd::of(&ids.iter().map(|&i| g(i)).collect::<Vec<_>>());
+        let f = |g: &dyn Fn(usize) -> f64| MeanStd::of(&ids.iter().map(|&i| g(i)).collect::<Vec<_>>());
         SplitStats {
             split: split.to_owned(),
             num: ids.len(),

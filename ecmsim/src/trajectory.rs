@@ -49,7 +49,9 @@ impl Trajectory {
 
     /// The last pose: the expert's final view.
     pub fn endpoint(&self) -> &Pose {
-        self.poses.last().expect("a loaded trajectory has at least 2 poses")
+        self.poses
+            .last()
+            .expect("a loaded trajectory has at least 2 poses")
     }
 
     /// Parses TUM text; `path` only names the source in errors.
@@ -93,11 +95,10 @@ impl Trajectory {
                 )));
             }
             let q = [v[4], v[5], v[6], v[7]];
-            let pose = pose_from_tum([v[1], v[2], v[3]], q, QUATERNION_NORM_TOLERANCE)
-                .ok_or_else(|| {
-                    let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
-                    err(format!("quaternion (qx qy qz qw) has norm {norm:.6}, not 1"))
-                })?;
+            let pose = pose_from_tum([v[1], v[2], v[3]], q, QUATERNION_NORM_TOLERANCE).ok_or_else(|| {
+                let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+                err(format!("quaternion (qx qy qz qw) has norm {norm:.6}, not 1"))
+            })?;
             t.timestamps.push(v[0]);
             t.poses.push(pose);
         }

@@ -8,9 +8,7 @@ use std::sync::Arc;
 use ecmsim::camera::Intrinsics;
 use ecmsim::points::PointCloud;
 use ecmsim::pose::look_at;
-use ecmsim::render::{
-    CpuRenderer, GpuRenderer, RenderError, Renderer, RgbdBatch, View, ViewParams,
-};
+use ecmsim::render::{CpuRenderer, GpuRenderer, RenderError, Renderer, RgbdBatch, View, ViewParams};
 use nalgebra::Vector3;
 
 const SHADER: &str = include_str!("../src/render/splat.wgsl");
@@ -164,11 +162,7 @@ fn views(scene: usize, count: usize, k: Intrinsics, salt: u64) -> Vec<View> {
                 dist * el.cos() * az.sin(),
                 dist * el.sin(),
             );
-            let target = Vector3::new(
-                rng.range(-20.0, 20.0) as f64,
-                rng.range(-20.0, 20.0) as f64,
-                0.0,
-            );
+            let target = Vector3::new(rng.range(-20.0, 20.0) as f64, rng.range(-20.0, 20.0) as f64, 0.0);
             View {
                 scene,
                 world_from_camera: look_at(&eye, &target, &Vector3::z()),
@@ -283,19 +277,15 @@ fn both(width: u32, height: u32) -> Option<(CpuRenderer, GpuRenderer)> {
 
 #[test]
 fn shader_parses_and_validates() {
-    let module = naga::front::wgsl::parse_str(SHADER)
-        .unwrap_or_else(|e| panic!("{}", e.emit_to_string(SHADER)));
+    let module =
+        naga::front::wgsl::parse_str(SHADER).unwrap_or_else(|e| panic!("{}", e.emit_to_string(SHADER)));
     naga::valid::Validator::new(
         naga::valid::ValidationFlags::all(),
         naga::valid::Capabilities::empty(),
     )
     .validate(&module)
     .unwrap_or_else(|e| panic!("{}", e.emit_to_string(SHADER)));
-    let entries: Vec<&str> = module
-        .entry_points
-        .iter()
-        .map(|e| e.name.as_str())
-        .collect();
+    let entries: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
     for name in ["clear", "splat_depth", "splat_index", "resolve"] {
         assert!(entries.contains(&name), "missing entry point {name}");
     }

@@ -15,11 +15,24 @@ const W: u32 = 160;
 const H: u32 = 128;
 
 fn cam() -> Intrinsics {
-    Intrinsics { fx: 100.0, fy: 100.0, cx: 80.0, cy: 64.0, width: W, height: H }
+    Intrinsics {
+        fx: 100.0,
+        fy: 100.0,
+        cx: 80.0,
+        cy: 64.0,
+        width: W,
+        height: H,
+    }
 }
 
 fn view(scene: usize, pose: Pose) -> View {
-    View { scene, world_from_camera: pose, intrinsics: cam(), near: 1.0, far: 300.0 }
+    View {
+        scene,
+        world_from_camera: pose,
+        intrinsics: cam(),
+        near: 1.0,
+        far: 300.0,
+    }
 }
 
 fn render(clouds: &[PointCloud], views: &[View]) -> RgbdBatch {
@@ -43,7 +56,7 @@ fn known_points_land_on_hand_computed_pixels() {
     // Identity pose: camera frame = world frame. (10, -5, 50) → u = 100·10/50 + 80 = 100,
     // v = 100·(−5)/50 + 64 = 54.
     let cloud = PointCloud::new(&[[10.0, -5.0, 50.0]], &[[9, 99, 199]]);
-    let b = render(&[cloud.clone()], &[view(0, Pose::identity())]);
+    let b = render(std::slice::from_ref(&cloud), &[view(0, Pose::identity())]);
     assert_eq!(px(&b, 0, 100, 54), ([9, 99, 199], 50.0));
     // The fill rule spreads a lone point over its 3×3 neighbourhood, and no further.
     assert_eq!(px(&b, 0, 101, 55).1, 50.0);
@@ -59,16 +72,30 @@ fn known_points_land_on_hand_computed_pixels() {
     assert_eq!(px(&b, 0, 90, 59), ([1, 2, 3], 100.0));
 
     // Pixel boundaries: u = 100.49 rounds to pixel 100, u = 59.49 to pixel 59.
-    let cloud = PointCloud::new(&[[10.245, 0.0, 50.0], [-10.255, 0.0, 50.0]], &[[1, 1, 1], [2, 2, 2]]);
+    let cloud = PointCloud::new(
+        &[[10.245, 0.0, 50.0], [-10.255, 0.0, 50.0]],
+        &[[1, 1, 1], [2, 2, 2]],
+    );
     let mut z = vec![EMPTY_KEY; (W * H) as usize + 1];
-    splat(&cloud, &ViewParams::new(&view(0, Pose::identity())), W as usize, &mut z);
+    splat(
+        &cloud,
+        &ViewParams::new(&view(0, Pose::identity())),
+        W as usize,
+        &mut z,
+    );
     let hits: Vec<usize> = (0..(W * H) as usize).filter(|&i| z[i] != EMPTY_KEY).collect();
     assert_eq!(hits, vec![64 * W as usize + 59, 64 * W as usize + 100]);
 }
 
 #[test]
 fn nearest_point_wins_and_clipping_planes_hold() {
-    let pts = [[0.0, 0.0, 80.0], [0.0, 0.0, 40.0], [0.0, 0.0, 60.0], [0.0, 0.0, 0.5], [0.0, 0.0, 400.0]];
+    let pts = [
+        [0.0, 0.0, 80.0],
+        [0.0, 0.0, 40.0],
+        [0.0, 0.0, 60.0],
+        [0.0, 0.0, 0.5],
+        [0.0, 0.0, 400.0],
+    ];
     let cols = [[1, 0, 0], [2, 0, 0], [3, 0, 0], [4, 0, 0], [5, 0, 0]];
     let b = render(&[PointCloud::new(&pts, &cols)], &[view(0, Pose::identity())]);
     assert_eq!(px(&b, 0, 80, 64), ([2, 0, 0], 40.0));
@@ -95,7 +122,10 @@ fn fill_rule_closes_see_through_gaps_but_keeps_nearby_depths() {
 
     // A neighbour only 2 % nearer does not replace a pixel's own point.
     let pts = [[0.0, 0.0, 51.0], [0.5, 0.0, 50.0]];
-    let b = render(&[PointCloud::new(&pts, &[[7, 7, 7], [9, 9, 9]])], &[view(0, Pose::identity())]);
+    let b = render(
+        &[PointCloud::new(&pts, &[[7, 7, 7], [9, 9, 9]])],
+        &[view(0, Pose::identity())],
+    );
     assert_eq!(px(&b, 0, 80, 64), ([7, 7, 7], 51.0));
     assert_eq!(px(&b, 0, 81, 64), ([9, 9, 9], 50.0));
 }
@@ -138,7 +168,11 @@ fn culling_and_blocking_never_change_a_pixel() {
             let p = ViewParams::new(&view(0, pose));
             let mut z = vec![EMPTY_KEY; (W * H) as usize + 1];
             splat(&cloud, &p, W as usize, &mut z);
-            assert_eq!(&z[..(W * H) as usize], &reference_zbuf(&cloud, &p)[..], "scene {s}");
+            assert_eq!(
+                &z[..(W * H) as usize],
+                &reference_zbuf(&cloud, &p)[..],
+                "scene {s}"
+            );
             // resolve() is the separable form of the reference filled_key().
             let (mut rgb, mut depth) = (vec![0u8; (W * H * 3) as usize], vec![0f32; (W * H) as usize]);
             resolve(&cloud, &z, W as usize, H as usize, &mut rgb, &mut depth);
@@ -174,16 +208,33 @@ fn batches_equal_single_renders_and_mix_scenes() {
 #[test]
 fn unknown_scene_and_bad_views_are_errors() {
     let mut r = CpuRenderer::new(W, H);
-    r.add_scene(Arc::new(PointCloud::new(&[[0.0, 0.0, 50.0]], &[[1, 1, 1]]))).unwrap();
+    r.add_scene(Arc::new(PointCloud::new(&[[0.0, 0.0, 50.0]], &[[1, 1, 1]])))
+        .unwrap();
     let mut out = RgbdBatch::default();
     let e = r.render(&[view(3, Pose::identity())], &mut out).unwrap_err();
-    assert!(matches!(e, RenderError::UnknownScene { slot: 3, count: 1, .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            RenderError::UnknownScene {
+                slot: 3,
+                count: 1,
+                ..
+            }
+        ),
+        "{e}"
+    );
     let mut v = view(0, Pose::identity());
     v.world_from_camera.translation.vector.x = f64::NAN;
-    assert!(matches!(r.render(&[v], &mut out), Err(RenderError::BadView { .. })));
+    assert!(matches!(
+        r.render(&[v], &mut out),
+        Err(RenderError::BadView { .. })
+    ));
     let mut v = view(0, Pose::identity());
     v.far = 0.5;
-    assert!(matches!(r.render(&[v], &mut out), Err(RenderError::BadView { .. })));
+    assert!(matches!(
+        r.render(&[v], &mut out),
+        Err(RenderError::BadView { .. })
+    ));
 }
 
 #[test]
@@ -199,13 +250,31 @@ fn no_holes_on_tissue_at_the_closest_working_distance() {
             let dir = Vector3::new(0.0, -tilt.to_radians().sin(), tilt.to_radians().cos());
             let eye = target + dir * CLOSEST_WORKING_DISTANCE_MM;
             let pose = look_at(&eye, &target, &Vector3::y());
-            views.push(View { scene: 0, world_from_camera: pose, intrinsics: k, near: 1.0, far: 250.0 });
+            views.push(View {
+                scene: 0,
+                world_from_camera: pose,
+                intrinsics: k,
+                near: 1.0,
+                far: 250.0,
+            });
         }
         let b = render(&[cloud], &views);
         for f in 0..views.len() {
             let empty = b.depth_frame(f).iter().filter(|&&d| d == 0.0).count();
-            let at: Vec<(usize, usize)> = b.depth_frame(f).iter().enumerate().filter(|(_, d)| **d == 0.0).map(|(i, _)| (i % W as usize, i / W as usize)).take(8).collect();
-            assert_eq!(empty, 0, "scene {s} view {f}: {empty} empty pixels at {at:?} (points {})", g.points.positions.len());
+            let at: Vec<(usize, usize)> = b
+                .depth_frame(f)
+                .iter()
+                .enumerate()
+                .filter(|(_, d)| **d == 0.0)
+                .map(|(i, _)| (i % W as usize, i / W as usize))
+                .take(8)
+                .collect();
+            assert_eq!(
+                empty,
+                0,
+                "scene {s} view {f}: {empty} empty pixels at {at:?} (points {})",
+                g.points.positions.len()
+            );
         }
     }
 }

@@ -10,7 +10,9 @@ use ecmsim::trajectory::Trajectory;
 use nalgebra::Vector3;
 
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/ply").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/ply")
+        .join(name)
 }
 
 const XYZ: [[f32; 3]; 5] = [
@@ -20,7 +22,13 @@ const XYZ: [[f32; 3]; 5] = [
     [7.0, 7.0, 45.0],
     [0.125, 0.5, 55.0],
 ];
-const RGB: [[u8; 3]; 5] = [[255, 0, 0], [0, 255, 0], [0, 0, 255], [12, 34, 56], [200, 100, 50]];
+const RGB: [[u8; 3]; 5] = [
+    [255, 0, 0],
+    [0, 255, 0],
+    [0, 0, 255],
+    [12, 34, 56],
+    [200, 100, 50],
+];
 
 #[test]
 fn reads_plyfile_and_open3d_variants_identically() {
@@ -47,11 +55,27 @@ fn err_text(name: &str) -> (SceneError, String) {
 #[test]
 fn bad_ply_files_get_typed_errors_naming_file_and_field() {
     let (e, _) = err_text("bad_no_color.ply");
-    assert!(matches!(e, SceneError::MissingProperty { property: "red", .. }), "{e:?}");
+    assert!(
+        matches!(e, SceneError::MissingProperty { property: "red", .. }),
+        "{e:?}"
+    );
     let (e, s) = err_text("bad_nan.ply");
-    assert!(matches!(e, SceneError::NonFinite { index: 3, property: "y", .. }), "{s}");
+    assert!(
+        matches!(
+            e,
+            SceneError::NonFinite {
+                index: 3,
+                property: "y",
+                ..
+            }
+        ),
+        "{s}"
+    );
     let (e, s) = err_text("bad_float_red.ply");
-    assert!(matches!(e, SceneError::PropertyType { .. }) && s.contains("red"), "{s}");
+    assert!(
+        matches!(e, SceneError::PropertyType { .. }) && s.contains("red"),
+        "{s}"
+    );
     let (e, _) = err_text("bad_truncated.ply");
     assert!(matches!(e, SceneError::Ply { .. }), "{e:?}");
     let (e, s) = err_text("bad_header.ply");
@@ -82,11 +106,23 @@ fn garbage_bytes_never_panic() {
 
 fn meta() -> SceneMeta {
     SceneMeta {
-        intrinsics: Intrinsics { fx: 100.0, fy: 100.0, cx: 79.5, cy: 63.5, width: 160, height: 128 },
+        intrinsics: Intrinsics {
+            fx: 100.0,
+            fy: 100.0,
+            cx: 79.5,
+            cy: 63.5,
+            width: 160,
+            height: 128,
+        },
         near: 1.0,
         far: 200.0,
         frame_rate: 30.0,
-        provenance: Provenance { source: "test".into(), generator: None, seed: None, notes: None },
+        provenance: Provenance {
+            source: "test".into(),
+            generator: None,
+            seed: None,
+            notes: None,
+        },
     }
 }
 
@@ -103,7 +139,10 @@ fn trajectory() -> Trajectory {
 }
 
 fn write_scene(dir: &Path) {
-    let points = PlyPoints { positions: XYZ.to_vec(), colors: RGB.to_vec() };
+    let points = PlyPoints {
+        positions: XYZ.to_vec(),
+        colors: RGB.to_vec(),
+    };
     Scene::write(dir, &meta(), &points, &trajectory()).unwrap();
 }
 
@@ -137,7 +176,10 @@ fn bad_scene_metadata_and_trajectories_name_the_field_or_line() {
     replace_in(&s.join("scene.toml"), "fx = 100.0", "fx = -3.0");
     let e = Scene::load(&s).unwrap_err();
     assert!(matches!(e, SceneError::Intrinsics { .. }), "{e:?}");
-    assert!(e.to_string().contains("scene.toml") && e.to_string().contains("fx"), "{e}");
+    assert!(
+        e.to_string().contains("scene.toml") && e.to_string().contains("fx"),
+        "{e}"
+    );
 
     write_scene(&s);
     replace_in(&s.join("scene.toml"), "cx = 79.5", "cx = 900.0");
@@ -151,7 +193,10 @@ fn bad_scene_metadata_and_trajectories_name_the_field_or_line() {
     write_scene(&s);
     replace_in(&s.join("scene.toml"), "width = 160", "width = \"wide\"");
     let e = Scene::load(&s).unwrap_err();
-    assert!(matches!(e, SceneError::Toml { .. }) && e.to_string().contains("width"), "{e}");
+    assert!(
+        matches!(e, SceneError::Toml { .. }) && e.to_string().contains("width"),
+        "{e}"
+    );
 
     // A non-unit quaternion on the second pose: the error names line 3 (after the comment).
     write_scene(&s);
@@ -168,12 +213,18 @@ fn bad_scene_metadata_and_trajectories_name_the_field_or_line() {
 
     write_scene(&s);
     std::fs::write(&t, "0.0 0 0 50 0 0 0 1\n").unwrap();
-    assert!(matches!(Scene::load(&s).unwrap_err(), SceneError::TooFewPoses { count: 1, .. }));
+    assert!(matches!(
+        Scene::load(&s).unwrap_err(),
+        SceneError::TooFewPoses { count: 1, .. }
+    ));
 
     write_scene(&s);
     std::fs::remove_file(s.join("points.ply")).unwrap();
     let e = Scene::load(&s).unwrap_err();
-    assert!(matches!(e, SceneError::Io { .. }) && e.to_string().contains("points.ply"), "{e}");
+    assert!(
+        matches!(e, SceneError::Io { .. }) && e.to_string().contains("points.ply"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -184,15 +235,38 @@ fn manifests_are_checked() {
     let write = |text: &str| std::fs::write(&m, text).unwrap();
 
     write("format = 1\nscenes = []\n");
-    assert!(matches!(SceneSet::load(dir.path()).unwrap_err(), SceneError::EmptyManifest { .. }));
+    assert!(matches!(
+        SceneSet::load(dir.path()).unwrap_err(),
+        SceneError::EmptyManifest { .. }
+    ));
     write("format = 1\nscenes = [\"../etc\"]\n");
-    assert!(SceneSet::load(dir.path()).unwrap_err().to_string().contains("plain folder name"));
+    assert!(
+        SceneSet::load(dir.path())
+            .unwrap_err()
+            .to_string()
+            .contains("plain folder name")
+    );
     write("format = 1\nscenes = [\"a\"]\n[splits]\ntest = [\"b\"]\n");
-    assert!(SceneSet::load(dir.path()).unwrap_err().to_string().contains("unknown scene `b`"));
+    assert!(
+        SceneSet::load(dir.path())
+            .unwrap_err()
+            .to_string()
+            .contains("unknown scene `b`")
+    );
     write("format = 1\nscenes = [\"a\", \"a\"]\n");
-    assert!(SceneSet::load(dir.path()).unwrap_err().to_string().contains("twice"));
+    assert!(
+        SceneSet::load(dir.path())
+            .unwrap_err()
+            .to_string()
+            .contains("twice")
+    );
     write("format = 1\nscenes = [\"a\", \"missing\"]\n");
-    assert!(SceneSet::load(dir.path()).unwrap_err().to_string().contains("missing"));
+    assert!(
+        SceneSet::load(dir.path())
+            .unwrap_err()
+            .to_string()
+            .contains("missing")
+    );
 
     let good = Manifest {
         format: 1,

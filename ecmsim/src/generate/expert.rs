@@ -51,11 +51,7 @@ pub fn raw_trajectory(
     clearance: impl Fn(&Vector3<f64>) -> f64,
 ) -> Trajectory {
     let start = loop {
-        let d = Vector3::new(
-            normal(rng) as f64,
-            normal(rng) as f64,
-            0.6 * normal(rng) as f64,
-        );
+        let d = Vector3::new(normal(rng) as f64, normal(rng) as f64, 0.6 * normal(rng) as f64);
         if d.norm() < 1e-6 {
             continue;
         }
@@ -97,10 +93,10 @@ pub fn raw_trajectory(
         let s = warped.powi(3) * (10.0 - 15.0 * warped + 6.0 * warped * warped);
         let pos = p0 * (1.0 - s).powi(2) + p1 * (2.0 * s * (1.0 - s)) + p2 * (s * s);
         let base = interpolate(&start, end, s);
-        let tremor_t = Vector3::new(normal(rng) as f64, normal(rng) as f64, normal(rng) as f64)
-            * style.tremor_mm;
-        let tremor_r = Vector3::new(normal(rng) as f64, normal(rng) as f64, normal(rng) as f64)
-            * style.tremor_rad;
+        let tremor_t =
+            Vector3::new(normal(rng) as f64, normal(rng) as f64, normal(rng) as f64) * style.tremor_mm;
+        let tremor_r =
+            Vector3::new(normal(rng) as f64, normal(rng) as f64, normal(rng) as f64) * style.tremor_rad;
         t.timestamps.push(t0 + f as f64 / style.frame_rate);
         t.poses.push(Isometry3::from_parts(
             Translation3::from(pos + tremor_t),

@@ -58,31 +58,16 @@ impl Instrument {
     }
 
     /// Samples the instrument's surfaces at `density` points/mm², shaded for a light at `light`.
-    pub fn sample(
-        &self,
-        rng: &mut impl Rng,
-        density: f32,
-        light: &Vector3<f32>,
-        out: &mut Sampler,
-    ) {
+    pub fn sample(&self, rng: &mut impl Rng, density: f32, light: &Vector3<f32>, out: &mut Sampler) {
         let (u, v) = perpendiculars(&self.axis);
         let metal = [178.0, 178.0, 184.0];
         let dark = [42.0, 42.0, 48.0];
         let wrist_end = self.joint + self.axis * WRIST_MM;
-        self.cylinder(
-            rng,
-            self.joint,
-            WRIST_MM,
-            (u, v),
-            density,
-            metal,
-            light,
-            out,
-        );
+        self.cylinder(rng, self.joint, WRIST_MM, (u, v), density, metal, light, out);
         self.cylinder(rng, wrist_end, SHAFT_MM, (u, v), density, dark, light, out);
         for side in [-1.0f32, 1.0] {
-            let dir = (-self.axis * self.opening.cos() + self.open_dir * side * self.opening.sin())
-                .normalize();
+            let dir =
+                (-self.axis * self.opening.cos() + self.open_dir * side * self.opening.sin()).normalize();
             self.jaw(rng, dir, density, light, out);
         }
     }
@@ -132,10 +117,7 @@ impl Instrument {
             out.jittered_grid(rng, self.jaw_length, extent, density, |t, s| {
                 // Taper towards the jaw end, like a real grasper.
                 let taper = 1.0 - 0.45 * t / self.jaw_length;
-                let p = self.joint
-                    + dir * t
-                    + n * (offset * taper)
-                    + tangent * ((s - extent * 0.5) * taper);
+                let p = self.joint + dir * t + n * (offset * taper) + tangent * ((s - extent * 0.5) * taper);
                 (p, shade(color, &n, &p, light, 40.0))
             });
         }

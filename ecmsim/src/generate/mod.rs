@@ -243,10 +243,7 @@ fn tissue_grid(
         let (x, y) = (s - hx, t - hy);
         let p = Vector3::new(x, y, tissue.height(x, y));
         let n = tissue.normal(x, y);
-        (
-            p,
-            instruments::shade(tissue.albedo(x, y), &n, &p, light, 24.0),
-        )
+        (p, instruments::shade(tissue.albedo(x, y), &n, &p, light, 24.0))
     });
 }
 
@@ -283,8 +280,6 @@ pub fn generate_set(
         .collect(),
     };
     let path = out.join(crate::scene::MANIFEST_FILE);
-    manifest
-        .write(&path)
-        .map_err(|e| SceneError::io(&path, e))?;
+    manifest.write(&path).map_err(|e| SceneError::io(&path, e))?;
     Ok(manifest)
 }

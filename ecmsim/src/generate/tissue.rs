@@ -97,8 +97,7 @@ impl Tissue {
         let grain = self.noise.fbm(x + 100.0, y - 50.0, 0.6, 4);
         let patches = self.noise.fbm(x - 300.0, y + 200.0, 0.06, 3);
         let fat = ((patches - 0.58) * 8.0).clamp(0.0, 1.0);
-        let mut c: [f32; 3] =
-            std::array::from_fn(|k| self.base[k] + (self.fat[k] - self.base[k]) * fat);
+        let mut c: [f32; 3] = std::array::from_fn(|k| self.base[k] + (self.fat[k] - self.base[k]) * fat);
         let brightness = 0.82 + 0.3 * grain;
         c = c.map(|v| v * brightness);
         let v = self.vessels.coverage(x, y);
@@ -169,8 +168,7 @@ impl VesselMask {
         let r = radius + VESSEL_CELL_MM;
         let (lo_x, hi_x) = (a.0.min(b.0) - r, a.0.max(b.0) + r);
         let (lo_y, hi_y) = (a.1.min(b.1) - r, a.1.max(b.1) + r);
-        let cell =
-            |v: f32, o: f32, n: usize| (((v - o) / VESSEL_CELL_MM).max(0.0) as usize).min(n - 1);
+        let cell = |v: f32, o: f32, n: usize| (((v - o) / VESSEL_CELL_MM).max(0.0) as usize).min(n - 1);
         let (ab_x, ab_y) = (b.0 - a.0, b.1 - a.1);
         let len2 = (ab_x * ab_x + ab_y * ab_y).max(1e-12);
         for j in cell(lo_y, self.y0, self.ny)..=cell(hi_y, self.y0, self.ny) {

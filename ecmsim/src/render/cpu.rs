@@ -5,9 +5,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use super::{
-    EMPTY_KEY, FILL_RATIO, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views,
-};
+use super::{EMPTY_KEY, FILL_RATIO, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views};
 use crate::points::{CHUNK, PointCloud, unpack_rgb};
 
 /// Renders on the CPU with rayon (the fast path on machines without a GPU).
@@ -90,7 +88,14 @@ pub fn splat(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [u64])
             if n == BLOCK {
                 let r = block..block + BLOCK;
                 let (x, y, z) = (&xs[r.clone()], &ys[r.clone()], &zs[r]);
-                project_block(p, width, trash, [x, y, z].map(|a| a.try_into().expect("full block")), &mut pixel, &mut depth);
+                project_block(
+                    p,
+                    width,
+                    trash,
+                    [x, y, z].map(|a| a.try_into().expect("full block")),
+                    &mut pixel,
+                    &mut depth,
+                );
             } else {
                 // The tail: pad with NaN points, which every frustum test rejects.
                 let pad = |a: &[f32]| {
@@ -181,7 +186,11 @@ pub fn resolve(
             out[x] = row[lo].min(row[x]).min(row[hi]);
         }
     };
-    let mut rows = [vec![EMPTY_KEY; width], vec![EMPTY_KEY; width], vec![EMPTY_KEY; width]];
+    let mut rows = [
+        vec![EMPTY_KEY; width],
+        vec![EMPTY_KEY; width],
+        vec![EMPTY_KEY; width],
+    ];
     hmin(&zbuf[..width], &mut rows[1]);
     for y in 0..height {
         // rows[0], rows[1], rows[2] hold the horizontal minima of rows y-1, y, y+1.

@@ -108,10 +108,7 @@ fn gpu_err(e: impl fmt::Display) -> RenderError {
 }
 
 /// Captures every validation, out-of-memory and internal error raised by `f` on this thread.
-fn scoped<T>(
-    device: &wgpu::Device,
-    f: impl FnOnce() -> Result<T, RenderError>,
-) -> Result<T, RenderError> {
+fn scoped<T>(device: &wgpu::Device, f: impl FnOnce() -> Result<T, RenderError>) -> Result<T, RenderError> {
     let internal = device.push_error_scope(wgpu::ErrorFilter::Internal);
     let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
     let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -151,8 +148,7 @@ impl GpuRenderer {
                 "image size {width}x{height} must be positive"
             )));
         }
-        let instance =
-            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
             power_preference: wgpu::PowerPreference::HighPerformance,
             ..Default::default()
@@ -190,14 +186,11 @@ impl GpuRenderer {
             }
         });
 
-        let max_binding = limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size);
+        let max_binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         let px_bytes = width as u64 * height as u64 * PIXEL_BYTES;
         let chunk_frames = (max_binding.min(MAX_CHUNK_BYTES) / px_bytes)
             .min(limits.max_compute_workgroups_per_dimension as u64)
-            .min(u32::MAX as u64 / (width as u64 * height as u64 * 2))
-            as usize;
+            .min(u32::MAX as u64 / (width as u64 * height as u64 * 2)) as usize;
         if chunk_frames == 0 {
             return Err(RenderError::Gpu(format!(
                 "a {width}x{height} frame needs {px_bytes} bytes, more than one buffer may hold"
@@ -224,9 +217,7 @@ impl GpuRenderer {
                         ty: wgpu::BindingType::Buffer {
                             ty: wgpu::BufferBindingType::Uniform,
                             has_dynamic_offset: true,
-                            min_binding_size: wgpu::BufferSize::new(
-                                std::mem::size_of::<GpuBatch>() as u64,
-                            ),
+                            min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<GpuBatch>() as u64),
                         },
                         count: None,
                     },
@@ -247,12 +238,11 @@ impl GpuRenderer {
                 bind_group_layouts: &[Some(&frame_layout)],
                 immediate_size: 0,
             });
-            let scene_pipeline_layout =
-                device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                    label: Some("ecmsim splat"),
-                    bind_group_layouts: &[Some(&frame_layout), Some(&scene_layout)],
-                    immediate_size: 0,
-                });
+            let scene_pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("ecmsim splat"),
+                bind_group_layouts: &[Some(&frame_layout), Some(&scene_layout)],
+                immediate_size: 0,
+            });
             let constants = [
                 ("image_width", width as f64),
                 ("image_height", height as f64),
@@ -313,9 +303,7 @@ impl GpuRenderer {
 
     fn check_failure(&self) -> Result<(), RenderError> {
         match self.failure.lock() {
-            Ok(slot) => slot
-                .as_ref()
-                .map_or(Ok(()), |m| Err(RenderError::Gpu(m.clone()))),
+            Ok(slot) => slot.as_ref().map_or(Ok(()), |m| Err(RenderError::Gpu(m.clone()))),
             Err(_) => Err(RenderError::Gpu("error state poisoned".into())),
         }
     }
@@ -328,10 +316,7 @@ impl GpuRenderer {
         {
             return;
         }
-        let (old_frames, old_groups) = self
-            .buffers
-            .as_ref()
-            .map_or((0, 0), |b| (b.frames, b.groups));
+        let (old_frames, old_groups) = self.buffers.as_ref().map_or((0, 0), |b| (b.frames, b.groups));
         let frames = frames.max(old_frames);
         let groups = groups.max(old_groups);
         let px_bytes = self.width as u64 * self.height as u64 * PIXEL_BYTES * frames as u64;
@@ -395,12 +380,7 @@ impl GpuRenderer {
     }
 
     /// Renders `views` (at most `chunk_frames`) into frames `0..views.len()` of `rgb`/`depth`.
-    fn render_chunk(
-        &mut self,
-        views: &[View],
-        rgb: &mut [u8],
-        depth: &mut [f32],
-    ) -> Result<(), RenderError> {
+    fn render_chunk(&mut self, views: &[View], rgb: &mut [u8], depth: &mut [f32]) -> Result<(), RenderError> {
         // Sorted by scene so each scene's views are one contiguous run and one dispatch.
         let mut order: Vec<usize> = (0..views.len()).collect();
         order.sort_by_key(|&i| views[i].scene);
@@ -438,8 +418,7 @@ impl GpuRenderer {
         let mut batch_bytes = vec![0u8; runs.len() * self.batch_stride as usize];
         for (k, (_, b)) in runs.iter().enumerate() {
             let at = k * self.batch_stride as usize;
-            batch_bytes[at..at + std::mem::size_of::<GpuBatch>()]
-                .copy_from_slice(bytemuck::bytes_of(b));
+            batch_bytes[at..at + std::mem::size_of::<GpuBatch>()].copy_from_slice(bytemuck::bytes_of(b));
         }
         self.queue.write_buffer(&buf.batches, 0, &batch_bytes);
 
@@ -463,24 +442,32 @@ impl GpuRenderer {
             // depth splat finishes before the index splats compare against it.
             let skip = std::env::var("SKIP").unwrap_or_default();
             for (pn, pipeline) in [("d", &self.splat_depth), ("i", &self.splat_index)] {
-                if skip.contains(pn) { continue; }
+                if skip.contains(pn) {
+                    continue;
+                }
                 pass.set_pipeline(pipeline);
                 for (k, (scene, b)) in runs.iter().enumerate() {
                     if b.point_count == 0 {
                         continue;
                     }
-                    let ppt: u32 = std::env::var("PPT").ok().and_then(|v| v.parse().ok()).unwrap_or(1); let groups = b.point_count.div_ceil(SPLAT_GROUP * ppt).min(self.max_groups);
+                    let ppt: u32 = std::env::var("PPT")
+                        .ok()
+                        .and_then(|v| v.parse().ok())
+                        .unwrap_or(1);
+                    let groups = b.point_count.div_ceil(SPLAT_GROUP * ppt).min(self.max_groups);
                     pass.set_bind_group(0, &buf.bind_group, &[offset(k)]);
                     pass.set_bind_group(1, &self.scenes[*scene].bind_group, &[]);
                     pass.dispatch_workgroups(groups, b.view_count, 1);
                 }
             }
             pass.set_pipeline(&self.resolve);
-            if !skip.contains('r') { for (k, (scene, b)) in runs.iter().enumerate() {
-                pass.set_bind_group(0, &buf.bind_group, &[offset(k)]);
-                pass.set_bind_group(1, &self.scenes[*scene].bind_group, &[]);
-                pass.dispatch_workgroups(tiles.0, tiles.1, b.view_count);
-            }}
+            if !skip.contains('r') {
+                for (k, (scene, b)) in runs.iter().enumerate() {
+                    pass.set_bind_group(0, &buf.bind_group, &[offset(k)]);
+                    pass.set_bind_group(1, &self.scenes[*scene].bind_group, &[]);
+                    pass.dispatch_workgroups(tiles.0, tiles.1, b.view_count);
+                }
+            }
         }
         let bytes = self.width as u64 * self.height as u64 * PIXEL_BYTES * frames as u64;
         encoder.copy_buffer_to_buffer(&buf.output, 0, &buf.staging, 0, bytes);
@@ -557,13 +544,11 @@ impl Renderer for GpuRenderer {
             data.push([0; 4]);
         }
         let scene = scoped(&self.device, || {
-            let buffer = self
-                .device
-                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some("ecmsim points"),
-                    contents: bytemuck::cast_slice(&data),
-                    usage: wgpu::BufferUsages::STORAGE,
-                });
+            let buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("ecmsim points"),
+                contents: bytemuck::cast_slice(&data),
+                usage: wgpu::BufferUsages::STORAGE,
+            });
             let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("ecmsim scene"),
                 layout: &self.scene_layout,

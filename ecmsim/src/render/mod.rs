@@ -78,9 +78,7 @@ impl RgbdBatch {
 }
 
 /// Which backend to use.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RendererKind {
     /// A real GPU adapter if there is one, else the CPU backend.
@@ -139,11 +137,7 @@ pub trait Renderer: Send {
 ///
 /// `Auto` takes a wgpu adapter only if it is a real GPU (not a CPU/software adapter), and logs
 /// its choice.
-pub fn create(
-    kind: RendererKind,
-    width: u32,
-    height: u32,
-) -> Result<Box<dyn Renderer>, RenderError> {
+pub fn create(kind: RendererKind, width: u32, height: u32) -> Result<Box<dyn Renderer>, RenderError> {
     match kind {
         RendererKind::Cpu => Ok(Box::new(CpuRenderer::new(width, height))),
         RendererKind::Wgpu => Ok(Box::new(GpuRenderer::new(width, height, false)?)),

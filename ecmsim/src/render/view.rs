@@ -58,9 +58,18 @@ impl ViewParams {
         let k = &view.intrinsics;
         let cam_from_world = view.world_from_camera.inverse().to_homogeneous();
         let kp = nalgebra::Matrix3x4::new(
-            k.fx, 0.0, k.cx + 0.5, 0.0, //
-            0.0, k.fy, k.cy + 0.5, 0.0, //
-            0.0, 0.0, 1.0, 0.0,
+            k.fx,
+            0.0,
+            k.cx + 0.5,
+            0.0, //
+            0.0,
+            k.fy,
+            k.cy + 0.5,
+            0.0, //
+            0.0,
+            0.0,
+            1.0,
+            0.0,
         );
         let p = kp * cam_from_world;
         ViewParams {

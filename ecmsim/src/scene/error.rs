@@ -24,7 +24,9 @@ pub enum SceneError {
         message: String,
     },
     /// A required vertex property is missing (e.g. no colour).
-    #[error("{path}: the vertex element has no `{property}` property (need x, y, z as float/double and red, green, blue as uchar)")]
+    #[error(
+        "{path}: the vertex element has no `{property}` property (need x, y, z as float/double and red, green, blue as uchar)"
+    )]
     MissingProperty {
         /// The file.
         path: PathBuf,

@@ -56,7 +56,9 @@ impl Manifest {
             let safe = !name.is_empty()
                 && name != "."
                 && name != ".."
-                && name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c));
+                && name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c));
             if !safe {
                 return Err(bad(format!("scene name `{name}` is not a plain folder name")));
             }

@@ -69,10 +69,16 @@ impl SceneMeta {
             return Err(field("near", format!("{} must be positive", self.near)));
         }
         if !(self.far.is_finite() && self.far > self.near) {
-            return Err(field("far", format!("{} must exceed near ({})", self.far, self.near)));
+            return Err(field(
+                "far",
+                format!("{} must exceed near ({})", self.far, self.near),
+            ));
         }
         if !(self.frame_rate.is_finite() && self.frame_rate > 0.0) {
-            return Err(field("frame_rate", format!("{} must be positive", self.frame_rate)));
+            return Err(field(
+                "frame_rate",
+                format!("{} must be positive", self.frame_rate),
+            ));
         }
         Ok(())
     }

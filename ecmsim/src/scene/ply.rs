@@ -145,13 +145,11 @@ fn check_types(path: &Path, def: &ply_rs_bw::ply::ElementDef) -> Result<(), Scen
                 property,
             });
         };
-        let ok = match (&p.data_type, expected) {
-            (PropertyType::Scalar(ScalarType::Float | ScalarType::Double), "float or double") => {
-                true
-            }
-            (PropertyType::Scalar(ScalarType::UChar), "uchar") => true,
-            _ => false,
-        };
+        let ok = matches!(
+            (&p.data_type, expected),
+            (PropertyType::Scalar(ScalarType::Float | ScalarType::Double), "float or double")
+                | (PropertyType::Scalar(ScalarType::UChar), "uchar")
+        );
         if !ok {
             return Err(SceneError::PropertyType {
                 path: path.to_owned(),

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The test command (README): install what is missing, then format check, lints and all tests.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/setup.sh
+
+echo "== cargo fmt --check" >&2
+cargo fmt --all --check
+echo "== cargo clippy -D warnings" >&2
+cargo clippy --release --workspace --all-targets -- -D warnings
+echo "== protocol crate dependencies" >&2
+scripts/check_protocol_deps.sh
+echo "== cargo test" >&2
+cargo test --release --workspace
