@@ -7,6 +7,12 @@ use std::sync::Arc;
 use std::time::Instant;
 
 fn main() {
+    if std::env::var("FEATURES").is_ok() {
+        let inst = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let a = pollster::block_on(inst.request_adapter(&Default::default())).unwrap();
+        println!("{:?}\n{:?}", a.features(), a.limits());
+        return;
+    }
     let mut s = 12345u64;
     let mut r = || {
         s ^= s << 13;
@@ -53,31 +59,56 @@ fn main() {
             }
         })
         .collect();
-    let mut gpu = GpuRenderer::new(160, 128, false).unwrap();
-    println!("{} chunk {}", gpu.name(), gpu.chunk_frames());
-    gpu.add_scene(cloud.clone()).unwrap();
+    let mut g32 = GpuRenderer::with_options(
+        160,
+        128,
+        ecmsim::render::gpu::GpuOptions {
+            real_gpu_only: false,
+            int64_atomics: false,
+        },
+    )
+    .unwrap();
+    let mut g64 = GpuRenderer::new(160, 128, false).unwrap();
+    println!(
+        "{} chunk {} int64 {}",
+        g64.name(),
+        g64.chunk_frames(),
+        g64.uses_int64_atomics()
+    );
+    g32.add_scene(cloud.clone()).unwrap();
+    g64.add_scene(cloud.clone()).unwrap();
     let mut cpu = CpuRenderer::new(160, 128);
     cpu.add_scene(cloud).unwrap();
     let mut out = RgbdBatch::default();
-    for (name, rd) in [
-        ("gpu", &mut gpu as &mut dyn Renderer),
-        ("cpu", &mut cpu as &mut dyn Renderer),
-    ] {
-        rd.render(&views, &mut out).unwrap();
-        let mut t: Vec<f64> = (0..9)
-            .map(|_| {
-                let s = Instant::now();
-                rd.render(&views, &mut out).unwrap();
-                s.elapsed().as_secs_f64()
-            })
-            .collect();
+    let mut rs: Vec<(&str, &mut dyn Renderer, Vec<f64>)> = vec![
+        ("gpu u32", &mut g32, vec![]),
+        ("gpu u64", &mut g64, vec![]),
+        ("cpu", &mut cpu, vec![]),
+    ];
+    for (_, r, _) in rs.iter_mut() {
+        r.render(&views, &mut out).unwrap();
+    }
+    let rounds: usize = std::env::var("ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(9);
+    for _ in 0..rounds {
+        for (_, r, t) in rs.iter_mut() {
+            let s = Instant::now();
+            r.render(&views, &mut out).unwrap();
+            t.push(s.elapsed().as_secs_f64());
+        }
+    }
+    for (name, _, t) in rs.iter_mut() {
         t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let m = t[t.len() / 2];
         println!(
-            "{name}: median {:.1} ms/batch = {:.0} frames/s (min {:.1} max {:.1} ms)",
-            t[4] * 1e3,
-            64.0 / t[4],
+            "{name}: median {:.1} ms/batch64 = {:.0} frames/s (min {:.1} ms = {:.0} f/s, max {:.1})",
+            m * 1e3,
+            64.0 / m,
             t[0] * 1e3,
-            t[8] * 1e3
+            64.0 / t[0],
+            t[t.len() - 1] * 1e3
         );
     }
 }

@@ -118,6 +118,10 @@ enum BenchCommand {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+        /// Also write the one-scene views (projection rows, clipping planes) and the scene folder
+        /// as JSON, so other implementations can be timed on exactly the same work.
+        #[arg(long)]
+        export_views: Option<PathBuf>,
     },
 }
 
@@ -150,7 +154,17 @@ fn main() -> Result<()> {
                 width,
                 height,
                 json,
-            } => bench_render(&scenes, &batch, renderer, mixed, seconds, (width, height), json),
+                export_views,
+            } => {
+                let opts = BenchOptions {
+                    mixed,
+                    seconds,
+                    size: (width, height),
+                    json,
+                    export_views,
+                };
+                bench_render(&scenes, &batch, renderer, &opts)
+            }
         },
     }
 }
@@ -285,15 +299,22 @@ struct BenchReport {
     mixed_count: usize,
 }
 
-fn bench_render(
-    dir: &Path,
-    batches: &[usize],
-    kind: RendererKind,
+struct BenchOptions {
     mixed: usize,
     seconds: f64,
-    (width, height): (u32, u32),
+    size: (u32, u32),
     json: bool,
-) -> Result<()> {
+    export_views: Option<PathBuf>,
+}
+
+fn bench_render(dir: &Path, batches: &[usize], kind: RendererKind, opts: &BenchOptions) -> Result<()> {
+    let BenchOptions {
+        mixed,
+        seconds,
+        size: (width, height),
+        json,
+        ..
+    } = *opts;
     let set = SceneSet::load(dir)?;
     let mut renderer = create(kind, width, height)?;
     let scenes: Vec<&Scene> = set.scenes.iter().take(mixed.max(1)).collect();
@@ -301,6 +322,21 @@ fn bench_render(
     let max_batch = batches.iter().copied().max().unwrap_or(1);
     let one = ecmsim::bench::sample_views(&scenes[..1], &slots[..1], max_batch, width, height, 1);
     let many = ecmsim::bench::sample_views(&scenes, &slots, max_batch, width, height, 2);
+    if let Some(path) = &opts.export_views {
+        let views: Vec<serde_json::Value> = one
+            .iter()
+            .map(|v| {
+                let p = ecmsim::render::ViewParams::new(v);
+                serde_json::json!({ "rows": p.rows, "near": p.near, "far": p.far })
+            })
+            .collect();
+        let doc = serde_json::json!({
+            "scene": scenes[0].dir, "width": width, "height": height, "views": views,
+            "convention": "pixel = floor((r0.p)/(r2.p)), floor((r1.p)/(r2.p)); depth = r2.p",
+        });
+        std::fs::write(path, serde_json::to_string(&doc)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     let report = BenchReport {
         renderer: renderer.name(),
         width,

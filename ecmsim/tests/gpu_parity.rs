@@ -8,10 +8,14 @@ use std::sync::Arc;
 use ecmsim::camera::Intrinsics;
 use ecmsim::points::PointCloud;
 use ecmsim::pose::look_at;
+use ecmsim::render::gpu::GpuOptions;
 use ecmsim::render::{CpuRenderer, GpuRenderer, RenderError, Renderer, RgbdBatch, View, ViewParams};
 use nalgebra::Vector3;
 
 const SHADER: &str = include_str!("../src/render/splat.wgsl");
+
+/// Where the shader's 64-bit section starts (`gpu.rs` cuts the source there).
+const INT64_MARKER: &str = "\n// INT64:";
 
 /// splitmix64: a fixed-seed generator without extra dependencies.
 struct Rng(u64);
@@ -175,10 +179,20 @@ fn views(scene: usize, count: usize, k: Intrinsics, salt: u64) -> Vec<View> {
 }
 
 /// `Some(renderer)`, `None` when skipping is allowed, or a panic naming what went wrong.
-fn gpu(width: u32, height: u32) -> Option<GpuRenderer> {
-    match GpuRenderer::new(width, height, false) {
+/// With `int64`, the adapter's 64-bit atomics are used where it has them.
+fn gpu(width: u32, height: u32, int64: bool) -> Option<GpuRenderer> {
+    let options = GpuOptions {
+        real_gpu_only: false,
+        int64_atomics: int64,
+    };
+    match GpuRenderer::with_options(width, height, options) {
         Ok(r) => {
-            eprintln!("gpu_parity: using {}", r.name());
+            let keys = if r.uses_int64_atomics() {
+                "64-bit"
+            } else {
+                "32-bit"
+            };
+            eprintln!("gpu_parity: using {} with {keys} keys", r.name());
             Some(r)
         }
         Err(e) if std::env::var("ECMSIM_SKIP_GPU_TESTS").as_deref() == Ok("1") => {
@@ -258,6 +272,8 @@ fn compare(cpu: &RgbdBatch, gpu: &RgbdBatch, what: &str) -> Parity {
 }
 
 fn render_both(cpu: &mut CpuRenderer, gpu: &mut GpuRenderer, views: &[View], what: &str) -> Parity {
+    let keys = if gpu.uses_int64_atomics() { "u64" } else { "u32" };
+    let what = &format!("{what} [{keys} keys]");
     let (mut a, mut b) = (RgbdBatch::default(), RgbdBatch::default());
     cpu.render(views, &mut a).expect("cpu render");
     gpu.render(views, &mut b)
@@ -265,8 +281,8 @@ fn render_both(cpu: &mut CpuRenderer, gpu: &mut GpuRenderer, views: &[View], wha
     compare(&a, &b, what)
 }
 
-fn both(width: u32, height: u32) -> Option<(CpuRenderer, GpuRenderer)> {
-    let mut gpu = gpu(width, height)?;
+fn both(width: u32, height: u32, int64: bool) -> Option<(CpuRenderer, GpuRenderer)> {
+    let mut gpu = gpu(width, height, int64)?;
     let mut cpu = CpuRenderer::new(width, height);
     for (slot, s) in scenes().into_iter().enumerate() {
         assert_eq!(cpu.add_scene(s.clone()).unwrap(), slot);
@@ -275,16 +291,29 @@ fn both(width: u32, height: u32) -> Option<(CpuRenderer, GpuRenderer)> {
     Some((cpu, gpu))
 }
 
+/// Parses and validates WGSL with naga, as wgpu would.
+fn validate(source: &str, caps: naga::valid::Capabilities) -> naga::Module {
+    let module =
+        naga::front::wgsl::parse_str(source).unwrap_or_else(|e| panic!("{}", e.emit_to_string(source)));
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{}", e.emit_to_string(source)));
+    module
+}
+
 #[test]
 fn shader_parses_and_validates() {
-    let module =
-        naga::front::wgsl::parse_str(SHADER).unwrap_or_else(|e| panic!("{}", e.emit_to_string(SHADER)));
-    naga::valid::Validator::new(
-        naga::valid::ValidationFlags::all(),
-        naga::valid::Capabilities::empty(),
-    )
-    .validate(&module)
-    .unwrap_or_else(|e| panic!("{}", e.emit_to_string(SHADER)));
+    use naga::valid::Capabilities;
+    // Adapters without 64-bit atomics get the part before the marker, with no capabilities.
+    let (base, _) = SHADER
+        .split_once(INT64_MARKER)
+        .expect("INT64 marker in splat.wgsl");
+    let module = validate(base, Capabilities::empty());
+    let full = validate(
+        SHADER,
+        Capabilities::SHADER_INT64 | Capabilities::SHADER_INT64_ATOMIC_MIN_MAX,
+    );
+    assert!(full.entry_points.iter().any(|e| e.name == "splat_key"));
     let entries: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
     for name in ["clear", "splat_depth", "splat_index", "resolve"] {
         assert!(entries.contains(&name), "missing entry point {name}");
@@ -308,7 +337,13 @@ fn shader_parses_and_validates() {
 
 #[test]
 fn gpu_matches_cpu() {
-    let Some((mut cpu, mut gpu)) = both(160, 128) else {
+    for int64 in [false, true] {
+        matches_cpu(int64);
+    }
+}
+
+fn matches_cpu(int64: bool) {
+    let Some((mut cpu, mut gpu)) = both(160, 128, int64) else {
         return;
     };
     let k = intrinsics(160, 128);
@@ -341,31 +376,33 @@ fn gpu_matches_cpu() {
 fn gpu_matches_cpu_across_chunks() {
     // Large frames make the chunk small, so a modest batch spans several submissions.
     let (w, h) = (1024, 768);
-    let Some((mut cpu, mut gpu)) = both(w, h) else {
-        return;
-    };
-    let frames = gpu.chunk_frames() + 3;
-    assert!(
-        frames < 200,
-        "chunk of {} frames: this test expects small chunks",
-        frames - 3
-    );
-    let k = intrinsics(w, h);
-    let mut all = Vec::new();
-    let per = [
-        views(0, frames, k, 5),
-        views(1, frames, k, 6),
-        views(2, frames, k, 7),
-    ];
-    for i in 0..frames {
-        all.push(per[i % 3][i]);
+    for int64 in [false, true] {
+        let Some((mut cpu, mut gpu)) = both(w, h, int64) else {
+            return;
+        };
+        let frames = gpu.chunk_frames() + 3;
+        assert!(
+            frames < 200,
+            "chunk of {} frames: this test expects small chunks",
+            frames - 3
+        );
+        let k = intrinsics(w, h);
+        let mut all = Vec::new();
+        let per = [
+            views(0, frames, k, 5),
+            views(1, frames, k, 6),
+            views(2, frames, k, 7),
+        ];
+        for i in 0..frames {
+            all.push(per[i % 3][i]);
+        }
+        render_both(&mut cpu, &mut gpu, &all, "chunks");
     }
-    render_both(&mut cpu, &mut gpu, &all, "chunks");
 }
 
 #[test]
 fn empty_scene_renders_empty() {
-    let Some(mut gpu) = gpu(160, 128) else {
+    let Some(mut gpu) = gpu(160, 128, true) else {
         return;
     };
     let slot = gpu.add_scene(Arc::new(PointCloud::new(&[], &[]))).unwrap();
@@ -378,7 +415,7 @@ fn empty_scene_renders_empty() {
 
 #[test]
 fn unknown_scene_is_an_error() {
-    let Some(mut gpu) = gpu(160, 128) else {
+    let Some(mut gpu) = gpu(160, 128, true) else {
         return;
     };
     let k = intrinsics(160, 128);

@@ -72,6 +72,26 @@ const BLOCK: usize = 64;
 /// `zbuf` holds one extra slot past the image: rejected points are sent there, which keeps the
 /// scatter loop free of unpredictable branches.
 pub fn splat(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [u64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above. Only the vector width changes, not
+        // the arithmetic (no FMA contraction), so the result is bit-identical.
+        #[allow(unsafe_code)]
+        unsafe {
+            return splat_avx2(cloud, p, width, zbuf);
+        }
+    }
+    splat_portable(cloud, p, width, zbuf)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn splat_avx2(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [u64]) {
+    splat_portable(cloud, p, width, zbuf)
+}
+
+#[inline(always)]
+fn splat_portable(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [u64]) {
     zbuf.fill(EMPTY_KEY);
     let trash = (zbuf.len() - 1) as u32;
     let (xs, ys, zs) = (cloud.xs(), cloud.ys(), cloud.zs());

@@ -3,8 +3,9 @@
 //! Each scene is uploaded once as its own storage buffer of 16-byte points (position, colour).
 //! A batch is cut into chunks that fit the device's buffer limits; within a chunk the views are
 //! grouped by scene so that each group is one dispatch with that scene's bind group. Per chunk the
-//! CPU only writes the view constants, records four kinds of dispatch (clear, depth splat, index
-//! splat, resolve) plus a copy, and reads back 8 bytes a pixel.
+//! CPU only writes the view constants, records the dispatches (clear; depth splat and index
+//! splat, or one 64-bit key splat where the adapter has 64-bit atomics; resolve) and a copy, and
+//! reads back 8 bytes a pixel.
 
 use std::fmt;
 use std::sync::{Arc, Mutex, mpsc};
@@ -17,6 +18,13 @@ use crate::points::{PointCloud, unpack_rgb};
 
 const SHADER: &str = include_str!("splat.wgsl");
 
+/// Start of the part of `splat.wgsl` that needs 64-bit atomics.
+const INT64_MARKER: &str = "\n// INT64:";
+
+/// Adapter features the single-pass (64-bit key) splat needs.
+const INT64_FEATURES: wgpu::Features =
+    wgpu::Features::SHADER_INT64.union(wgpu::Features::SHADER_INT64_ATOMIC_MIN_MAX);
+
 /// Workgroup sizes fixed in `splat.wgsl`.
 const SPLAT_GROUP: u32 = 256;
 const TILE: u32 = 16;
@@ -25,8 +33,36 @@ const TILE: u32 = 16;
 /// staging) live at once, and chunks this large already amortise the per-submit cost.
 const MAX_CHUNK_BYTES: u64 = 128 << 20;
 
-/// Bytes a pixel in the z-buffer (depth bits, index) and in the output (rgb, depth).
+/// Bytes a pixel in the output (rgb, depth); the two z-buffer planes take as much together.
 const PIXEL_BYTES: u64 = 8;
+
+/// Points each splat thread aims to handle: enough to amortise loading its view, which dominates
+/// on software adapters, while still leaving a large batch ample parallelism.
+const POINTS_PER_THREAD: u32 = 16;
+
+/// Fewest splat workgroups per dispatch worth having before points per thread are raised, so
+/// small batches still fill a real GPU.
+const MIN_SPLAT_GROUPS: u32 = 1024;
+
+/// How to open a [`GpuRenderer`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GpuOptions {
+    /// Refuse software adapters (device type `Cpu`, e.g. lavapipe) with
+    /// [`RenderError::NoAdapter`].
+    pub real_gpu_only: bool,
+    /// Splat whole 64-bit keys in one pass where the adapter has 64-bit atomic min; otherwise,
+    /// or when false, use two 32-bit passes. Both give the same images.
+    pub int64_atomics: bool,
+}
+
+impl Default for GpuOptions {
+    fn default() -> Self {
+        Self {
+            real_gpu_only: false,
+            int64_atomics: true,
+        }
+    }
+}
 
 /// One view as the shader reads it: the shared constants plus the image slot it renders into.
 #[repr(C)]
@@ -75,8 +111,9 @@ pub struct GpuRenderer {
     frame_layout: wgpu::BindGroupLayout,
     scene_layout: wgpu::BindGroupLayout,
     clear: wgpu::ComputePipeline,
-    splat_depth: wgpu::ComputePipeline,
-    splat_index: wgpu::ComputePipeline,
+    /// One pass with 64-bit keys, or depth then index with 32-bit ones.
+    splat: Vec<wgpu::ComputePipeline>,
+    packed_keys: bool,
     resolve: wgpu::ComputePipeline,
     scenes: Vec<Scene>,
     buffers: Option<FrameBuffers>,
@@ -99,6 +136,7 @@ impl fmt::Debug for GpuRenderer {
             .field("height", &self.height)
             .field("scenes", &self.scenes.len())
             .field("chunk_frames", &self.chunk_frames)
+            .field("packed_keys", &self.packed_keys)
             .finish_non_exhaustive()
     }
 }
@@ -125,6 +163,14 @@ fn scoped<T>(device: &wgpu::Device, f: impl FnOnce() -> Result<T, RenderError>) 
     }
 }
 
+/// The shader, without its 64-bit section unless `int64` (it would not compile without it).
+fn shader_source(int64: bool) -> &'static str {
+    match SHADER.split_once(INT64_MARKER) {
+        Some((base, _)) if !int64 => base,
+        _ => SHADER,
+    }
+}
+
 fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     wgpu::BindGroupLayoutEntry {
         binding,
@@ -143,6 +189,19 @@ impl GpuRenderer {
     /// variables) and builds the pipelines for `width`×`height` images. With `real_gpu_only`,
     /// software adapters such as lavapipe are refused with [`RenderError::NoAdapter`].
     pub fn new(width: u32, height: u32, real_gpu_only: bool) -> Result<Self, RenderError> {
+        Self::with_options(
+            width,
+            height,
+            GpuOptions {
+                real_gpu_only,
+                ..GpuOptions::default()
+            },
+        )
+    }
+
+    /// [`GpuRenderer::new`] with every option spelled out.
+    pub fn with_options(width: u32, height: u32, options: GpuOptions) -> Result<Self, RenderError> {
+        let real_gpu_only = options.real_gpu_only;
         if width == 0 || height == 0 {
             return Err(RenderError::Gpu(format!(
                 "image size {width}x{height} must be positive"
@@ -164,9 +223,15 @@ impl GpuRenderer {
         // The adapter's own limits rather than the WebGPU defaults: larger storage bindings mean
         // larger scenes and fewer chunks.
         let limits = adapter.limits();
+        let packed_keys = options.int64_atomics && adapter.features().contains(INT64_FEATURES);
+        let features = if packed_keys {
+            INT64_FEATURES
+        } else {
+            wgpu::Features::empty()
+        };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("ecmsim"),
-            required_features: wgpu::Features::empty(),
+            required_features: features,
             required_limits: limits.clone(),
             ..Default::default()
         }))
@@ -223,6 +288,7 @@ impl GpuRenderer {
                     },
                     storage_entry(2, false),
                     storage_entry(3, false),
+                    storage_entry(4, false),
                 ],
             });
             let scene_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -231,7 +297,7 @@ impl GpuRenderer {
             });
             let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some("splat.wgsl"),
-                source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+                source: wgpu::ShaderSource::Wgsl(shader_source(packed_keys).into()),
             });
             let clear_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
                 label: Some("ecmsim clear"),
@@ -247,6 +313,7 @@ impl GpuRenderer {
                 ("image_width", width as f64),
                 ("image_height", height as f64),
                 ("fill_ratio", FILL_RATIO as f64),
+                ("packed_keys", if packed_keys { 1.0 } else { 0.0 }),
             ];
             let pipeline = |layout: &wgpu::PipelineLayout, entry: &str| {
                 device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
@@ -263,14 +330,20 @@ impl GpuRenderer {
             };
             Ok((
                 pipeline(&clear_layout, "clear"),
-                pipeline(&scene_pipeline_layout, "splat_depth"),
-                pipeline(&scene_pipeline_layout, "splat_index"),
+                if packed_keys {
+                    vec![pipeline(&scene_pipeline_layout, "splat_key")]
+                } else {
+                    vec![
+                        pipeline(&scene_pipeline_layout, "splat_depth"),
+                        pipeline(&scene_pipeline_layout, "splat_index"),
+                    ]
+                },
                 pipeline(&scene_pipeline_layout, "resolve"),
                 frame_layout,
                 scene_layout,
             ))
         })?;
-        let (clear, splat_depth, splat_index, resolve, frame_layout, scene_layout) = built;
+        let (clear, splat, resolve, frame_layout, scene_layout) = built;
 
         let align = limits.min_uniform_buffer_offset_alignment.max(1) as u64;
         let batch_stride = (std::mem::size_of::<GpuBatch>() as u64).div_ceil(align) * align;
@@ -283,8 +356,8 @@ impl GpuRenderer {
             frame_layout,
             scene_layout,
             clear,
-            splat_depth,
-            splat_index,
+            splat,
+            packed_keys,
             resolve,
             scenes: Vec::new(),
             buffers: None,
@@ -294,6 +367,11 @@ impl GpuRenderer {
             max_binding,
             failure,
         })
+    }
+
+    /// True when splatting uses 64-bit atomics (one pass) rather than two 32-bit passes.
+    pub fn uses_int64_atomics(&self) -> bool {
+        self.packed_keys
     }
 
     /// Most frames rendered per submission; larger batches are split into chunks of this size.
@@ -339,7 +417,14 @@ impl GpuRenderer {
             groups as u64 * self.batch_stride,
             U::UNIFORM | U::COPY_DST,
         );
-        let zbuf = buffer("ecmsim zbuf", px_bytes, U::STORAGE);
+        // Packed keys fill binding 2 alone; binding 4 then only needs to exist.
+        let (depth_bytes, index_bytes) = if self.packed_keys {
+            (px_bytes, 16)
+        } else {
+            (px_bytes / 2, px_bytes / 2)
+        };
+        let depth = buffer("ecmsim zbuf keys", depth_bytes, U::STORAGE);
+        let index = buffer("ecmsim zbuf index", index_bytes, U::STORAGE);
         let output = buffer("ecmsim output", px_bytes, U::STORAGE | U::COPY_SRC);
         let staging = buffer("ecmsim staging", px_bytes, U::MAP_READ | U::COPY_DST);
         let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -360,11 +445,15 @@ impl GpuRenderer {
                 },
                 wgpu::BindGroupEntry {
                     binding: 2,
-                    resource: zbuf.as_entire_binding(),
+                    resource: depth.as_entire_binding(),
                 },
                 wgpu::BindGroupEntry {
                     binding: 3,
                     resource: output.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: index.as_entire_binding(),
                 },
             ],
         });
@@ -438,35 +527,25 @@ impl GpuRenderer {
             pass.set_pipeline(&self.clear);
             pass.set_bind_group(0, &buf.bind_group, &[0]);
             pass.dispatch_workgroups(tiles.0, tiles.1, frames);
-            // wgpu orders dispatches in a pass with barriers on the storage buffers, so every
-            // depth splat finishes before the index splats compare against it.
-            let skip = std::env::var("SKIP").unwrap_or_default();
-            for (pn, pipeline) in [("d", &self.splat_depth), ("i", &self.splat_index)] {
-                if skip.contains(pn) {
-                    continue;
-                }
+            // wgpu orders dispatches in a pass with barriers on the storage buffers, so the clear
+            // lands first and every depth splat finishes before the index splats compare with it.
+            for pipeline in &self.splat {
                 pass.set_pipeline(pipeline);
                 for (k, (scene, b)) in runs.iter().enumerate() {
                     if b.point_count == 0 {
                         continue;
                     }
-                    let ppt: u32 = std::env::var("PPT")
-                        .ok()
-                        .and_then(|v| v.parse().ok())
-                        .unwrap_or(1);
-                    let groups = b.point_count.div_ceil(SPLAT_GROUP * ppt).min(self.max_groups);
+                    let groups = splat_groups(b.point_count, b.view_count, self.max_groups);
                     pass.set_bind_group(0, &buf.bind_group, &[offset(k)]);
                     pass.set_bind_group(1, &self.scenes[*scene].bind_group, &[]);
                     pass.dispatch_workgroups(groups, b.view_count, 1);
                 }
             }
             pass.set_pipeline(&self.resolve);
-            if !skip.contains('r') {
-                for (k, (scene, b)) in runs.iter().enumerate() {
-                    pass.set_bind_group(0, &buf.bind_group, &[offset(k)]);
-                    pass.set_bind_group(1, &self.scenes[*scene].bind_group, &[]);
-                    pass.dispatch_workgroups(tiles.0, tiles.1, b.view_count);
-                }
+            for (k, (scene, b)) in runs.iter().enumerate() {
+                pass.set_bind_group(0, &buf.bind_group, &[offset(k)]);
+                pass.set_bind_group(1, &self.scenes[*scene].bind_group, &[]);
+                pass.dispatch_workgroups(tiles.0, tiles.1, b.view_count);
             }
         }
         let bytes = self.width as u64 * self.height as u64 * PIXEL_BYTES * frames as u64;
@@ -495,6 +574,14 @@ impl GpuRenderer {
         buf.staging.unmap();
         read
     }
+}
+
+/// Workgroups along x for a splat over `points` points and `views` views.
+fn splat_groups(points: u32, views: u32, max_groups: u32) -> u32 {
+    let one_point_each = points.div_ceil(SPLAT_GROUP);
+    let amortised = points.div_ceil(SPLAT_GROUP * POINTS_PER_THREAD);
+    let to_fill = MIN_SPLAT_GROUPS.div_ceil(views.max(1));
+    amortised.max(to_fill.min(one_point_each)).clamp(1, max_groups)
 }
 
 /// Splits one frame of (packed rgb, depth bits) pixels into the output layout.

@@ -1,15 +1,24 @@
 // Point splatting for the wgpu backend; the rules are those of `render/mod.rs` and the arithmetic
 // mirrors `cpu.rs` operation by operation so that both backends pick the same points.
 //
-// The z-buffer holds two u32 per pixel, (depth bits, point index): the CPU's u64 key split in two.
-// Positive f32 depths order like their bit patterns, so atomicMin on the bits finds the nearest
-// depth; a second pass then takes the lowest index among points at exactly that depth. Together
-// they give the CPU's minimum key without needing 64-bit atomics.
+// The z-buffer is the CPU's u64 key split in two u32 planes, depth bits and point index. Positive
+// f32 depths order like their bit patterns, so atomicMin on the bits finds the nearest depth; a
+// second pass then takes the lowest index among the points at exactly that depth. Together they
+// give the CPU's minimum key without needing 64-bit atomics.
+//
+// Each plane is declared twice, atomic and plain, and every entry point uses one of the two: a
+// pass that only reads or only overwrites a plane has no need for atomics, which software
+// adapters such as lavapipe execute one lane at a time.
+//
+// Adapters with 64-bit atomic min get the section after the INT64 marker as well, and use a
+// single splat pass on whole u64 keys instead (`packed_keys`).
 
 // Output size in pixels and the fill threshold, fixed per renderer.
 override image_width: u32;
 override image_height: u32;
 override fill_ratio: f32;
+// Keys are one u64 per pixel in binding 2 (low word index, high word depth), binding 4 unused.
+override packed_keys: bool = false;
 
 const EMPTY: u32 = 0xffffffffu;
 const SPLAT_GROUP: u32 = 256u;
@@ -27,7 +36,8 @@ struct Projection {
 
 struct View {
     proj: Projection,
-    // Slot of this view's image in `zbuf` and `outputs` (views are sorted by scene, slots are not).
+    // Slot of this view's image in the z-buffer and `outputs` (views are sorted by scene, slots are
+    // not).
     frame: u32,
     pad0: u32,
     pad1: u32,
@@ -49,9 +59,12 @@ struct Point {
 
 @group(0) @binding(0) var<storage, read> views: array<View>;
 @group(0) @binding(1) var<uniform> batch: Batch;
-@group(0) @binding(2) var<storage, read_write> zbuf: array<atomic<u32>>;
+@group(0) @binding(2) var<storage, read_write> depth_atomic: array<atomic<u32>>;
+@group(0) @binding(2) var<storage, read_write> depth_plain: array<u32>;
 // Per pixel: packed rgb, depth bits (0 = empty).
 @group(0) @binding(3) var<storage, read_write> outputs: array<vec2<u32>>;
+@group(0) @binding(4) var<storage, read_write> index_atomic: array<atomic<u32>>;
+@group(0) @binding(4) var<storage, read_write> index_plain: array<u32>;
 
 @group(1) @binding(0) var<storage, read> points: array<Point>;
 
@@ -76,8 +89,9 @@ fn project(v: Projection, p: vec3<f32>) -> vec2<u32> {
     return vec2<u32>(y * image_width + x, bitcast<u32>(w));
 }
 
-fn frame_base(view: View) -> u32 {
-    return view.frame * image_width * image_height;
+// First pixel of the image slot of view `v` of the current run.
+fn frame_base(v: u32) -> u32 {
+    return views[batch.view_base + v].frame * image_width * image_height;
 }
 
 @compute @workgroup_size(16, 16, 1)
@@ -85,24 +99,30 @@ fn clear(@builtin(global_invocation_id) gid: vec3<u32>) {
     if gid.x >= image_width || gid.y >= image_height {
         return;
     }
-    let k = 2u * ((gid.z * image_height + gid.y) * image_width + gid.x);
-    atomicStore(&zbuf[k], EMPTY);
-    atomicStore(&zbuf[k + 1u], EMPTY);
+    let k = (gid.z * image_height + gid.y) * image_width + gid.x;
+    if packed_keys {
+        depth_plain[2u * k] = EMPTY;
+        depth_plain[2u * k + 1u] = EMPTY;
+    } else {
+        depth_plain[k] = EMPTY;
+        index_plain[k] = EMPTY;
+    }
 }
 
-// x runs over points (grid-stride, so any cloud fits the 65535-workgroup limit), y over views.
+// x runs over points, grid-stride: any cloud fits the workgroup limit, and a thread that handles
+// several points loads its view once for all of them. y runs over views.
 @compute @workgroup_size(256, 1, 1)
 fn splat_depth(
     @builtin(global_invocation_id) gid: vec3<u32>,
     @builtin(num_workgroups) groups: vec3<u32>,
 ) {
     let view = views[batch.view_base + gid.y];
-    let base = frame_base(view);
+    let base = frame_base(gid.y);
     let stride = groups.x * SPLAT_GROUP;
     for (var i = gid.x; i < batch.point_count; i += stride) {
         let hit = project(view.proj, points[i].pos);
         if hit.x != EMPTY {
-            atomicMin(&zbuf[2u * (base + hit.x)], hit.y);
+            atomicMin(&depth_atomic[base + hit.x], hit.y);
         }
     }
 }
@@ -113,21 +133,25 @@ fn splat_index(
     @builtin(num_workgroups) groups: vec3<u32>,
 ) {
     let view = views[batch.view_base + gid.y];
-    let base = frame_base(view);
+    let base = frame_base(gid.y);
     let stride = groups.x * SPLAT_GROUP;
     for (var i = gid.x; i < batch.point_count; i += stride) {
         let hit = project(view.proj, points[i].pos);
         if hit.x != EMPTY {
-            let k = 2u * (base + hit.x);
-            if atomicLoad(&zbuf[k]) == hit.y {
-                atomicMin(&zbuf[k + 1u], i);
+            let k = base + hit.x;
+            if depth_plain[k] == hit.y {
+                atomicMin(&index_atomic[k], i);
             }
         }
     }
 }
 
+// (depth bits, index) of pixel k.
 fn key_at(k: u32) -> vec2<u32> {
-    return vec2<u32>(atomicLoad(&zbuf[2u * k]), atomicLoad(&zbuf[2u * k + 1u]));
+    if packed_keys {
+        return vec2<u32>(depth_plain[2u * k + 1u], depth_plain[2u * k]);
+    }
+    return vec2<u32>(depth_plain[k], index_plain[k]);
 }
 
 // The CPU's u64 comparison: depth bits first, then index.
@@ -143,8 +167,7 @@ fn resolve(@builtin(global_invocation_id) gid: vec3<u32>) {
     if x >= image_width || y >= image_height {
         return;
     }
-    let view = views[batch.view_base + gid.z];
-    let base = frame_base(view);
+    let base = frame_base(gid.z);
     let own = key_at(base + y * image_width + x);
     var best = own;
     let y1 = min(y + 1u, image_height - 1u);
@@ -168,4 +191,26 @@ fn resolve(@builtin(global_invocation_id) gid: vec3<u32>) {
         result = vec2<u32>(points[key.y].rgb, key.x);
     }
     outputs[base + y * image_width + x] = result;
+}
+
+// INT64: needs SHADER_INT64 and SHADER_INT64_ATOMIC_MIN_MAX; `gpu.rs` cuts the source here for
+// adapters without them.
+
+@group(0) @binding(2) var<storage, read_write> key_atomic: array<atomic<u64>>;
+
+// The whole CPU key in one atomic: `splat_depth` and `splat_index` in a single pass.
+@compute @workgroup_size(256, 1, 1)
+fn splat_key(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) groups: vec3<u32>,
+) {
+    let view = views[batch.view_base + gid.y];
+    let base = frame_base(gid.y);
+    let stride = groups.x * SPLAT_GROUP;
+    for (var i = gid.x; i < batch.point_count; i += stride) {
+        let hit = project(view.proj, points[i].pos);
+        if hit.x != EMPTY {
+            atomicMin(&key_atomic[base + hit.x], (u64(hit.y) << 32u) | u64(i));
+        }
+    }
 }

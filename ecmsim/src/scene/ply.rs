@@ -147,8 +147,10 @@ fn check_types(path: &Path, def: &ply_rs_bw::ply::ElementDef) -> Result<(), Scen
         };
         let ok = matches!(
             (&p.data_type, expected),
-            (PropertyType::Scalar(ScalarType::Float | ScalarType::Double), "float or double")
-                | (PropertyType::Scalar(ScalarType::UChar), "uchar")
+            (
+                PropertyType::Scalar(ScalarType::Float | ScalarType::Double),
+                "float or double"
+            ) | (PropertyType::Scalar(ScalarType::UChar), "uchar")
         );
         if !ok {
             return Err(SceneError::PropertyType {
