@@ -7,6 +7,7 @@
 pub mod bench;
 pub mod camera;
 pub mod generate;
+pub mod metrics;
 pub mod picture;
 pub mod points;
 pub mod pose;
