@@ -53,7 +53,7 @@ impl Default for GenerateConfig {
             test: 15,
             seed: 0,
             points: (1.85e5, 0.53e5),
-            distance_mm: (7.9, 5.1),
+            distance_mm: (8.4, 5.1),
             duration_s: (0.48, 0.31),
             frame_rate: 30.0,
         }
