@@ -4,8 +4,10 @@
 //! [`points`] the resident cloud, [`scene`] and [`trajectory`] the on-disk formats, [`generate`]
 //! the synthetic benchmark, [`render`] the batched RGB-D renderers, [`picture`] PNG output.
 
+pub mod augment;
 pub mod bench;
 pub mod camera;
+pub mod episode;
 pub mod generate;
 pub mod metrics;
 pub mod picture;

@@ -196,7 +196,7 @@ pub fn generate_scene(cfg: &GenerateConfig, index: usize) -> GeneratedScene {
     );
 
     let style = expert::MotionStyle {
-        distance_mm: clamped_normal(&mut rng, cfg.distance_mm, 1.5, 25.0),
+        distance_mm: clamped_normal(&mut rng, cfg.distance_mm, 1.5, 20.0),
         duration_s: clamped_normal(&mut rng, cfg.duration_s, 0.15, 1.5),
         frame_rate: cfg.frame_rate,
         tremor_mm: 0.06,

@@ -1,0 +1,104 @@
+//! Expert actions between waypoints and the demonstration they form.
+
+use crate::pose::{ActionLimits, Pose, action_between, apply_action, interpolate, split_motion};
+
+/// How far a split step's action may exceed ±1 through rounding (the same slack as
+/// [`split_motion`]); anything beyond this is split further.
+pub const ACTION_TOLERANCE: f64 = 1e-9;
+
+fn within_limits(step: &[f64; 6]) -> bool {
+    step.iter().all(|v| v.abs() <= 1.0 + ACTION_TOLERANCE)
+}
+
+/// The relative motion `from → to` as `n` equal steps (linear translation, slerp rotation in
+/// the `from` frame, like [`split_motion`]).
+fn split_into(from: &Pose, to: &Pose, n: usize, limits: &ActionLimits) -> Vec<[f64; 6]> {
+    let rel = from.inverse() * to;
+    let mut prev = Pose::identity();
+    (1..=n)
+        .map(|k| {
+            let next = interpolate(&Pose::identity(), &rel, k as f64 / n as f64);
+            let step = action_between(&prev, &next, limits);
+            prev = next;
+            step
+        })
+        .collect()
+}
+
+/// Normalized expert actions along waypoints: `a_j = inv(W_j)·W_{j+1}` as (translation, Euler
+/// angles) over the limits (DESIGN.md §2), each step over a limit split with [`split_motion`].
+///
+/// [`split_motion`] sizes its split on the whole motion, but each sub-step's translation is
+/// expressed in the rotated intermediate frame, so a component can end up slightly over 1;
+/// such a step is split into more equal parts until every component is within
+/// [`ACTION_TOLERANCE`] of ±1. Replaying the actions with [`apply_action`] from `W_0` visits
+/// every waypoint.
+pub fn expert_actions(waypoints: &[Pose], limits: &ActionLimits) -> Vec<[f64; 6]> {
+    let mut actions = Vec::with_capacity(waypoints.len().saturating_sub(1));
+    for pair in waypoints.windows(2) {
+        let (from, to) = (&pair[0], &pair[1]);
+        let mut steps = split_motion(from, to, limits);
+        while !steps.iter().all(within_limits) {
+            steps = split_into(from, to, steps.len() + 1, limits);
+        }
+        actions.extend(steps);
+    }
+    actions
+}
+
+/// An expert (or augmented) demonstration: the waypoints and the actions that join them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Demonstration {
+    /// `W_0..W_n` (`world_from_camera`); `W_0` is where an episode starts, `W_n` the expert's
+    /// final view.
+    pub waypoints: Vec<Pose>,
+    /// Normalized actions, in [-1, 1] up to [`ACTION_TOLERANCE`]; at least one per waypoint step
+    /// (more where a step was split).
+    pub actions: Vec<[f64; 6]>,
+    /// The limits the actions are normalized by.
+    pub limits: ActionLimits,
+}
+
+impl Demonstration {
+    /// The demonstration along `waypoints`, with actions from [`expert_actions`].
+    pub fn from_waypoints(waypoints: Vec<Pose>, limits: ActionLimits) -> Self {
+        let actions = expert_actions(&waypoints, &limits);
+        Self {
+            waypoints,
+            actions,
+            limits,
+        }
+    }
+
+    /// Number of actions (expert steps, the "steps" column of Table I).
+    pub fn steps(&self) -> usize {
+        self.actions.len()
+    }
+
+    /// The first waypoint.
+    pub fn start(&self) -> &Pose {
+        self.waypoints
+            .first()
+            .expect("a demonstration has at least one waypoint")
+    }
+
+    /// The last waypoint: the view to reach.
+    pub fn endpoint(&self) -> &Pose {
+        self.waypoints
+            .last()
+            .expect("a demonstration has at least one waypoint")
+    }
+
+    /// The poses an agent replaying the actions from [`start`](Self::start) is in: the state
+    /// before each action, then the final pose (`steps() + 1` poses).
+    pub fn states(&self) -> Vec<Pose> {
+        let mut pose = *self.start();
+        let mut states = Vec::with_capacity(self.actions.len() + 1);
+        states.push(pose);
+        for a in &self.actions {
+            pose = apply_action(&pose, a, &self.limits);
+            states.push(pose);
+        }
+        states
+    }
+}

@@ -1,0 +1,347 @@
+//! A batch of envs over many scenes, rendered together: one renderer call per `reset` or `step`.
+
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use super::reward::{normalized_error, task_reward};
+use super::{EpisodeConfig, EpisodeError, OutOfScene, Task, expert_action};
+use crate::augment::spta;
+use crate::pose::{Pose, apply_action, pose_to_tum, position_error, rotation_error};
+use crate::render::{Renderer, RgbdBatch, View};
+
+/// The state of one env.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EnvSlot {
+    /// Task index (into the batch's tasks).
+    pub task: usize,
+    /// Current camera pose.
+    pub pose: Pose,
+    /// Pose at reset.
+    pub start: Pose,
+    /// Steps taken since reset.
+    pub steps: usize,
+    /// Reset at least once.
+    pub started: bool,
+    /// The episode has ended (terminated or truncated).
+    pub done: bool,
+}
+
+/// Per-env result of a reset or step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepInfo {
+    /// Task reward of the step (0 on reset).
+    pub reward: f64,
+    /// Success or out of scene.
+    pub terminated: bool,
+    /// Step limit reached without termination.
+    pub truncated: bool,
+    /// Δp to the goal (mm).
+    pub position_error_mm: f64,
+    /// Δr to the goal (rad).
+    pub rotation_error_rad: f64,
+    /// Within both success thresholds.
+    pub success: bool,
+    /// Steps since reset.
+    pub steps: usize,
+    /// The camera pose as TUM `tx ty tz qx qy qz qw`.
+    pub pose: [f64; 7],
+    /// Some action component was outside [-1, 1] and was clipped.
+    pub clipped: bool,
+    /// Why the camera counts as out of the scene, if it does.
+    pub out_of_scene: Option<OutOfScene>,
+}
+
+/// N envs, each in one of the batch's scenes, sharing one renderer.
+pub struct EnvBatch {
+    cfg: EpisodeConfig,
+    renderer: Box<dyn Renderer>,
+    tasks: Vec<Arc<Task>>,
+    slots: Vec<usize>,
+    envs: Vec<EnvSlot>,
+    obs: RgbdBatch,
+    scratch: RgbdBatch,
+}
+
+impl EnvBatch {
+    /// A batch of `env_tasks.len()` envs; env i lives in task `env_tasks[i]`. `tasks[k]` was
+    /// added to `renderer` as slot `slots[k]`.
+    pub fn new(
+        renderer: Box<dyn Renderer>,
+        tasks: Vec<Arc<Task>>,
+        slots: Vec<usize>,
+        env_tasks: &[usize],
+        cfg: EpisodeConfig,
+    ) -> Result<Self, EpisodeError> {
+        assert_eq!(tasks.len(), slots.len(), "one renderer slot per task");
+        let envs = env_tasks
+            .iter()
+            .map(|&task| {
+                if task >= tasks.len() {
+                    return Err(EpisodeError::UnknownScene {
+                        scene: task,
+                        count: tasks.len(),
+                    });
+                }
+                Ok(EnvSlot {
+                    task,
+                    pose: *tasks[task].goal(),
+                    start: *tasks[task].goal(),
+                    steps: 0,
+                    started: false,
+                    done: true,
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let (w, h) = renderer.size();
+        let mut obs = RgbdBatch::default();
+        obs.reset(w, h, envs.len());
+        Ok(Self {
+            cfg,
+            renderer,
+            tasks,
+            slots,
+            envs,
+            obs,
+            scratch: RgbdBatch::default(),
+        })
+    }
+
+    /// Number of envs.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// True for a batch without envs.
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// The rules in force.
+    pub fn config(&self) -> &EpisodeConfig {
+        &self.cfg
+    }
+
+    /// The envs' states.
+    pub fn envs(&self) -> &[EnvSlot] {
+        &self.envs
+    }
+
+    /// The tasks.
+    pub fn tasks(&self) -> &[Arc<Task>] {
+        &self.tasks
+    }
+
+    /// The latest observation of every env (frame i = env i).
+    pub fn observation(&self) -> &RgbdBatch {
+        &self.obs
+    }
+
+    /// Resets the given envs with their seeds (and optionally a new task each), renders them,
+    /// and returns their infos. The start is sampled as in SPTA: uniformly in the workspace
+    /// cube of the expert's first waypoints, orientation within `cfg.start.start_rotation_rad`.
+    pub fn reset(&mut self, resets: &[(usize, u64, Option<usize>)]) -> Result<Vec<StepInfo>, EpisodeError> {
+        for &(env, _, task) in resets {
+            self.check_env(env)?;
+            if let Some(t) = task
+                && t >= self.tasks.len()
+            {
+                return Err(EpisodeError::UnknownScene {
+                    scene: t,
+                    count: self.tasks.len(),
+                });
+            }
+        }
+        for &(env, seed, task) in resets {
+            let slot = &mut self.envs[env];
+            if let Some(t) = task {
+                slot.task = t;
+            }
+            let t = &self.tasks[slot.task];
+            let start = spta(&t.expert.waypoints, &self.cfg.limits, &self.cfg.start, seed)
+                .map_err(|source| EpisodeError::Augment {
+                    scene: t.name.clone(),
+                    source,
+                })?
+                .start;
+            *slot = EnvSlot {
+                task: slot.task,
+                pose: start,
+                start,
+                steps: 0,
+                started: true,
+                done: false,
+            };
+        }
+        let envs: Vec<usize> = resets.iter().map(|r| r.0).collect();
+        self.render_envs(&envs)?;
+        Ok(envs.iter().map(|&e| self.info(e, 0.0, false, None).0).collect())
+    }
+
+    /// Steps every env with its action (all must be running).
+    pub fn step(&mut self, actions: &[[f64; 6]]) -> Result<Vec<StepInfo>, EpisodeError> {
+        let all: Vec<usize> = (0..self.envs.len()).collect();
+        self.step_envs(&all, actions)
+    }
+
+    /// Steps the given envs, one action each, and renders them in one call. Nothing moves if
+    /// any action is rejected.
+    pub fn step_envs(&mut self, envs: &[usize], actions: &[[f64; 6]]) -> Result<Vec<StepInfo>, EpisodeError> {
+        if envs.len() != actions.len() {
+            return Err(EpisodeError::WrongActionCount {
+                expected: envs.len(),
+                got: actions.len(),
+            });
+        }
+        for (&env, a) in envs.iter().zip(actions) {
+            self.check_env(env)?;
+            let slot = &self.envs[env];
+            if !slot.started || slot.done {
+                let why = if slot.started {
+                    "episode ended"
+                } else {
+                    "never reset"
+                };
+                return Err(EpisodeError::NeedsReset { env, why });
+            }
+            if let Some((component, &value)) = a.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(EpisodeError::NonFiniteAction {
+                    env,
+                    component,
+                    value,
+                });
+            }
+        }
+        let mut before = Vec::with_capacity(envs.len());
+        let mut clipped = Vec::with_capacity(envs.len());
+        for (&env, a) in envs.iter().zip(actions) {
+            before.push(self.error(env));
+            let c = a.map(|v| v.clamp(-1.0, 1.0));
+            clipped.push(c != *a);
+            let slot = &mut self.envs[env];
+            slot.pose = apply_action(&slot.pose, &c, &self.cfg.limits);
+            slot.steps += 1;
+        }
+        self.render_envs(envs)?;
+        let mut infos = Vec::with_capacity(envs.len());
+        for (k, &env) in envs.iter().enumerate() {
+            let out = self.out_of_scene(env);
+            let (mut info, after) = self.info(env, 0.0, clipped[k], out);
+            info.reward = task_reward(&self.cfg.reward, before[k], after, info.success, out.is_some());
+            self.envs[env].done = info.terminated || info.truncated;
+            infos.push(info);
+        }
+        Ok(infos)
+    }
+
+    /// The expert policy's action for every env's current pose (see [`expert_action`]).
+    pub fn expert_actions(&self) -> Vec<[f64; 6]> {
+        self.envs
+            .iter()
+            .map(|e| expert_action(&self.tasks[e.task], &e.pose, &self.cfg))
+            .collect()
+    }
+
+    fn check_env(&self, env: usize) -> Result<(), EpisodeError> {
+        if env >= self.envs.len() {
+            return Err(EpisodeError::UnknownEnv {
+                env,
+                count: self.envs.len(),
+            });
+        }
+        Ok(())
+    }
+
+    fn error(&self, env: usize) -> f64 {
+        let e = &self.envs[env];
+        let goal = self.tasks[e.task].goal();
+        normalized_error(
+            position_error(&e.pose, goal),
+            rotation_error(&e.pose, goal),
+            self.cfg.success_position_mm,
+            self.cfg.success_rotation_rad,
+        )
+    }
+
+    fn info(&self, env: usize, reward: f64, clipped: bool, out: Option<OutOfScene>) -> (StepInfo, f64) {
+        let e = &self.envs[env];
+        let goal = self.tasks[e.task].goal();
+        let (dp, dr) = (position_error(&e.pose, goal), rotation_error(&e.pose, goal));
+        let success = dp < self.cfg.success_position_mm && dr < self.cfg.success_rotation_rad;
+        let terminated = e.steps > 0 && (success || out.is_some());
+        let (t, q) = pose_to_tum(&e.pose);
+        let info = StepInfo {
+            reward,
+            terminated,
+            truncated: !terminated && e.steps >= self.cfg.max_steps,
+            position_error_mm: dp,
+            rotation_error_rad: dr,
+            success,
+            steps: e.steps,
+            pose: [t[0], t[1], t[2], q[0], q[1], q[2], q[3]],
+            clipped,
+            out_of_scene: out,
+        };
+        let err = normalized_error(
+            dp,
+            dr,
+            self.cfg.success_position_mm,
+            self.cfg.success_rotation_rad,
+        );
+        (info, err)
+    }
+
+    /// Out-of-scene rules on the env's fresh frame (see [`EpisodeConfig`]).
+    fn out_of_scene(&self, env: usize) -> Option<OutOfScene> {
+        let e = &self.envs[env];
+        if position_error(&e.pose, self.tasks[e.task].goal()) > self.cfg.max_goal_distance_mm {
+            return Some(OutOfScene::Lost);
+        }
+        let depth = self.obs.depth_frame(env);
+        let covered = depth.iter().filter(|&&d| d > 0.0).count();
+        if (covered as f64) < self.cfg.min_coverage * depth.len() as f64 {
+            return Some(OutOfScene::Empty);
+        }
+        let (w, h) = (self.obs.width as usize, self.obs.height as usize);
+        let mut centre: Vec<f32> = (h / 3..2 * h / 3)
+            .flat_map(|y| depth[y * w + w / 3..y * w + 2 * w / 3].iter().copied())
+            .filter(|&d| d > 0.0)
+            .collect();
+        if centre.is_empty() {
+            return Some(OutOfScene::Empty);
+        }
+        let mid = centre.len() / 2;
+        let (_, median, _) = centre.select_nth_unstable_by(mid, f32::total_cmp);
+        (f64::from(*median) < self.cfg.min_clearance_mm).then_some(OutOfScene::Collision)
+    }
+
+    /// Renders the given envs in one call and copies their frames into the observation.
+    fn render_envs(&mut self, envs: &[usize]) -> Result<(), EpisodeError> {
+        let (w, h) = self.renderer.size();
+        let views: Vec<View> = envs
+            .iter()
+            .map(|&env| {
+                let e = &self.envs[env];
+                let t = &self.tasks[e.task];
+                View {
+                    scene: self.slots[e.task],
+                    world_from_camera: e.pose,
+                    intrinsics: t.intrinsics.scaled_to(w, h),
+                    near: t.near,
+                    far: t.far,
+                }
+            })
+            .collect();
+        if envs.len() == self.envs.len() && envs.iter().enumerate().all(|(i, &e)| i == e) {
+            // The whole batch in order: render straight into the observation.
+            return Ok(self.renderer.render(&views, &mut self.obs)?);
+        }
+        self.renderer.render(&views, &mut self.scratch)?;
+        let (px, rgb_px) = (self.obs.pixels(), self.obs.pixels() * 3);
+        for (k, &env) in envs.iter().enumerate() {
+            self.obs.rgb[env * rgb_px..(env + 1) * rgb_px].copy_from_slice(self.scratch.rgb_frame(k));
+            self.obs.depth[env * px..(env + 1) * px].copy_from_slice(self.scratch.depth_frame(k));
+        }
+        Ok(())
+    }
+}

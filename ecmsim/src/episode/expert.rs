@@ -1,0 +1,50 @@
+//! The expert policy: from any pose, follow the scene's expert path to its end the way SPTA
+//! would from that start, as fast as the action limits allow.
+
+use super::{EpisodeConfig, Task};
+use crate::augment::{exp_rotation, log_rotation};
+use crate::pose::{Pose, action_between, split_motion};
+
+/// The path SPTA would give from `start`: the expert waypoints from the one nearest to `start`
+/// onwards, offset by `start`'s difference from that waypoint (position, and orientation as a
+/// rotation vector), the offset decaying as `e^{γj}` to exactly zero at the expert's end
+/// (ε = 0: the policy aims at the goal itself).
+pub fn expert_path_from(task: &Task, start: &Pose, gamma: f64) -> Vec<Pose> {
+    let w = &task.expert.waypoints;
+    let last = w.len() - 1;
+    let distance = |j: &usize| (w[*j].translation.vector - start.translation.vector).norm();
+    let j_star = (0..last)
+        .min_by(|a, b| distance(a).total_cmp(&distance(b)))
+        .unwrap_or(0);
+    let reference = &w[j_star..];
+    let e_position = start.translation.vector - reference[0].translation.vector;
+    let e_rotation = log_rotation(&(reference[0].rotation.inverse() * start.rotation));
+    let n = (reference.len() - 1) as f64;
+    let floor = (gamma * n).exp();
+    let mut path = Vec::with_capacity(reference.len());
+    path.push(*start);
+    for (j, r) in reference.iter().enumerate().skip(1) {
+        let decay = ((gamma * j as f64).exp() - floor) / (1.0 - floor);
+        let mut p = *r;
+        p.translation.vector += e_position * decay;
+        p.rotation = r.rotation * exp_rotation(&(e_rotation * decay));
+        path.push(p);
+    }
+    path
+}
+
+/// The expert policy's normalized action at `pose`: jump to the farthest point of
+/// [`expert_path_from`] that one action can reach; if not even the next one is reachable, take
+/// the first of the equal steps towards it.
+pub fn expert_action(task: &Task, pose: &Pose, cfg: &EpisodeConfig) -> [f64; 6] {
+    let path = expert_path_from(task, pose, cfg.start.gamma);
+    let reachable = |a: &[f64; 6]| a.iter().all(|v| v.abs() <= 1.0);
+    for target in path[1..].iter().rev() {
+        let a = action_between(pose, target, &cfg.limits);
+        if reachable(&a) {
+            return a;
+        }
+    }
+    let first = split_motion(pose, &path[1], &cfg.limits)[0];
+    first.map(|v| v.clamp(-1.0, 1.0))
+}
