@@ -448,3 +448,21 @@ fn unknown_scene_is_an_error() {
         "{err}"
     );
 }
+
+#[test]
+fn real_gpu_only_refuses_software_adapters() {
+    let Some(any) = gpu(160, 128, true) else {
+        return;
+    };
+    let software = ["llvmpipe", "lavapipe", "swiftshader"]
+        .iter()
+        .any(|s| any.name().to_lowercase().contains(s));
+    match GpuRenderer::new(160, 128, true) {
+        Err(RenderError::NoAdapter(message)) => {
+            assert!(software, "{} refused as software: {message}", any.name());
+            assert!(message.contains("software"), "{message}");
+        }
+        Err(e) => panic!("unexpected error: {e}"),
+        Ok(r) => assert!(!software, "{} accepted as a real GPU", r.name()),
+    }
+}

@@ -122,7 +122,11 @@ fn splat_depth(
     for (var i = gid.x; i < batch.point_count; i += stride) {
         let hit = project(view.proj, points[i].pos);
         if hit.x != EMPTY {
-            atomicMin(&depth_atomic[base + hit.x], hit.y);
+            let k = base + hit.x;
+            // Most points land behind one already stored; the load spares them the atomic.
+            if hit.y < atomicLoad(&depth_atomic[k]) {
+                atomicMin(&depth_atomic[k], hit.y);
+            }
         }
     }
 }
@@ -169,12 +173,14 @@ fn resolve(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let base = frame_base(gid.z);
     let own = key_at(base + y * image_width + x);
+    // Clamping repeats border pixels instead of skipping them, which leaves the minimum alone
+    // and gives every invocation the same nine loads.
+    let cols = vec3<u32>(max(x, 1u) - 1u, x, min(x + 1u, image_width - 1u));
+    let rows = vec3<u32>(max(y, 1u) - 1u, y, min(y + 1u, image_height - 1u)) * image_width + base;
     var best = own;
-    let y1 = min(y + 1u, image_height - 1u);
-    let x1 = min(x + 1u, image_width - 1u);
-    for (var ny = max(y, 1u) - 1u; ny <= y1; ny++) {
-        for (var nx = max(x, 1u) - 1u; nx <= x1; nx++) {
-            let k = key_at(base + ny * image_width + nx);
+    for (var j = 0u; j < 3u; j++) {
+        for (var i = 0u; i < 3u; i++) {
+            let k = key_at(rows[j] + cols[i]);
             if key_less(k, best) {
                 best = k;
             }
