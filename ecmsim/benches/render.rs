@@ -7,7 +7,7 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use ecmsim::bench::{add_scenes, sample_views};
 use ecmsim::generate::{GenerateConfig, generate_scene};
 use ecmsim::points::PointCloud;
-use ecmsim::render::cpu::{resolve, splat};
+use ecmsim::render::cpu::{resolve, splat, zbuf_len};
 use ecmsim::render::{CpuRenderer, EMPTY_KEY, Renderer, RgbdBatch, ViewParams};
 use ecmsim::scene::Scene;
 
@@ -35,11 +35,11 @@ fn bench(c: &mut Criterion) {
     let view = sample_views(&refs[..1], &[0], 1, w, h, 7)[0];
     let params = ViewParams::new(&view);
     let cloud = &set[0].cloud;
-    let mut zbuf = vec![EMPTY_KEY; (w * h) as usize + 1];
+    let mut zbuf = vec![EMPTY_KEY; zbuf_len(w, h)];
     let mut group = c.benchmark_group("frame");
     group.throughput(Throughput::Elements(cloud.len() as u64));
     group.bench_function("splat", |b| {
-        b.iter(|| splat(cloud, black_box(&params), w as usize, &mut zbuf))
+        b.iter(|| splat(cloud, black_box(&params), &mut zbuf))
     });
     let (mut rgb, mut depth) = (vec![0u8; (w * h * 3) as usize], vec![0f32; (w * h) as usize]);
     group.bench_function("resolve", |b| {

@@ -7,7 +7,7 @@ use ecmsim::camera::Intrinsics;
 use ecmsim::generate::{CLOSEST_WORKING_DISTANCE_MM, GenerateConfig, generate_scene};
 use ecmsim::points::PointCloud;
 use ecmsim::pose::{Pose, look_at};
-use ecmsim::render::cpu::{filled_key, key_depth, resolve, splat};
+use ecmsim::render::cpu::{filled_key, key_depth, resolve, splat, zbuf_len};
 use ecmsim::render::{CpuRenderer, EMPTY_KEY, RenderError, Renderer, RgbdBatch, View, ViewParams};
 use nalgebra::Vector3;
 
@@ -58,11 +58,12 @@ fn known_points_land_on_hand_computed_pixels() {
     let cloud = PointCloud::new(&[[10.0, -5.0, 50.0]], &[[9, 99, 199]]);
     let b = render(std::slice::from_ref(&cloud), &[view(0, Pose::identity())]);
     assert_eq!(px(&b, 0, 100, 54), ([9, 99, 199], 50.0));
-    // The fill rule spreads a lone point over its 3×3 neighbourhood, and no further.
+    // The fill rule spreads a lone point over its 5×5 neighbourhood (nothing else is near), and
+    // no further.
     assert_eq!(px(&b, 0, 101, 55).1, 50.0);
-    assert_eq!(px(&b, 0, 99, 53).1, 50.0);
-    assert_eq!(px(&b, 0, 102, 54), ([0, 0, 0], 0.0));
-    assert_eq!(b.depth.iter().filter(|&&d| d > 0.0).count(), 9);
+    assert_eq!(px(&b, 0, 98, 52).1, 50.0);
+    assert_eq!(px(&b, 0, 103, 54), ([0, 0, 0], 0.0));
+    assert_eq!(b.depth.iter().filter(|&&d| d > 0.0).count(), 25);
 
     // Looking down from (0, 0, 100): image x = world x, image y = world −y, depth = 100 − z.
     // World (10, 5, 0) → camera (10, −5, 100) → u = 90, v = 59.
@@ -76,15 +77,18 @@ fn known_points_land_on_hand_computed_pixels() {
         &[[10.245, 0.0, 50.0], [-10.255, 0.0, 50.0]],
         &[[1, 1, 1], [2, 2, 2]],
     );
-    let mut z = vec![EMPTY_KEY; (W * H) as usize + 1];
-    splat(
-        &cloud,
-        &ViewParams::new(&view(0, Pose::identity())),
-        W as usize,
-        &mut z,
-    );
-    let hits: Vec<usize> = (0..(W * H) as usize).filter(|&i| z[i] != EMPTY_KEY).collect();
-    assert_eq!(hits, vec![64 * W as usize + 59, 64 * W as usize + 100]);
+    let mut z = vec![EMPTY_KEY; zbuf_len(W, H)];
+    splat(&cloud, &ViewParams::new(&view(0, Pose::identity())), &mut z);
+    // Z-buffer pixel (x + 2, y + 2) holds image pixel (x, y): the guard band is two pixels.
+    let zw = W as usize + 4;
+    let hits: Vec<usize> = (0..z.len() - 1).filter(|&i| z[i] != EMPTY_KEY).collect();
+    assert_eq!(hits, vec![66 * zw + 61, 66 * zw + 102]);
+
+    // A point just outside the image (u = −0.7, in the guard band) still fills the border pixels.
+    let cloud = PointCloud::new(&[[-40.35, 0.0, 50.0]], &[[5, 6, 7]]);
+    let b = render(&[cloud], &[view(0, Pose::identity())]);
+    assert_eq!(px(&b, 0, 0, 64), ([5, 6, 7], 50.0));
+    assert_eq!(b.depth.iter().filter(|&&d| d > 0.0).count(), 2 * 5);
 }
 
 #[test]
@@ -135,9 +139,10 @@ fn scene(i: usize) -> (PointCloud, ecmsim::generate::GeneratedScene) {
     (PointCloud::new(&g.points.positions, &g.points.colors), g)
 }
 
-/// Reference splat without culling, blocks or tricks.
+/// Reference splat without culling, blocks or tricks (z-buffer with its guard band).
 fn reference_zbuf(cloud: &PointCloud, p: &ViewParams) -> Vec<u64> {
-    let mut z = vec![EMPTY_KEY; (W * H) as usize];
+    let zw = p.width as usize;
+    let mut z = vec![EMPTY_KEY; zbuf_len(W, H) - 1];
     for i in 0..cloud.len() {
         let [x, y, zz] = cloud.position(i);
         let [r0, r1, r2] = p.rows;
@@ -145,7 +150,7 @@ fn reference_zbuf(cloud: &PointCloud, p: &ViewParams) -> Vec<u64> {
         let u = (r0[0] * x + r0[1] * y + r0[2] * zz + r0[3]) / w;
         let v = (r1[0] * x + r1[1] * y + r1[2] * zz + r1[3]) / w;
         if w >= p.near && w <= p.far && u >= 0.0 && u < p.width && v >= 0.0 && v < p.height {
-            let o = v as usize * W as usize + u as usize;
+            let o = v as usize * zw + u as usize;
             z[o] = z[o].min((w.to_bits() as u64) << 32 | i as u64);
         }
     }
@@ -166,19 +171,15 @@ fn culling_and_blocking_never_change_a_pixel() {
         ];
         for pose in poses {
             let p = ViewParams::new(&view(0, pose));
-            let mut z = vec![EMPTY_KEY; (W * H) as usize + 1];
-            splat(&cloud, &p, W as usize, &mut z);
-            assert_eq!(
-                &z[..(W * H) as usize],
-                &reference_zbuf(&cloud, &p)[..],
-                "scene {s}"
-            );
+            let mut z = vec![EMPTY_KEY; zbuf_len(W, H)];
+            splat(&cloud, &p, &mut z);
+            assert_eq!(&z[..z.len() - 1], &reference_zbuf(&cloud, &p)[..], "scene {s}");
             // resolve() is the separable form of the reference filled_key().
             let (mut rgb, mut depth) = (vec![0u8; (W * H * 3) as usize], vec![0f32; (W * H) as usize]);
             resolve(&cloud, &z, W as usize, H as usize, &mut rgb, &mut depth);
             for y in 0..H as usize {
                 for x in 0..W as usize {
-                    let k = filled_key(&z, W as usize, H as usize, x, y);
+                    let k = filled_key(&z, W as usize, x, y);
                     let want = if k == EMPTY_KEY { 0.0 } else { key_depth(k) };
                     assert_eq!(depth[y * W as usize + x], want, "({x},{y})");
                 }
@@ -212,6 +213,13 @@ fn unknown_scene_and_bad_views_are_errors() {
         .unwrap();
     let mut out = RgbdBatch::default();
     let e = r.render(&[view(3, Pose::identity())], &mut out).unwrap_err();
+    let mut v = view(0, Pose::identity());
+    v.intrinsics = v.intrinsics.scaled_to(320, 256);
+    let size = r.render(&[v], &mut out).unwrap_err();
+    assert!(
+        matches!(size, RenderError::BadView { view: 0, .. }) && size.to_string().contains("320x256"),
+        "{size}"
+    );
     assert!(
         matches!(
             e,
@@ -239,13 +247,21 @@ fn unknown_scene_and_bad_views_are_errors() {
 
 #[test]
 fn no_holes_on_tissue_at_the_closest_working_distance() {
-    // Benchmark intrinsics at the policy's 160×128, looking at the tissue from the closest
-    // working distance, straight down and tilted like the expert view.
+    // Tissue alone (instruments can come much closer than the tissue, and an episode ends with a
+    // collision long before they fill the view), benchmark intrinsics at the policy's 160×128,
+    // seen from the closest working distance straight down and tilted like the expert view.
     for s in 0..6 {
-        let (cloud, g) = scene(s);
+        let g = generate_scene(&GenerateConfig::default(), s);
+        let t = g.first_tissue_point;
+        let cloud = PointCloud::new(&g.points.positions[t..], &g.points.colors[t..]);
         let k = g.meta.intrinsics.scaled_to(W, H);
         let mut views = Vec::new();
-        for (tilt, x, y) in [(0.0f64, 0.0, 0.0), (20.0, 5.0, -5.0), (-15.0, -8.0, 6.0)] {
+        for (tilt, x, y) in [
+            (0.0f64, 0.0, 0.0),
+            (20.0, 5.0, -5.0),
+            (-15.0, -8.0, 6.0),
+            (25.0, 12.0, 10.0),
+        ] {
             let target = Vector3::new(x, y, g.tissue_height(x, y));
             let dir = Vector3::new(0.0, -tilt.to_radians().sin(), tilt.to_radians().cos());
             let eye = target + dir * CLOSEST_WORKING_DISTANCE_MM;
@@ -260,21 +276,32 @@ fn no_holes_on_tissue_at_the_closest_working_distance() {
         }
         let b = render(&[cloud], &views);
         for f in 0..views.len() {
-            let empty = b.depth_frame(f).iter().filter(|&&d| d == 0.0).count();
-            let at: Vec<(usize, usize)> = b
-                .depth_frame(f)
-                .iter()
-                .enumerate()
-                .filter(|(_, d)| **d == 0.0)
-                .map(|(i, _)| (i % W as usize, i / W as usize))
-                .take(8)
+            let holes: Vec<usize> = (0..(W * H) as usize)
+                .filter(|&i| b.depth_frame(f)[i] == 0.0)
                 .collect();
-            assert_eq!(
-                empty,
-                0,
-                "scene {s} view {f}: {empty} empty pixels at {at:?} (points {})",
-                g.points.positions.len()
+            assert!(
+                holes.is_empty(),
+                "scene {s} view {f}: {} empty pixels, first at {:?}",
+                holes.len(),
+                holes.first().map(|i| (i % W as usize, i / W as usize))
             );
         }
+    }
+}
+
+#[test]
+fn the_expert_view_is_fully_covered() {
+    // Instruments included, at the working distance: every pixel sees something.
+    for s in 0..6 {
+        let (cloud, g) = scene(s);
+        let v = View {
+            scene: 0,
+            world_from_camera: *g.trajectory.endpoint(),
+            intrinsics: g.meta.intrinsics.scaled_to(W, H),
+            near: 1.0,
+            far: 250.0,
+        };
+        let b = render(&[cloud], &[v]);
+        assert_eq!(b.depth.iter().filter(|&&d| d == 0.0).count(), 0, "scene {s}");
     }
 }

@@ -18,11 +18,16 @@ pub use expert::{MIN_START_CLEARANCE_MM, VIEW_TILT_DEG, WORKING_DISTANCE_MM};
 
 /// The closest the camera is expected to get to the tissue in the benchmark (mm): tissue is
 /// sampled densely enough to render without holes at 160×128 from here on.
-pub const CLOSEST_WORKING_DISTANCE_MM: f64 = 25.0;
+pub const CLOSEST_WORKING_DISTANCE_MM: f64 = MIN_START_CLEARANCE_MM;
 
 use crate::camera::Intrinsics;
 use crate::scene::{Manifest, PlyPoints, Provenance, Scene, SceneError, SceneMeta};
 use crate::trajectory::Trajectory;
+
+/// Jitter of the sampling grid as a fraction of a cell: enough to break up grid patterns, small
+/// enough that no gap exceeds 1.4 cells (which the renderer's 3×3 fill closes at 160×128 from
+/// the closest working distance on).
+const GRID_JITTER: f32 = 0.4;
 
 /// Instruments are sampled at this surface density (points/mm²).
 const INSTRUMENT_DENSITY: f32 = 14.0;
@@ -53,7 +58,7 @@ impl Default for GenerateConfig {
             test: 15,
             seed: 0,
             points: (1.85e5, 0.53e5),
-            distance_mm: (8.4, 5.1),
+            distance_mm: (7.6, 4.8),
             duration_s: (0.48, 0.31),
             frame_rate: 30.0,
         }
@@ -83,6 +88,8 @@ pub struct GeneratedScene {
     pub trajectory: Trajectory,
     /// Instrument tips in world coordinates (what the final view centres on).
     pub tips: Vec<Vector3<f64>>,
+    /// Index of the first tissue point in `points` (instrument points come first).
+    pub first_tissue_point: usize,
     tissue: tissue::Tissue,
 }
 
@@ -104,7 +111,7 @@ pub struct Sampler {
 
 impl Sampler {
     /// Samples an `a`×`b` parameter rectangle with one point per cell of a jittered grid of
-    /// `density` cells per unit area (stratified: no clumps, no large gaps), mapping each
+    /// `density` cells per unit area (stratified, [`GRID_JITTER`]: no clumps, no large gaps), mapping each
     /// (s, t) through `f` to a position and colour.
     pub fn jittered_grid(
         &mut self,
@@ -122,8 +129,8 @@ impl Sampler {
         let (ca, cb) = (a / na as f32, b / nb as f32);
         for i in 0..na {
             for j in 0..nb {
-                let s = (i as f32 + rng.random::<f32>()) * ca;
-                let t = (j as f32 + rng.random::<f32>()) * cb;
+                let s = (i as f32 + 0.5 + GRID_JITTER * (rng.random::<f32>() - 0.5)) * ca;
+                let t = (j as f32 + 0.5 + GRID_JITTER * (rng.random::<f32>() - 0.5)) * cb;
                 let (p, c) = f(s, t);
                 self.positions.push([p.x, p.y, p.z]);
                 self.colors.push(c);
@@ -150,14 +157,15 @@ pub fn generate_scene(cfg: &GenerateConfig, index: usize) -> GeneratedScene {
     let mut rng = Pcg64Mcg::seed_from_u64(stream);
     let total = clamped_normal(&mut rng, cfg.points, 0.9e5, 3.3e5) as usize;
     let half_x: f32 = rng.random_range(46.0..54.0);
-    let half_y = half_x * 0.8;
+    let half_y = half_x * 0.95;
     let tissue = tissue::Tissue::random(&mut rng, half_x, half_y);
 
-    // Instruments: tips hover over the middle of the field.
+    // Instruments: tips hover over the middle of the field, towards −y because the expert view
+    // is tilted towards +y and sees farther that way.
     let count = if rng.random::<f32>() < 0.5 { 1 } else { 2 };
     let centre = Vector3::new(
         rng.random_range(-12.0..12.0),
-        rng.random_range(-10.0..10.0),
+        rng.random_range(-16.0..0.0),
         0.0f32,
     );
     let spread: f32 = rng.random_range(6.0..14.0);
@@ -185,7 +193,8 @@ pub fn generate_scene(cfg: &GenerateConfig, index: usize) -> GeneratedScene {
     for tool in &tools {
         tool.sample(&mut rng, INSTRUMENT_DENSITY, &light, &mut sampler);
     }
-    let tissue_points = total.saturating_sub(sampler.positions.len()).max(total / 2);
+    let first_tissue_point = sampler.positions.len();
+    let tissue_points = total.saturating_sub(first_tissue_point).max(total / 2);
     let area = 4.0 * half_x * half_y;
     tissue_grid(
         &mut rng,
@@ -227,6 +236,7 @@ pub fn generate_scene(cfg: &GenerateConfig, index: usize) -> GeneratedScene {
         },
         trajectory,
         tips,
+        first_tissue_point,
         tissue,
     }
 }

@@ -5,7 +5,9 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use super::{EMPTY_KEY, FILL_RATIO, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views};
+use super::{
+    EMPTY_KEY, FILL_RATIO, GUARD, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views, zbuf_size,
+};
 use crate::points::{CHUNK, PointCloud, unpack_rgb};
 
 /// Renders on the CPU with rayon (the fast path on machines without a GPU).
@@ -42,20 +44,21 @@ impl Renderer for CpuRenderer {
     }
 
     fn render(&mut self, views: &[View], out: &mut RgbdBatch) -> Result<(), RenderError> {
-        check_views(views, self.scenes.len())?;
+        check_views(views, self.scenes.len(), (self.width, self.height))?;
         let (w, h) = (self.width as usize, self.height as usize);
         out.reset(self.width, self.height, views.len());
         let px = w * h;
+        let zbuf_len = zbuf_len(self.width, self.height);
         views
             .par_iter()
             .zip(out.rgb.par_chunks_mut(px * 3))
             .zip(out.depth.par_chunks_mut(px))
             .for_each_init(
-                || vec![EMPTY_KEY; px + 1],
+                || vec![EMPTY_KEY; zbuf_len],
                 |zbuf, ((view, rgb), depth)| {
                     let cloud = &self.scenes[view.scene];
                     let params = ViewParams::new(view);
-                    splat(cloud, &params, w, zbuf);
+                    splat(cloud, &params, zbuf);
                     resolve(cloud, zbuf, w, h, rgb, depth);
                 },
             );
@@ -67,11 +70,18 @@ impl Renderer for CpuRenderer {
 /// then a scalar loop scatters the block into the z-buffer.
 const BLOCK: usize = 64;
 
-/// Splats every visible point of `cloud` into `zbuf` (cleared first), keeping the smallest key.
-///
-/// `zbuf` holds one extra slot past the image: rejected points are sent there, which keeps the
-/// scatter loop free of unpredictable branches.
-pub fn splat(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [u64]) {
+/// Length of the z-buffer [`splat`] needs for a `width`×`height` image: the image with its guard
+/// band, plus one slot past the end that rejected points are sent to (which keeps the scatter
+/// loop free of unpredictable branches).
+pub fn zbuf_len(width: u32, height: u32) -> usize {
+    let (zw, zh) = zbuf_size(width, height);
+    zw as usize * zh as usize + 1
+}
+
+/// Splats every visible point of `cloud` into `zbuf` (cleared first, [`zbuf_len`] long, row
+/// stride `p.width`), keeping the smallest key.
+pub fn splat(cloud: &PointCloud, p: &ViewParams, zbuf: &mut [u64]) {
+    let width = p.width as usize;
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above. Only the vector width changes, not
@@ -166,17 +176,25 @@ pub fn key_depth(key: u64) -> f32 {
     f32::from_bits((key >> 32) as u32)
 }
 
-/// The key a pixel shows after the fill rule (see the module docs of `render`); the reference
-/// definition, used by tests. [`resolve`] computes the same thing for a whole frame.
-pub fn filled_key(zbuf: &[u64], width: usize, height: usize, x: usize, y: usize) -> u64 {
-    let own = zbuf[y * width + x];
-    let mut best = own;
-    for ny in y.saturating_sub(1)..(y + 2).min(height) {
-        for nx in x.saturating_sub(1)..(x + 2).min(width) {
-            best = best.min(zbuf[ny * width + nx]);
+/// The key output pixel (x, y) shows after the fill rule (see the module docs of `render`); the
+/// reference definition, used by tests. [`resolve`] computes the same thing for a whole frame.
+/// `zbuf` is laid out as [`splat`] writes it (guard band included).
+pub fn filled_key(zbuf: &[u64], width: usize, x: usize, y: usize) -> u64 {
+    let g = GUARD as usize;
+    let zw = width + 2 * g;
+    let (cx, cy) = (x + g, y + g);
+    let own = zbuf[cy * zw + cx];
+    let window_min = |r: usize| {
+        let mut best = EMPTY_KEY;
+        for ny in cy - r..=cy + r {
+            for nx in cx - r..=cx + r {
+                best = best.min(zbuf[ny * zw + nx]);
+            }
         }
-    }
-    choose(own, best)
+        best
+    };
+    let key = choose(own, window_min(1));
+    if key == EMPTY_KEY { window_min(2) } else { key }
 }
 
 #[inline(always)]
@@ -189,7 +207,8 @@ fn choose(own: u64, best: u64) -> u64 {
 }
 
 /// Applies the fill rule and writes RGB and depth for one frame. The 3×3 minimum is separable:
-/// a horizontal 3-minimum per row, then the minimum of three such rows.
+/// a horizontal 3-minimum per z-buffer row, then the minimum of three such rows; the rare pixels
+/// still empty then scan their 5×5 window. The guard band means no window is ever clipped.
 pub fn resolve(
     cloud: &PointCloud,
     zbuf: &[u64],
@@ -199,11 +218,13 @@ pub fn resolve(
     depth: &mut [f32],
 ) {
     let colors = cloud.colors();
-    let hmin = |row: &[u64], out: &mut [u64]| {
-        for x in 0..width {
-            let lo = x.saturating_sub(1);
-            let hi = (x + 1).min(width - 1);
-            out[x] = row[lo].min(row[x]).min(row[hi]);
+    let g = GUARD as usize;
+    let zw = width + 2 * g;
+    // Horizontal 3-minima of z-buffer row r, for the image columns.
+    let hmin = |r: usize, out: &mut [u64]| {
+        let row = &zbuf[r * zw + g - 1..r * zw + g + width + 1];
+        for (x, o) in out.iter_mut().enumerate() {
+            *o = row[x].min(row[x + 1]).min(row[x + 2]);
         }
     };
     let mut rows = [
@@ -211,20 +232,20 @@ pub fn resolve(
         vec![EMPTY_KEY; width],
         vec![EMPTY_KEY; width],
     ];
-    hmin(&zbuf[..width], &mut rows[1]);
+    hmin(g - 1, &mut rows[0]);
+    hmin(g, &mut rows[1]);
     for y in 0..height {
-        // rows[0], rows[1], rows[2] hold the horizontal minima of rows y-1, y, y+1.
-        if y + 1 < height {
-            hmin(&zbuf[(y + 1) * width..(y + 2) * width], &mut rows[2]);
-        } else {
-            rows[2].fill(EMPTY_KEY);
-        }
-        let own_row = &zbuf[y * width..(y + 1) * width];
+        // rows[0], rows[1], rows[2] hold the horizontal minima of z-buffer rows around image row y.
+        hmin(y + g + 1, &mut rows[2]);
+        let own_row = &zbuf[(y + g) * zw + g..(y + g) * zw + g + width];
         let rgb_row = &mut rgb[y * width * 3..(y + 1) * width * 3];
         let depth_row = &mut depth[y * width..(y + 1) * width];
         for x in 0..width {
             let best = rows[0][x].min(rows[1][x]).min(rows[2][x]);
-            let key = choose(own_row[x], best);
+            let mut key = choose(own_row[x], best);
+            if key == EMPTY_KEY {
+                key = filled_key(zbuf, width, x, y);
+            }
             if key == EMPTY_KEY {
                 rgb_row[3 * x..3 * x + 3].fill(0);
                 depth_row[x] = 0.0;

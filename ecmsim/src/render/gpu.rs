@@ -252,16 +252,18 @@ impl GpuRenderer {
         });
 
         let max_binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
-        let px_bytes = width as u64 * height as u64 * PIXEL_BYTES;
+        let (zw, zh) = super::zbuf_size(width, height);
+        // The z-buffer (with its guard band) is the largest per-frame buffer.
+        let px_bytes = zw as u64 * zh as u64 * PIXEL_BYTES;
         let chunk_frames = (max_binding.min(MAX_CHUNK_BYTES) / px_bytes)
             .min(limits.max_compute_workgroups_per_dimension as u64)
-            .min(u32::MAX as u64 / (width as u64 * height as u64 * 2)) as usize;
+            .min(u32::MAX as u64 / (zw as u64 * zh as u64 * 2)) as usize;
         if chunk_frames == 0 {
             return Err(RenderError::Gpu(format!(
                 "a {width}x{height} frame needs {px_bytes} bytes, more than one buffer may hold"
             )));
         }
-        let tiles = [width.div_ceil(TILE), height.div_ceil(TILE)];
+        let tiles = [zw.div_ceil(TILE), zh.div_ceil(TILE)];
         if tiles
             .iter()
             .any(|&t| t > limits.max_compute_workgroups_per_dimension)
@@ -312,6 +314,9 @@ impl GpuRenderer {
             let constants = [
                 ("image_width", width as f64),
                 ("image_height", height as f64),
+                ("zbuf_width", zw as f64),
+                ("zbuf_height", zh as f64),
+                ("guard", super::GUARD as f64),
                 ("fill_ratio", FILL_RATIO as f64),
                 ("packed_keys", if packed_keys { 1.0 } else { 0.0 }),
             ];
@@ -398,6 +403,8 @@ impl GpuRenderer {
         let frames = frames.max(old_frames);
         let groups = groups.max(old_groups);
         let px_bytes = self.width as u64 * self.height as u64 * PIXEL_BYTES * frames as u64;
+        let (zw, zh) = super::zbuf_size(self.width, self.height);
+        let zbuf_bytes = zw as u64 * zh as u64 * PIXEL_BYTES * frames as u64;
         let buffer = |label: &str, size: u64, usage: wgpu::BufferUsages| {
             self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
@@ -419,9 +426,9 @@ impl GpuRenderer {
         );
         // Packed keys fill binding 2 alone; binding 4 then only needs to exist.
         let (depth_bytes, index_bytes) = if self.packed_keys {
-            (px_bytes, 16)
+            (zbuf_bytes, 16)
         } else {
-            (px_bytes / 2, px_bytes / 2)
+            (zbuf_bytes / 2, zbuf_bytes / 2)
         };
         let depth = buffer("ecmsim zbuf keys", depth_bytes, U::STORAGE);
         let index = buffer("ecmsim zbuf index", index_bytes, U::STORAGE);
@@ -513,6 +520,8 @@ impl GpuRenderer {
 
         let frames = views.len() as u32;
         let tiles = (self.width.div_ceil(TILE), self.height.div_ceil(TILE));
+        let (zw, zh) = super::zbuf_size(self.width, self.height);
+        let zbuf_tiles = (zw.div_ceil(TILE), zh.div_ceil(TILE));
         let offset = |k: usize| (k as u64 * self.batch_stride) as u32;
         let mut encoder = self
             .device
@@ -526,7 +535,7 @@ impl GpuRenderer {
             });
             pass.set_pipeline(&self.clear);
             pass.set_bind_group(0, &buf.bind_group, &[0]);
-            pass.dispatch_workgroups(tiles.0, tiles.1, frames);
+            pass.dispatch_workgroups(zbuf_tiles.0, zbuf_tiles.1, frames);
             // wgpu orders dispatches in a pass with barriers on the storage buffers, so the clear
             // lands first and every depth splat finishes before the index splats compare with it.
             for pipeline in &self.splat {
@@ -654,7 +663,7 @@ impl Renderer for GpuRenderer {
     }
 
     fn render(&mut self, views: &[View], out: &mut RgbdBatch) -> Result<(), RenderError> {
-        check_views(views, self.scenes.len())?;
+        check_views(views, self.scenes.len(), (self.width, self.height))?;
         self.check_failure()?;
         out.reset(self.width, self.height, views.len());
         let px = self.width as usize * self.height as usize;

@@ -3,16 +3,20 @@
 //!
 //! # Splat footprint rule
 //! 1. **Splat**: every point inside the view frustum (near ≤ z ≤ far) lands on exactly one pixel,
-//!    `(⌊u + ½⌋, ⌊v + ½⌋)` for its projection `(u, v)` (OpenCV: pixel centres at integers). Each
+//!    `(⌊u + ½⌋, ⌊v + ½⌋)` for its projection `(u, v)` (OpenCV: pixel centres at integers), of a
+//!    z-buffer that extends [`GUARD`] pixel beyond the image on every side. Each
 //!    pixel keeps the nearest point; equal depths go to the lower point index, so the result does
 //!    not depend on thread scheduling. The key `depth_bits << 32 | index` orders both at once.
 //! 2. **Fill**: a pixel then shows the nearest point of its 3×3 neighbourhood if it is empty or
 //!    if its own point is more than [`FILL_RATIO`] times farther than that neighbour (it sees a far
-//!    surface through a gap in a near one). Otherwise it keeps its own point.
+//!    surface through a gap in a near one). Otherwise it keeps its own point. A pixel that is
+//!    still empty (nothing in its 3×3 window) shows the nearest point of its 5×5 window.
 //!
-//! So a point covers its own pixel, and also the 8 around it wherever nothing at least 1/20
-//! nearer is there: surfaces sampled more finely than 2 px per point render without holes, and
-//! silhouettes grow by at most one pixel. Depth is the chosen point's camera z (mm); 0 = empty.
+//! So a point covers its own pixel, the 8 around it wherever nothing at least 1/20 nearer is
+//! there, and the ring beyond those where nothing else is at all: gaps up to 4 px between points
+//! close (the image border included, thanks to the guard band); silhouettes grow by one pixel
+//! over farther surfaces and by two against empty background.
+//! Depth is the chosen point's camera z (mm); 0 = empty.
 
 pub mod cpu;
 pub mod gpu;
@@ -21,6 +25,7 @@ mod view;
 use std::sync::Arc;
 
 pub use cpu::CpuRenderer;
+pub use gpu::GpuOptions;
 pub use gpu::GpuRenderer;
 pub use view::{View, ViewParams};
 
@@ -32,6 +37,15 @@ pub const FILL_RATIO: f32 = 1.05;
 
 /// Key of an empty pixel in the z-buffer.
 pub const EMPTY_KEY: u64 = u64::MAX;
+
+/// Width of the z-buffer's guard band (px): points up to two pixels outside the image are
+/// splatted too, so the fill rule treats border pixels like any other.
+pub const GUARD: u32 = 2;
+
+/// Z-buffer size (width, height) for a `width`×`height` image: the image plus the guard band.
+pub fn zbuf_size(width: u32, height: u32) -> (u32, u32) {
+    (width + 2 * GUARD, height + 2 * GUARD)
+}
 
 /// Output of one batched render: `frames` images of `height`×`width`.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -129,7 +143,8 @@ pub trait Renderer: Send {
     /// Makes a cloud renderable and returns its slot (slots count up from 0).
     fn add_scene(&mut self, cloud: Arc<PointCloud>) -> Result<usize, RenderError>;
 
-    /// Renders one frame per view into `out` (resized to fit).
+    /// Renders one frame per view into `out` (resized to fit). Each view's intrinsics must be
+    /// of the renderer's size.
     fn render(&mut self, views: &[View], out: &mut RgbdBatch) -> Result<(), RenderError>;
 }
 
@@ -155,8 +170,17 @@ pub fn create(kind: RendererKind, width: u32, height: u32) -> Result<Box<dyn Ren
 }
 
 /// Validates views against the number of scenes; shared by the backends.
-pub(crate) fn check_views(views: &[View], scenes: usize) -> Result<(), RenderError> {
+pub(crate) fn check_views(views: &[View], scenes: usize, size: (u32, u32)) -> Result<(), RenderError> {
     for (i, v) in views.iter().enumerate() {
+        if (v.intrinsics.width, v.intrinsics.height) != size {
+            return Err(RenderError::BadView {
+                view: i,
+                message: format!(
+                    "intrinsics are {}x{}, the renderer draws {}x{} (scale them with Intrinsics::scaled_to)",
+                    v.intrinsics.width, v.intrinsics.height, size.0, size.1
+                ),
+            });
+        }
         if v.scene >= scenes {
             return Err(RenderError::UnknownScene {
                 view: i,

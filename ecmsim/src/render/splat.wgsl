@@ -13,9 +13,13 @@
 // Adapters with 64-bit atomic min get the section after the INT64 marker as well, and use a
 // single splat pass on whole u64 keys instead (`packed_keys`).
 
-// Output size in pixels and the fill threshold, fixed per renderer.
+// Output size in pixels, the z-buffer's (the output plus a one-pixel guard band all round, so
+// points just outside the image still fill its border), and the fill threshold.
 override image_width: u32;
 override image_height: u32;
+override zbuf_width: u32;
+override zbuf_height: u32;
+override guard: u32;
 override fill_ratio: f32;
 // Keys are one u64 per pixel in binding 2 (low word index, high word depth), binding 4 unused.
 override packed_keys: bool = false;
@@ -83,23 +87,28 @@ fn project(v: Projection, p: vec3<f32>) -> vec2<u32> {
     let x = u32(u);
     let y = u32(t);
     // Intrinsics larger than the output would otherwise write into the next row or frame.
-    if x >= image_width || y >= image_height {
+    if x >= zbuf_width || y >= zbuf_height {
         return vec2<u32>(EMPTY, 0u);
     }
-    return vec2<u32>(y * image_width + x, bitcast<u32>(w));
+    return vec2<u32>(y * zbuf_width + x, bitcast<u32>(w));
 }
 
-// First pixel of the image slot of view `v` of the current run.
+// First z-buffer pixel of the image slot of view `v` of the current run.
 fn frame_base(v: u32) -> u32 {
+    return views[batch.view_base + v].frame * zbuf_width * zbuf_height;
+}
+
+// First output pixel of the image slot of view `v` of the current run.
+fn output_base(v: u32) -> u32 {
     return views[batch.view_base + v].frame * image_width * image_height;
 }
 
 @compute @workgroup_size(16, 16, 1)
 fn clear(@builtin(global_invocation_id) gid: vec3<u32>) {
-    if gid.x >= image_width || gid.y >= image_height {
+    if gid.x >= zbuf_width || gid.y >= zbuf_height {
         return;
     }
-    let k = (gid.z * image_height + gid.y) * image_width + gid.x;
+    let k = (gid.z * zbuf_height + gid.y) * zbuf_width + gid.x;
     if packed_keys {
         depth_plain[2u * k] = EMPTY;
         depth_plain[2u * k + 1u] = EMPTY;
@@ -171,16 +180,16 @@ fn resolve(@builtin(global_invocation_id) gid: vec3<u32>) {
     if x >= image_width || y >= image_height {
         return;
     }
+    // Output pixel (x, y) is z-buffer pixel (x + guard, y + guard); its 5×5 neighbourhood
+    // always lies inside the guard band, so no load is ever clamped.
     let base = frame_base(gid.z);
-    let own = key_at(base + y * image_width + x);
-    // Clamping repeats border pixels instead of skipping them, which leaves the minimum alone
-    // and gives every invocation the same nine loads.
-    let cols = vec3<u32>(max(x, 1u) - 1u, x, min(x + 1u, image_width - 1u));
-    let rows = vec3<u32>(max(y, 1u) - 1u, y, min(y + 1u, image_height - 1u)) * image_width + base;
+    let cx = x + guard;
+    let cy = y + guard;
+    let own = key_at(base + cy * zbuf_width + cx);
     var best = own;
-    for (var j = 0u; j < 3u; j++) {
-        for (var i = 0u; i < 3u; i++) {
-            let k = key_at(rows[j] + cols[i]);
+    for (var j = cy - 1u; j <= cy + 1u; j++) {
+        for (var i = cx - 1u; i <= cx + 1u; i++) {
+            let k = key_at(base + j * zbuf_width + i);
             if key_less(k, best) {
                 best = k;
             }
@@ -190,13 +199,24 @@ fn resolve(@builtin(global_invocation_id) gid: vec3<u32>) {
     if own.x == EMPTY || bitcast<f32>(own.x) > bitcast<f32>(best.x) * fill_ratio {
         key = best;
     }
+    // Still empty: the nearest point of the 5×5 window (as `cpu::filled_key`).
+    if key.x == EMPTY {
+        for (var j = cy - 2u; j <= cy + 2u; j++) {
+            for (var i = cx - 2u; i <= cx + 2u; i++) {
+                let k = key_at(base + j * zbuf_width + i);
+                if key_less(k, key) {
+                    key = k;
+                }
+            }
+        }
+    }
     var result = vec2<u32>(0u, 0u);
     // The index test also catches a depth whose index pass found no match, which exact
     // re-projection rules out but a miscompiled driver might not.
     if key.x != EMPTY && key.y < batch.point_count {
         result = vec2<u32>(points[key.y].rgb, key.x);
     }
-    outputs[base + y * image_width + x] = result;
+    outputs[output_base(gid.z) + y * image_width + x] = result;
 }
 
 // INT64: needs SHADER_INT64 and SHADER_INT64_ATOMIC_MIN_MAX; `gpu.rs` cuts the source here for

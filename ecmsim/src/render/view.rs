@@ -35,8 +35,9 @@ impl View {
 /// Per-view constants in f32, laid out as the shader's uniform.
 ///
 /// `rows` is `K' · camera_from_world` (3×4, row-major), where `K'` is the intrinsic matrix with
-/// ½ px added to the principal point: for a world point p, `(r0·p, r1·p, r2·p) = (w(u+½), w(v+½), w)`
-/// with w the camera depth, so the pixel is simply `⌊r0·p / w⌋, ⌊r1·p / w⌋`.
+/// ½ px + the guard band g added to the principal point: for a world point p,
+/// `(r0·p, r1·p, r2·p) = (w(u+½+g), w(v+½+g), w)` with w the camera depth, so the z-buffer pixel is
+/// simply `⌊r0·p / w⌋, ⌊r1·p / w⌋`; `width`/`height` are the z-buffer's (image + 2g).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct ViewParams {
@@ -57,14 +58,15 @@ impl ViewParams {
     pub fn new(view: &View) -> ViewParams {
         let k = &view.intrinsics;
         let cam_from_world = view.world_from_camera.inverse().to_homogeneous();
+        let g = super::GUARD as f64;
         let kp = nalgebra::Matrix3x4::new(
             k.fx,
             0.0,
-            k.cx + 0.5,
+            k.cx + 0.5 + g,
             0.0, //
             0.0,
             k.fy,
-            k.cy + 0.5,
+            k.cy + 0.5 + g,
             0.0, //
             0.0,
             0.0,
@@ -76,8 +78,8 @@ impl ViewParams {
             rows: std::array::from_fn(|r| std::array::from_fn(|c| p[(r, c)] as f32)),
             near: view.near,
             far: view.far,
-            width: k.width as f32,
-            height: k.height as f32,
+            width: super::zbuf_size(k.width, k.height).0 as f32,
+            height: super::zbuf_size(k.width, k.height).1 as f32,
         }
     }
 
