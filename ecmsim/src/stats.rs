@@ -2,6 +2,7 @@
 
 use serde::Serialize;
 
+use crate::augment::{PreprocessConfig, table_steps};
 use crate::scene::SceneSet;
 
 /// Mean and (population) standard deviation.
@@ -48,10 +49,19 @@ pub struct SplitStats {
     pub points_1e5: MeanStd,
     /// Camera path length of the raw trajectory (mm).
     pub distance_mm: MeanStd,
+    /// Expert steps after smoothing and resampling (`augment::table_steps`, default config).
+    pub steps: MeanStd,
 }
 
 /// Table I rows: each split of the manifest, then `total`.
 pub fn table(set: &SceneSet) -> Vec<SplitStats> {
+    let cfg = PreprocessConfig::default();
+    // A trajectory that cannot be preprocessed counts as NaN, which shows in the table.
+    let steps: Vec<f64> = set
+        .scenes
+        .iter()
+        .map(|s| table_steps(&s.trajectory, &cfg).map_or(f64::NAN, |n| n as f64))
+        .collect();
     let row = |split: &str, ids: &[usize]| {
         let f = |g: &dyn Fn(usize) -> f64| MeanStd::of(&ids.iter().map(|&i| g(i)).collect::<Vec<_>>());
         SplitStats {
@@ -60,6 +70,7 @@ pub fn table(set: &SceneSet) -> Vec<SplitStats> {
             duration_s: f(&|i| set.scenes[i].trajectory.duration()),
             points_1e5: f(&|i| set.scenes[i].cloud.len() as f64 / 1e5),
             distance_mm: f(&|i| set.scenes[i].trajectory.path_length()),
+            steps: f(&|i| steps[i]),
         }
     };
     let mut rows: Vec<SplitStats> = set
@@ -76,12 +87,12 @@ pub fn table(set: &SceneSet) -> Vec<SplitStats> {
 /// Renders the rows as a markdown table.
 pub fn markdown(rows: &[SplitStats]) -> String {
     let mut s = String::from(
-        "| split | num | duration / s | points / 1e5 | distance / mm |\n|---|---|---|---|---|\n",
+        "| split | num | duration / s | points / 1e5 | distance / mm | steps |\n|---|---|---|---|---|---|\n",
     );
     for r in rows {
         s += &format!(
-            "| {} | {} | {} | {} | {} |\n",
-            r.split, r.num, r.duration_s, r.points_1e5, r.distance_mm
+            "| {} | {} | {} | {} | {} | {} |\n",
+            r.split, r.num, r.duration_s, r.points_1e5, r.distance_mm, r.steps
         );
     }
     s
