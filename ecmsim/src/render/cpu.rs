@@ -81,27 +81,26 @@ pub fn zbuf_len(width: u32, height: u32) -> usize {
 /// Splats every visible point of `cloud` into `zbuf` (cleared first, [`zbuf_len`] long, row
 /// stride `p.width`), keeping the smallest key.
 pub fn splat(cloud: &PointCloud, p: &ViewParams, zbuf: &mut [u64]) {
-    let width = p.width as usize;
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above. Only the vector width changes, not
         // the arithmetic (no FMA contraction), so the result is bit-identical.
         #[allow(unsafe_code)]
         unsafe {
-            return splat_avx2(cloud, p, width, zbuf);
+            return splat_avx2(cloud, p, zbuf);
         }
     }
-    splat_portable(cloud, p, width, zbuf)
+    splat_portable(cloud, p, zbuf)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn splat_avx2(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [u64]) {
-    splat_portable(cloud, p, width, zbuf)
+fn splat_avx2(cloud: &PointCloud, p: &ViewParams, zbuf: &mut [u64]) {
+    splat_portable(cloud, p, zbuf)
 }
 
 #[inline(always)]
-fn splat_portable(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [u64]) {
+fn splat_portable(cloud: &PointCloud, p: &ViewParams, zbuf: &mut [u64]) {
     zbuf.fill(EMPTY_KEY);
     let trash = (zbuf.len() - 1) as u32;
     let (xs, ys, zs) = (cloud.xs(), cloud.ys(), cloud.zs());
@@ -120,7 +119,6 @@ fn splat_portable(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [
                 let (x, y, z) = (&xs[r.clone()], &ys[r.clone()], &zs[r]);
                 project_block(
                     p,
-                    width,
                     trash,
                     [x, y, z].map(|a| a.try_into().expect("full block")),
                     &mut pixel,
@@ -134,7 +132,7 @@ fn splat_portable(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [
                     b
                 };
                 let (x, y, z) = (pad(xs), pad(ys), pad(zs));
-                project_block(p, width, trash, [&x, &y, &z], &mut pixel, &mut depth);
+                project_block(p, trash, [&x, &y, &z], &mut pixel, &mut depth);
             }
             for k in 0..n {
                 let key = (depth[k] as u64) << 32 | (block + k) as u64;
@@ -151,7 +149,6 @@ fn splat_portable(cloud: &PointCloud, p: &ViewParams, width: usize, zbuf: &mut [
 #[inline(always)]
 fn project_block(
     p: &ViewParams,
-    width: usize,
     trash: u32,
     [xs, ys, zs]: [&[f32; BLOCK]; 3],
     pixel: &mut [u32; BLOCK],
@@ -165,8 +162,13 @@ fn project_block(
         let v = (r1[0] * x + r1[1] * y + r1[2] * z + r1[3]) / w;
         // Written so that NaN fails every comparison and is rejected.
         let inside = w >= p.near && w <= p.far && u >= 0.0 && u < p.width && v >= 0.0 && v < p.height;
-        let index = (v as i32) * width as i32 + u as i32;
-        pixel[k] = if inside { index as u32 } else { trash };
+        // The pixel index computed in f32 (exact: it is an integer below 2^24) and read out of
+        // the bit pattern after adding 2^23: unlike a saturating `as` cast this vectorizes.
+        // Clamping first keeps rejected (even NaN) points in range.
+        let uf = u.max(0.0).min(p.width - 1.0).floor();
+        let vf = v.max(0.0).min(p.height - 1.0).floor();
+        let index = (vf * p.width + uf + 8_388_608.0).to_bits() - 0x4B00_0000;
+        pixel[k] = if inside { index } else { trash };
         depth[k] = w.to_bits();
     }
 }
