@@ -8,7 +8,7 @@ use ecmsim::bench::{add_scenes, sample_views};
 use ecmsim::generate::{GenerateConfig, generate_scene};
 use ecmsim::points::PointCloud;
 use ecmsim::render::cpu::{resolve, splat, zbuf_len};
-use ecmsim::render::{CpuRenderer, EMPTY_KEY, Renderer, RgbdBatch, ViewParams};
+use ecmsim::render::{CpuRenderer, EMPTY_KEY, Renderer, RgbdBatch, View, ViewParams};
 use ecmsim::scene::Scene;
 
 fn scenes(n: usize) -> Vec<Scene> {
@@ -73,5 +73,79 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench);
+/// An env step (actions, render, errors, out-of-scene checks, reward) against the render alone,
+/// for 64 envs over 4 scenes: the step must cost at most a few percent more.
+fn bench_episode(c: &mut Criterion) {
+    use ecmsim::episode::{EnvBatch, EpisodeConfig, Task};
+    use std::sync::Arc;
+    use std::time::{Duration, Instant};
+    let set = scenes(4);
+    let cfg = EpisodeConfig::default();
+    let (w, h) = (160u32, 128u32);
+    let make = || {
+        let mut r = CpuRenderer::new(w, h);
+        let slots: Vec<usize> = set
+            .iter()
+            .map(|s| r.add_scene(Arc::new(s.cloud.clone())).unwrap())
+            .collect();
+        let tasks: Vec<Arc<Task>> = set
+            .iter()
+            .map(|s| Arc::new(Task::new(s, &cfg).unwrap()))
+            .collect();
+        let env_tasks: Vec<usize> = (0..64).map(|i| i % 4).collect();
+        EnvBatch::new(Box::new(r), tasks, slots, &env_tasks, cfg).unwrap()
+    };
+    let mut group = c.benchmark_group("episode64");
+    group.throughput(Throughput::Elements(64));
+    group.sample_size(20);
+    let mut envs = make();
+    envs.reset(&(0..64).map(|i| (i, i as u64, None)).collect::<Vec<_>>())
+        .unwrap();
+    // The same poses the envs are at, rendered directly.
+    let mut renderer = CpuRenderer::new(w, h);
+    for s in &set {
+        renderer.add_scene(Arc::new(s.cloud.clone())).unwrap();
+    }
+    let views: Vec<View> = envs
+        .envs()
+        .iter()
+        .map(|e| View {
+            scene: e.task,
+            world_from_camera: e.pose,
+            intrinsics: set[e.task].meta.intrinsics.scaled_to(w, h),
+            near: 1.0,
+            far: 250.0,
+        })
+        .collect();
+    let mut out = RgbdBatch::default();
+    group.bench_function("render_only", |b| {
+        b.iter(|| renderer.render(black_box(&views), &mut out).unwrap())
+    });
+    group.bench_function("env_step", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for i in 0..iters {
+                // Small moves keep the envs alive; finished episodes restart outside the clock.
+                let done: Vec<(usize, u64, Option<usize>)> = envs
+                    .envs()
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, e)| e.done)
+                    .map(|(k, _)| (k, i, None))
+                    .collect();
+                if !done.is_empty() {
+                    envs.reset(&done).unwrap();
+                }
+                let actions = vec![[0.05, -0.05, 0.0, 0.02, 0.0, -0.02]; 64];
+                let t = Instant::now();
+                black_box(envs.step(&actions).unwrap());
+                total += t.elapsed();
+            }
+            total
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench, bench_episode);
 criterion_main!(benches);

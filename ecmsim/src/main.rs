@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use ecmsim::generate::{GenerateConfig, generate_set};
 use ecmsim::picture::{colorize_depth, contact_sheet, write_rgb_png};
 use ecmsim::pose::{Pose, pose_from_tum};
-use ecmsim::render::{RendererKind, RgbdBatch, View, create};
+use ecmsim::render::{Renderer, RendererKind, RgbdBatch, View, create};
 use ecmsim::scene::{Scene, SceneSet};
 
 /// ECMSim: laparoscope simulator over point-cloud surgical scenes.
@@ -92,6 +92,19 @@ struct RenderArgs {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Env step (actions, render, scoring) against the render alone, alternating the two so that
+    /// both see the same machine state; prints medians and the overhead ratio.
+    Episode {
+        /// Scene set folder.
+        #[arg(long)]
+        scenes: PathBuf,
+        /// Envs in the batch (spread over the first 8 train scenes).
+        #[arg(long, default_value_t = 64)]
+        envs: usize,
+        /// Pairs of measurements.
+        #[arg(long, default_value_t = 60)]
+        repeats: usize,
+    },
     /// Render throughput (frames/s) per batch size, on one scene and on mixed scenes.
     Render {
         /// Scene set folder.
@@ -145,6 +158,11 @@ fn main() -> Result<()> {
         },
         Command::Render(args) => render(&args),
         Command::Bench { command } => match command {
+            BenchCommand::Episode {
+                scenes,
+                envs,
+                repeats,
+            } => bench_episode(&scenes, envs, repeats),
             BenchCommand::Render {
                 scenes,
                 batch,
@@ -369,5 +387,72 @@ fn bench_render(dir: &Path, batches: &[usize], kind: RendererKind, opts: &BenchO
             }
         }
     }
+    Ok(())
+}
+
+fn bench_episode(dir: &Path, n_envs: usize, repeats: usize) -> Result<()> {
+    use ecmsim::episode::{EnvBatch, EpisodeConfig, Task};
+    let set = SceneSet::load(dir)?;
+    let cfg = EpisodeConfig::default();
+    let (w, h) = (160, 128);
+    let scenes: Vec<&Scene> = set.scenes.iter().take(8).collect();
+    let mut renderer = ecmsim::render::CpuRenderer::new(w, h);
+    let slots = ecmsim::bench::add_scenes(&mut renderer, &scenes)?;
+    let tasks = scenes
+        .iter()
+        .map(|s| Task::new(s, &cfg).map(Arc::new))
+        .collect::<Result<Vec<_>, _>>()?;
+    let env_tasks: Vec<usize> = (0..n_envs).map(|i| i % scenes.len()).collect();
+    let mut plain = ecmsim::render::CpuRenderer::new(w, h);
+    ecmsim::bench::add_scenes(&mut plain, &scenes)?;
+    let mut envs = EnvBatch::new(Box::new(renderer), tasks, slots, &env_tasks, cfg)?;
+    let mut out = RgbdBatch::default();
+    let (mut t_render, mut t_step) = (Vec::new(), Vec::new());
+    for i in 0..repeats + 1 {
+        let done: Vec<(usize, u64, Option<usize>)> = envs
+            .envs()
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| e.done)
+            .map(|(k, _)| (k, i as u64, None))
+            .collect();
+        if !done.is_empty() {
+            envs.reset(&done)?;
+        }
+        let views: Vec<View> = envs
+            .envs()
+            .iter()
+            .map(|e| View {
+                scene: e.task,
+                world_from_camera: e.pose,
+                intrinsics: scenes[e.task].meta.intrinsics.scaled_to(w, h),
+                near: scenes[e.task].meta.near as f32,
+                far: scenes[e.task].meta.far as f32,
+            })
+            .collect();
+        let t = std::time::Instant::now();
+        plain.render(&views, &mut out)?;
+        let r = t.elapsed().as_secs_f64();
+        let actions = vec![[0.05, -0.05, 0.0, 0.02, 0.0, -0.02]; n_envs];
+        let t = std::time::Instant::now();
+        envs.step(&actions)?;
+        let s = t.elapsed().as_secs_f64();
+        if i > 0 {
+            t_render.push(r);
+            t_step.push(s);
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (r, s) = (median(&mut t_render), median(&mut t_step));
+    println!(
+        "{}",
+        serde_json::json!({
+            "envs": n_envs, "repeats": repeats, "render_ms": r * 1e3, "step_ms": s * 1e3,
+            "step_over_render": s / r, "threads": rayon::current_num_threads(),
+        })
+    );
     Ok(())
 }

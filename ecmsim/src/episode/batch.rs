@@ -2,6 +2,7 @@
 
 use std::sync::Arc;
 
+use rayon::prelude::*;
 use serde::Serialize;
 
 use super::reward::{normalized_error, task_reward};
@@ -223,9 +224,22 @@ impl EnvBatch {
             slot.steps += 1;
         }
         self.render_envs(envs)?;
+        // The image checks scan each frame; in parallel they stay a small fraction of the render.
+        let (obs, cfg) = (&self.obs, &self.cfg);
+        let checks: Vec<(usize, f64)> = envs
+            .iter()
+            .map(|&env| {
+                let e = &self.envs[env];
+                (env, position_error(&e.pose, self.tasks[e.task].goal()))
+            })
+            .collect();
+        let out: Vec<Option<OutOfScene>> = checks
+            .par_iter()
+            .map(|&(env, dp)| out_of_scene(obs, env, dp, cfg))
+            .collect();
         let mut infos = Vec::with_capacity(envs.len());
         for (k, &env) in envs.iter().enumerate() {
-            let out = self.out_of_scene(env);
+            let out = out[k];
             let (mut info, after) = self.info(env, 0.0, clipped[k], out);
             info.reward = task_reward(&self.cfg.reward, before[k], after, info.success, out.is_some());
             self.envs[env].done = info.terminated || info.truncated;
@@ -291,30 +305,6 @@ impl EnvBatch {
         (info, err)
     }
 
-    /// Out-of-scene rules on the env's fresh frame (see [`EpisodeConfig`]).
-    fn out_of_scene(&self, env: usize) -> Option<OutOfScene> {
-        let e = &self.envs[env];
-        if position_error(&e.pose, self.tasks[e.task].goal()) > self.cfg.max_goal_distance_mm {
-            return Some(OutOfScene::Lost);
-        }
-        let depth = self.obs.depth_frame(env);
-        let covered = depth.iter().filter(|&&d| d > 0.0).count();
-        if (covered as f64) < self.cfg.min_coverage * depth.len() as f64 {
-            return Some(OutOfScene::Empty);
-        }
-        let (w, h) = (self.obs.width as usize, self.obs.height as usize);
-        let mut centre: Vec<f32> = (h / 3..2 * h / 3)
-            .flat_map(|y| depth[y * w + w / 3..y * w + 2 * w / 3].iter().copied())
-            .filter(|&d| d > 0.0)
-            .collect();
-        if centre.is_empty() {
-            return Some(OutOfScene::Empty);
-        }
-        let mid = centre.len() / 2;
-        let (_, median, _) = centre.select_nth_unstable_by(mid, f32::total_cmp);
-        (f64::from(*median) < self.cfg.min_clearance_mm).then_some(OutOfScene::Collision)
-    }
-
     /// Renders the given envs in one call and copies their frames into the observation.
     fn render_envs(&mut self, envs: &[usize]) -> Result<(), EpisodeError> {
         let (w, h) = self.renderer.size();
@@ -344,4 +334,27 @@ impl EnvBatch {
         }
         Ok(())
     }
+}
+
+/// Out-of-scene rules on env `env`'s fresh frame, `dp` mm from the goal (see [`EpisodeConfig`]).
+fn out_of_scene(obs: &RgbdBatch, env: usize, dp: f64, cfg: &EpisodeConfig) -> Option<OutOfScene> {
+    if dp > cfg.max_goal_distance_mm {
+        return Some(OutOfScene::Lost);
+    }
+    let depth = obs.depth_frame(env);
+    let covered = depth.iter().filter(|&&d| d > 0.0).count();
+    if (covered as f64) < cfg.min_coverage * depth.len() as f64 {
+        return Some(OutOfScene::Empty);
+    }
+    let (w, h) = (obs.width as usize, obs.height as usize);
+    let mut centre: Vec<f32> = (h / 3..2 * h / 3)
+        .flat_map(|y| depth[y * w + w / 3..y * w + 2 * w / 3].iter().copied())
+        .filter(|&d| d > 0.0)
+        .collect();
+    if centre.is_empty() {
+        return Some(OutOfScene::Empty);
+    }
+    let mid = centre.len() / 2;
+    let (_, median, _) = centre.select_nth_unstable_by(mid, f32::total_cmp);
+    (f64::from(*median) < cfg.min_clearance_mm).then_some(OutOfScene::Collision)
 }
