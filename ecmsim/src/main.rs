@@ -28,6 +28,25 @@ enum Command {
     },
     /// Render a scene to PNG files (RGB and colour-mapped depth).
     Render(RenderArgs),
+    /// Run the expert policy from random starts and print SR, action efficiency and steps per
+    /// scene and overall (mean ± std across scenes), as the paper's "Expert policy" row.
+    Expert {
+        /// Scene set folder.
+        #[arg(long)]
+        scenes: PathBuf,
+        /// Split to evaluate (`train`, `test` or `all`).
+        #[arg(long, default_value = "test")]
+        split: String,
+        /// Episodes per scene.
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        /// Seed of the start poses (episode k of scene i uses seed·1e6 + i·1e3 + k).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Print JSON instead of markdown.
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -157,6 +176,13 @@ fn main() -> Result<()> {
             ScenesCommand::Stats { dir, json } => stats(&dir, json),
         },
         Command::Render(args) => render(&args),
+        Command::Expert {
+            scenes,
+            split,
+            episodes,
+            seed,
+            json,
+        } => expert(&scenes, &split, episodes, seed, json),
         Command::Bench { command } => match command {
             BenchCommand::Episode {
                 scenes,
@@ -454,5 +480,90 @@ fn bench_episode(dir: &Path, n_envs: usize, repeats: usize) -> Result<()> {
             "step_over_render": s / r, "threads": rayon::current_num_threads(),
         })
     );
+    Ok(())
+}
+
+fn expert(dir: &Path, split: &str, episodes: usize, seed: u64, json: bool) -> Result<()> {
+    use ecmsim::episode::{EnvBatch, EpisodeConfig, Task};
+    use ecmsim::metrics::{EpisodeRecord, metrics, summarize};
+    let set = SceneSet::load(dir)?;
+    let ids = set
+        .split(split)
+        .with_context(|| format!("the manifest has no split `{split}`"))?;
+    if ids.is_empty() || episodes == 0 {
+        bail!(
+            "nothing to evaluate: split `{split}` has {} scenes, {episodes} episodes each",
+            ids.len()
+        );
+    }
+    let cfg = EpisodeConfig::default();
+    let mut renderer = create(RendererKind::Auto, 160, 128)?;
+    let scenes: Vec<&Scene> = ids.iter().map(|&i| &set.scenes[i]).collect();
+    let slots = ecmsim::bench::add_scenes(renderer.as_mut(), &scenes)?;
+    let tasks = scenes
+        .iter()
+        .map(|s| Task::new(s, &cfg).map(Arc::new))
+        .collect::<Result<Vec<_>, _>>()?;
+    let env_tasks: Vec<usize> = (0..scenes.len())
+        .flat_map(|t| std::iter::repeat_n(t, episodes))
+        .collect();
+    let mut envs = EnvBatch::new(renderer, tasks, slots, &env_tasks, cfg)?;
+    let resets: Vec<(usize, u64, Option<usize>)> = (0..env_tasks.len())
+        .map(|e| {
+            (
+                e,
+                seed * 1_000_000 + ids[e / episodes] as u64 * 1000 + (e % episodes) as u64,
+                None,
+            )
+        })
+        .collect();
+    envs.reset(&resets)?;
+    let starts: Vec<[f64; 3]> = envs
+        .envs()
+        .iter()
+        .map(|e| e.pose.translation.vector.into())
+        .collect();
+    let mut records: Vec<Option<EpisodeRecord>> = vec![None; env_tasks.len()];
+    while records.iter().any(Option::is_none) {
+        let active: Vec<usize> = (0..env_tasks.len()).filter(|&e| records[e].is_none()).collect();
+        let all = envs.expert_actions();
+        let actions: Vec<[f64; 6]> = active.iter().map(|&e| all[e]).collect();
+        for (k, info) in envs.step_envs(&active, &actions)?.into_iter().enumerate() {
+            if info.terminated || info.truncated {
+                let e = active[k];
+                records[e] = Some(EpisodeRecord {
+                    success: info.success && info.out_of_scene.is_none(),
+                    steps: info.steps,
+                    start: starts[e],
+                    end: [info.pose[0], info.pose[1], info.pose[2]],
+                });
+            }
+        }
+    }
+    let records: Vec<EpisodeRecord> = records.into_iter().flatten().collect();
+    let per_scene: Vec<_> = records.chunks(episodes).map(metrics).collect();
+    let summary = summarize(&per_scene);
+    if json {
+        let rows: Vec<_> = scenes
+            .iter()
+            .zip(&per_scene)
+            .map(|(s, m)| serde_json::json!({ "scene": s.name, "metrics": m }))
+            .collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "policy": "expert", "split": split, "episodes_per_scene": episodes, "seed": seed,
+                "per_scene": rows, "summary": summary,
+            }))?
+        );
+    } else {
+        println!(
+            "| policy | split | scenes | SR / % | a_eff / mm per step | steps |\n|---|---|---|---|---|---|"
+        );
+        println!(
+            "| expert | {split} | {} | {} | {} | {} |",
+            summary.scenes, summary.success_rate, summary.action_efficiency, summary.steps
+        );
+    }
     Ok(())
 }

@@ -1,0 +1,165 @@
+//! The `ecmsim` binary end to end on a tiny scene set: generate, stats, render pictures, the
+//! expert evaluation and a short benchmark, plus clear errors for bad arguments.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn ecmsim(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ecmsim"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .env("ECMSIM_SKIP_GPU_TESTS", "1")
+        .output()
+        .expect("the ecmsim binary runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = ecmsim(args);
+    assert!(
+        out.status.success(),
+        "ecmsim {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn is_png(path: &Path) -> bool {
+    std::fs::read(path)
+        .map(|b| b.starts_with(b"\x89PNG\r\n\x1a\n"))
+        .unwrap_or(false)
+}
+
+#[test]
+fn generate_stats_render_expert_bench() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = dir.path().join("set");
+    let set_s = set.to_str().unwrap();
+    ok(&[
+        "scenes", "generate", "--count", "3", "--test", "1", "--seed", "4", "--out", set_s,
+    ]);
+
+    let stats = ok(&["scenes", "stats", set_s]);
+    assert!(
+        stats.contains("| train | 2 |") && stats.contains("| test | 1 |") && stats.contains("| total | 3 |"),
+        "{stats}"
+    );
+    let json: serde_json::Value = serde_json::from_str(&ok(&["scenes", "stats", set_s, "--json"])).unwrap();
+    assert_eq!(json.as_array().unwrap().len(), 3);
+    assert!(json[2]["steps"]["mean"].as_f64().unwrap() > 0.0);
+
+    let scene = set.join("scene-000");
+    let scene_s = scene.to_str().unwrap();
+    let png = dir.path().join("pics/final.png");
+    ok(&[
+        "render",
+        "--scene",
+        scene_s,
+        "--frame",
+        "-1",
+        "--out",
+        png.to_str().unwrap(),
+        "--renderer",
+        "cpu",
+    ]);
+    assert!(is_png(&png) && is_png(&dir.path().join("pics/final_depth.png")));
+    let frames = dir.path().join("frames");
+    ok(&[
+        "render",
+        "--scene",
+        scene_s,
+        "--trajectory",
+        "--out",
+        frames.to_str().unwrap(),
+        "--renderer",
+        "cpu",
+    ]);
+    assert!(is_png(&frames.join("contact_sheet.png")) && is_png(&frames.join("frame_000.png")));
+    let pose = dir.path().join("pose.png");
+    ok(&[
+        "render",
+        "--scene",
+        scene_s,
+        "--pose",
+        "0 0 60 1 0 0 0",
+        "--out",
+        pose.to_str().unwrap(),
+        "--renderer",
+        "cpu",
+    ]);
+    assert!(is_png(&pose));
+
+    let expert: serde_json::Value = serde_json::from_str(&ok(&[
+        "expert",
+        "--scenes",
+        set_s,
+        "--split",
+        "all",
+        "--episodes",
+        "10",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(
+        expert["summary"]["success_rate"]["mean"].as_f64(),
+        Some(100.0),
+        "{expert}"
+    );
+    assert_eq!(expert["per_scene"].as_array().unwrap().len(), 3);
+
+    let bench: serde_json::Value = serde_json::from_str(&ok(&[
+        "bench",
+        "render",
+        "--scenes",
+        set_s,
+        "--batch",
+        "1,4",
+        "--renderer",
+        "cpu",
+        "--seconds",
+        "0.05",
+        "--json",
+    ]))
+    .unwrap();
+    assert!(bench["one_scene"][1]["median_fps"].as_f64().unwrap() > 0.0);
+
+    // Bad arguments: a clear message, non-zero exit, no panic.
+    for (args, needle) in [
+        (
+            vec![
+                "render",
+                "--scene",
+                scene_s,
+                "--pose",
+                "0 0 60 0 0 0 2",
+                "--out",
+                "x.png",
+            ],
+            "unit norm",
+        ),
+        (
+            vec!["render", "--scene", scene_s, "--frame", "999", "--out", "x.png"],
+            "outside the trajectory",
+        ),
+        (
+            vec![
+                "render",
+                "--scene",
+                "/nonexistent",
+                "--frame",
+                "0",
+                "--out",
+                "x.png",
+            ],
+            "/nonexistent",
+        ),
+        (
+            vec!["expert", "--scenes", set_s, "--split", "nope"],
+            "no split `nope`",
+        ),
+    ] {
+        let out = ecmsim(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
