@@ -74,24 +74,31 @@ pub fn normalize_motion(m: &[f64; 6], limits: &ActionLimits) -> [f64; 6] {
 }
 
 /// Splits the relative motion `from → to` into the fewest equal steps whose normalized actions all
-/// lie in [-1, 1] (a step over a limit is split, DESIGN.md §2). The steps are interpolated along
-/// the screw-free path (linear translation, slerp rotation in the `from` frame), so replaying
-/// them with [`apply_action`] reproduces `to`.
+/// lie in [-1, 1] (up to 1e-9; a step over a limit is split, DESIGN.md §2). The steps are
+/// interpolated linearly in translation and by slerp in rotation, in the `from` frame, so
+/// replaying them with [`apply_action`] reproduces `to`.
+///
+/// Each step's translation is expressed in the rotated frame it starts from, so a component can
+/// exceed what the whole motion suggests; the count then grows until every step fits.
 pub fn split_motion(from: &Pose, to: &Pose, limits: &ActionLimits) -> Vec<[f64; 6]> {
     let rel = from.inverse() * to;
     let largest = action_between(from, to, limits)
         .iter()
         .fold(0.0f64, |acc, v| acc.max(v.abs()));
-    let n = (largest - 1e-9).ceil().max(1.0) as usize;
-    let mut steps = Vec::with_capacity(n);
-    let mut prev = Pose::identity();
-    for k in 1..=n {
-        let s = k as f64 / n as f64;
-        let next = interpolate(&Pose::identity(), &rel, s);
-        steps.push(action_between(&prev, &next, limits));
-        prev = next;
+    let mut n = (largest - 1e-9).ceil().max(1.0) as usize;
+    loop {
+        let mut steps = Vec::with_capacity(n);
+        let mut prev = Pose::identity();
+        for k in 1..=n {
+            let next = interpolate(&Pose::identity(), &rel, k as f64 / n as f64);
+            steps.push(action_between(&prev, &next, limits));
+            prev = next;
+        }
+        if steps.iter().all(|s| s.iter().all(|v| v.abs() <= 1.0 + 1e-9)) {
+            return steps;
+        }
+        n += 1;
     }
-    steps
 }
 
 /// Interpolates between two poses: linear in position, slerp in orientation.

@@ -1,49 +1,19 @@
 //! Expert actions between waypoints and the demonstration they form.
 
-use crate::pose::{ActionLimits, Pose, action_between, apply_action, interpolate, split_motion};
+use crate::pose::{ActionLimits, Pose, apply_action, split_motion};
 
-/// How far a split step's action may exceed ±1 through rounding (the same slack as
-/// [`split_motion`]); anything beyond this is split further.
+/// How far a split step's action may exceed ±1 through rounding (the slack of [`split_motion`]).
 pub const ACTION_TOLERANCE: f64 = 1e-9;
-
-fn within_limits(step: &[f64; 6]) -> bool {
-    step.iter().all(|v| v.abs() <= 1.0 + ACTION_TOLERANCE)
-}
-
-/// The relative motion `from → to` as `n` equal steps (linear translation, slerp rotation in
-/// the `from` frame, like [`split_motion`]).
-fn split_into(from: &Pose, to: &Pose, n: usize, limits: &ActionLimits) -> Vec<[f64; 6]> {
-    let rel = from.inverse() * to;
-    let mut prev = Pose::identity();
-    (1..=n)
-        .map(|k| {
-            let next = interpolate(&Pose::identity(), &rel, k as f64 / n as f64);
-            let step = action_between(&prev, &next, limits);
-            prev = next;
-            step
-        })
-        .collect()
-}
 
 /// Normalized expert actions along waypoints: `a_j = inv(W_j)·W_{j+1}` as (translation, Euler
 /// angles) over the limits (DESIGN.md §2), each step over a limit split with [`split_motion`].
-///
-/// [`split_motion`] sizes its split on the whole motion, but each sub-step's translation is
-/// expressed in the rotated intermediate frame, so a component can end up slightly over 1;
-/// such a step is split into more equal parts until every component is within
-/// [`ACTION_TOLERANCE`] of ±1. Replaying the actions with [`apply_action`] from `W_0` visits
-/// every waypoint.
+/// Replaying the actions with [`apply_action`] from `W_0` visits every
+/// waypoint.
 pub fn expert_actions(waypoints: &[Pose], limits: &ActionLimits) -> Vec<[f64; 6]> {
-    let mut actions = Vec::with_capacity(waypoints.len().saturating_sub(1));
-    for pair in waypoints.windows(2) {
-        let (from, to) = (&pair[0], &pair[1]);
-        let mut steps = split_motion(from, to, limits);
-        while !steps.iter().all(within_limits) {
-            steps = split_into(from, to, steps.len() + 1, limits);
-        }
-        actions.extend(steps);
-    }
-    actions
+    waypoints
+        .windows(2)
+        .flat_map(|pair| split_motion(&pair[0], &pair[1], limits))
+        .collect()
 }
 
 /// An expert (or augmented) demonstration: the waypoints and the actions that join them.
