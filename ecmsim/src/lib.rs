@@ -7,6 +7,7 @@
 pub mod augment;
 pub mod bench;
 pub mod camera;
+pub mod demos;
 pub mod episode;
 pub mod generate;
 pub mod metrics;

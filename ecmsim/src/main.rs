@@ -47,6 +47,34 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Write the (SPTA-augmented) expert demonstrations of a split as safetensors shards plus
+    /// index.json (format: docs/demos.md).
+    Demos {
+        /// Scene set folder.
+        #[arg(long)]
+        scenes: PathBuf,
+        /// Split (`train`, `test` or `all`).
+        #[arg(long, default_value = "train")]
+        split: String,
+        /// Augmentation rate R: augmented demonstrations per scene (0 = the expert's only).
+        #[arg(long, default_value_t = 32)]
+        rate: usize,
+        /// Seed of the augmentation.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Image width.
+        #[arg(long, default_value_t = 160)]
+        width: u32,
+        /// Image height.
+        #[arg(long, default_value_t = 128)]
+        height: u32,
+        /// Renderer backend.
+        #[arg(long, value_enum, default_value_t = RendererKind::Auto)]
+        renderer: RendererKind,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -183,6 +211,16 @@ fn main() -> Result<()> {
             seed,
             json,
         } => expert(&scenes, &split, episodes, seed, json),
+        Command::Demos {
+            scenes,
+            split,
+            rate,
+            seed,
+            out,
+            width,
+            height,
+            renderer,
+        } => demos(&scenes, &split, rate, seed, &out, (width, height), renderer),
         Command::Bench { command } => match command {
             BenchCommand::Episode {
                 scenes,
@@ -565,5 +603,51 @@ fn expert(dir: &Path, split: &str, episodes: usize, seed: u64, json: bool) -> Re
             summary.scenes, summary.success_rate, summary.action_efficiency, summary.steps
         );
     }
+    Ok(())
+}
+
+fn demos(
+    dir: &Path,
+    split: &str,
+    rate: usize,
+    seed: u64,
+    out: &Path,
+    (width, height): (u32, u32),
+    kind: RendererKind,
+) -> Result<()> {
+    use ecmsim::demos::{DemoConfig, write_demos};
+    let mut set = SceneSet::load(dir)?;
+    let ids = set
+        .split(split)
+        .with_context(|| format!("the manifest has no split `{split}`"))?;
+    let mut renderer = create(kind, width, height)?;
+    // The renderer takes the clouds; the scenes keep their trajectories and metadata.
+    let slots = ids
+        .iter()
+        .map(|&i| renderer.add_scene(Arc::new(std::mem::take(&mut set.scenes[i].cloud))))
+        .collect::<Result<Vec<_>, _>>()?;
+    let scenes: Vec<&Scene> = ids.iter().map(|&i| &set.scenes[i]).collect();
+    let mut cfg = DemoConfig {
+        seed,
+        ..DemoConfig::default()
+    };
+    cfg.spta.rate = rate;
+    let bar = indicatif::ProgressBar::new(scenes.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:40}] {pos}/{len} scenes, {elapsed} (eta {eta})",
+        )?
+        .progress_chars("=> "),
+    );
+    bar.set_prefix("demos");
+    let index = write_demos(&scenes, &ids, &slots, renderer.as_mut(), &cfg, out, || bar.inc(1))?;
+    bar.finish_and_clear();
+    eprintln!(
+        "wrote {} transitions from {} demonstrations ({} scenes, R = {rate}) in {} shards to {}",
+        index.transitions,
+        index.demonstrations,
+        index.scenes.len(),
+        index.shards.len(),
+        out.display()
+    );
     Ok(())
 }
