@@ -75,6 +75,23 @@ enum Command {
         #[arg(long, value_enum, default_value_t = RendererKind::Auto)]
         renderer: RendererKind,
     },
+    /// Picture of a scene's trajectories over its point cloud, seen from above and behind the
+    /// camera path: raw (red), smoothed (yellow), resampled waypoints (green) and SPTA-augmented
+    /// paths (blue), like the paper's trajectory figure.
+    PlotTrajectories {
+        /// Scene folder.
+        #[arg(long)]
+        scene: PathBuf,
+        /// Augmented paths to draw.
+        #[arg(long, default_value_t = 8)]
+        rate: usize,
+        /// Seed of the augmentation.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -204,6 +221,12 @@ fn main() -> Result<()> {
             ScenesCommand::Stats { dir, json } => stats(&dir, json),
         },
         Command::Render(args) => render(&args),
+        Command::PlotTrajectories {
+            scene,
+            rate,
+            seed,
+            out,
+        } => plot_trajectories(&scene, rate, seed, &out),
         Command::Expert {
             scenes,
             split,
@@ -648,6 +671,88 @@ fn demos(
         index.scenes.len(),
         index.shards.len(),
         out.display()
+    );
+    Ok(())
+}
+
+fn plot_trajectories(dir: &Path, rate: usize, seed: u64, out: &Path) -> Result<()> {
+    use ecmsim::augment::{PreprocessConfig, SptaConfig, augment, expert_demonstration, smooth};
+    use nalgebra::Vector3;
+    let scene = Scene::load(dir)?;
+    let pre = PreprocessConfig::default();
+    let smoothed = smooth(&scene.trajectory, pre.window)?;
+    let expert = expert_demonstration(&scene.trajectory, &pre)?;
+    let augmented = augment(
+        &expert,
+        &SptaConfig {
+            rate,
+            ..SptaConfig::default()
+        },
+        seed,
+    )?;
+    // A viewpoint beside the path and a little above it, looking slightly down so that the
+    // field lies behind the paths; the distance scales with the path's extent.
+    let positions: Vec<Vector3<f64>> = scene
+        .trajectory
+        .poses
+        .iter()
+        .map(|p| p.translation.vector)
+        .collect();
+    let centre = positions.iter().sum::<Vector3<f64>>() / positions.len() as f64;
+    let start = positions[0];
+    let end = expert.endpoint().translation.vector;
+    let along = (end - start).try_normalize(1e-6).unwrap_or(Vector3::x());
+    let side = along
+        .cross(&Vector3::z())
+        .try_normalize(1e-6)
+        .unwrap_or(Vector3::y());
+    let reach = (end - start).norm().max(4.0) * 2.2 + 6.0;
+    let eye = centre + side * reach + Vector3::z() * (reach * 0.6);
+    let target = centre - Vector3::z() * (reach * 0.3);
+    let pose = ecmsim::pose::look_at(&eye, &target, &Vector3::z());
+    let (w, h) = (960, 768);
+    let intrinsics = scene.meta.intrinsics.scaled_to(w, h);
+    let mut renderer = create(RendererKind::Cpu, w, h)?;
+    renderer.add_scene(Arc::new(scene.cloud.clone()))?;
+    let mut batch = RgbdBatch::default();
+    let view = View {
+        scene: 0,
+        world_from_camera: pose,
+        intrinsics,
+        near: 1.0,
+        far: 500.0,
+    };
+    renderer.render(&[view], &mut batch)?;
+    // Dim the scene so the paths stand out.
+    let mut rgb: Vec<u8> = batch.rgb.iter().map(|&c| (c as f32 * 0.6) as u8).collect();
+    let project = |poses: &[Pose]| -> Vec<(f64, f64)> {
+        poses
+            .iter()
+            .map(|p| pose.inverse_transform_point(&p.translation.vector.into()))
+            .filter(|c| c.z > 1.0)
+            .map(|c| intrinsics.project(&c.coords))
+            .collect()
+    };
+    for a in &augmented {
+        ecmsim::picture::draw_polyline(
+            &mut rgb,
+            w,
+            h,
+            &project(&a.demonstration.waypoints),
+            [70, 140, 255],
+        );
+    }
+    ecmsim::picture::draw_polyline(&mut rgb, w, h, &project(&scene.trajectory.poses), [255, 40, 40]);
+    ecmsim::picture::draw_polyline(&mut rgb, w, h, &project(&smoothed.poses), [255, 230, 0]);
+    ecmsim::picture::draw_polyline(&mut rgb, w, h, &project(&expert.waypoints), [40, 230, 60]);
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)?;
+    }
+    write_rgb_png(out, w, h, &rgb).with_context(|| format!("writing {}", out.display()))?;
+    eprintln!(
+        "wrote {} (raw red, smoothed yellow, waypoints green, {} SPTA paths blue)",
+        out.display(),
+        augmented.len()
     );
     Ok(())
 }

@@ -68,3 +68,36 @@ pub fn contact_sheet(batch: &RgbdBatch, columns: usize) -> (u32, u32, Vec<u8>) {
     }
     (sw as u32, sh as u32, sheet)
 }
+
+/// Draws a polyline of pixel positions into an RGB image (thick Bresenham lines, clipped), with
+/// a dot at every vertex.
+pub fn draw_polyline(rgb: &mut [u8], width: u32, height: u32, points: &[(f64, f64)], color: [u8; 3]) {
+    let (w, h) = (width as i64, height as i64);
+    let mut put = |x: i64, y: i64, r: i64| {
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (px, py) = (x + dx, y + dy);
+                if px >= 0 && py >= 0 && px < w && py < h {
+                    let o = ((py * w + px) * 3) as usize;
+                    rgb[o..o + 3].copy_from_slice(&color);
+                }
+            }
+        }
+    };
+    for pair in points.windows(2) {
+        let (x0, y0) = (pair[0].0.round() as i64, pair[0].1.round() as i64);
+        let (x1, y1) = (pair[1].0.round() as i64, pair[1].1.round() as i64);
+        let steps = (x1 - x0).abs().max((y1 - y0).abs()).clamp(1, 4 * (w + h));
+        for s in 0..=steps {
+            let t = s as f64 / steps as f64;
+            put(
+                (x0 as f64 + t * (x1 - x0) as f64).round() as i64,
+                (y0 as f64 + t * (y1 - y0) as f64).round() as i64,
+                0,
+            );
+        }
+    }
+    for p in points {
+        put(p.0.round() as i64, p.1.round() as i64, 1);
+    }
+}

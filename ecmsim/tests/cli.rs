@@ -88,6 +88,39 @@ fn generate_stats_render_expert_bench() {
     ]);
     assert!(is_png(&pose));
 
+    let plot = dir.path().join("plot.png");
+    ok(&[
+        "plot-trajectories",
+        "--scene",
+        scene_s,
+        "--rate",
+        "3",
+        "--out",
+        plot.to_str().unwrap(),
+    ]);
+    assert!(is_png(&plot));
+    let demos = dir.path().join("demos");
+    ok(&[
+        "demos",
+        "--scenes",
+        set_s,
+        "--split",
+        "train",
+        "--rate",
+        "1",
+        "--out",
+        demos.to_str().unwrap(),
+        "--renderer",
+        "cpu",
+    ]);
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(demos.join("index.json")).unwrap()).unwrap();
+    assert_eq!(
+        index["demonstrations"].as_u64(),
+        Some(4),
+        "2 train scenes × (expert + 1)"
+    );
+
     let expert: serde_json::Value = serde_json::from_str(&ok(&[
         "expert",
         "--scenes",
