@@ -6,7 +6,6 @@ use std::hint::black_box;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use ecmsim::bench::{add_scenes, sample_views};
 use ecmsim::generate::{GenerateConfig, generate_scene};
-use ecmsim::points::PointCloud;
 use ecmsim::render::cpu::{resolve, splat, zbuf_len};
 use ecmsim::render::{CpuRenderer, EMPTY_KEY, Renderer, RgbdBatch, View, ViewParams};
 use ecmsim::scene::Scene;
@@ -14,16 +13,7 @@ use ecmsim::scene::Scene;
 fn scenes(n: usize) -> Vec<Scene> {
     let cfg = GenerateConfig::default();
     (0..n)
-        .map(|i| {
-            let g = generate_scene(&cfg, i);
-            Scene {
-                name: format!("bench-{i}"),
-                dir: Default::default(),
-                cloud: PointCloud::new(&g.points.positions, &g.points.colors),
-                meta: g.meta,
-                trajectory: g.trajectory,
-            }
-        })
+        .map(|i| generate_scene(&cfg, i).into_scene(format!("bench-{i}")))
         .collect()
 }
 

@@ -5,21 +5,13 @@ use std::sync::Arc;
 
 use ecmsim::demos::{DemoConfig, DemoIndex, FORMAT, write_demos};
 use ecmsim::generate::{GenerateConfig, generate_scene};
-use ecmsim::points::PointCloud;
 use ecmsim::pose::{ActionLimits, apply_action, pose_from_tum, position_error, rotation_error};
 use ecmsim::render::{CpuRenderer, Renderer, RgbdBatch, View};
 use ecmsim::scene::Scene;
 use safetensors::SafeTensors;
 
 fn scene(i: usize) -> Scene {
-    let g = generate_scene(&GenerateConfig::default(), i);
-    Scene {
-        name: format!("scene-{i:03}"),
-        dir: Default::default(),
-        cloud: PointCloud::new(&g.points.positions, &g.points.colors),
-        meta: g.meta,
-        trajectory: g.trajectory,
-    }
+    generate_scene(&GenerateConfig::default(), i).into_scene(format!("scene-{i:03}"))
 }
 
 fn f64s(b: &[u8]) -> Vec<f64> {

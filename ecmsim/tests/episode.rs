@@ -14,14 +14,7 @@ use ecmsim::scene::Scene;
 use rayon::prelude::*;
 
 fn scene(i: usize) -> Scene {
-    let g = generate_scene(&GenerateConfig::default(), i);
-    Scene {
-        name: format!("scene-{i:03}"),
-        dir: Default::default(),
-        cloud: PointCloud::new(&g.points.positions, &g.points.colors),
-        meta: g.meta,
-        trajectory: g.trajectory,
-    }
+    generate_scene(&GenerateConfig::default(), i).into_scene(format!("scene-{i:03}"))
 }
 
 #[test]

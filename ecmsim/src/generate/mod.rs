@@ -94,6 +94,18 @@ pub struct GeneratedScene {
 }
 
 impl GeneratedScene {
+    /// The scene as loading its written folder would give it (named `name`, no folder): for
+    /// tests and benchmarks that need no files.
+    pub fn into_scene(self, name: impl Into<String>) -> Scene {
+        Scene {
+            name: name.into(),
+            dir: std::path::PathBuf::new(),
+            cloud: crate::points::PointCloud::new(&self.points.positions, &self.points.colors),
+            meta: self.meta,
+            trajectory: self.trajectory,
+        }
+    }
+
     /// Height of the tissue surface at (x, y) (mm, world z).
     pub fn tissue_height(&self, x: f64, y: f64) -> f64 {
         self.tissue.height(x as f32, y as f32) as f64
