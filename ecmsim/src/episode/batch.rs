@@ -341,14 +341,24 @@ fn out_of_scene(obs: &RgbdBatch, env: usize, dp: f64, cfg: &EpisodeConfig) -> Op
     if dp > cfg.max_goal_distance_mm {
         return Some(OutOfScene::Lost);
     }
+    // Both checks look at a regular subsample of the frame (every 4th pixel for coverage, every
+    // 2nd in the centre): they are coarse termination tests, and this keeps them at a small
+    // fraction of the render's cost.
     let depth = obs.depth_frame(env);
-    let covered = depth.iter().filter(|&&d| d > 0.0).count();
-    if (covered as f64) < cfg.min_coverage * depth.len() as f64 {
+    let (w, h) = (obs.width as usize, obs.height as usize);
+    let (mut covered, mut sampled) = (0usize, 0usize);
+    for y in (0..h).step_by(4) {
+        for &d in depth[y * w..(y + 1) * w].iter().step_by(4) {
+            covered += usize::from(d > 0.0);
+            sampled += 1;
+        }
+    }
+    if (covered as f64) < cfg.min_coverage * sampled as f64 {
         return Some(OutOfScene::Empty);
     }
-    let (w, h) = (obs.width as usize, obs.height as usize);
     let mut centre: Vec<f32> = (h / 3..2 * h / 3)
-        .flat_map(|y| depth[y * w + w / 3..y * w + 2 * w / 3].iter().copied())
+        .step_by(2)
+        .flat_map(|y| depth[y * w + w / 3..y * w + 2 * w / 3].iter().step_by(2).copied())
         .filter(|&d| d > 0.0)
         .collect();
     if centre.is_empty() {
