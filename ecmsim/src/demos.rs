@@ -29,6 +29,19 @@ pub struct DemoConfig {
     pub shard_transitions: usize,
     /// States rendered per renderer call.
     pub render_batch: usize,
+    /// How depth is stored.
+    pub depth: DepthStorage,
+}
+
+/// Storage type of the `depth` tensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DepthStorage {
+    /// float32 mm, exact.
+    #[default]
+    F32,
+    /// float16 mm: half the size; relative error ≤ 2^-11 (≤ 0.03 mm at 60 mm).
+    F16,
 }
 
 impl Default for DemoConfig {
@@ -39,6 +52,7 @@ impl Default for DemoConfig {
             seed: 0,
             shard_transitions: 2048,
             render_batch: 256,
+            depth: DepthStorage::F32,
         }
     }
 }
@@ -67,6 +81,8 @@ pub struct DemoIndex {
     pub scenes: Vec<String>,
     /// Augmentation rate R.
     pub rate: usize,
+    /// Storage type of `depth`.
+    pub depth: DepthStorage,
     /// Seed.
     pub seed: u64,
     /// Total transitions.
@@ -136,6 +152,7 @@ pub fn write_demos(
         height,
         scenes: scenes.iter().map(|s| s.name.clone()).collect(),
         rate: cfg.spta.rate,
+        depth: cfg.depth,
         seed: cfg.seed,
         transitions: 0,
         demonstrations: 0,
@@ -212,7 +229,15 @@ fn flush(
             .collect();
         renderer.render(&views, &mut batch)?;
         rgb.extend_from_slice(&batch.rgb);
-        depth.extend(batch.depth.iter().flat_map(|d| d.to_le_bytes()));
+        match cfg.depth {
+            DepthStorage::F32 => depth.extend(batch.depth.iter().flat_map(|d| d.to_le_bytes())),
+            DepthStorage::F16 => depth.extend(
+                batch
+                    .depth
+                    .iter()
+                    .flat_map(|&d| half::f16::from_f32(d).to_le_bytes()),
+            ),
+        }
     }
     let poses: Vec<u8> = shard
         .poses
@@ -230,6 +255,10 @@ fn flush(
     let (scene, demo, step) = (le32(&shard.scene), le32(&shard.demo), le32(&shard.step));
     let n = shard.obs.len();
     let (hh, ww) = (h as usize, w as usize);
+    let depth_dtype = match cfg.depth {
+        DepthStorage::F32 => Dtype::F32,
+        DepthStorage::F16 => Dtype::F16,
+    };
     let file = format!("shard-{:05}.safetensors", index.shards.len());
     let path = out.join(&file);
     let bad = |e: safetensors::SafeTensorError| DemoError::Write {
@@ -243,7 +272,7 @@ fn flush(
         ),
         (
             "depth",
-            TensorView::new(Dtype::F32, vec![n_states, hh, ww], &depth).map_err(bad)?,
+            TensorView::new(depth_dtype, vec![n_states, hh, ww], &depth).map_err(bad)?,
         ),
         (
             "state_pose",

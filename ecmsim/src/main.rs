@@ -74,6 +74,9 @@ enum Command {
         /// Renderer backend.
         #[arg(long, value_enum, default_value_t = RendererKind::Auto)]
         renderer: RendererKind,
+        /// Storage type of depth (f16 halves the files).
+        #[arg(long, value_enum, default_value_t = ecmsim::demos::DepthStorage::F32)]
+        depth: ecmsim::demos::DepthStorage,
     },
     /// Picture of a scene's trajectories over its point cloud, seen from above and behind the
     /// camera path: raw (red), smoothed (yellow), resampled waypoints (green) and SPTA-augmented
@@ -243,7 +246,17 @@ fn main() -> Result<()> {
             width,
             height,
             renderer,
-        } => demos(&scenes, &split, rate, seed, &out, (width, height), renderer),
+            depth,
+        } => demos(
+            &scenes,
+            &split,
+            rate,
+            seed,
+            &out,
+            (width, height),
+            renderer,
+            depth,
+        ),
         Command::Bench { command } => match command {
             BenchCommand::Episode {
                 scenes,
@@ -637,6 +650,7 @@ fn demos(
     out: &Path,
     (width, height): (u32, u32),
     kind: RendererKind,
+    depth: ecmsim::demos::DepthStorage,
 ) -> Result<()> {
     use ecmsim::demos::{DemoConfig, write_demos};
     let mut set = SceneSet::load(dir)?;
@@ -652,6 +666,7 @@ fn demos(
     let scenes: Vec<&Scene> = ids.iter().map(|&i| &set.scenes[i]).collect();
     let mut cfg = DemoConfig {
         seed,
+        depth,
         ..DemoConfig::default()
     };
     cfg.spta.rate = rate;

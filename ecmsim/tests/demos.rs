@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use ecmsim::demos::{DemoConfig, DemoIndex, FORMAT, write_demos};
+use ecmsim::demos::{DemoConfig, DemoIndex, DepthStorage, FORMAT, write_demos};
 use ecmsim::generate::{GenerateConfig, generate_scene};
 use ecmsim::pose::{ActionLimits, apply_action, pose_from_tum, position_error, rotation_error};
 use ecmsim::render::{CpuRenderer, Renderer, RgbdBatch, View};
@@ -107,4 +107,48 @@ fn shards_round_trip_and_agree_with_renderer_and_actions() {
         );
     }
     assert_eq!(dones, index.demonstrations, "one done per demonstration");
+}
+
+#[test]
+fn half_precision_depth_is_half_the_size_and_close() {
+    let scenes = [scene(5)];
+    let refs: Vec<&Scene> = scenes.iter().collect();
+    let mut r = CpuRenderer::new(64, 48);
+    let slots = vec![r.add_scene(Arc::new(scenes[0].cloud.clone())).unwrap()];
+    let mut cfg = DemoConfig {
+        depth: DepthStorage::F16,
+        ..DemoConfig::default()
+    };
+    cfg.spta.rate = 1;
+    let dir = tempfile::tempdir().unwrap();
+    let index = write_demos(&refs, &[5], &slots, &mut r, &cfg, dir.path(), || {}).unwrap();
+    assert_eq!(index.depth, DepthStorage::F16);
+    let bytes = std::fs::read(dir.path().join(&index.shards[0].file)).unwrap();
+    let t = SafeTensors::deserialize(&bytes).unwrap();
+    let depth = t.tensor("depth").unwrap();
+    assert_eq!(depth.dtype(), safetensors::Dtype::F16);
+    let poses = f64s(t.tensor("state_pose").unwrap().data());
+    let pose = pose_from_tum(
+        [poses[0], poses[1], poses[2]],
+        [poses[3], poses[4], poses[5], poses[6]],
+        1e-6,
+    )
+    .unwrap();
+    let v = View {
+        scene: 0,
+        world_from_camera: pose,
+        intrinsics: scenes[0].meta.intrinsics.scaled_to(64, 48),
+        near: 1.0,
+        far: 250.0,
+    };
+    let mut out = RgbdBatch::default();
+    r.render(&[v], &mut out).unwrap();
+    for (k, &exact) in out.depth_frame(0).iter().enumerate() {
+        let b = &depth.data()[2 * k..2 * k + 2];
+        let stored = half::f16::from_le_bytes([b[0], b[1]]).to_f32();
+        assert!(
+            (stored - exact).abs() <= exact * 1e-3,
+            "pixel {k}: {stored} vs {exact}"
+        );
+    }
 }
