@@ -49,35 +49,7 @@ enum Command {
     },
     /// Write the (SPTA-augmented) expert demonstrations of a split as safetensors shards plus
     /// index.json (format: docs/demos.md).
-    Demos {
-        /// Scene set folder.
-        #[arg(long)]
-        scenes: PathBuf,
-        /// Split (`train`, `test` or `all`).
-        #[arg(long, default_value = "train")]
-        split: String,
-        /// Augmentation rate R: augmented demonstrations per scene (0 = the expert's only).
-        #[arg(long, default_value_t = 32)]
-        rate: usize,
-        /// Seed of the augmentation.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Image width.
-        #[arg(long, default_value_t = 160)]
-        width: u32,
-        /// Image height.
-        #[arg(long, default_value_t = 128)]
-        height: u32,
-        /// Renderer backend.
-        #[arg(long, value_enum, default_value_t = RendererKind::Auto)]
-        renderer: RendererKind,
-        /// Storage type of depth (f16 halves the files).
-        #[arg(long, value_enum, default_value_t = ecmsim::demos::DepthStorage::F32)]
-        depth: ecmsim::demos::DepthStorage,
-    },
+    Demos(DemosArgs),
     /// Picture of a scene's trajectories over its point cloud, seen from above and behind the
     /// camera path: raw (red), smoothed (yellow), resampled waypoints (green) and SPTA-augmented
     /// paths (blue), like the paper's trajectory figure.
@@ -127,6 +99,38 @@ enum ScenesCommand {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// Arguments of `ecmsim demos`.
+#[derive(clap::Args)]
+struct DemosArgs {
+    /// Scene set folder.
+    #[arg(long)]
+    scenes: PathBuf,
+    /// Split (`train`, `test` or `all`).
+    #[arg(long, default_value = "train")]
+    split: String,
+    /// Augmentation rate R: augmented demonstrations per scene (0 = the expert's only).
+    #[arg(long, default_value_t = 32)]
+    rate: usize,
+    /// Seed of the augmentation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Image width.
+    #[arg(long, default_value_t = 160)]
+    width: u32,
+    /// Image height.
+    #[arg(long, default_value_t = 128)]
+    height: u32,
+    /// Renderer backend.
+    #[arg(long, value_enum, default_value_t = RendererKind::Auto)]
+    renderer: RendererKind,
+    /// Storage type of depth (f16 halves the files).
+    #[arg(long, value_enum, default_value_t = ecmsim::demos::DepthStorage::F32)]
+    depth: ecmsim::demos::DepthStorage,
 }
 
 #[derive(clap::Args)]
@@ -237,26 +241,7 @@ fn main() -> Result<()> {
             seed,
             json,
         } => expert(&scenes, &split, episodes, seed, json),
-        Command::Demos {
-            scenes,
-            split,
-            rate,
-            seed,
-            out,
-            width,
-            height,
-            renderer,
-            depth,
-        } => demos(
-            &scenes,
-            &split,
-            rate,
-            seed,
-            &out,
-            (width, height),
-            renderer,
-            depth,
-        ),
+        Command::Demos(args) => demos(&args),
         Command::Bench { command } => match command {
             BenchCommand::Episode {
                 scenes,
@@ -642,16 +627,20 @@ fn expert(dir: &Path, split: &str, episodes: usize, seed: u64, json: bool) -> Re
     Ok(())
 }
 
-fn demos(
-    dir: &Path,
-    split: &str,
-    rate: usize,
-    seed: u64,
-    out: &Path,
-    (width, height): (u32, u32),
-    kind: RendererKind,
-    depth: ecmsim::demos::DepthStorage,
-) -> Result<()> {
+fn demos(args: &DemosArgs) -> Result<()> {
+    let DemosArgs {
+        scenes: dir,
+        split,
+        rate,
+        seed,
+        out,
+        width,
+        height,
+        renderer: kind,
+        depth,
+    } = args;
+    let (dir, split, rate, seed, out) = (dir.as_path(), split.as_str(), *rate, *seed, out.as_path());
+    let (width, height, kind, depth) = (*width, *height, *kind, *depth);
     use ecmsim::demos::{DemoConfig, write_demos};
     let mut set = SceneSet::load(dir)?;
     let ids = set
