@@ -32,7 +32,7 @@ pub use actions::{ACTION_TOLERANCE, Demonstration, expert_actions};
 pub use resample::{MERGE_FRACTION, combined_distance, resample, rotation_scale_mm_per_rad};
 pub use smooth::{DEFAULT_WINDOW, effective_window, savgol_linear, smooth, smooth_poses};
 pub use so3::{exp_rotation, interpolate_pose, log_rotation, rotation_angle};
-pub use spta::{Augmented, SptaConfig, Workspace, augment, path_seed, spta};
+pub use spta::{Augmented, Blend, SptaConfig, Workspace, augment, blend_path, path_seed, spta};
 
 /// What can go wrong while preprocessing or augmenting a trajectory.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

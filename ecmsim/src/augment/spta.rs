@@ -243,6 +243,43 @@ pub fn spta(
     let epsilon_position = in_ball(&mut rng, cfg.epsilon_position_mm);
     let epsilon_rotation = in_ball(&mut rng, cfg.epsilon_rotation_rad);
 
+    let blend = blend_path(waypoints, &start, &epsilon_position, &epsilon_rotation, cfg.gamma);
+    Ok(Augmented {
+        start,
+        workspace: ws,
+        reference_start: blend.reference_start,
+        initial_offset_position: blend.initial_offset_position,
+        initial_offset_rotation: blend.initial_offset_rotation,
+        epsilon_position,
+        epsilon_rotation,
+        demonstration: Demonstration::from_waypoints(blend.waypoints, *limits),
+    })
+}
+
+/// The offset path SPTA builds from `start` onto `waypoints`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Blend {
+    /// j*: the waypoint nearest to `start` by position (never the last one).
+    pub reference_start: usize,
+    /// e₀ in position: `start − W_{j*}` (mm, world axes).
+    pub initial_offset_position: Vector3<f64>,
+    /// e₀ in orientation: the rotation vector of `R_{j*}⁻¹ · R_start`.
+    pub initial_offset_rotation: Vector3<f64>,
+    /// `start`, then `W_{j*+j} ⊕ Δe_j` for j = 1..N; the last one is `W_end ⊕ ε`.
+    pub waypoints: Vec<Pose>,
+}
+
+/// The shape-preserving path from `start` (≥ 2 waypoints): the reference segment `W_{j*..end}`
+/// offset by `Δe_j = k₁·e^{γj} + k₂` per dimension, with `Δe_0 = e₀` (so it starts exactly at
+/// `start`) and `Δe_N = ε`. SPTA samples `start` and ε; the expert policy calls this with ε = 0.
+pub fn blend_path(
+    waypoints: &[Pose],
+    start: &Pose,
+    epsilon_position: &Vector3<f64>,
+    epsilon_rotation: &Vector3<f64>,
+    gamma: f64,
+) -> Blend {
+    let position = start.translation.vector;
     let last = waypoints.len() - 1;
     let distance = |j: &usize| (waypoints[*j].translation.vector - position).norm();
     let j_star = (0..last)
@@ -250,32 +287,28 @@ pub fn spta(
         .expect("at least 2 waypoints");
     let reference = &waypoints[j_star..];
     let e0_position = position - reference[0].translation.vector;
-    let e0_rotation = log_rotation(&(reference[0].rotation.inverse() * rotation));
+    let e0_rotation = log_rotation(&(reference[0].rotation.inverse() * start.rotation));
 
     let n = (reference.len() - 1) as f64;
-    let floor = (cfg.gamma * n).exp();
-    let mut augmented = Vec::with_capacity(reference.len());
-    augmented.push(start);
+    let floor = (gamma * n).exp();
+    let mut path = Vec::with_capacity(reference.len());
+    path.push(*start);
     for (j, w) in reference.iter().enumerate().skip(1) {
         // (k₁·e^{γj} + k₂ − ε) / (e_0 − ε): 1 at j = 0, exactly 0 at j = N.
-        let decay = ((cfg.gamma * j as f64).exp() - floor) / (1.0 - floor);
+        let decay = ((gamma * j as f64).exp() - floor) / (1.0 - floor);
         let dp = epsilon_position + (e0_position - epsilon_position) * decay;
         let dr = epsilon_rotation + (e0_rotation - epsilon_rotation) * decay;
-        augmented.push(Isometry3::from_parts(
+        path.push(Isometry3::from_parts(
             Translation3::from(w.translation.vector + dp),
             w.rotation * exp_rotation(&dr),
         ));
     }
-    Ok(Augmented {
-        start,
-        workspace: ws,
+    Blend {
         reference_start: j_star,
         initial_offset_position: e0_position,
         initial_offset_rotation: e0_rotation,
-        epsilon_position,
-        epsilon_rotation,
-        demonstration: Demonstration::from_waypoints(augmented, *limits),
-    })
+        waypoints: path,
+    }
 }
 
 /// The `cfg.rate` augmented demonstrations of one expert demonstration; path `r` uses

@@ -2,7 +2,7 @@
 //! would from that start, as fast as the action limits allow.
 
 use super::{EpisodeConfig, Task};
-use crate::augment::{exp_rotation, log_rotation};
+use crate::augment::blend_path;
 use crate::pose::{Pose, action_between, interpolate};
 
 /// The path SPTA would give from `start`: the expert waypoints from the one nearest to `start`
@@ -10,27 +10,8 @@ use crate::pose::{Pose, action_between, interpolate};
 /// rotation vector), the offset decaying as `e^{γj}` to exactly zero at the expert's end
 /// (ε = 0: the policy aims at the goal itself).
 pub fn expert_path_from(task: &Task, start: &Pose, gamma: f64) -> Vec<Pose> {
-    let w = &task.expert.waypoints;
-    let last = w.len() - 1;
-    let distance = |j: &usize| (w[*j].translation.vector - start.translation.vector).norm();
-    let j_star = (0..last)
-        .min_by(|a, b| distance(a).total_cmp(&distance(b)))
-        .unwrap_or(0);
-    let reference = &w[j_star..];
-    let e_position = start.translation.vector - reference[0].translation.vector;
-    let e_rotation = log_rotation(&(reference[0].rotation.inverse() * start.rotation));
-    let n = (reference.len() - 1) as f64;
-    let floor = (gamma * n).exp();
-    let mut path = Vec::with_capacity(reference.len());
-    path.push(*start);
-    for (j, r) in reference.iter().enumerate().skip(1) {
-        let decay = ((gamma * j as f64).exp() - floor) / (1.0 - floor);
-        let mut p = *r;
-        p.translation.vector += e_position * decay;
-        p.rotation = r.rotation * exp_rotation(&(e_rotation * decay));
-        path.push(p);
-    }
-    path
+    let zero = nalgebra::Vector3::zeros();
+    blend_path(&task.expert.waypoints, start, &zero, &zero, gamma).waypoints
 }
 
 /// The expert policy's normalized action at `pose`: move to the farthest point along
