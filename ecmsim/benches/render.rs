@@ -7,7 +7,7 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use ecmsim::bench::{add_scenes, sample_views};
 use ecmsim::generate::{GenerateConfig, generate_scene};
 use ecmsim::render::cpu::{resolve, splat, zbuf_len};
-use ecmsim::render::{CpuRenderer, EMPTY_KEY, Renderer, RgbdBatch, View, ViewParams};
+use ecmsim::render::{CpuRenderer, EMPTY_KEY, Renderer, RgbdBatch, ViewParams};
 use ecmsim::scene::Scene;
 
 fn scenes(n: usize) -> Vec<Scene> {
@@ -96,17 +96,8 @@ fn bench_episode(c: &mut Criterion) {
     for s in &set {
         renderer.add_scene(Arc::new(s.cloud.clone())).unwrap();
     }
-    let views: Vec<View> = envs
-        .envs()
-        .iter()
-        .map(|e| View {
-            scene: e.task,
-            world_from_camera: e.pose,
-            intrinsics: set[e.task].meta.intrinsics.scaled_to(w, h),
-            near: 1.0,
-            far: 250.0,
-        })
-        .collect();
+    // The renderers hold the same scenes in the same slots, so the envs' views fit both.
+    let views = envs.views(&(0..envs.len()).collect::<Vec<_>>());
     let mut out = RgbdBatch::default();
     group.bench_function("render_only", |b| {
         b.iter(|| renderer.render(black_box(&views), &mut out).unwrap())

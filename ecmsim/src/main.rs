@@ -504,17 +504,8 @@ fn bench_episode(dir: &Path, n_envs: usize, repeats: usize) -> Result<()> {
         if !done.is_empty() {
             envs.reset(&done)?;
         }
-        let views: Vec<View> = envs
-            .envs()
-            .iter()
-            .map(|e| View {
-                scene: e.task,
-                world_from_camera: e.pose,
-                intrinsics: scenes[e.task].meta.intrinsics.scaled_to(w, h),
-                near: scenes[e.task].meta.near as f32,
-                far: scenes[e.task].meta.far as f32,
-            })
-            .collect();
+        // The renderers hold the same scenes in the same slots, so the envs' views fit both.
+        let views = envs.views(&(0..envs.len()).collect::<Vec<_>>());
         let t = std::time::Instant::now();
         plain.render(&views, &mut out)?;
         let r = t.elapsed().as_secs_f64();

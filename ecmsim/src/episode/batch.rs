@@ -305,11 +305,10 @@ impl EnvBatch {
         (info, err)
     }
 
-    /// Renders the given envs in one call and copies their frames into the observation.
-    fn render_envs(&mut self, envs: &[usize]) -> Result<(), EpisodeError> {
+    /// The views that render the given envs at their current poses.
+    pub fn views(&self, envs: &[usize]) -> Vec<View> {
         let (w, h) = self.renderer.size();
-        let views: Vec<View> = envs
-            .iter()
+        envs.iter()
             .map(|&env| {
                 let e = &self.envs[env];
                 let t = &self.tasks[e.task];
@@ -321,7 +320,12 @@ impl EnvBatch {
                     far: t.far,
                 }
             })
-            .collect();
+            .collect()
+    }
+
+    /// Renders the given envs in one call and copies their frames into the observation.
+    fn render_envs(&mut self, envs: &[usize]) -> Result<(), EpisodeError> {
+        let views = self.views(envs);
         if envs.len() == self.envs.len() && envs.iter().enumerate().all(|(i, &e)| i == e) {
             // The whole batch in order: render straight into the observation.
             return Ok(self.renderer.render(&views, &mut self.obs)?);
