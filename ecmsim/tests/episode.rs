@@ -5,7 +5,7 @@
 use std::sync::Arc;
 
 use ecmsim::augment::spta;
-use ecmsim::episode::{EnvBatch, EpisodeConfig, EpisodeError, Task, expert_action};
+use ecmsim::episode::{EnvBatch, EpisodeConfig, EpisodeError, StepInfo, Task, expert_action};
 use ecmsim::generate::{GenerateConfig, generate_scene};
 use ecmsim::points::PointCloud;
 use ecmsim::pose::{apply_action, position_error, rotation_error};
@@ -162,15 +162,13 @@ fn rendered_batch_follows_the_episode_rules() {
     ));
 }
 
-#[test]
-fn driving_into_the_tissue_or_away_ends_the_episode_with_a_flag() {
-    let scenes = [scene(2)];
-    let mut b = batch(&scenes, &[0, 0], EpisodeConfig::default());
+/// Drives env 0 straight forward and env 1 straight back until both episodes end (or `steps`
+/// steps pass), returning how each ended.
+fn drive_apart(b: &mut EnvBatch, steps: usize) -> [Option<StepInfo>; 2] {
+    let (forward, backward) = ([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0, 0.0, 0.0]);
     b.reset(&[(0, 0, None), (1, 0, None)]).unwrap();
-    let forward = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
-    let backward = [0.0, 0.0, -1.0, 0.0, 0.0, 0.0];
     let mut ended = [None, None];
-    for _ in 0..60 {
+    for _ in 0..steps {
         let active: Vec<usize> = (0..2).filter(|&i| ended[i].is_none()).collect();
         if active.is_empty() {
             break;
@@ -182,36 +180,26 @@ fn driving_into_the_tissue_or_away_ends_the_episode_with_a_flag() {
         for (k, info) in b.step_envs(&active, &actions).unwrap().into_iter().enumerate() {
             if info.terminated || info.truncated {
                 ended[active[k]] = Some(info);
-                // Truncation would hide the rule; restart the clock but keep the pose.
             }
         }
     }
+    ended
+}
+
+#[test]
+fn driving_into_the_tissue_or_away_ends_the_episode_with_a_flag() {
+    let scenes = [scene(2)];
+    let mut b = batch(&scenes, &[0, 0], EpisodeConfig::default());
     // 16 steps × 1.5 mm forward from ≥ 30 mm clearance reaches the tissue only with a longer
     // budget; with the default limit the forward env truncates or collides, never passes through.
-    let f = ended[0].unwrap();
+    let f = drive_apart(&mut b, 60)[0].unwrap();
     assert!(f.truncated || f.out_of_scene.is_some(), "{f:?}");
     let cfg = EpisodeConfig {
         max_steps: 100,
         ..EpisodeConfig::default()
     };
     let mut b = batch(&scenes, &[0, 0], cfg);
-    b.reset(&[(0, 0, None), (1, 0, None)]).unwrap();
-    let mut ended = [None, None];
-    for _ in 0..100 {
-        let active: Vec<usize> = (0..2).filter(|&i| ended[i].is_none()).collect();
-        if active.is_empty() {
-            break;
-        }
-        let actions: Vec<[f64; 6]> = active
-            .iter()
-            .map(|&i| if i == 0 { forward } else { backward })
-            .collect();
-        for (k, info) in b.step_envs(&active, &actions).unwrap().into_iter().enumerate() {
-            if info.terminated || info.truncated {
-                ended[active[k]] = Some(info);
-            }
-        }
-    }
+    let ended = drive_apart(&mut b, 100);
     let into = ended[0].expect("forward env ended");
     assert_eq!(
         into.out_of_scene,
