@@ -2,19 +2,23 @@
 //!
 //! Layout (one line per module in ARCHITECTURE.md): [`pose`] and [`camera`] hold the shared maths,
 //! [`points`] the resident cloud, [`scene`] and [`trajectory`] the on-disk formats, [`generate`]
-//! the synthetic benchmark, [`render`] the batched RGB-D renderers, [`picture`] PNG output.
+//! the synthetic benchmark, [`render`] the batched RGB-D renderers, [`picture`] PNG output,
+//! [`server`] the Zenoh server, [`client`] its Rust client, [`net`] the shared Zenoh settings.
 
 pub mod augment;
 pub mod bench;
 pub mod camera;
+pub mod client;
 pub mod demos;
 pub mod episode;
 pub mod generate;
 pub mod metrics;
+pub mod net;
 pub mod picture;
 pub mod points;
 pub mod pose;
 pub mod render;
 pub mod scene;
+pub mod server;
 pub mod stats;
 pub mod trajectory;

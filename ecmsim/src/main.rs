@@ -1,4 +1,4 @@
-//! The `ecmsim` command line: generate and inspect scenes, render pictures, benchmark.
+//! The `ecmsim` command line: generate and inspect scenes, render pictures, serve, benchmark.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -11,6 +11,8 @@ use ecmsim::pose::{Pose, pose_from_tum};
 use ecmsim::render::{Renderer, RendererKind, RgbdBatch, View, create};
 use ecmsim::scene::{Scene, SceneSet};
 
+mod cli;
+
 /// ECMSim: laparoscope simulator over point-cloud surgical scenes.
 #[derive(Parser)]
 #[command(version, about)]
@@ -21,6 +23,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Serve the scenes to many clients over Zenoh (protocol/PROTOCOL.md).
+    Serve(cli::serve::ServeArgs),
     /// Scene sets: generate the synthetic benchmark, print statistics.
     Scenes {
         #[command(subcommand)]
@@ -163,6 +167,8 @@ struct RenderArgs {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Env-steps/s and step latency over Zenoh (loopback), outside-render share, C clients vs one.
+    Step(cli::bench_step::BenchStepArgs),
     /// Env step (actions, render, scoring) against the render alone, alternating the two so that
     /// both see the same machine state; prints medians and the overhead ratio.
     Episode {
@@ -227,6 +233,7 @@ fn main() -> Result<()> {
             } => generate(count, test, seed, &out),
             ScenesCommand::Stats { dir, json } => stats(&dir, json),
         },
+        Command::Serve(args) => cli::serve::serve(&args),
         Command::Render(args) => render(&args),
         Command::PlotTrajectories {
             scene,
@@ -243,6 +250,7 @@ fn main() -> Result<()> {
         } => expert(&scenes, &split, episodes, seed, json),
         Command::Demos(args) => demos(&args),
         Command::Bench { command } => match command {
+            BenchCommand::Step(args) => cli::bench_step::bench_step(&args),
             BenchCommand::Episode {
                 scenes,
                 envs,

@@ -142,41 +142,7 @@ impl EnvBatch {
     /// and returns their infos. The start is sampled as in SPTA: uniformly in the workspace
     /// cube of the expert's first waypoints, orientation within `cfg.start.start_rotation_rad`.
     pub fn reset(&mut self, resets: &[(usize, u64, Option<usize>)]) -> Result<Vec<StepInfo>, EpisodeError> {
-        for &(env, _, task) in resets {
-            self.check_env(env)?;
-            if let Some(t) = task
-                && t >= self.tasks.len()
-            {
-                return Err(EpisodeError::UnknownScene {
-                    scene: t,
-                    count: self.tasks.len(),
-                });
-            }
-        }
-        for &(env, seed, task) in resets {
-            let slot = &mut self.envs[env];
-            if let Some(t) = task {
-                slot.task = t;
-            }
-            let t = &self.tasks[slot.task];
-            let start = spta(&t.expert.waypoints, &self.cfg.limits, &self.cfg.start, seed)
-                .map_err(|source| EpisodeError::Augment {
-                    scene: t.name.clone(),
-                    source,
-                })?
-                .start;
-            *slot = EnvSlot {
-                task: slot.task,
-                pose: start,
-                start,
-                steps: 0,
-                started: true,
-                done: false,
-            };
-        }
-        let envs: Vec<usize> = resets.iter().map(|r| r.0).collect();
-        self.render_envs(&envs)?;
-        Ok(envs.iter().map(|&e| self.info(e, 0.0, false, None).0).collect())
+        Ok(self.advance(resets, &[], &[])?.0)
     }
 
     /// Steps every env with its action (all must be running).
@@ -188,6 +154,110 @@ impl EnvBatch {
     /// Steps the given envs, one action each, and renders them in one call. Nothing moves if
     /// any action is rejected.
     pub fn step_envs(&mut self, envs: &[usize], actions: &[[f64; 6]]) -> Result<Vec<StepInfo>, EpisodeError> {
+        Ok(self.advance(&[], envs, actions)?.1)
+    }
+
+    /// Resets some envs and steps others (disjoint sets) with one render of all of them; returns
+    /// the reset infos and the step infos. Everything is checked before anything changes: on an
+    /// error no env has moved.
+    pub fn advance(
+        &mut self,
+        resets: &[(usize, u64, Option<usize>)],
+        envs: &[usize],
+        actions: &[[f64; 6]],
+    ) -> Result<(Vec<StepInfo>, Vec<StepInfo>), EpisodeError> {
+        self.check_resets(resets)?;
+        self.check_steps(envs, actions)?;
+        let mut seen = vec![false; self.envs.len()];
+        for env in resets.iter().map(|r| r.0).chain(envs.iter().copied()) {
+            if std::mem::replace(&mut seen[env], true) {
+                return Err(EpisodeError::DuplicateEnv { env });
+            }
+        }
+        let mut starts = Vec::with_capacity(resets.len());
+        for &(env, seed, task) in resets {
+            let t = &self.tasks[task.unwrap_or(self.envs[env].task)];
+            let start = spta(&t.expert.waypoints, &self.cfg.limits, &self.cfg.start, seed)
+                .map_err(|source| EpisodeError::Augment {
+                    scene: t.name.clone(),
+                    source,
+                })?
+                .start;
+            starts.push(start);
+        }
+        for (&(env, _, task), start) in resets.iter().zip(starts) {
+            let slot = &mut self.envs[env];
+            *slot = EnvSlot {
+                task: task.unwrap_or(slot.task),
+                pose: start,
+                start,
+                steps: 0,
+                started: true,
+                done: false,
+            };
+        }
+        let mut before = Vec::with_capacity(envs.len());
+        let mut clipped = Vec::with_capacity(envs.len());
+        for (&env, a) in envs.iter().zip(actions) {
+            before.push(self.error(env));
+            let c = a.map(|v| v.clamp(-1.0, 1.0));
+            clipped.push(c != *a);
+            let slot = &mut self.envs[env];
+            slot.pose = apply_action(&slot.pose, &c, &self.cfg.limits);
+            slot.steps += 1;
+        }
+        let touched: Vec<usize> = resets.iter().map(|r| r.0).chain(envs.iter().copied()).collect();
+        self.render_envs(&touched)?;
+        let reset_infos = resets
+            .iter()
+            .map(|r| self.info(r.0, 0.0, false, None).0)
+            .collect();
+        // The image checks scan each frame; in parallel they stay a small fraction of the render.
+        let (obs, cfg) = (&self.obs, &self.cfg);
+        let checks: Vec<(usize, f64)> = envs
+            .iter()
+            .map(|&env| {
+                let e = &self.envs[env];
+                (env, position_error(&e.pose, self.tasks[e.task].goal()))
+            })
+            .collect();
+        let out: Vec<Option<OutOfScene>> = checks
+            .par_iter()
+            .map(|&(env, dp)| out_of_scene(obs, env, dp, cfg))
+            .collect();
+        let mut infos = Vec::with_capacity(envs.len());
+        for (k, &env) in envs.iter().enumerate() {
+            let out = out[k];
+            let (mut info, after) = self.info(env, 0.0, clipped[k], out);
+            info.reward = task_reward(&self.cfg.reward, before[k], after, info.success, out.is_some());
+            self.envs[env].done = info.terminated || info.truncated;
+            infos.push(info);
+        }
+        Ok((reset_infos, infos))
+    }
+
+    /// The info of an env's current state without moving it (reward 0, not clipped, out-of-scene
+    /// not re-evaluated).
+    pub fn current_info(&self, env: usize) -> StepInfo {
+        self.info(env, 0.0, false, None).0
+    }
+
+    fn check_resets(&self, resets: &[(usize, u64, Option<usize>)]) -> Result<(), EpisodeError> {
+        for &(env, _, task) in resets {
+            self.check_env(env)?;
+            if let Some(t) = task
+                && t >= self.tasks.len()
+            {
+                return Err(EpisodeError::UnknownScene {
+                    scene: t,
+                    count: self.tasks.len(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn check_steps(&self, envs: &[usize], actions: &[[f64; 6]]) -> Result<(), EpisodeError> {
         if envs.len() != actions.len() {
             return Err(EpisodeError::WrongActionCount {
                 expected: envs.len(),
@@ -213,39 +283,7 @@ impl EnvBatch {
                 });
             }
         }
-        let mut before = Vec::with_capacity(envs.len());
-        let mut clipped = Vec::with_capacity(envs.len());
-        for (&env, a) in envs.iter().zip(actions) {
-            before.push(self.error(env));
-            let c = a.map(|v| v.clamp(-1.0, 1.0));
-            clipped.push(c != *a);
-            let slot = &mut self.envs[env];
-            slot.pose = apply_action(&slot.pose, &c, &self.cfg.limits);
-            slot.steps += 1;
-        }
-        self.render_envs(envs)?;
-        // The image checks scan each frame; in parallel they stay a small fraction of the render.
-        let (obs, cfg) = (&self.obs, &self.cfg);
-        let checks: Vec<(usize, f64)> = envs
-            .iter()
-            .map(|&env| {
-                let e = &self.envs[env];
-                (env, position_error(&e.pose, self.tasks[e.task].goal()))
-            })
-            .collect();
-        let out: Vec<Option<OutOfScene>> = checks
-            .par_iter()
-            .map(|&(env, dp)| out_of_scene(obs, env, dp, cfg))
-            .collect();
-        let mut infos = Vec::with_capacity(envs.len());
-        for (k, &env) in envs.iter().enumerate() {
-            let out = out[k];
-            let (mut info, after) = self.info(env, 0.0, clipped[k], out);
-            info.reward = task_reward(&self.cfg.reward, before[k], after, info.success, out.is_some());
-            self.envs[env].done = info.terminated || info.truncated;
-            infos.push(info);
-        }
-        Ok(infos)
+        Ok(())
     }
 
     /// The expert policy's action for every env's current pose (see [`expert_action`]).

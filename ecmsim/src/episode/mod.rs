@@ -120,6 +120,12 @@ pub enum EpisodeError {
         /// Batch size.
         count: usize,
     },
+    /// An env named twice in one reset/step.
+    #[error("env {env} appears more than once in one call")]
+    DuplicateEnv {
+        /// Env index.
+        env: usize,
+    },
     /// A scene index out of range.
     #[error("scene {scene} does not exist ({count} scenes)")]
     UnknownScene {

@@ -1,0 +1,165 @@
+//! The scenes a server holds, loaded once and shared by every group.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+use protocol::{ErrorCode, ErrorReply};
+
+use crate::episode::{EpisodeConfig, EpisodeError, Task};
+use crate::points::PointCloud;
+use crate::render::{self, RenderError, Renderer, RendererKind, RgbdBatch, View};
+use crate::scene::SceneSet;
+use crate::trajectory::Trajectory;
+
+/// One hosted scene.
+pub struct HostedScene {
+    /// Name (the id on the wire).
+    pub name: String,
+    /// Split named for it in the manifest (`train`, `test`, ...; empty if none).
+    pub split: String,
+    /// The cloud, shared by every renderer.
+    pub cloud: Arc<PointCloud>,
+    /// The expert task under the default preprocessing.
+    pub task: Arc<Task>,
+    /// The raw expert trajectory (for demonstrations).
+    pub trajectory: Trajectory,
+}
+
+/// All scenes of a set, in manifest order (index = scene id), with their splits.
+pub struct Catalog {
+    /// The scenes.
+    pub scenes: Vec<HostedScene>,
+    /// Split name → scene indices.
+    pub splits: BTreeMap<String, Vec<usize>>,
+    kind: RendererKind,
+    /// wgpu renderers are shared per image size (scenes are uploaded once per size); CPU
+    /// renderers are cheap and made per group.
+    shared: Mutex<Vec<((u32, u32), SharedHandle)>>,
+}
+
+impl Catalog {
+    /// Builds the catalog of a loaded set (the set's clouds move into shared ownership).
+    pub fn new(set: SceneSet, kind: RendererKind) -> Result<Catalog, EpisodeError> {
+        let cfg = EpisodeConfig::default();
+        let mut splits: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+        for name in set.manifest.splits.keys() {
+            splits.insert(name.clone(), set.split(name).unwrap_or_default());
+        }
+        let mut scenes = Vec::with_capacity(set.scenes.len());
+        for (i, s) in set.scenes.into_iter().enumerate() {
+            let task = Arc::new(Task::new(&s, &cfg)?);
+            let split = splits
+                .iter()
+                .find(|(_, ids)| ids.contains(&i))
+                .map(|(n, _)| n.clone())
+                .unwrap_or_default();
+            scenes.push(HostedScene {
+                name: s.name,
+                split,
+                cloud: Arc::new(s.cloud),
+                task,
+                trajectory: s.trajectory,
+            });
+        }
+        Ok(Catalog {
+            scenes,
+            splits,
+            kind,
+            shared: Mutex::new(Vec::new()),
+        })
+    }
+
+    /// Scene indices for a request's `scenes` / `split` (absent both: all scenes).
+    pub fn select(&self, scenes: Option<&[String]>, split: Option<&str>) -> Result<Vec<usize>, ErrorReply> {
+        match (scenes, split) {
+            (Some(_), Some(_)) => Err(ErrorReply::new(
+                ErrorCode::BadRequest,
+                "give either scenes or split, not both",
+            )),
+            (Some(names), None) => {
+                if names.is_empty() {
+                    return Err(ErrorReply::new(ErrorCode::BadRequest, "scenes is empty"));
+                }
+                names.iter().map(|n| self.scene_index(n)).collect()
+            }
+            (None, Some("all")) | (None, None) => Ok((0..self.scenes.len()).collect()),
+            (None, Some(split)) => match self.splits.get(split) {
+                Some(ids) if !ids.is_empty() => Ok(ids.clone()),
+                Some(_) => Err(ErrorReply::new(
+                    ErrorCode::UnknownSplit,
+                    format!("split '{split}' is empty"),
+                )),
+                None => Err(ErrorReply::new(
+                    ErrorCode::UnknownSplit,
+                    format!(
+                        "no split '{split}' (have: {})",
+                        self.splits.keys().cloned().collect::<Vec<_>>().join(", ")
+                    ),
+                )),
+            },
+        }
+    }
+
+    /// Index of a scene by name.
+    pub fn scene_index(&self, name: &str) -> Result<usize, ErrorReply> {
+        self.scenes.iter().position(|s| s.name == name).ok_or_else(|| {
+            let shown: String = name.chars().take(64).collect();
+            ErrorReply::new(ErrorCode::UnknownScene, format!("no scene '{shown}'"))
+        })
+    }
+
+    /// A renderer of the given size with every scene added (slot = scene index).
+    pub fn renderer(&self, width: u32, height: u32) -> Result<Box<dyn Renderer>, RenderError> {
+        let make = || -> Result<Box<dyn Renderer>, RenderError> {
+            let mut r = render::create(self.kind, width, height)?;
+            for s in &self.scenes {
+                r.add_scene(s.cloud.clone())?;
+            }
+            Ok(r)
+        };
+        if self.kind == RendererKind::Cpu {
+            return make();
+        }
+        let mut shared = self.shared.lock().expect("renderer list lock");
+        if let Some((_, r)) = shared.iter().find(|(size, _)| *size == (width, height)) {
+            return Ok(Box::new(SharedRenderer(r.clone())));
+        }
+        let r = Arc::new(Mutex::new(make()?));
+        shared.push(((width, height), r.clone()));
+        Ok(Box::new(SharedRenderer(r)))
+    }
+
+    /// Name of the backend groups render with.
+    pub fn renderer_name(&self) -> String {
+        match self.renderer(8, 8) {
+            Ok(r) => r.name(),
+            Err(e) => format!("unavailable ({e})"),
+        }
+    }
+}
+
+/// A renderer several groups use in turn.
+type SharedHandle = Arc<Mutex<Box<dyn Renderer>>>;
+
+/// One GPU renderer used by several groups in turn.
+struct SharedRenderer(SharedHandle);
+
+impl Renderer for SharedRenderer {
+    fn name(&self) -> String {
+        self.0.lock().expect("renderer lock").name()
+    }
+
+    fn size(&self) -> (u32, u32) {
+        self.0.lock().expect("renderer lock").size()
+    }
+
+    fn add_scene(&mut self, _cloud: Arc<PointCloud>) -> Result<usize, RenderError> {
+        Err(RenderError::Gpu(
+            "a shared renderer already holds every scene".into(),
+        ))
+    }
+
+    fn render(&mut self, views: &[View], out: &mut RgbdBatch) -> Result<(), RenderError> {
+        self.0.lock().expect("renderer lock").render(views, out)
+    }
+}

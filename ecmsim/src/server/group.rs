@@ -1,0 +1,375 @@
+//! An env group: N envs of one client over a list of scenes, with the protocol's seeding and
+//! autoreset semantics on top of [`EnvBatch`].
+
+use std::borrow::Cow;
+use std::time::Instant;
+
+use protocol::{
+    Autoreset, DEPTH_U16_SCALE_MM, DType, DepthEncoding, EnvInfo, ErrorCode, ErrorReply, Obs, StepReply,
+    Tensor, Timing,
+};
+
+use super::catalog::Catalog;
+use crate::episode::{EnvBatch, EpisodeConfig, EpisodeError, OutOfScene, StepInfo};
+use crate::render::RgbdBatch;
+
+/// Salt that separates an episode's scene draw from its start draw.
+const SCENE_SALT: u64 = 0x5CE7_E5A1_7000_0001;
+
+/// splitmix64 of `a` combined with `b`: independent streams from one seed.
+pub fn mix(a: u64, b: u64) -> u64 {
+    let mut z = a ^ b.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17);
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// What a group was created with (validated).
+#[derive(Debug, Clone)]
+pub struct GroupSpec {
+    /// Catalog indices of the group's scenes.
+    pub scenes: Vec<usize>,
+    /// Envs.
+    pub num_envs: usize,
+    /// Image size.
+    pub width: u32,
+    /// Image size.
+    pub height: u32,
+    /// Depth on the wire.
+    pub depth: DepthEncoding,
+    /// Episode rules.
+    pub episode: EpisodeConfig,
+    /// Seed.
+    pub seed: u64,
+    /// Autoreset mode.
+    pub autoreset: Autoreset,
+}
+
+/// One group's envs and reply buffers.
+pub struct Group {
+    spec: GroupSpec,
+    batch: EnvBatch,
+    seed: u64,
+    /// Episodes started per env since the last reseed (the episode seed's counter).
+    episodes: Vec<u64>,
+    /// Latest info per env (for the envs a reply does not touch).
+    infos: Vec<StepInfo>,
+    reward: Vec<f32>,
+    reset: Vec<bool>,
+    depth_u16: Vec<u16>,
+    final_envs: Vec<u32>,
+    final_obs: RgbdBatch,
+    final_u16: Vec<u16>,
+    render_ms: f64,
+}
+
+impl Group {
+    /// Creates the group's envs (none started yet: the first call must be `reset`).
+    pub fn new(catalog: &Catalog, spec: GroupSpec) -> Result<Group, ErrorReply> {
+        let renderer = catalog
+            .renderer(spec.width, spec.height)
+            .map_err(|e| ErrorReply::new(ErrorCode::Internal, format!("renderer: {e}")))?;
+        let tasks = spec
+            .scenes
+            .iter()
+            .map(|&i| catalog.scenes[i].task.clone())
+            .collect();
+        let env_tasks: Vec<usize> = (0..spec.num_envs).map(|e| e % spec.scenes.len()).collect();
+        let batch = EnvBatch::new(renderer, tasks, spec.scenes.clone(), &env_tasks, spec.episode)
+            .map_err(episode_error)?;
+        let infos = (0..spec.num_envs).map(|e| batch.current_info(e)).collect();
+        Ok(Group {
+            seed: spec.seed,
+            episodes: vec![0; spec.num_envs],
+            infos,
+            reward: vec![0.0; spec.num_envs],
+            reset: vec![false; spec.num_envs],
+            depth_u16: Vec::new(),
+            final_envs: Vec::new(),
+            final_obs: RgbdBatch::default(),
+            final_u16: Vec::new(),
+            render_ms: 0.0,
+            batch,
+            spec,
+        })
+    }
+
+    /// The spec it was created with.
+    pub fn spec(&self) -> &GroupSpec {
+        &self.spec
+    }
+
+    /// Number of envs.
+    pub fn len(&self) -> usize {
+        self.spec.num_envs
+    }
+
+    /// The reset tuple of env `env`'s next episode: its seed and (drawn or given) task.
+    fn next_episode(&mut self, env: usize, task: Option<usize>) -> (usize, u64, Option<usize>) {
+        let seed = mix(mix(self.seed, env as u64), self.episodes[env]);
+        self.episodes[env] += 1;
+        let task = task.unwrap_or_else(|| (mix(seed, SCENE_SALT) % self.spec.scenes.len() as u64) as usize);
+        (env, seed, Some(task))
+    }
+
+    /// `reset`: the masked envs (all without a mask) start new episodes.
+    pub fn reset(
+        &mut self,
+        mask: Option<&[bool]>,
+        seed: Option<u64>,
+        scenes: Option<&[usize]>,
+    ) -> Result<(), ErrorReply> {
+        let n = self.len();
+        if let Some(m) = mask
+            && m.len() != n
+        {
+            return Err(bad(format!(
+                "mask has {} entries, the group has {n} envs",
+                m.len()
+            )));
+        }
+        let envs: Vec<usize> = (0..n).filter(|&e| mask.is_none_or(|m| m[e])).collect();
+        if let Some(s) = scenes
+            && s.len() != envs.len()
+        {
+            return Err(bad(format!(
+                "scenes has {} entries, but {} envs are reset",
+                s.len(),
+                envs.len()
+            )));
+        }
+        if let Some(seed) = seed {
+            self.seed = seed;
+            self.episodes.fill(0);
+        }
+        let resets: Vec<_> = envs
+            .iter()
+            .enumerate()
+            .map(|(k, &e)| self.next_episode(e, scenes.map(|s| s[k])))
+            .collect();
+        let t = Instant::now();
+        let infos = self.batch.reset(&resets).map_err(episode_error)?;
+        self.render_ms = t.elapsed().as_secs_f64() * 1e3;
+        self.reset.fill(false);
+        self.reward.fill(0.0);
+        for (&e, info) in envs.iter().zip(infos) {
+            self.infos[e] = info;
+            self.reset[e] = true;
+        }
+        self.final_envs.clear();
+        Ok(())
+    }
+
+    /// `step`: one action per env, with the group's autoreset mode.
+    pub fn step(&mut self, actions: &[[f64; 6]]) -> Result<(), ErrorReply> {
+        let n = self.len();
+        if actions.len() != n {
+            return Err(bad(format!(
+                "actions has {} rows, the group has {n} envs",
+                actions.len()
+            )));
+        }
+        let slots = self.batch.envs();
+        if let Some(e) = slots.iter().position(|s| !s.started) {
+            return Err(ErrorReply::new(
+                ErrorCode::NeedsReset,
+                format!("env {e} was never reset: call reset first"),
+            ));
+        }
+        let done: Vec<bool> = slots.iter().map(|s| s.done).collect();
+        if self.spec.autoreset != Autoreset::NextStep
+            && let Some(e) = done.iter().position(|&d| d)
+        {
+            return Err(ErrorReply::new(
+                ErrorCode::NeedsReset,
+                format!("env {e}'s episode has ended: reset it (autoreset is disabled)"),
+            ));
+        }
+        let (stepping, resetting): (Vec<usize>, Vec<usize>) = (0..n).partition(|&e| !done[e]);
+        let step_actions: Vec<[f64; 6]> = stepping.iter().map(|&e| actions[e]).collect();
+        let resets: Vec<_> = resetting.iter().map(|&e| self.next_episode(e, None)).collect();
+        let t = Instant::now();
+        let (reset_infos, step_infos) = match self.batch.advance(&resets, &stepping, &step_actions) {
+            Ok(r) => r,
+            Err(e) => {
+                // Nothing moved: give the drawn episode seeds back.
+                for &e in &resetting {
+                    self.episodes[e] -= 1;
+                }
+                return Err(episode_error(e));
+            }
+        };
+        self.render_ms = t.elapsed().as_secs_f64() * 1e3;
+        self.reset.fill(false);
+        for (&e, info) in resetting.iter().zip(reset_infos) {
+            self.infos[e] = info;
+            self.reward[e] = 0.0;
+            self.reset[e] = true;
+        }
+        for (&e, info) in stepping.iter().zip(step_infos) {
+            self.infos[e] = info;
+            self.reward[e] = info.reward as f32;
+        }
+        self.final_envs.clear();
+        if self.spec.autoreset == Autoreset::SameStep {
+            self.same_step_reset()?;
+        }
+        Ok(())
+    }
+
+    /// Same-step autoreset: keeps the final frames of the envs that just ended, then resets them.
+    fn same_step_reset(&mut self) -> Result<(), ErrorReply> {
+        let ended: Vec<usize> = (0..self.len())
+            .filter(|&e| self.infos[e].terminated || self.infos[e].truncated)
+            .collect();
+        if ended.is_empty() {
+            return Ok(());
+        }
+        let obs = self.batch.observation();
+        self.final_obs.reset(obs.width, obs.height, ended.len());
+        let (px, rgb_px) = (obs.pixels(), obs.pixels() * 3);
+        for (k, &e) in ended.iter().enumerate() {
+            self.final_obs.rgb[k * rgb_px..(k + 1) * rgb_px].copy_from_slice(obs.rgb_frame(e));
+            self.final_obs.depth[k * px..(k + 1) * px].copy_from_slice(obs.depth_frame(e));
+        }
+        let resets: Vec<_> = ended.iter().map(|&e| self.next_episode(e, None)).collect();
+        let t = Instant::now();
+        self.batch.reset(&resets).map_err(episode_error)?;
+        self.render_ms += t.elapsed().as_secs_f64() * 1e3;
+        self.final_envs = ended.iter().map(|&e| e as u32).collect();
+        Ok(())
+    }
+
+    /// The expert's action for every env (float32 `[n, 6]`).
+    pub fn expert(&self) -> Vec<f32> {
+        self.batch
+            .expert_actions()
+            .iter()
+            .flat_map(|a| a.map(|v| v as f32))
+            .collect()
+    }
+
+    /// The reply to the last reset or step, borrowing the group's buffers.
+    pub fn reply(&mut self, total_ms: f64) -> StepReply<'_> {
+        let enc = self.spec.depth;
+        let obs = encode_obs(self.batch.observation(), enc, &mut self.depth_u16);
+        let infos = &self.infos;
+        let per = |f: &dyn Fn(&StepInfo) -> f32| infos.iter().map(f).collect::<Vec<f32>>();
+        let n = infos.len();
+        let bools =
+            |f: &dyn Fn(&StepInfo) -> bool| Tensor::from_bool(&infos.iter().map(f).collect::<Vec<_>>());
+        let reset = &self.reset;
+        // In the reply, an env reset by this call has neither ended nor earned anything.
+        let terminated: Vec<bool> = (0..n).map(|e| infos[e].terminated && !reset[e]).collect();
+        let truncated: Vec<bool> = (0..n).map(|e| infos[e].truncated && !reset[e]).collect();
+        let info = EnvInfo {
+            success: bools(&|i| i.success),
+            position_error_mm: Tensor::from_f32(&[n], &per(&|i| i.position_error_mm as f32)),
+            rotation_error_deg: Tensor::from_f32(&[n], &per(&|i| i.rotation_error_rad.to_degrees() as f32)),
+            steps: Tensor::from_i32(&[n], &infos.iter().map(|i| i.steps as i32).collect::<Vec<_>>()),
+            clipped: bools(&|i| i.clipped),
+            out_of_scene: Tensor::from_bytes(
+                DType::Uint8,
+                &[n],
+                infos
+                    .iter()
+                    .map(|i| out_code(i.out_of_scene))
+                    .collect::<Vec<u8>>(),
+            ),
+            scene: Tensor::from_u32(
+                &[n],
+                &self
+                    .batch
+                    .envs()
+                    .iter()
+                    .map(|s| s.task as u32)
+                    .collect::<Vec<_>>(),
+            ),
+            pose: Tensor::from_f64(&[n, 7], &infos.iter().flat_map(|i| i.pose).collect::<Vec<_>>()),
+            reset: Tensor::from_bool(reset),
+        };
+        let (final_envs, final_obs) = if self.spec.autoreset == Autoreset::SameStep {
+            let k = self.final_envs.len();
+            (
+                Some(Tensor::from_u32(&[k], &self.final_envs)),
+                Some(encode_obs(&self.final_obs, enc, &mut self.final_u16)),
+            )
+        } else {
+            (None, None)
+        };
+        StepReply {
+            obs,
+            reward: Tensor::from_f32(&[n], &self.reward),
+            terminated: Tensor::from_bool(&terminated),
+            truncated: Tensor::from_bool(&truncated),
+            info,
+            final_envs,
+            final_obs,
+            timing: Timing {
+                render_ms: self.render_ms,
+                total_ms,
+            },
+        }
+    }
+}
+
+/// The wire code of an out-of-scene reason.
+pub fn out_code(o: Option<OutOfScene>) -> u8 {
+    match o {
+        None => 0,
+        Some(OutOfScene::Lost) => 1,
+        Some(OutOfScene::Collision) => 2,
+        Some(OutOfScene::Empty) => 3,
+    }
+}
+
+/// Tensors of a rendered batch, borrowing it (uint16 depth goes through `u16_buf`).
+pub fn encode_obs<'a>(batch: &'a RgbdBatch, enc: DepthEncoding, u16_buf: &'a mut Vec<u16>) -> Obs<'a> {
+    let (n, h, w) = (batch.frames, batch.height as usize, batch.width as usize);
+    let rgb = Tensor::from_bytes(
+        DType::Uint8,
+        &[n, h, w, 3],
+        Cow::Borrowed(&batch.rgb[..n * h * w * 3]),
+    );
+    let depth = &batch.depth[..n * h * w];
+    let depth = match enc {
+        DepthEncoding::None => None,
+        DepthEncoding::Float32 => Some(Tensor::from_bytes(DType::Float32, &[n, h, w], le_bytes(depth))),
+        DepthEncoding::Uint16 => {
+            let scale = (1.0 / DEPTH_U16_SCALE_MM) as f32;
+            u16_buf.clear();
+            u16_buf.extend(depth.iter().map(|&d| (d * scale).round().min(65535.0) as u16));
+            Some(Tensor::from_bytes(DType::Uint16, &[n, h, w], le_bytes(u16_buf)))
+        }
+    };
+    Obs { rgb, depth }
+}
+
+// Tensors borrow the render buffers as they are, which is the wire's byte order only on
+// little-endian hosts.
+#[cfg(target_endian = "big")]
+compile_error!("the server sends its buffers as little-endian bytes: big-endian hosts are not supported");
+
+fn le_bytes<T: bytemuck::Pod>(values: &[T]) -> Cow<'_, [u8]> {
+    Cow::Borrowed(bytemuck::cast_slice(values))
+}
+
+/// A bad-request reply.
+pub fn bad(message: impl Into<String>) -> ErrorReply {
+    ErrorReply::new(ErrorCode::BadRequest, message)
+}
+
+/// The reply for an episode error.
+pub fn episode_error(e: EpisodeError) -> ErrorReply {
+    let code = match &e {
+        EpisodeError::NonFiniteAction { .. } => ErrorCode::NonFiniteAction,
+        EpisodeError::NeedsReset { .. } => ErrorCode::NeedsReset,
+        EpisodeError::WrongActionCount { .. }
+        | EpisodeError::UnknownEnv { .. }
+        | EpisodeError::UnknownScene { .. }
+        | EpisodeError::DuplicateEnv { .. } => ErrorCode::BadRequest,
+        EpisodeError::Augment { .. } | EpisodeError::Render(_) => ErrorCode::Internal,
+    };
+    ErrorReply::new(code, e.to_string())
+}

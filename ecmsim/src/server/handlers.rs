@@ -1,0 +1,370 @@
+//! One function per method: decode the request, act, encode the reply.
+
+use std::time::Instant;
+
+use protocol::{
+    ActionSpec, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DemoRecord, DemosReply, DemosRequest,
+    EpisodeLimits, ErrorCode, ErrorReply, ExpertReply, ExpertRequest, GroupCreated, Info, Limits,
+    ObservationSpec, PROTOCOL_VERSION, Pong, Reset, SceneInfo, Step, Tensor, keys,
+};
+use serde::Deserialize;
+
+use super::Server;
+use super::group::{GroupSpec, bad, encode_obs, episode_error};
+use crate::augment::{demonstrations, path_seed};
+use crate::episode::EpisodeConfig;
+use crate::pose::pose_to_tum;
+use crate::render::{RgbdBatch, View};
+
+/// Handles one request to `method`; the error is the reply to send instead.
+pub fn handle(server: &Server, method: &str, payload: &[u8]) -> Result<Vec<u8>, ErrorReply> {
+    let limit = server.config.max_request_bytes;
+    if payload.len() as u64 > limit {
+        return Err(ErrorReply::new(
+            ErrorCode::TooLarge,
+            format!("request of {} bytes exceeds the limit of {limit}", payload.len()),
+        ));
+    }
+    match method {
+        "ping" => Ok(protocol::encode(&Pong {
+            server_id: server.id.clone(),
+        })),
+        "info" => Ok(protocol::encode(&info(server))),
+        "create" => create(server, decode(payload)?),
+        "reset" => reset(server, decode(payload)?),
+        "step" => step(server, decode(payload)?),
+        "expert" => expert(server, decode(payload)?),
+        "close" => close(server, decode(payload)?),
+        "demos" => demos(server, decode(payload)?),
+        other => Err(ErrorReply::new(
+            ErrorCode::UnknownMethod,
+            format!(
+                "no method '{}' (have: {})",
+                other.chars().take(64).collect::<String>(),
+                keys::METHODS.join(", ")
+            ),
+        )),
+    }
+}
+
+fn decode<'a, T: Deserialize<'a>>(payload: &'a [u8]) -> Result<T, ErrorReply> {
+    protocol::decode(payload).map_err(|e| ErrorReply::new(ErrorCode::Malformed, e.to_string()))
+}
+
+/// The `info` reply.
+pub fn info(server: &Server) -> Info {
+    let c = &server.config;
+    let d = EpisodeConfig::default();
+    Info {
+        protocol_version: PROTOCOL_VERSION,
+        server_version: env!("CARGO_PKG_VERSION").into(),
+        server_id: server.id.clone(),
+        namespace: c.namespace.clone(),
+        renderer: server.renderer_name.clone(),
+        scenes: server
+            .catalog
+            .scenes
+            .iter()
+            .map(|s| SceneInfo {
+                name: s.name.clone(),
+                split: s.split.clone(),
+                points: s.cloud.len() as u64,
+                expert_steps: s.task.expert.steps() as u32,
+            })
+            .collect(),
+        splits: server
+            .catalog
+            .splits
+            .iter()
+            .map(|(k, ids)| {
+                (
+                    k.clone(),
+                    ids.iter()
+                        .map(|&i| server.catalog.scenes[i].name.clone())
+                        .collect(),
+                )
+            })
+            .collect(),
+        action: ActionSpec {
+            shape: vec![6],
+            low: -1.0,
+            high: 1.0,
+            translation_mm: d.limits.translation_mm,
+            rotation_deg: d.limits.rotation_rad.to_degrees(),
+        },
+        observation: ObservationSpec {
+            width: c.default_width,
+            height: c.default_height,
+            max_pixels: c.max_pixels,
+            depth_u16_scale_mm: DEPTH_U16_SCALE_MM,
+        },
+        episode: limits_of(&d),
+        limits: Limits {
+            max_envs_per_group: c.max_envs_per_group,
+            max_envs_total: c.max_envs_total,
+            max_request_bytes: c.max_request_bytes,
+            max_demos_per_request: c.max_demos_per_request,
+            lease_s: c.lease.as_secs_f64(),
+        },
+    }
+}
+
+fn limits_of(cfg: &EpisodeConfig) -> EpisodeLimits {
+    EpisodeLimits {
+        max_steps: cfg.max_steps as u32,
+        success_mm: cfg.success_position_mm,
+        success_deg: cfg.success_rotation_rad.to_degrees(),
+    }
+}
+
+/// Checks an image size against the limits; absent values take the defaults.
+fn image_size(server: &Server, width: Option<u32>, height: Option<u32>) -> Result<(u32, u32), ErrorReply> {
+    let w = width.unwrap_or(server.config.default_width);
+    let h = height.unwrap_or(server.config.default_height);
+    if !(8..=4096).contains(&w)
+        || !(8..=4096).contains(&h)
+        || u64::from(w) * u64::from(h) > server.config.max_pixels
+    {
+        return Err(bad(format!(
+            "image {w}x{h}: each side must be 8..=4096 px and width×height at most {}",
+            server.config.max_pixels
+        )));
+    }
+    Ok((w, h))
+}
+
+fn in_range(name: &str, v: f64, lo: f64, hi: f64) -> Result<f64, ErrorReply> {
+    if v.is_finite() && v > lo && v <= hi {
+        Ok(v)
+    } else {
+        Err(bad(format!("{name} = {v}: must be in ({lo}, {hi}]")))
+    }
+}
+
+fn create(server: &Server, req: CreateGroup) -> Result<Vec<u8>, ErrorReply> {
+    let c = &server.config;
+    if !keys::valid_chunk(&req.client_id) {
+        return Err(bad("client_id must be 1..=128 characters of [A-Za-z0-9_.-]"));
+    }
+    if req.num_envs == 0 || req.num_envs > c.max_envs_per_group {
+        return Err(ErrorReply::new(
+            if req.num_envs == 0 {
+                ErrorCode::BadRequest
+            } else {
+                ErrorCode::LimitExceeded
+            },
+            format!(
+                "num_envs = {}: must be 1..={}",
+                req.num_envs, c.max_envs_per_group
+            ),
+        ));
+    }
+    let scenes = server
+        .catalog
+        .select(req.scenes.as_deref(), req.split.as_deref())?;
+    let (width, height) = image_size(server, req.width, req.height)?;
+    let mut episode = EpisodeConfig::default();
+    if let Some(m) = req.max_steps {
+        if !(1..=1024).contains(&m) {
+            return Err(bad(format!("max_steps = {m}: must be 1..=1024")));
+        }
+        episode.max_steps = m as usize;
+    }
+    if let Some(v) = req.success_mm {
+        episode.success_position_mm = in_range("success_mm", v, 0.0, 100.0)?;
+    }
+    if let Some(v) = req.success_deg {
+        episode.success_rotation_rad = in_range("success_deg", v, 0.0, 180.0)?.to_radians();
+    }
+    let spec = GroupSpec {
+        scenes,
+        num_envs: req.num_envs as usize,
+        width,
+        height,
+        depth: req.depth,
+        episode,
+        seed: req.seed,
+        autoreset: req.autoreset,
+    };
+    server.registry.reserve(spec.num_envs)?;
+    let group = match super::group::Group::new(&server.catalog, spec.clone()) {
+        Ok(g) => g,
+        Err(e) => {
+            server.registry.release(spec.num_envs);
+            return Err(e);
+        }
+    };
+    let id = server.registry.insert(&req.client_id, group);
+    tracing::info!(
+        client = %req.client_id,
+        group = id,
+        envs = spec.num_envs,
+        scenes = spec.scenes.len(),
+        "create {width}x{height}"
+    );
+    Ok(protocol::encode(&GroupCreated {
+        group: id,
+        num_envs: req.num_envs,
+        scenes: spec
+            .scenes
+            .iter()
+            .map(|&i| server.catalog.scenes[i].name.clone())
+            .collect(),
+        width,
+        height,
+        depth: spec.depth,
+        depth_u16_scale_mm: DEPTH_U16_SCALE_MM,
+        episode: limits_of(&spec.episode),
+        autoreset: spec.autoreset,
+    }))
+}
+
+fn reset(server: &Server, req: Reset) -> Result<Vec<u8>, ErrorReply> {
+    let t = Instant::now();
+    let entry = server.registry.get(req.group)?;
+    let mut group = entry.group.lock().expect("group lock");
+    let scenes = match &req.scenes {
+        None => None,
+        Some(names) => Some(
+            names
+                .iter()
+                .map(|n| {
+                    let global = server.catalog.scene_index(n)?;
+                    group
+                        .spec()
+                        .scenes
+                        .iter()
+                        .position(|&s| s == global)
+                        .ok_or_else(|| {
+                            ErrorReply::new(
+                                ErrorCode::UnknownScene,
+                                format!("scene '{n}' is not in this group"),
+                            )
+                        })
+                })
+                .collect::<Result<Vec<_>, _>>()?,
+        ),
+    };
+    group.reset(req.mask.as_deref(), req.seed, scenes.as_deref())?;
+    let reply = group.reply(t.elapsed().as_secs_f64() * 1e3);
+    Ok(protocol::encode(&reply))
+}
+
+fn step(server: &Server, req: Step<'_>) -> Result<Vec<u8>, ErrorReply> {
+    let t = Instant::now();
+    let entry = server.registry.get(req.group)?;
+    let mut group = entry.group.lock().expect("group lock");
+    let n = group.len();
+    req.actions
+        .check_shape(&[n, 6])
+        .map_err(|e| bad(format!("actions: {e} (one row of 6 per env)")))?;
+    let flat = req
+        .actions
+        .to_f64_lossless()
+        .map_err(|e| bad(format!("actions: {e}")))?;
+    let actions: Vec<[f64; 6]> = flat
+        .chunks_exact(6)
+        .map(|c| c.try_into().expect("rows of 6"))
+        .collect();
+    group.step(&actions)?;
+    let reply = group.reply(t.elapsed().as_secs_f64() * 1e3);
+    Ok(protocol::encode(&reply))
+}
+
+fn expert(server: &Server, req: ExpertRequest) -> Result<Vec<u8>, ErrorReply> {
+    let entry = server.registry.get(req.group)?;
+    let group = entry.group.lock().expect("group lock");
+    let actions = group.expert();
+    Ok(protocol::encode(&ExpertReply {
+        actions: Tensor::from_f32(&[group.len(), 6], &actions),
+    }))
+}
+
+fn close(server: &Server, req: Close) -> Result<Vec<u8>, ErrorReply> {
+    let entry = server.registry.remove(req.group)?;
+    tracing::info!(client = %entry.owner, group = req.group, "close");
+    Ok(protocol::encode(&Closed { group: req.group }))
+}
+
+fn demos(server: &Server, req: DemosRequest) -> Result<Vec<u8>, ErrorReply> {
+    let catalog = &server.catalog;
+    if req.rate > 256 {
+        return Err(bad(format!("rate = {}: at most 256", req.rate)));
+    }
+    let scenes = catalog.select(req.scenes.as_deref(), req.split.as_deref())?;
+    let per_scene = 1 + req.rate as usize;
+    let total = scenes.len() * per_scene;
+    let start = req.start as usize;
+    let count =
+        (req.count.min(server.config.max_demos_per_request) as usize).min(total.saturating_sub(start));
+    let pre = EpisodeConfig::default().preprocess;
+    let spta_cfg = crate::augment::SptaConfig {
+        rate: req.rate as usize,
+        ..Default::default()
+    };
+    let mut records = Vec::with_capacity(count);
+    let mut states = Vec::new();
+    let mut cached: Option<(usize, Vec<crate::augment::Demonstration>)> = None;
+    for k in start..start + count {
+        let (scene, path) = (scenes[k / per_scene], k % per_scene);
+        let s = &catalog.scenes[scene];
+        // A page recomputes its scenes' paths (cheap next to rendering): demos keep no state.
+        if cached.as_ref().is_none_or(|(c, _)| *c != scene) {
+            let d = demonstrations(&s.trajectory, &pre, &spta_cfg, path_seed(req.seed, scene))
+                .map_err(|e| ErrorReply::new(ErrorCode::Internal, format!("scene {}: {e}", s.name)))?;
+            cached = Some((scene, d));
+        }
+        let demo = &cached.as_ref().expect("filled above").1[path];
+        let poses = demo.states();
+        let tum: Vec<f64> = poses
+            .iter()
+            .flat_map(|p| {
+                let (t, q) = pose_to_tum(p);
+                [t[0], t[1], t[2], q[0], q[1], q[2], q[3]]
+            })
+            .collect();
+        let actions: Vec<f32> = demo.actions.iter().flat_map(|a| a.map(|v| v as f32)).collect();
+        if req.observations {
+            states.extend(poses.iter().map(|p| (scene, *p)));
+        }
+        records.push(DemoRecord {
+            scene: s.name.clone(),
+            path: path as u32,
+            poses: Tensor::from_f64(&[poses.len(), 7], &tum),
+            actions: Tensor::from_f32(&[demo.actions.len(), 6], &actions),
+        });
+    }
+    let mut batch = RgbdBatch::default();
+    let mut u16_buf = Vec::new();
+    let obs = if req.observations {
+        let (w, h) = image_size(server, req.width, req.height)?;
+        let mut renderer = catalog
+            .renderer(w, h)
+            .map_err(|e| ErrorReply::new(ErrorCode::Internal, format!("renderer: {e}")))?;
+        let views: Vec<View> = states
+            .iter()
+            .map(|&(scene, pose)| {
+                let t = &catalog.scenes[scene].task;
+                View {
+                    scene,
+                    world_from_camera: pose,
+                    intrinsics: t.intrinsics.scaled_to(w, h),
+                    near: t.near,
+                    far: t.far,
+                }
+            })
+            .collect();
+        renderer
+            .render(&views, &mut batch)
+            .map_err(|e| episode_error(e.into()))?;
+        Some(encode_obs(&batch, req.depth, &mut u16_buf))
+    } else {
+        None
+    };
+    Ok(protocol::encode(&DemosReply {
+        total: total as u32,
+        start: req.start,
+        demos: records,
+        obs,
+    }))
+}

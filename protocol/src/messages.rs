@@ -1,0 +1,384 @@
+//! Requests and replies, one pair per method (see PROTOCOL.md for the semantics).
+//!
+//! Every message is a MessagePack map with the field names below. Optional fields may be left
+//! out or sent as nil; unknown fields are ignored (so newer clients can talk to older servers
+//! for anything they do not rely on).
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::Tensor;
+
+/// `info` request (an empty map or an empty payload).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct InfoRequest {}
+
+/// What the server offers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Info {
+    /// [`crate::PROTOCOL_VERSION`] of the server.
+    pub protocol_version: u32,
+    /// Server software version.
+    pub server_version: String,
+    /// Unique id of this server process.
+    pub server_id: String,
+    /// Key-expression namespace it serves (`ecmsim/<namespace>/<method>`).
+    pub namespace: String,
+    /// Renderer backend.
+    pub renderer: String,
+    /// The scenes, in manifest order.
+    pub scenes: Vec<SceneInfo>,
+    /// Split name → scene names.
+    pub splits: BTreeMap<String, Vec<String>>,
+    /// Action space.
+    pub action: ActionSpec,
+    /// Observation space and defaults.
+    pub observation: ObservationSpec,
+    /// Default episode rules.
+    pub episode: EpisodeLimits,
+    /// Server limits.
+    pub limits: Limits,
+}
+
+/// One scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneInfo {
+    /// Scene name (the id used in requests).
+    pub name: String,
+    /// Split the manifest puts it in.
+    pub split: String,
+    /// Number of points.
+    pub points: u64,
+    /// Expert steps after preprocessing.
+    pub expert_steps: u32,
+}
+
+/// The action: 6 floats in [-1, 1] in the current camera frame, scaled by the limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActionSpec {
+    /// `[6]`.
+    pub shape: Vec<u64>,
+    /// -1.
+    pub low: f32,
+    /// 1.
+    pub high: f32,
+    /// Translation of a full action component (mm).
+    pub translation_mm: f64,
+    /// Rotation of a full action component (degrees).
+    pub rotation_deg: f64,
+}
+
+/// Observation layout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObservationSpec {
+    /// Default image width (px).
+    pub width: u32,
+    /// Default image height (px).
+    pub height: u32,
+    /// Largest width × height accepted.
+    pub max_pixels: u64,
+    /// Scale of uint16 depth: depth_mm = value × scale (0 = no point).
+    pub depth_u16_scale_mm: f64,
+}
+
+/// Episode rules (defaults in `info`, overridable per group).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeLimits {
+    /// Steps before truncation.
+    pub max_steps: u32,
+    /// Success position threshold (mm).
+    pub success_mm: f64,
+    /// Success rotation threshold (degrees).
+    pub success_deg: f64,
+}
+
+/// Server limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Limits {
+    /// Most envs in one group.
+    pub max_envs_per_group: u32,
+    /// Most envs over all groups.
+    pub max_envs_total: u32,
+    /// Largest request payload (bytes).
+    pub max_request_bytes: u64,
+    /// Most demonstrations in one `demos` reply.
+    pub max_demos_per_request: u32,
+    /// A group whose owner shows no liveliness token is freed after this long without a request (s).
+    pub lease_s: f64,
+}
+
+/// How a group restarts finished episodes (gymnasium's `AutoresetMode` names).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Autoreset {
+    /// The step after the one that ended an episode resets that env (its action is ignored).
+    #[default]
+    NextStep,
+    /// The step that ends an episode also resets the env; the final observation is in `final_obs`.
+    SameStep,
+    /// Finished envs must be reset explicitly; stepping them is an error.
+    Disabled,
+}
+
+/// How depth is sent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthEncoding {
+    /// float32 mm.
+    #[default]
+    Float32,
+    /// uint16 × `depth_u16_scale_mm` (half the bytes; 15.6 µm steps, ≤ 1023.98 mm).
+    Uint16,
+    /// No depth.
+    None,
+}
+
+/// `create` request: a new env group.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct CreateGroup {
+    /// The client's id; its liveliness token is `ecmsim/<namespace>/client/<client_id>`.
+    pub client_id: String,
+    /// Number of envs.
+    pub num_envs: u32,
+    /// Scene names to draw episodes from (exclusive with `split`).
+    pub scenes: Option<Vec<String>>,
+    /// A split name (`train`, `test`); used when `scenes` is absent. Default: all scenes.
+    pub split: Option<String>,
+    /// Image width (default: `info.observation.width`).
+    pub width: Option<u32>,
+    /// Image height.
+    pub height: Option<u32>,
+    /// Depth encoding.
+    pub depth: DepthEncoding,
+    /// Steps before truncation (1..=1024).
+    pub max_steps: Option<u32>,
+    /// Success position threshold (mm).
+    pub success_mm: Option<f64>,
+    /// Success rotation threshold (degrees).
+    pub success_deg: Option<f64>,
+    /// Group seed: every start and scene choice derives from it.
+    pub seed: u64,
+    /// Autoreset mode.
+    pub autoreset: Autoreset,
+}
+
+/// `create` reply.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GroupCreated {
+    /// The group id for later requests.
+    pub group: u64,
+    /// Number of envs.
+    pub num_envs: u32,
+    /// The group's scenes; `info.scene` in replies indexes this list.
+    pub scenes: Vec<String>,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Depth encoding.
+    pub depth: DepthEncoding,
+    /// Scale of uint16 depth (mm per unit).
+    pub depth_u16_scale_mm: f64,
+    /// Episode rules in force.
+    pub episode: EpisodeLimits,
+    /// Autoreset mode.
+    pub autoreset: Autoreset,
+}
+
+/// `reset` request.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Reset {
+    /// Group id.
+    pub group: u64,
+    /// Which envs to reset (length num_envs); absent = all.
+    pub mask: Option<Vec<bool>>,
+    /// Reseeds the group: episode seeds restart from this seed (as gymnasium's `reset(seed=)`).
+    pub seed: Option<u64>,
+    /// Scene per reset env (names, one per env reset, in env order); absent = drawn from the seed.
+    pub scenes: Option<Vec<String>>,
+}
+
+/// `step` request.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Step<'a> {
+    /// Group id.
+    pub group: u64,
+    /// float32 or float64 `[num_envs, 6]`.
+    #[serde(borrow)]
+    pub actions: Tensor<'a>,
+}
+
+/// Images of some envs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Obs<'a> {
+    /// uint8 `[n, height, width, 3]`.
+    #[serde(borrow)]
+    pub rgb: Tensor<'a>,
+    /// float32 mm or uint16 `[n, height, width]` (0 = no point); absent when depth is off.
+    #[serde(borrow)]
+    pub depth: Option<Tensor<'a>>,
+}
+
+/// Per-env facts, one entry per env (struct of arrays).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvInfo<'a> {
+    /// bool: within both success thresholds.
+    #[serde(borrow)]
+    pub success: Tensor<'a>,
+    /// float32 Δp to the goal (mm).
+    #[serde(borrow)]
+    pub position_error_mm: Tensor<'a>,
+    /// float32 Δr to the goal (degrees).
+    #[serde(borrow)]
+    pub rotation_error_deg: Tensor<'a>,
+    /// int32 steps since the episode's reset.
+    #[serde(borrow)]
+    pub steps: Tensor<'a>,
+    /// bool: an action component was clipped to [-1, 1].
+    #[serde(borrow)]
+    pub clipped: Tensor<'a>,
+    /// uint8: 0 in the scene, 1 lost, 2 collision, 3 empty view.
+    #[serde(borrow)]
+    pub out_of_scene: Tensor<'a>,
+    /// uint32 index into the group's scenes.
+    #[serde(borrow)]
+    pub scene: Tensor<'a>,
+    /// float64 `[n, 7]` camera pose `tx ty tz qx qy qz qw` (world_from_camera, mm).
+    #[serde(borrow)]
+    pub pose: Tensor<'a>,
+    /// bool: the env was reset by this reply (its reward is 0 and its obs is an episode start).
+    #[serde(borrow)]
+    pub reset: Tensor<'a>,
+}
+
+/// Server-side timing of a request.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    /// Rendering (ms).
+    pub render_ms: f64,
+    /// Everything from decoded request to encoded reply (ms).
+    pub total_ms: f64,
+}
+
+/// `reset` and `step` reply: the whole group's state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepReply<'a> {
+    /// Observation of every env.
+    #[serde(borrow)]
+    pub obs: Obs<'a>,
+    /// float32 rewards.
+    #[serde(borrow)]
+    pub reward: Tensor<'a>,
+    /// bool.
+    #[serde(borrow)]
+    pub terminated: Tensor<'a>,
+    /// bool.
+    #[serde(borrow)]
+    pub truncated: Tensor<'a>,
+    /// Per-env facts (in same-step autoreset: of the step that ended the episode).
+    #[serde(borrow)]
+    pub info: EnvInfo<'a>,
+    /// uint32 envs whose episode ended in this step and were reset (same-step autoreset only).
+    #[serde(borrow)]
+    pub final_envs: Option<Tensor<'a>>,
+    /// Their last observations, in `final_envs` order.
+    #[serde(borrow)]
+    pub final_obs: Option<Obs<'a>>,
+    /// Server timing.
+    pub timing: Timing,
+}
+
+/// `expert` request: the expert's action for each env's current pose.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ExpertRequest {
+    /// Group id.
+    pub group: u64,
+}
+
+/// `expert` reply.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExpertReply<'a> {
+    /// float32 `[num_envs, 6]`.
+    #[serde(borrow)]
+    pub actions: Tensor<'a>,
+}
+
+/// `close` request (also frees the group's envs).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Close {
+    /// Group id.
+    pub group: u64,
+}
+
+/// `close` reply.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Closed {
+    /// Group id.
+    pub group: u64,
+}
+
+/// `demos` request: expert and SPTA-augmented demonstrations, paged.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DemosRequest {
+    /// Scene names (exclusive with `split`).
+    pub scenes: Option<Vec<String>>,
+    /// Split name; absent with `scenes` absent = all scenes.
+    pub split: Option<String>,
+    /// SPTA paths per scene (0 = expert only). At most 256.
+    pub rate: u32,
+    /// Augmentation seed (scene k of the manifest uses `path_seed(seed, k)`, as `ecmsim demos`).
+    pub seed: u64,
+    /// First demonstration (scene-major: scene 0's expert, its SPTA paths, then scene 1's...).
+    pub start: u32,
+    /// Demonstrations wanted (capped at `limits.max_demos_per_request`).
+    pub count: u32,
+    /// Render the states (else poses and actions only).
+    pub observations: bool,
+    /// Image width when rendering.
+    pub width: Option<u32>,
+    /// Image height when rendering.
+    pub height: Option<u32>,
+    /// Depth encoding when rendering.
+    pub depth: DepthEncoding,
+}
+
+/// One demonstration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoRecord<'a> {
+    /// Scene name.
+    pub scene: String,
+    /// 0 = the expert's own path, r ≥ 1 = SPTA path r.
+    pub path: u32,
+    /// float64 `[T + 1, 7]` the states (TUM poses) before each action and the final one.
+    #[serde(borrow)]
+    pub poses: Tensor<'a>,
+    /// float32 `[T, 6]` normalized actions.
+    #[serde(borrow)]
+    pub actions: Tensor<'a>,
+}
+
+/// `demos` reply.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemosReply<'a> {
+    /// Demonstrations the request's scenes and rate give in all.
+    pub total: u32,
+    /// Index of the first one here.
+    pub start: u32,
+    /// The demonstrations.
+    #[serde(borrow)]
+    pub demos: Vec<DemoRecord<'a>>,
+    /// With `observations`: every state of every demonstration here, in order (Σ(T+1) frames).
+    #[serde(borrow)]
+    pub obs: Option<Obs<'a>>,
+}
+
+/// `ping` reply (any request payload is ignored).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Pong {
+    /// Server id.
+    pub server_id: String,
+}
