@@ -39,6 +39,17 @@ pub struct Info {
     pub episode: EpisodeLimits,
     /// Server limits.
     pub limits: Limits,
+    /// Current load.
+    pub load: Load,
+}
+
+/// Groups and envs alive when `info` was answered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Load {
+    /// Live groups.
+    pub groups: u32,
+    /// Envs in them.
+    pub envs: u32,
 }
 
 /// One scene.

@@ -287,7 +287,12 @@ impl Group {
                     .collect::<Vec<_>>(),
             ),
             pose: Tensor::from_f64(&[n, 7], &infos.iter().flat_map(|i| i.pose).collect::<Vec<_>>()),
-            reset: Tensor::from_bool(reset),
+            // Same-step autoreset: the ended envs' obs already start a new episode.
+            reset: Tensor::from_bool(
+                &(0..n)
+                    .map(|e| reset[e] || self.final_envs.contains(&(e as u32)))
+                    .collect::<Vec<_>>(),
+            ),
         };
         let (final_envs, final_obs) = if self.spec.autoreset == Autoreset::SameStep {
             let k = self.final_envs.len();

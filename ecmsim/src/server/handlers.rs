@@ -4,7 +4,7 @@ use std::time::Instant;
 
 use protocol::{
     ActionSpec, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DemoRecord, DemosReply, DemosRequest,
-    EpisodeLimits, ErrorCode, ErrorReply, ExpertReply, ExpertRequest, GroupCreated, Info, Limits,
+    EpisodeLimits, ErrorCode, ErrorReply, ExpertReply, ExpertRequest, GroupCreated, Info, Limits, Load,
     ObservationSpec, PROTOCOL_VERSION, Pong, Reset, SceneInfo, Step, Tensor, keys,
 };
 use serde::Deserialize;
@@ -105,6 +105,13 @@ pub fn info(server: &Server) -> Info {
             max_request_bytes: c.max_request_bytes,
             max_demos_per_request: c.max_demos_per_request,
             lease_s: c.lease.as_secs_f64(),
+        },
+        load: {
+            let (groups, envs) = server.counts();
+            Load {
+                groups: groups as u32,
+                envs: envs as u32,
+            }
         },
     }
 }

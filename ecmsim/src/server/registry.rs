@@ -5,6 +5,7 @@
 //! a request on it.
 
 use std::collections::{HashMap, HashSet};
+use std::hash::BuildHasher;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -30,6 +31,7 @@ pub struct Entry {
 pub struct Registry {
     start: Instant,
     next_id: AtomicU64,
+    ids: std::collections::hash_map::RandomState,
     max_envs_total: usize,
     lease: Duration,
     inner: Mutex<Inner>,
@@ -48,6 +50,7 @@ impl Registry {
         Registry {
             start: Instant::now(),
             next_id: AtomicU64::new(1),
+            ids: std::collections::hash_map::RandomState::new(),
             max_envs_total,
             lease,
             inner: Mutex::new(Inner::default()),
@@ -81,15 +84,23 @@ impl Registry {
     }
 
     /// Adds a group whose envs were reserved; returns its id.
+    ///
+    /// Ids are unguessable (SipHash under OS-random keys of a counter): an id is the capability
+    /// to use a group, so no client can step or close another's by counting.
     pub fn insert(&self, owner: &str, group: Group) -> u64 {
-        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let n = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let mut inner = self.inner.lock().expect("registry lock");
+        let mut id = self.ids.hash_one(n) >> 11; // 53 bits: exact as a double in any client language
+        while id == 0 || inner.groups.contains_key(&id) {
+            id = self.ids.hash_one(id) >> 11;
+        }
         let entry = Arc::new(Entry {
             owner: owner.to_owned(),
             envs: group.len(),
             last_used_ms: AtomicU64::new(self.now_ms()),
             group: Mutex::new(group),
         });
-        self.inner.lock().expect("registry lock").groups.insert(id, entry);
+        inner.groups.insert(id, entry);
         id
     }
 

@@ -1,0 +1,139 @@
+//! A real `ecmsim serve` process on a free loopback port, over a small generated scene set.
+
+#![allow(dead_code)]
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use ecmsim::client::Client;
+use ecmsim::generate::{GenerateConfig, generate_set};
+use ecmsim::net::ZenohArgs;
+
+/// A small set (6 train + 2 test scenes, ~4e4 points each), generated once per test binary.
+pub fn scene_set() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let cfg = GenerateConfig {
+            count: 8,
+            test: 2,
+            seed: 7,
+            points: (4e4, 1e4),
+            ..GenerateConfig::default()
+        };
+        generate_set(&cfg, dir.path(), || {}).expect("generate");
+        dir
+    })
+    .path()
+}
+
+/// A free loopback TCP port (bound, then released for the server to take).
+pub fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .expect("bind")
+        .local_addr()
+        .expect("addr")
+        .port()
+}
+
+/// A running server; killed on drop.
+pub struct ServerProcess {
+    pub child: Child,
+    pub endpoint: String,
+    pub log: PathBuf,
+    _logdir: tempfile::TempDir,
+}
+
+impl ServerProcess {
+    /// Starts `ecmsim serve` with extra arguments and waits until it answers `ping`.
+    pub fn start(extra: &[&str]) -> ServerProcess {
+        let port = free_port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let logdir = tempfile::tempdir().expect("tempdir");
+        let log = logdir.path().join("serve.log");
+        let child = Command::new(env!("CARGO_BIN_EXE_ecmsim"))
+            .args(["serve", "--renderer", "cpu", "--listen", &endpoint, "--scenes"])
+            .arg(scene_set())
+            .args(extra)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).expect("log file"))
+            .spawn()
+            .expect("spawn ecmsim serve");
+        let server = ServerProcess {
+            child,
+            endpoint,
+            log,
+            _logdir: logdir,
+        };
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Ok(c) = server.try_client()
+                && c.ping().is_ok()
+            {
+                break;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "server did not come up:\n{}",
+                server.log_text()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        server
+    }
+
+    fn try_client(&self) -> Result<Client, ecmsim::client::ClientError> {
+        let mut c = Client::connect(&ZenohArgs::connect_to(&self.endpoint), "default")?;
+        c.timeout = Duration::from_secs(20);
+        Ok(c)
+    }
+
+    /// A new client (own session, own liveliness token).
+    pub fn client(&self) -> Client {
+        self.try_client().expect("connect")
+    }
+
+    /// The server's log so far.
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Resident memory of the server process (kB).
+    pub fn rss_kb(&self) -> u64 {
+        let status =
+            std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).expect("proc status");
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("VmRSS:"))
+            .and_then(|v| v.split_whitespace().next()?.parse().ok())
+            .expect("VmRSS")
+    }
+
+    /// True while the process runs.
+    pub fn alive(&mut self) -> bool {
+        self.child.try_wait().expect("try_wait").is_none()
+    }
+}
+
+impl Drop for ServerProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Polls `f` until it is true or `timeout` passes.
+pub fn eventually(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    f()
+}

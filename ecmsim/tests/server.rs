@@ -1,0 +1,345 @@
+//! The server as a real process on a loopback port, driven through the Rust client.
+
+mod common;
+
+use common::ServerProcess;
+use ecmsim::client::{Client, ClientError};
+use protocol::{Autoreset, CreateGroup, DType, DepthEncoding, ErrorCode, Reset, StepReply};
+
+fn group(c: &Client, envs: u32, seed: u64, autoreset: Autoreset) -> protocol::GroupCreated {
+    c.create(&CreateGroup {
+        num_envs: envs,
+        split: Some("train".into()),
+        width: Some(64),
+        height: Some(48),
+        seed,
+        autoreset,
+        ..Default::default()
+    })
+    .expect("create")
+}
+
+fn reset_all(c: &Client, g: u64) -> ecmsim::client::Payload {
+    c.reset(&Reset {
+        group: g,
+        ..Default::default()
+    })
+    .expect("reset")
+}
+
+fn code(r: Result<impl Sized, ClientError>) -> ErrorCode {
+    match r {
+        Err(ClientError::Server(e)) => e.code,
+        Err(e) => panic!("expected a server error reply, got {e}"),
+        Ok(_) => panic!("expected an error reply, got a reply"),
+    }
+}
+
+fn bools(t: &protocol::Tensor<'_>) -> Vec<bool> {
+    t.to_bool().expect("bool tensor")
+}
+
+#[test]
+fn create_reset_step_close() {
+    let server = ServerProcess::start(&[]);
+    let c = server.client();
+    let info = c.info().expect("info");
+    assert_eq!(info.scenes.len(), 8);
+    assert_eq!(info.splits["train"].len(), 6);
+    assert_eq!(info.action.shape, vec![6]);
+    let g = group(&c, 4, 1, Autoreset::NextStep);
+    assert_eq!((g.num_envs, g.width, g.height, g.scenes.len()), (4, 64, 48, 6));
+    assert_eq!(c.info().unwrap().load.envs, 4);
+
+    let p = reset_all(&c, g.group);
+    let r = p.step_reply().unwrap();
+    assert_eq!(r.obs.rgb.dtype, DType::Uint8);
+    assert_eq!(r.obs.rgb.shape, vec![4, 48, 64, 3]);
+    let depth = r.obs.depth.as_ref().expect("depth on by default");
+    assert_eq!(
+        (depth.dtype, depth.shape.clone()),
+        (DType::Float32, vec![4, 48, 64])
+    );
+    let d = depth.to_f32().unwrap();
+    assert!(
+        d.iter().filter(|&&v| v > 0.0).count() > d.len() / 2,
+        "the scene is in view"
+    );
+    assert!(bools(&r.info.reset).iter().all(|&b| b));
+    assert_eq!(r.info.pose.shape, vec![4, 7]);
+
+    let p = c.step(g.group, &[0.1f32; 24]).expect("step");
+    let r = p.step_reply().unwrap();
+    assert!(bools(&r.info.reset).iter().all(|&b| !b));
+    assert_eq!(r.info.steps.to_i32().unwrap(), vec![1; 4]);
+    assert!(r.reward.to_f32().unwrap().iter().all(|v| v.is_finite()));
+    assert!(r.timing.render_ms > 0.0 && r.timing.total_ms >= r.timing.render_ms);
+
+    let expert = c.expert(g.group).expect("expert");
+    assert_eq!(expert.len(), 24);
+    assert!(expert.iter().all(|v| v.abs() <= 1.0 + 1e-6));
+
+    c.close(g.group).expect("close");
+    assert_eq!(code(c.step(g.group, &[0.0; 24])), ErrorCode::UnknownGroup);
+    assert_eq!(code(c.close(g.group)), ErrorCode::UnknownGroup);
+    assert_eq!(c.info().unwrap().load.groups, 0);
+    let log = server.log_text();
+    for line in ["client connected", "create 64x48", "close"] {
+        assert!(log.contains(line), "log lacks '{line}':\n{log}");
+    }
+}
+
+/// Follows the expert until every env has finished one episode; returns the final step reply's
+/// success flags of each env's first episode.
+fn expert_episode(c: &Client, g: u64, envs: usize) -> Vec<bool> {
+    let mut success = vec![None; envs];
+    for _ in 0..20 {
+        let a = c.expert(g).unwrap();
+        let p = c.step(g, &a).unwrap();
+        let r = p.step_reply().unwrap();
+        let (term, trunc, ok) = (bools(&r.terminated), bools(&r.truncated), bools(&r.info.success));
+        for e in 0..envs {
+            if success[e].is_none() && (term[e] || trunc[e]) {
+                success[e] = Some(ok[e] && term[e]);
+            }
+        }
+        if success.iter().all(Option::is_some) {
+            break;
+        }
+    }
+    success
+        .into_iter()
+        .map(|s| s.expect("episode ended within 20 steps"))
+        .collect()
+}
+
+#[test]
+fn expert_succeeds_and_autoreset_modes_behave() {
+    let server = ServerProcess::start(&[]);
+    let c = server.client();
+
+    // next_step: the step after the end resets that env, reward 0, not done.
+    let g = group(&c, 6, 3, Autoreset::NextStep).group;
+    reset_all(&c, g);
+    assert!(
+        expert_episode(&c, g, 6).iter().all(|&s| s),
+        "the expert reaches the goal"
+    );
+    let p = c.step(g, &c.expert(g).unwrap()).unwrap();
+    let r = p.step_reply().unwrap();
+    let reset = bools(&r.info.reset);
+    assert!(reset.iter().any(|&b| b), "finished envs restart on the next step");
+    let (steps, reward) = (r.info.steps.to_i32().unwrap(), r.reward.to_f32().unwrap());
+    for e in 0..6 {
+        if reset[e] {
+            assert_eq!((steps[e], reward[e]), (0, 0.0));
+            assert!(!bools(&r.terminated)[e] && !bools(&r.truncated)[e]);
+        }
+    }
+
+    // same_step: the ending step already holds the new episode; the last frame is in final_obs.
+    let g = group(&c, 4, 3, Autoreset::SameStep).group;
+    reset_all(&c, g);
+    let mut seen_final = false;
+    for _ in 0..20 {
+        let p = c.step(g, &c.expert(g).unwrap()).unwrap();
+        let r: StepReply<'_> = p.step_reply().unwrap();
+        let ended: Vec<usize> = (0..4)
+            .filter(|&e| bools(&r.terminated)[e] || bools(&r.truncated)[e])
+            .collect();
+        let finals = r.final_envs.as_ref().unwrap().to_u32().unwrap();
+        assert_eq!(finals, ended.iter().map(|&e| e as u32).collect::<Vec<_>>());
+        let fo = r.final_obs.as_ref().unwrap();
+        assert_eq!(fo.rgb.shape[0], ended.len() as u64);
+        for &e in &ended {
+            assert!(bools(&r.info.success)[e], "final info is the ending step's");
+            assert!(bools(&r.info.reset)[e]);
+        }
+        if !ended.is_empty() {
+            seen_final = true;
+            break;
+        }
+    }
+    assert!(seen_final);
+
+    // disabled: stepping a finished env is an error until it is reset.
+    let g = group(&c, 2, 3, Autoreset::Disabled).group;
+    assert_eq!(code(c.step(g, &[0.0; 12])), ErrorCode::NeedsReset, "never reset");
+    reset_all(&c, g);
+    let ended = loop {
+        let p = c.step(g, &c.expert(g).unwrap()).unwrap();
+        let r = p.step_reply().unwrap();
+        let (term, trunc) = (bools(&r.terminated), bools(&r.truncated));
+        let ended: Vec<bool> = (0..2).map(|e| term[e] || trunc[e]).collect();
+        if ended.contains(&true) {
+            break ended;
+        }
+    };
+    assert_eq!(code(c.step(g, &[0.0; 12])), ErrorCode::NeedsReset);
+    let mask = ended;
+    let p = c
+        .reset(&Reset {
+            group: g,
+            mask: Some(mask.clone()),
+            ..Default::default()
+        })
+        .unwrap();
+    assert_eq!(bools(&p.step_reply().unwrap().info.reset), mask);
+    c.step(g, &[0.0; 12]).expect("steps again after the masked reset");
+}
+
+/// Observations and poses of 4 steps from seed 11 with fixed actions.
+fn trace(c: &Client, envs: u32) -> Vec<(Vec<u8>, Vec<u8>, Vec<f64>)> {
+    let g = group(c, envs, 11, Autoreset::NextStep).group;
+    let mut out = Vec::new();
+    let p = reset_all(c, g);
+    let r = p.step_reply().unwrap();
+    out.push((
+        r.obs.rgb.data.to_vec(),
+        r.obs.depth.unwrap().data.to_vec(),
+        r.info.pose.to_f64().unwrap(),
+    ));
+    for k in 0..4 {
+        let a: Vec<f32> = (0..envs * 6)
+            .map(|i| ((i * 7 + k) % 11) as f32 / 5.5 - 1.0)
+            .collect();
+        let p = c.step(g, &a).unwrap();
+        let r = p.step_reply().unwrap();
+        out.push((
+            r.obs.rgb.data.to_vec(),
+            r.obs.depth.unwrap().data.to_vec(),
+            r.info.pose.to_f64().unwrap(),
+        ));
+    }
+    c.close(g).unwrap();
+    out
+}
+
+#[test]
+fn seeds_are_deterministic_across_concurrent_clients() {
+    let server = ServerProcess::start(&[]);
+    let solo = trace(&server.client(), 5);
+    // Reseeding an existing group restarts the same episodes.
+    let c = server.client();
+    let g = group(&c, 5, 99, Autoreset::NextStep).group;
+    let p = c
+        .reset(&Reset {
+            group: g,
+            seed: Some(11),
+            ..Default::default()
+        })
+        .unwrap();
+    assert_eq!(p.step_reply().unwrap().info.pose.to_f64().unwrap(), solo[0].2);
+    // Different seed, different starts.
+    let other = group(&c, 5, 12, Autoreset::NextStep).group;
+    let p = reset_all(&c, other);
+    assert_ne!(p.step_reply().unwrap().info.pose.to_f64().unwrap(), solo[0].2);
+
+    // Four clients at once (one of them with a big noisy group) get exactly the solo results.
+    std::thread::scope(|s| {
+        let noisy = s.spawn(|| {
+            let c = server.client();
+            let g = group(&c, 48, 5, Autoreset::NextStep).group;
+            reset_all(&c, g);
+            for _ in 0..10 {
+                c.step(g, &vec![0.7; 48 * 6]).unwrap();
+            }
+        });
+        let runs: Vec<_> = (0..3).map(|_| s.spawn(|| trace(&server.client(), 5))).collect();
+        for r in runs {
+            assert!(
+                r.join().unwrap() == solo,
+                "a concurrent run differs from the solo run"
+            );
+        }
+        noisy.join().unwrap();
+    });
+}
+
+#[test]
+fn depth_encodings_and_scene_choice() {
+    let server = ServerProcess::start(&[]);
+    let c = server.client();
+    let make = |depth| {
+        c.create(&CreateGroup {
+            num_envs: 2,
+            scenes: Some(vec!["scene-006".into(), "scene-007".into()]),
+            width: Some(40),
+            height: Some(32),
+            depth,
+            seed: 4,
+            ..Default::default()
+        })
+        .unwrap()
+    };
+    let (f, u, n) = (
+        make(DepthEncoding::Float32),
+        make(DepthEncoding::Uint16),
+        make(DepthEncoding::None),
+    );
+    assert_eq!(u.depth_u16_scale_mm, 1.0 / 64.0);
+    let pf = reset_all(&c, f.group);
+    let pu = reset_all(&c, u.group);
+    let pn = reset_all(&c, n.group);
+    let df = pf.step_reply().unwrap().obs.depth.unwrap().to_f32().unwrap();
+    let du = pu.step_reply().unwrap().obs.depth.unwrap().to_u16().unwrap();
+    assert!(pn.step_reply().unwrap().obs.depth.is_none());
+    for (a, b) in df.iter().zip(&du) {
+        assert!(
+            (a - f32::from(*b) / 64.0).abs() <= 0.5 / 64.0 + 1e-4,
+            "{a} vs {b}"
+        );
+    }
+    // Explicit scenes per reset env.
+    let p = c
+        .reset(&Reset {
+            group: f.group,
+            mask: Some(vec![false, true]),
+            scenes: Some(vec!["scene-007".into()]),
+            ..Default::default()
+        })
+        .unwrap();
+    let r = p.step_reply().unwrap();
+    assert_eq!(r.info.scene.to_u32().unwrap()[1], 1);
+    assert_eq!(bools(&r.info.reset), vec![false, true]);
+}
+
+#[test]
+fn demonstrations_are_served() {
+    let server = ServerProcess::start(&[]);
+    let c = server.client();
+    let p = c
+        .demos(&protocol::DemosRequest {
+            split: Some("test".into()),
+            rate: 3,
+            seed: 5,
+            start: 2,
+            count: 4,
+            observations: true,
+            width: Some(32),
+            height: Some(24),
+            ..Default::default()
+        })
+        .unwrap();
+    let r: protocol::DemosReply<'_> = p.decode().unwrap();
+    assert_eq!((r.total, r.start, r.demos.len()), (8, 2, 4));
+    assert_eq!((r.demos[0].scene.as_str(), r.demos[0].path), ("scene-006", 2));
+    assert_eq!((r.demos[2].scene.as_str(), r.demos[2].path), ("scene-007", 0));
+    let states: u64 = r.demos.iter().map(|d| d.poses.shape[0]).sum();
+    for d in &r.demos {
+        assert_eq!(d.poses.shape[0], d.actions.shape[0] + 1);
+        assert!(d.actions.to_f32().unwrap().iter().all(|v| v.abs() <= 1.0 + 1e-6));
+    }
+    assert_eq!(r.obs.as_ref().unwrap().rgb.shape, vec![states, 24, 32, 3]);
+    // Past the end: an empty page, not an error.
+    let p = c
+        .demos(&protocol::DemosRequest {
+            split: Some("test".into()),
+            rate: 3,
+            start: 100,
+            count: 4,
+            ..Default::default()
+        })
+        .unwrap();
+    assert!(p.decode::<protocol::DemosReply<'_>>().unwrap().demos.is_empty());
+}
