@@ -255,7 +255,7 @@ fn fuzzed_messages_never_harm_the_server_or_other_clients() {
             let payload = fuzz_payload(&mut rng, &valid);
             match fuzzer.call_raw(method, payload) {
                 Ok(reply) => {
-                    assert!(reply.len() > 0, "empty reply to {method}");
+                    assert!(!reply.is_empty(), "empty reply to {method}");
                     let v: rmpv_free::Value = rmpv_free::decode(reply.bytes());
                     assert!(v.is_map, "reply {i} to {method} is not a map");
                     ok += 1;
