@@ -19,6 +19,10 @@ pub struct ZenohArgs {
     /// predictable and cannot collide with other jobs on the network).
     #[arg(long)]
     pub multicast_scouting: bool,
+    /// Shared-memory pool (MiB) that large messages to peers on the same host travel through
+    /// instead of TCP; 0 turns shared memory off. Default: 256 for a server, Zenoh's 16 for a client.
+    #[arg(long)]
+    pub shm_pool_mib: Option<usize>,
 }
 
 /// Zenoh session mode.
@@ -67,6 +71,20 @@ impl ZenohArgs {
         if !self.connect.is_empty() {
             set(&mut c, "connect/endpoints", json(&self.connect))?;
         }
+        let pool = match (self.shm_pool_mib, mode) {
+            (Some(p), _) => Some(p),
+            (None, Mode::Peer) if self.config.is_none() => Some(256),
+            (None, _) => None,
+        };
+        match pool {
+            Some(0) => set(&mut c, "transport/shared_memory/enabled", "false".into())?,
+            Some(mib) => set(
+                &mut c,
+                "transport/shared_memory/transport_optimization/pool_size",
+                (mib << 20).to_string(),
+            )?,
+            None => {}
+        }
         if self.config.is_none() || self.multicast_scouting {
             set(
                 &mut c,
@@ -75,6 +93,16 @@ impl ZenohArgs {
             )?;
         }
         Ok(c)
+    }
+
+    /// The shared-memory pool size this session's settings ask for (None: off or Zenoh's own).
+    pub fn shm_pool_bytes(&self, mode: Mode) -> Option<usize> {
+        match (self.shm_pool_mib, mode) {
+            (Some(0), _) => None,
+            (Some(mib), _) => Some(mib << 20),
+            (None, Mode::Peer) => Some(256 << 20),
+            (None, Mode::Client) => None,
+        }
     }
 
     /// Opens a session.

@@ -48,6 +48,9 @@ pub struct BenchStepArgs {
     /// Renderer of the in-process server.
     #[arg(long, value_enum, default_value_t = RendererKind::Cpu)]
     pub renderer: RendererKind,
+    /// Shared-memory pool of the in-process server (MiB; 0 = off, TCP only).
+    #[arg(long, default_value_t = 256)]
+    pub shm_pool_mib: usize,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
@@ -103,7 +106,7 @@ pub fn bench_step(args: &BenchStepArgs) -> Result<()> {
             let endpoint = format!("tcp/127.0.0.1:{}", args.port);
             (
                 endpoint.clone(),
-                Some(start_server(scenes, &endpoint, args.renderer)?),
+                Some(start_server(scenes, &endpoint, args.renderer, args.shm_pool_mib)?),
             )
         }
         (None, Some(c)) => (c.clone(), None),
@@ -185,14 +188,21 @@ pub fn bench_step(args: &BenchStepArgs) -> Result<()> {
     Ok(())
 }
 
-fn start_server(scenes: &std::path::Path, endpoint: &str, renderer: RendererKind) -> Result<Arc<AtomicBool>> {
+fn start_server(
+    scenes: &std::path::Path,
+    endpoint: &str,
+    renderer: RendererKind,
+    shm_pool_mib: usize,
+) -> Result<Arc<AtomicBool>> {
     let server = Arc::new(Server::new(ServerConfig {
         scenes: scenes.to_owned(),
         renderer,
+        shm_pool_bytes: (shm_pool_mib > 0).then_some(shm_pool_mib << 20),
         ..ServerConfig::default()
     })?);
     let z = ZenohArgs {
         listen: vec![endpoint.to_owned()],
+        shm_pool_mib: Some(shm_pool_mib),
         ..Default::default()
     };
     let session = z

@@ -54,6 +54,7 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
         max_envs_total: args.max_envs_total,
         max_request_bytes: args.max_request_bytes,
         lease: Duration::from_secs_f64(args.lease_s.max(0.0)),
+        shm_pool_bytes: args.zenoh.shm_pool_bytes(Mode::Peer),
         ..ServerConfig::default()
     };
     let t = std::time::Instant::now();

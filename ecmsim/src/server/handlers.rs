@@ -7,7 +7,7 @@ use protocol::{
     EpisodeLimits, ErrorCode, ErrorReply, ExpertReply, ExpertRequest, GroupCreated, Info, Limits, Load,
     ObservationSpec, PROTOCOL_VERSION, Pong, Reset, SceneInfo, Step, Tensor, keys,
 };
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use super::Server;
 use super::group::{GroupSpec, bad, encode_obs, episode_error};
@@ -16,8 +16,27 @@ use crate::episode::EpisodeConfig;
 use crate::pose::pose_to_tum;
 use crate::render::{RgbdBatch, View};
 
+/// Turns a reply message into the bytes to send: a `Vec`, or a shared-memory buffer the
+/// message is encoded straight into.
+pub trait Encoder {
+    /// What it produces.
+    type Out;
+    /// Encodes one reply.
+    fn encode<T: Serialize>(&self, msg: &T) -> Self::Out;
+}
+
+/// Encodes into a new `Vec`.
+pub struct VecEncoder;
+
+impl Encoder for VecEncoder {
+    type Out = Vec<u8>;
+    fn encode<T: Serialize>(&self, msg: &T) -> Vec<u8> {
+        protocol::encode(msg)
+    }
+}
+
 /// Handles one request to `method`; the error is the reply to send instead.
-pub fn handle(server: &Server, method: &str, payload: &[u8]) -> Result<Vec<u8>, ErrorReply> {
+pub fn handle<E: Encoder>(server: &Server, method: &str, payload: &[u8], enc: &E) -> Result<E::Out, ErrorReply> {
     let limit = server.config.max_request_bytes;
     if payload.len() as u64 > limit {
         return Err(ErrorReply::new(
@@ -26,16 +45,16 @@ pub fn handle(server: &Server, method: &str, payload: &[u8]) -> Result<Vec<u8>, 
         ));
     }
     match method {
-        "ping" => Ok(protocol::encode(&Pong {
+        "ping" => Ok(enc.encode(&Pong {
             server_id: server.id.clone(),
         })),
-        "info" => Ok(protocol::encode(&info(server))),
-        "create" => create(server, decode(payload)?),
-        "reset" => reset(server, decode(payload)?),
-        "step" => step(server, decode(payload)?),
-        "expert" => expert(server, decode(payload)?),
-        "close" => close(server, decode(payload)?),
-        "demos" => demos(server, decode(payload)?),
+        "info" => Ok(enc.encode(&info(server))),
+        "create" => create(server, decode(payload)?, enc),
+        "reset" => reset(server, decode(payload)?, enc),
+        "step" => step(server, decode(payload)?, enc),
+        "expert" => expert(server, decode(payload)?, enc),
+        "close" => close(server, decode(payload)?, enc),
+        "demos" => demos(server, decode(payload)?, enc),
         other => Err(ErrorReply::new(
             ErrorCode::UnknownMethod,
             format!(
@@ -148,7 +167,7 @@ fn in_range(name: &str, v: f64, lo: f64, hi: f64) -> Result<f64, ErrorReply> {
     }
 }
 
-fn create(server: &Server, req: CreateGroup) -> Result<Vec<u8>, ErrorReply> {
+fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::Out, ErrorReply> {
     let c = &server.config;
     if !keys::valid_chunk(&req.client_id) {
         return Err(bad("client_id must be 1..=128 characters of [A-Za-z0-9_.-]"));
@@ -209,7 +228,7 @@ fn create(server: &Server, req: CreateGroup) -> Result<Vec<u8>, ErrorReply> {
         scenes = spec.scenes.len(),
         "create {width}x{height}"
     );
-    Ok(protocol::encode(&GroupCreated {
+    Ok(enc.encode(&GroupCreated {
         group: id,
         num_envs: req.num_envs,
         scenes: spec
@@ -226,7 +245,7 @@ fn create(server: &Server, req: CreateGroup) -> Result<Vec<u8>, ErrorReply> {
     }))
 }
 
-fn reset(server: &Server, req: Reset) -> Result<Vec<u8>, ErrorReply> {
+fn reset<E: Encoder>(server: &Server, req: Reset, enc: &E) -> Result<E::Out, ErrorReply> {
     let t = Instant::now();
     let entry = server.registry.get(req.group)?;
     let mut group = entry.group.lock().expect("group lock");
@@ -254,10 +273,10 @@ fn reset(server: &Server, req: Reset) -> Result<Vec<u8>, ErrorReply> {
     };
     group.reset(req.mask.as_deref(), req.seed, scenes.as_deref())?;
     let reply = group.reply(t.elapsed().as_secs_f64() * 1e3);
-    Ok(protocol::encode(&reply))
+    Ok(enc.encode(&reply))
 }
 
-fn step(server: &Server, req: Step<'_>) -> Result<Vec<u8>, ErrorReply> {
+fn step<E: Encoder>(server: &Server, req: Step<'_>, enc: &E) -> Result<E::Out, ErrorReply> {
     let t = Instant::now();
     let entry = server.registry.get(req.group)?;
     let mut group = entry.group.lock().expect("group lock");
@@ -275,25 +294,25 @@ fn step(server: &Server, req: Step<'_>) -> Result<Vec<u8>, ErrorReply> {
         .collect();
     group.step(&actions)?;
     let reply = group.reply(t.elapsed().as_secs_f64() * 1e3);
-    Ok(protocol::encode(&reply))
+    Ok(enc.encode(&reply))
 }
 
-fn expert(server: &Server, req: ExpertRequest) -> Result<Vec<u8>, ErrorReply> {
+fn expert<E: Encoder>(server: &Server, req: ExpertRequest, enc: &E) -> Result<E::Out, ErrorReply> {
     let entry = server.registry.get(req.group)?;
     let group = entry.group.lock().expect("group lock");
     let actions = group.expert();
-    Ok(protocol::encode(&ExpertReply {
+    Ok(enc.encode(&ExpertReply {
         actions: Tensor::from_f32(&[group.len(), 6], &actions),
     }))
 }
 
-fn close(server: &Server, req: Close) -> Result<Vec<u8>, ErrorReply> {
+fn close<E: Encoder>(server: &Server, req: Close, enc: &E) -> Result<E::Out, ErrorReply> {
     let entry = server.registry.remove(req.group)?;
     tracing::info!(client = %entry.owner, group = req.group, "close");
-    Ok(protocol::encode(&Closed { group: req.group }))
+    Ok(enc.encode(&Closed { group: req.group }))
 }
 
-fn demos(server: &Server, req: DemosRequest) -> Result<Vec<u8>, ErrorReply> {
+fn demos<E: Encoder>(server: &Server, req: DemosRequest, enc: &E) -> Result<E::Out, ErrorReply> {
     let catalog = &server.catalog;
     if req.rate > 256 {
         return Err(bad(format!("rate = {}: at most 256", req.rate)));
@@ -368,7 +387,7 @@ fn demos(server: &Server, req: DemosRequest) -> Result<Vec<u8>, ErrorReply> {
     } else {
         None
     };
-    Ok(protocol::encode(&DemosReply {
+    Ok(enc.encode(&DemosReply {
         total: total as u32,
         start: req.start,
         demos: records,

@@ -22,7 +22,7 @@ use zenoh::sample::SampleKind;
 
 pub use catalog::Catalog;
 pub use group::mix;
-pub use handlers::handle;
+pub use handlers::{Encoder, VecEncoder, handle};
 
 use crate::render::RendererKind;
 use crate::scene::SceneSet;
@@ -55,6 +55,9 @@ pub struct ServerConfig {
     pub default_width: u32,
     /// Default image size.
     pub default_height: u32,
+    /// Shared-memory pool that large replies are encoded into (same-host clients read them
+    /// without a copy through TCP); `None` = plain buffers only.
+    pub shm_pool_bytes: Option<usize>,
 }
 
 impl Default for ServerConfig {
@@ -72,6 +75,7 @@ impl Default for ServerConfig {
             lease: Duration::from_secs(60),
             default_width: 160,
             default_height: 128,
+            shm_pool_bytes: Some(256 << 20),
         }
     }
 }
@@ -139,8 +143,8 @@ impl Server {
     }
 
     /// Answers one request, never panicking: a panic inside becomes an `internal` error reply.
-    pub fn answer(&self, method: &str, payload: &[u8]) -> Result<Vec<u8>, ErrorReply> {
-        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| handle(self, method, payload)))
+    pub fn answer<E: Encoder>(&self, method: &str, payload: &[u8], enc: &E) -> Result<E::Out, ErrorReply> {
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| handle(self, method, payload, enc)))
             .unwrap_or_else(|panic| {
                 let what = panic
                     .downcast_ref::<String>()
@@ -190,15 +194,17 @@ impl Server {
             })
             .wait()
             .map_err(zerr)?;
+        let encoder = Arc::new(transport::ZenohEncoder::new(self.config.shm_pool_bytes));
         let workers: Vec<_> = (0..self.config.workers.max(1))
             .map(|i| {
                 let (me, q, stop) = (self.clone(), queryable.clone(), shutdown.clone());
+                let enc = encoder.clone();
                 std::thread::Builder::new()
                     .name(format!("ecmsim-worker-{i}"))
                     .spawn(move || {
                         while !stop.load(Ordering::Relaxed) {
                             match q.recv_timeout(Duration::from_millis(100)) {
-                                Ok(Some(query)) => transport::answer_query(&me, &query),
+                                Ok(Some(query)) => transport::answer_query(&me, &query, &enc),
                                 Ok(None) => {}
                                 Err(_) => break,
                             }
@@ -213,9 +219,8 @@ impl Server {
             workers.len(),
             self.renderer_name
         );
-        let tick = (self.config.lease / 4).clamp(Duration::from_millis(50), Duration::from_secs(1));
         while !shutdown.load(Ordering::Relaxed) {
-            std::thread::sleep(tick.min(Duration::from_millis(100)));
+            std::thread::sleep(Duration::from_millis(100));
             for (id, owner) in self.registry.reap() {
                 tracing::info!(client = %owner, group = id, "lease expired; group freed");
             }
