@@ -36,7 +36,12 @@ impl Encoder for VecEncoder {
 }
 
 /// Handles one request to `method`; the error is the reply to send instead.
-pub fn handle<E: Encoder>(server: &Server, method: &str, payload: &[u8], enc: &E) -> Result<E::Out, ErrorReply> {
+pub fn handle<E: Encoder>(
+    server: &Server,
+    method: &str,
+    payload: &[u8],
+    enc: &E,
+) -> Result<E::Out, ErrorReply> {
     let limit = server.config.max_request_bytes;
     if payload.len() as u64 > limit {
         return Err(ErrorReply::new(

@@ -144,19 +144,21 @@ impl Server {
 
     /// Answers one request, never panicking: a panic inside becomes an `internal` error reply.
     pub fn answer<E: Encoder>(&self, method: &str, payload: &[u8], enc: &E) -> Result<E::Out, ErrorReply> {
-        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| handle(self, method, payload, enc)))
-            .unwrap_or_else(|panic| {
-                let what = panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_default();
-                tracing::error!("request to {method} panicked: {what}");
-                Err(ErrorReply::new(
-                    ErrorCode::Internal,
-                    format!("server error: {what}"),
-                ))
-            })
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            handle(self, method, payload, enc)
+        }))
+        .unwrap_or_else(|panic| {
+            let what = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default();
+            tracing::error!("request to {method} panicked: {what}");
+            Err(ErrorReply::new(
+                ErrorCode::Internal,
+                format!("server error: {what}"),
+            ))
+        })
     }
 
     /// Serves on an open Zenoh session until `shutdown` is set.

@@ -44,12 +44,22 @@ pub struct ServerProcess {
     pub child: Child,
     pub endpoint: String,
     pub log: PathBuf,
+    client_config: Option<PathBuf>,
     _logdir: tempfile::TempDir,
 }
 
 impl ServerProcess {
     /// Starts `ecmsim serve` with extra arguments and waits until it answers `ping`.
     pub fn start(extra: &[&str]) -> ServerProcess {
+        Self::start_impl(extra, None)
+    }
+
+    /// As `start`, for a server that only lets in clients with this Zenoh config (auth).
+    pub fn start_with_client_config(extra: &[&str], client_config: &Path) -> ServerProcess {
+        Self::start_impl(extra, Some(client_config.to_owned()))
+    }
+
+    fn start_impl(extra: &[&str], client_config: Option<PathBuf>) -> ServerProcess {
         let port = free_port();
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let logdir = tempfile::tempdir().expect("tempdir");
@@ -67,6 +77,7 @@ impl ServerProcess {
             child,
             endpoint,
             log,
+            client_config,
             _logdir: logdir,
         };
         let deadline = Instant::now() + Duration::from_secs(60);
@@ -87,7 +98,11 @@ impl ServerProcess {
     }
 
     fn try_client(&self) -> Result<Client, ecmsim::client::ClientError> {
-        let mut c = Client::connect(&ZenohArgs::connect_to(&self.endpoint), "default")?;
+        let args = ZenohArgs {
+            config: self.client_config.clone(),
+            ..ZenohArgs::connect_to(&self.endpoint)
+        };
+        let mut c = Client::connect(&args, "default")?;
         c.timeout = Duration::from_secs(20);
         Ok(c)
     }
