@@ -9,6 +9,8 @@ use protocol::{
     Tensor, Timing,
 };
 
+use rayon::prelude::*;
+
 use super::catalog::Catalog;
 use crate::episode::{EnvBatch, EpisodeConfig, EpisodeError, OutOfScene, StepInfo};
 use crate::render::RgbdBatch;
@@ -343,8 +345,17 @@ pub fn encode_obs<'a>(batch: &'a RgbdBatch, enc: DepthEncoding, u16_buf: &'a mut
         DepthEncoding::Float32 => Some(Tensor::from_bytes(DType::Float32, &[n, h, w], le_bytes(depth))),
         DepthEncoding::Uint16 => {
             let scale = (1.0 / DEPTH_U16_SCALE_MM) as f32;
-            u16_buf.clear();
-            u16_buf.extend(depth.iter().map(|&d| (d * scale).round().min(65535.0) as u16));
+            u16_buf.resize(depth.len(), 0);
+            // `+ 0.5` then the saturating cast rounds non-negative depths (f32::round is a libm
+            // call on baseline x86-64 and made this conversion cost more than the transfer).
+            u16_buf
+                .par_chunks_mut(1 << 14)
+                .zip(depth.par_chunks(1 << 14))
+                .for_each(|(out, d)| {
+                    for (o, &v) in out.iter_mut().zip(d) {
+                        *o = (v * scale + 0.5) as u16;
+                    }
+                });
             Some(Tensor::from_bytes(DType::Uint16, &[n, h, w], le_bytes(u16_buf)))
         }
     };
