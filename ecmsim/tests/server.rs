@@ -343,3 +343,32 @@ fn demonstrations_are_served() {
         .unwrap();
     assert!(p.decode::<protocol::DemosReply<'_>>().unwrap().demos.is_empty());
 }
+
+#[test]
+fn sigterm_and_sigint_shut_down_cleanly() {
+    for signal in ["-TERM", "-INT"] {
+        let mut server = ServerProcess::start(&[]);
+        let c = server.client();
+        let g = group(&c, 2, 1, Autoreset::NextStep).group;
+        reset_all(&c, g);
+        let pid = server.child.id().to_string();
+        assert!(
+            std::process::Command::new("kill")
+                .args([signal, &pid])
+                .status()
+                .unwrap()
+                .success()
+        );
+        let t = std::time::Instant::now();
+        let status = loop {
+            if let Some(s) = server.child.try_wait().unwrap() {
+                break s;
+            }
+            assert!(t.elapsed().as_secs() < 10, "no exit 10 s after {signal}");
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        };
+        assert!(status.success(), "exit status after {signal}: {status}");
+        assert!(server.log_text().contains("shutting down"));
+        assert!(!server.alive());
+    }
+}
