@@ -12,3 +12,9 @@ echo "== protocol crate dependencies" >&2
 scripts/check_protocol_deps.sh
 echo "== cargo test" >&2
 cargo test --release --workspace
+
+echo "== python (agents-py): ruff, pytest against a real server" >&2
+source scripts/setup_python.sh
+"$ECMSIM_VENV/bin/ruff" check agents-py
+"$ECMSIM_VENV/bin/ruff" format --check agents-py
+ECMSIM_BIN="$PWD/target/release/ecmsim" "$ECMSIM_VENV/bin/pytest" -q agents-py

@@ -1,0 +1,321 @@
+"""The ECMSim protocol client (written from protocol/PROTOCOL.md): sessions, env groups, errors.
+
+Reconnects: a Zenoh client session keeps trying to reach its endpoints by itself. A call made while
+the server is unreachable fails with :class:`NoServerError` or :class:`TransportError` (after the
+timeout) instead of hanging; once the server is back, the next call works. Groups do not survive a
+server restart: their calls then fail with ``ServerError(code="unknown_group")``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from . import wire
+
+PROTOCOL_VERSION = 1
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class ECMSimError(Exception):
+    """Base of every error this package raises for the protocol."""
+
+
+class ServerError(ECMSimError):
+    """An error reply from the server.
+
+    Attributes:
+        code: The protocol's error code (``"non_finite_action"``, ``"unknown_group"``, ...).
+        message: The server's explanation.
+    """
+
+    def __init__(self, code: str, message: str):
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+
+
+class TransportError(ECMSimError):
+    """Zenoh failed or the call timed out (the server may be gone)."""
+
+
+class NoServerError(ECMSimError):
+    """Nobody answered: no server serves this namespace at the configured endpoints."""
+
+
+def zenoh_config(
+    endpoints: Sequence[str] | str | None = None,
+    config_file: str | Path | None = None,
+    shared_memory: bool = True,
+) -> zenoh.Config:
+    """A client-mode Zenoh config: a config file (TLS, passwords, ...) and/or endpoints.
+
+    Args:
+        endpoints: Endpoint(s) to connect to; default ``$ECMSIM_ENDPOINT`` or ``tcp/127.0.0.1:7447``.
+        config_file: A Zenoh JSON5 configuration file applied first.
+        shared_memory: Accept large replies through shared memory when on the server's host.
+    """
+    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+    if endpoints is None and config_file is None:
+        endpoints = os.environ.get("ECMSIM_ENDPOINT", DEFAULT_ENDPOINT)
+    if isinstance(endpoints, str):
+        endpoints = [endpoints]
+    conf.insert_json5("mode", '"client"')
+    if endpoints:
+        conf.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
+    if config_file is None:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    if not shared_memory:
+        conf.insert_json5("transport/shared_memory/enabled", "false")
+    return conf
+
+
+@dataclass
+class StepResult:
+    """A ``reset``/``step`` reply as numpy arrays (views of the received payload, read-only).
+
+    Attributes:
+        rgb: uint8 ``[N, H, W, 3]``.
+        depth: float32 mm or uint16 ``[N, H, W]`` (0 = no point), or None when depth is off.
+        reward: float32 ``[N]``.
+        terminated: bool ``[N]``.
+        truncated: bool ``[N]``.
+        info: Per-env arrays: success, position_error_mm, rotation_error_deg, steps, clipped,
+            out_of_scene, scene, pose ``[N, 7]``, reset.
+        final_envs: Envs whose episode ended in this step (same-step autoreset), else None.
+        final_rgb: Their last RGB frames.
+        final_depth: Their last depth frames.
+        timing: Server-side ``{render_ms, total_ms}``.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray | None
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    info: dict[str, np.ndarray]
+    final_envs: np.ndarray | None = None
+    final_rgb: np.ndarray | None = None
+    final_depth: np.ndarray | None = None
+    timing: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def from_message(cls, m: dict) -> "StepResult":
+        """Builds the arrays of a decoded reply."""
+        obs = m["obs"]
+        final = m.get("final_obs")
+        return cls(
+            rgb=wire.to_array(obs["rgb"]),
+            depth=wire.to_array(obs["depth"]) if obs.get("depth") is not None else None,
+            reward=wire.to_array(m["reward"]),
+            terminated=wire.to_array(m["terminated"]),
+            truncated=wire.to_array(m["truncated"]),
+            info={k: wire.to_array(v) for k, v in m["info"].items()},
+            final_envs=wire.to_array(m["final_envs"]) if m.get("final_envs") is not None else None,
+            final_rgb=wire.to_array(final["rgb"]) if final else None,
+            final_depth=wire.to_array(final["depth"]) if final and final.get("depth") is not None else None,
+            timing=dict(m.get("timing") or {}),
+        )
+
+
+def _payload_view(zbytes: zenoh.ZBytes) -> bytes | memoryview:
+    """The payload's bytes; a shared-memory payload is read in place when Zenoh allows it."""
+    shm = zbytes.as_shm() if hasattr(zbytes, "as_shm") else None
+    if shm is not None:
+        try:
+            return memoryview(shm)
+        except TypeError:
+            pass
+    return zbytes.to_bytes()
+
+
+class Client:
+    """A connection to one ECMSim server namespace.
+
+    It declares the liveliness token ``ecmsim/<namespace>/client/<id>``, so the server frees this
+    client's groups as soon as the client goes away, even if the process is killed.
+
+    Args:
+        endpoints: Endpoint(s) of the server or of a Zenoh router.
+        namespace: The server's namespace.
+        config_file: Optional Zenoh JSON5 config (TLS, user/password).
+        timeout: Seconds before a call fails with :class:`TransportError`.
+        shared_memory: Accept large replies through shared memory.
+
+    Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        endpoints: Sequence[str] | str | None = None,
+        namespace: str = "default",
+        config_file: str | Path | None = None,
+        timeout: float = 30.0,
+        shared_memory: bool = True,
+    ):
+        self.namespace = namespace
+        self.timeout = timeout
+        self.id = f"py-{secrets.token_hex(8)}"
+        try:
+            self._session = zenoh.open(zenoh_config(endpoints, config_file, shared_memory))
+        except zenoh.ZError as e:
+            raise NoServerError(f"cannot reach {endpoints or DEFAULT_ENDPOINT}: {e}") from e
+        self._token = self._session.liveliness().declare_token(f"ecmsim/{namespace}/client/{self.id}")
+        self._closed = False
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Ends the session (the server frees this client's groups)."""
+        if not self._closed:
+            self._closed = True
+            self._token.undeclare()
+            self._session.close()
+
+    def call_raw(self, method: str, payload: bytes = b"") -> bytes | memoryview:
+        """Sends raw bytes to a method; returns the raw reply payload or raises."""
+        if self._closed:
+            raise ECMSimError("the client is closed")
+        key = f"ecmsim/{self.namespace}/{method}"
+        try:
+            replies = self._session.get(key, payload=payload, timeout=self.timeout)
+            reply = next(iter(replies), None)
+        except zenoh.ZError as e:
+            raise TransportError(f"{method}: {e}") from e
+        if reply is None:
+            raise NoServerError(f"no server answered {key}")
+        if reply.ok is not None:
+            return _payload_view(reply.ok.payload)
+        err = reply.err.payload.to_bytes()
+        try:
+            m = wire.decode(err)
+            raise ServerError(str(m["code"]), str(m["message"]))
+        except (wire.WireError, KeyError, TypeError):
+            raise TransportError(f"{method}: {err.decode('utf-8', 'replace')}") from None
+
+    def call(self, method: str, message: dict | None = None) -> Any:
+        """Encodes ``message``, calls ``method`` and decodes the reply."""
+        return wire.decode(self.call_raw(method, wire.encode(message or {})))
+
+    def info(self) -> dict:
+        """The server's ``info`` (scenes, splits, specs, limits), with a version check."""
+        info = wire.decode(self.call_raw("info"))
+        if info.get("protocol_version") != PROTOCOL_VERSION:
+            raise ECMSimError(f"server speaks protocol {info.get('protocol_version')}, this client {PROTOCOL_VERSION}")
+        return info
+
+    def ping(self) -> dict:
+        """An empty round trip."""
+        return wire.decode(self.call_raw("ping"))
+
+    def create_group(self, num_envs: int, **options: Any) -> "Group":
+        """Creates an env group (options as in PROTOCOL.md ``create``: split, scenes, width,
+        height, depth, max_steps, success_mm, success_deg, seed, autoreset)."""
+        message = {"client_id": self.id, "num_envs": int(num_envs)}
+        message.update({k: v for k, v in options.items() if v is not None})
+        return Group(self, self.call("create", message))
+
+    def demos(self, **request: Any) -> dict:
+        """A page of demonstrations (PROTOCOL.md ``demos``), tensors as numpy arrays."""
+        m = self.call("demos", {k: v for k, v in request.items() if v is not None})
+        out = {
+            "total": m["total"],
+            "start": m["start"],
+            "demos": [
+                {
+                    "scene": d["scene"],
+                    "path": d["path"],
+                    "poses": wire.to_array(d["poses"]),
+                    "actions": wire.to_array(d["actions"]),
+                }
+                for d in m["demos"]
+            ],
+        }
+        if m.get("obs"):
+            out["rgb"] = wire.to_array(m["obs"]["rgb"])
+            out["depth"] = wire.to_array(m["obs"]["depth"]) if m["obs"].get("depth") is not None else None
+        return out
+
+
+class Group:
+    """An env group on the server; a context manager that closes it.
+
+    Attributes:
+        id: The group id.
+        num_envs: N.
+        scenes: The group's scene names (``info["scene"]`` indexes them).
+        width, height: Image size.
+        depth: ``"float32"``, ``"uint16"`` or ``"none"``.
+        depth_scale_mm: mm per unit of uint16 depth.
+        autoreset: ``"next_step"``, ``"same_step"`` or ``"disabled"``.
+        episode: ``{max_steps, success_mm, success_deg}``.
+    """
+
+    def __init__(self, client: Client, created: dict):
+        self.client = client
+        self.id = created["group"]
+        self.num_envs = int(created["num_envs"])
+        self.scenes = list(created["scenes"])
+        self.width = int(created["width"])
+        self.height = int(created["height"])
+        self.depth = created["depth"]
+        self.depth_scale_mm = float(created["depth_u16_scale_mm"])
+        self.autoreset = created["autoreset"]
+        self.episode = dict(created["episode"])
+        self.closed = False
+
+    def __enter__(self) -> "Group":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def reset(
+        self,
+        mask: Sequence[bool] | np.ndarray | None = None,
+        seed: int | None = None,
+        scenes: Sequence[str] | None = None,
+    ) -> StepResult:
+        """Starts new episodes in the masked envs (all without a mask)."""
+        message: dict[str, Any] = {"group": self.id}
+        if mask is not None:
+            message["mask"] = [bool(x) for x in np.asarray(mask).reshape(-1)]
+        if seed is not None:
+            message["seed"] = int(seed)
+        if scenes is not None:
+            message["scenes"] = list(scenes)
+        return StepResult.from_message(self.client.call("reset", message))
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Steps every env with one row of 6 actions in [-1, 1] (float32 or float64 ``[N, 6]``)."""
+        a = np.asarray(actions)
+        if a.dtype not in (np.float32, np.float64):
+            a = a.astype(np.float32)
+        return StepResult.from_message(self.client.call("step", {"group": self.id, "actions": wire.from_array(a)}))
+
+    def expert(self) -> np.ndarray:
+        """The expert policy's actions for the current poses (float32 ``[N, 6]``)."""
+        return wire.to_array(self.client.call("expert", {"group": self.id})["actions"])
+
+    def close(self) -> None:
+        """Frees the group's envs on the server (idempotent)."""
+        if not self.closed:
+            self.closed = True
+            if not self.client._closed:
+                try:
+                    self.client.call("close", {"group": self.id})
+                except ServerError as e:
+                    if e.code != "unknown_group":
+                        raise

@@ -1,0 +1,176 @@
+"""Demonstrations as a torch ``Dataset`` and as a TorchRL replay buffer.
+
+Two sources, one layout: the folders ``ecmsim demos`` writes (docs/demos.md: safetensors shards,
+states stored once, transitions by index) and the server's ``demos`` method (paged over the
+protocol). Each item is a transition: ``rgb`` uint8 ``[H, W, 3]``, ``depth`` float32 mm ``[H, W, 1]``,
+``next_rgb``, ``next_depth``, ``action`` float32 ``[6]``, ``done`` bool, ``scene``, ``demo``, ``step``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.numpy import load_file
+from tensordict import TensorDict
+from torch.utils.data import Dataset
+
+from .client import Client
+
+
+class DemoDataset(Dataset):
+    """Transitions of expert (and SPTA-augmented) demonstrations, held in memory.
+
+    States are stored once; ``__getitem__`` gathers a transition's two states.
+
+    Attributes:
+        rgb: uint8 ``[S, H, W, 3]`` states.
+        depth: float32 ``[S, H, W, 1]`` (mm), or None.
+        obs, next_obs: int64 ``[N]`` state indices of each transition.
+        action: float32 ``[N, 6]``.
+        done: bool ``[N]``: last transition of its demonstration.
+        scene, demo, step: int64 ``[N]``.
+        scenes: Scene names (``scene`` indexes them).
+    """
+
+    def __init__(self, rgb, depth, obs, next_obs, action, done, scene, demo, step, scenes):
+        self.rgb = torch.as_tensor(rgb)
+        self.depth = None if depth is None else torch.as_tensor(depth, dtype=torch.float32).reshape(*rgb.shape[:3], 1)
+        self.obs = torch.as_tensor(obs, dtype=torch.int64)
+        self.next_obs = torch.as_tensor(next_obs, dtype=torch.int64)
+        self.action = torch.as_tensor(action, dtype=torch.float32)
+        self.done = torch.as_tensor(done).to(torch.bool)
+        self.scene = torch.as_tensor(scene, dtype=torch.int64)
+        self.demo = torch.as_tensor(demo, dtype=torch.int64)
+        self.step = torch.as_tensor(step, dtype=torch.int64)
+        self.scenes = list(scenes)
+
+    @classmethod
+    def from_folder(cls, folder: str | Path) -> "DemoDataset":
+        """Loads a folder written by ``ecmsim demos`` (format ``ecmsim-demos/1``)."""
+        folder = Path(folder)
+        index = json.loads((folder / "index.json").read_text())
+        if index.get("format") != "ecmsim-demos/1":
+            raise ValueError(f"{folder}: format {index.get('format')!r}, expected 'ecmsim-demos/1'")
+        parts: dict[str, list[np.ndarray]] = {}
+        base = 0
+        for shard in index["shards"]:
+            t = load_file(str(folder / shard["file"]))
+            for k in ("rgb", "depth", "action", "done", "scene", "demo", "step"):
+                parts.setdefault(k, []).append(t[k])
+            parts.setdefault("obs", []).append(t["obs"] + base)
+            parts.setdefault("next_obs", []).append(t["next_obs"] + base)
+            base += t["rgb"].shape[0]
+        cat = {k: np.concatenate(v) for k, v in parts.items()}
+        return cls(scenes=index["scenes"], **{k: cat[k] for k in cat})
+
+    @classmethod
+    def from_server(
+        cls,
+        client: Client,
+        split: str | None = "train",
+        scenes: list[str] | None = None,
+        rate: int = 32,
+        seed: int = 0,
+        width: int = 160,
+        height: int = 128,
+        depth: bool = True,
+        page: int = 64,
+    ) -> "DemoDataset":
+        """Downloads rendered demonstrations page by page over the protocol (same seeding as files)."""
+        req = {
+            "split": None if scenes else split,
+            "scenes": scenes,
+            "rate": rate,
+            "seed": seed,
+            "observations": True,
+            "width": width,
+            "height": height,
+            "depth": "float32" if depth else "none",
+        }
+        rgb, dep, obs, nxt, act, done, scn, dem, stp, names = [], [], [], [], [], [], [], [], [], []
+        start, base, total = 0, 0, None
+        while total is None or start < total:
+            p = client.demos(start=start, count=page, **req)
+            total = p["total"]
+            if not p["demos"]:
+                break
+            rgb.append(np.array(p["rgb"]))
+            if depth:
+                dep.append(np.array(p["depth"]))
+            for d in p["demos"]:
+                t = d["actions"].shape[0]
+                if d["scene"] not in names:
+                    names.append(d["scene"])
+                obs.append(base + np.arange(t))
+                nxt.append(base + 1 + np.arange(t))
+                act.append(np.array(d["actions"]))
+                done.append(np.arange(t) == t - 1)
+                scn.append(np.full(t, names.index(d["scene"])))
+                dem.append(np.full(t, d["path"]))
+                stp.append(np.arange(t))
+                base += t + 1
+            start += len(p["demos"])
+        return cls(
+            np.concatenate(rgb),
+            np.concatenate(dep) if depth else None,
+            np.concatenate(obs),
+            np.concatenate(nxt),
+            np.concatenate(act),
+            np.concatenate(done),
+            np.concatenate(scn),
+            np.concatenate(dem),
+            np.concatenate(stp),
+            names,
+        )
+
+    def __len__(self) -> int:
+        return int(self.action.shape[0])
+
+    def __getitem__(self, i):
+        o, n = self.obs[i], self.next_obs[i]
+        item = {
+            "rgb": self.rgb[o],
+            "next_rgb": self.rgb[n],
+            "action": self.action[i],
+            "done": self.done[i],
+            "scene": self.scene[i],
+            "demo": self.demo[i],
+            "step": self.step[i],
+        }
+        if self.depth is not None:
+            item["depth"], item["next_depth"] = self.depth[o], self.depth[n]
+        return item
+
+    def as_tensordict(self) -> TensorDict:
+        """Every transition as one TensorDict (TorchRL layout: ``next`` holds the next state)."""
+        idx = torch.arange(len(self))
+        item = self[idx]
+        td = {
+            "rgb": item["rgb"],
+            "action": item["action"],
+            "scene": item["scene"],
+            "demo": item["demo"],
+            "step": item["step"],
+            "next": {"rgb": item["next_rgb"], "done": item["done"].unsqueeze(-1)},
+        }
+        if self.depth is not None:
+            td["depth"] = item["depth"]
+            td["next"]["depth"] = item["next_depth"]
+        return TensorDict(td, batch_size=[len(self)])
+
+    def replay_buffer(self, batch_size: int = 64, seed: int | None = None):
+        """A TorchRL ``TensorDictReplayBuffer`` holding every transition, sampling uniformly."""
+        from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        from torchrl.data.replay_buffers.samplers import RandomSampler
+
+        td = self.as_tensordict()
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(len(self)), sampler=RandomSampler(), batch_size=batch_size
+        )
+        if seed is not None:
+            rb.set_rng(torch.Generator().manual_seed(seed))
+        rb.extend(td)
+        return rb

@@ -1,0 +1,294 @@
+"""Gymnasium environments over an ECMSim server: ``ECMSim-v0`` (one env) and a ``VectorEnv`` whose
+batch is one server group (the server batches; no Python subprocesses).
+
+Observations are a Dict: ``rgb`` uint8 ``(H, W, 3)`` and, unless depth is off, ``depth`` float32 mm
+``(H, W, 1)`` (0 = no point). Arrays are read-only views of the received reply; copy to modify.
+Actions are ``Box(-1, 1, (6,))``: camera translation and rotation in the current camera frame,
+scaled to 1.5 mm and 3° (PROTOCOL.md §3.1).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .client import Client, Group, StepResult
+
+_INFO_KEYS = (
+    "success",
+    "position_error_mm",
+    "rotation_error_deg",
+    "steps",
+    "clipped",
+    "out_of_scene",
+    "scene",
+    "pose",
+    "reset",
+)
+
+
+# Upper bound of the depth Box: scenes' far planes are far below it (generated ones: 250 mm), and it
+# is the largest depth uint16 transport can carry.
+DEPTH_MAX_MM = 1024.0
+
+
+def observation_space(width: int, height: int, depth: bool) -> spaces.Dict:
+    """The single-env observation space."""
+    parts: dict[str, spaces.Space] = {"rgb": spaces.Box(0, 255, (height, width, 3), np.uint8)}
+    if depth:
+        parts["depth"] = spaces.Box(0.0, DEPTH_MAX_MM, (height, width, 1), np.float32)
+    return spaces.Dict(parts)
+
+
+_AUTORESET = {
+    AutoresetMode.NEXT_STEP: "next_step",
+    AutoresetMode.SAME_STEP: "same_step",
+    AutoresetMode.DISABLED: "disabled",
+}
+
+ACTION_SPACE = spaces.Box(-1.0, 1.0, (6,), np.float32)
+
+
+def _depth_mm(r: StepResult, group: Group) -> np.ndarray | None:
+    if r.depth is None:
+        return None
+    d = r.depth
+    if d.dtype == np.uint16:
+        d = d.astype(np.float32) * np.float32(group.depth_scale_mm)
+    return d[..., None]
+
+
+def _obs(r: StepResult, group: Group) -> dict[str, np.ndarray]:
+    out = {"rgb": r.rgb}
+    depth = _depth_mm(r, group)
+    if depth is not None:
+        out["depth"] = depth
+    return out
+
+
+def _connect(client: Client | None, endpoint: str | None, config_file: str | None) -> tuple[Client, bool]:
+    if client is not None:
+        return client, False
+    return Client(endpoint, config_file=config_file), True
+
+
+class ECMSimEnv(gym.Env):
+    """One laparoscope env (a server group of one, autoreset off).
+
+    Args:
+        endpoint: Server endpoint (default ``$ECMSIM_ENDPOINT`` or ``tcp/127.0.0.1:7447``).
+        split: Scene split to draw episodes from (``train``/``test``/``all``), unless ``scenes``.
+        scenes: Scene names.
+        width: Image width.
+        height: Image height.
+        depth: Include depth.
+        max_steps: Steps before truncation (server default 16).
+        render_mode: ``"rgb_array"`` or None.
+        client: An existing :class:`Client` to share (else one is opened and owned).
+        config_file: Zenoh JSON5 config for an owned client.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        endpoint: str | None = None,
+        split: str | None = "train",
+        scenes: list[str] | None = None,
+        width: int = 160,
+        height: int = 128,
+        depth: bool = True,
+        max_steps: int | None = None,
+        render_mode: str | None = None,
+        client: Client | None = None,
+        config_file: str | None = None,
+    ):
+        self.client, self._owns_client = _connect(client, endpoint, config_file)
+        self.group = self.client.create_group(
+            1,
+            split=None if scenes else split,
+            scenes=scenes,
+            width=width,
+            height=height,
+            depth="float32" if depth else "none",
+            max_steps=max_steps,
+            autoreset="disabled",
+        )
+        self.observation_space = observation_space(width, height, depth)
+        self.action_space = ACTION_SPACE
+        self.render_mode = render_mode
+        self._last: StepResult | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Starts an episode; ``seed`` reseeds the episode stream, ``options={"scene": name}`` picks the scene."""
+        super().reset(seed=seed)
+        scene = (options or {}).get("scene")
+        r = self.group.reset(seed=seed, scenes=[scene] if scene else None)
+        self._last = r
+        return self._single_obs(r), self._single_info(r)
+
+    def step(self, action):
+        """One camera motion."""
+        a = np.asarray(action, dtype=np.float32).reshape(1, 6)
+        r = self.group.step(a)
+        self._last = r
+        return (
+            self._single_obs(r),
+            float(r.reward[0]),
+            bool(r.terminated[0]),
+            bool(r.truncated[0]),
+            self._single_info(r),
+        )
+
+    def expert_action(self) -> np.ndarray:
+        """The expert policy's action from the current pose."""
+        return self.group.expert()[0]
+
+    def render(self):
+        """The current RGB frame (``rgb_array``)."""
+        if self._last is None:
+            return None
+        return np.array(self._last.rgb[0])
+
+    def close(self):
+        """Closes the group (and the client if this env opened it)."""
+        self.group.close()
+        if self._owns_client:
+            self.client.close()
+
+    def _single_obs(self, r: StepResult) -> dict[str, np.ndarray]:
+        return {k: v[0] for k, v in _obs(r, self.group).items()}
+
+    def _single_info(self, r: StepResult) -> dict[str, Any]:
+        info = {k: r.info[k][0] for k in _INFO_KEYS}
+        info["scene_name"] = self.group.scenes[int(info["scene"])]
+        return info
+
+
+class ECMSimVectorEnv(VectorEnv):
+    """N envs in one server group, stepped in one batched call.
+
+    Autoreset is gymnasium's ``NEXT_STEP`` (the default) or ``SAME_STEP``/``DISABLED``, declared in
+    ``metadata["autoreset_mode"]`` and implemented by the server with the same semantics. In
+    ``SAME_STEP`` the ended envs' last observations are in ``info["final_obs"]`` (with
+    ``info["_final_obs"]`` as mask) and their infos in ``info["final_info"]``.
+
+    Args:
+        num_envs: N.
+        endpoint: Server endpoint.
+        split: Scene split (unless ``scenes``).
+        scenes: Scene names.
+        width: Image width.
+        height: Image height.
+        depth: Include depth.
+        max_steps: Steps before truncation.
+        autoreset_mode: A :class:`gymnasium.vector.AutoresetMode`.
+        seed: Group seed used until ``reset(seed=...)``.
+        client: An existing :class:`Client` to share.
+        config_file: Zenoh JSON5 config for an owned client.
+        render_mode: ``"rgb_array"`` or None.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        endpoint: str | None = None,
+        split: str | None = "train",
+        scenes: list[str] | None = None,
+        width: int = 160,
+        height: int = 128,
+        depth: bool = True,
+        max_steps: int | None = None,
+        autoreset_mode: AutoresetMode = AutoresetMode.NEXT_STEP,
+        seed: int = 0,
+        client: Client | None = None,
+        config_file: str | None = None,
+        render_mode: str | None = None,
+    ):
+        self.client, self._owns_client = _connect(client, endpoint, config_file)
+        mode = AutoresetMode(autoreset_mode)
+        self.group = self.client.create_group(
+            num_envs,
+            split=None if scenes else split,
+            scenes=scenes,
+            width=width,
+            height=height,
+            depth="float32" if depth else "none",
+            max_steps=max_steps,
+            seed=seed,
+            autoreset=_AUTORESET[mode],
+        )
+        self.num_envs = num_envs
+        self.metadata = {"autoreset_mode": mode, "render_modes": ["rgb_array"]}
+        self.render_mode = render_mode
+        self.single_observation_space = observation_space(width, height, depth)
+        self.single_action_space = ACTION_SPACE
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._last: StepResult | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Resets all envs, or those of ``options["reset_mask"]``; ``options["scenes"]`` names one
+        scene per reset env."""
+        if seed is not None and not isinstance(seed, int):
+            seed = int(np.asarray(seed).reshape(-1)[0])
+        super().reset(seed=seed)
+        options = options or {}
+        r = self.group.reset(mask=options.get("reset_mask"), seed=seed, scenes=options.get("scenes"))
+        self._last = r
+        return _obs(r, self.group), self._infos(r)
+
+    def step(self, actions):
+        """Steps all envs with ``actions`` of shape ``(N, 6)``."""
+        r = self.group.step(np.asarray(actions, dtype=np.float32).reshape(self.num_envs, 6))
+        self._last = r
+        infos = self._infos(r)
+        if r.final_envs is not None and len(r.final_envs):
+            mask = np.zeros(self.num_envs, bool)
+            mask[r.final_envs] = True
+            final_obs = np.empty(self.num_envs, dtype=object)
+            for k, e in enumerate(r.final_envs):
+                o = {"rgb": r.final_rgb[k]}
+                if r.final_depth is not None:
+                    o["depth"] = r.final_depth[k][..., None]
+                final_obs[e] = o
+            infos["final_obs"], infos["_final_obs"] = final_obs, mask
+            infos["final_info"], infos["_final_info"] = {k: r.info[k] for k in _INFO_KEYS}, mask
+        return _obs(r, self.group), r.reward, r.terminated, r.truncated, infos
+
+    def expert_actions(self) -> np.ndarray:
+        """The expert policy's actions for every env (``(N, 6)``)."""
+        return self.group.expert()
+
+    def render(self):
+        """The RGB frames of all envs (``(N, H, W, 3)``)."""
+        return None if self._last is None else np.array(self._last.rgb)
+
+    def close_extras(self, **kwargs):
+        """Closes the group (and the client if this env opened it)."""
+        self.group.close()
+        if self._owns_client:
+            self.client.close()
+
+    def _infos(self, r: StepResult) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        valid = np.ones(self.num_envs, bool)
+        for k in _INFO_KEYS:
+            out[k], out["_" + k] = r.info[k], valid
+        return out
+
+
+def register_envs() -> None:
+    """Registers ``ECMSim-v0`` (single) and ``ECMSim-vector-v0`` with gymnasium."""
+    if "ECMSim-v0" not in gym.registry:
+        gym.register(
+            id="ECMSim-v0",
+            entry_point="ecmsim_agents.gym_env:ECMSimEnv",
+            vector_entry_point="ecmsim_agents.gym_env:ECMSimVectorEnv",
+            disable_env_checker=True,
+        )

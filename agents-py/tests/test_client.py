@@ -1,0 +1,113 @@
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from ecmsim_agents import Client, ECMSimError, NoServerError, ServerError, TransportError
+from ecmsim_agents.server import ServerProcess
+
+
+def test_info_and_a_group_lifecycle(client):
+    info = client.info()
+    assert info["protocol_version"] == 1 and len(info["scenes"]) == 8
+    with client.create_group(3, split="train", width=40, height=32, seed=2) as g:
+        assert (g.num_envs, g.width, g.height, len(g.scenes)) == (3, 40, 32, 6)
+        r = g.reset()
+        assert r.rgb.shape == (3, 32, 40, 3) and r.rgb.dtype == np.uint8
+        assert r.depth.shape == (3, 32, 40) and r.depth.dtype == np.float32
+        assert r.info["reset"].all() and r.info["pose"].shape == (3, 7)
+        r = g.step(np.zeros((3, 6), np.float32))
+        assert (r.info["steps"] == 1).all() and np.isfinite(r.reward).all()
+        e = g.expert()
+        assert e.shape == (3, 6) and np.abs(e).max() <= 1 + 1e-6
+    assert client.info()["load"]["groups"] == 0, "the context manager closed the group"
+
+
+def test_server_errors_carry_code_and_message(client):
+    g = client.create_group(2, width=16, height=16)
+    with pytest.raises(ServerError) as e:
+        g.step(np.zeros((2, 6)))
+    assert e.value.code == "needs_reset"
+    g.reset()
+    with pytest.raises(ServerError) as e:
+        g.step(np.zeros((2, 5), np.float32))
+    assert e.value.code == "bad_request" and "shape" in e.value.message
+    bad = np.zeros((2, 6), np.float32)
+    bad[1, 3] = np.nan
+    with pytest.raises(ServerError) as e:
+        g.step(bad)
+    assert e.value.code == "non_finite_action"
+    with pytest.raises(ServerError) as e:
+        client.create_group(1, scenes=["no-such-scene"])
+    assert e.value.code == "unknown_scene"
+    with pytest.raises(ServerError) as e:
+        client.create_group(1, split="nope")
+    assert e.value.code == "unknown_split"
+    g.close()
+    with pytest.raises(ServerError) as e:
+        client.call("step", {"group": g.id, "actions": {"dtype": "float32", "shape": [2, 6], "data": bytes(48)}})
+    assert e.value.code == "unknown_group"
+    with pytest.raises(ServerError) as e:
+        client.call_raw("step", b"\xc1\xc1")
+    assert e.value.code == "malformed"
+
+
+def test_no_server_is_a_clear_error_not_a_hang():
+    t = time.monotonic()
+    with pytest.raises(ECMSimError):
+        with Client("tcp/127.0.0.1:9", timeout=2.0) as c:
+            c.ping()
+    assert time.monotonic() - t < 15
+
+
+def test_server_killed_mid_episode(scene_set):
+    s = ServerProcess(scene_set, args=("--renderer", "cpu"))
+    try:
+        with Client(s.endpoint, timeout=3.0) as c:
+            g = c.create_group(2, width=16, height=16)
+            g.reset()
+            g.step(np.zeros((2, 6), np.float32))
+            s.process.send_signal(signal.SIGKILL)
+            s.process.wait()
+            t = time.monotonic()
+            with pytest.raises((TransportError, NoServerError)):
+                g.step(np.zeros((2, 6), np.float32))
+            assert time.monotonic() - t < 10, "the call failed within its timeout"
+    finally:
+        s.stop()
+
+
+CHILD = """
+import sys, time
+from ecmsim_agents import Client
+c = Client(sys.argv[1])
+g = c.create_group(2, width=16, height=16)
+print("ready", flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_crashed_clients_groups_are_reclaimed(server, client):
+    before = client.info()["load"]["groups"]
+    child = subprocess.Popen([sys.executable, "-c", CHILD, server.endpoint], stdout=subprocess.PIPE, env=os.environ)
+    assert child.stdout.readline().strip() == b"ready"
+    assert client.info()["load"]["groups"] == before + 1
+    child.kill()
+    child.wait()
+    deadline = time.monotonic() + 15
+    while client.info()["load"]["groups"] != before:
+        assert time.monotonic() < deadline, "the server did not reclaim the killed client's group"
+        time.sleep(0.1)
+
+
+def test_demos_over_the_protocol(client):
+    p = client.demos(split="test", rate=2, seed=1, start=0, count=3, observations=True, width=16, height=16)
+    assert p["total"] == 6 and len(p["demos"]) == 3
+    states = sum(d["poses"].shape[0] for d in p["demos"])
+    assert p["rgb"].shape == (states, 16, 16, 3)
+    for d in p["demos"]:
+        assert d["poses"].shape[0] == d["actions"].shape[0] + 1

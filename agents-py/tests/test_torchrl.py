@@ -1,0 +1,36 @@
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from ecmsim_agents.torchrl_env import ECMSimTorchEnv
+
+
+def test_check_env_specs_and_partial_resets(server):
+    env = ECMSimTorchEnv(4, endpoint=server.endpoint, width=32, height=24)
+    check_env_specs(env, seed=3)
+    td = env.rollout(25, break_when_any_done=False)
+    assert td.batch_size == torch.Size([4, 25])
+    done = td["next", "done"].squeeze(-1)
+    assert done.any(), "random actions end some episodes within 25 steps"
+    # After a done, the env was reset (partial reset through "_reset"): its step count restarts.
+    steps = td["next", "episode_steps"].squeeze(-1)
+    for e, t in done.nonzero().tolist():
+        if t + 1 < 25:
+            assert steps[e, t + 1] == 1
+    env.close()
+
+
+def test_seeded_rollouts_repeat(server):
+    def run(seed):
+        env = ECMSimTorchEnv(2, endpoint=server.endpoint, width=32, height=24)
+        env.set_seed(seed)
+        td = env.reset()
+        out = [td["rgb"].clone()]
+        for _ in range(3):
+            td["action"] = torch.full((2, 6), 0.1)
+            td = env.step(td)["next"]
+            out.append(td["rgb"].clone())
+        env.close()
+        return torch.stack(out)
+
+    assert torch.equal(run(4), run(4))
+    assert not torch.equal(run(4), run(5))
