@@ -21,8 +21,18 @@ from ecmsim_agents.torchrl_env import ECMSimTorchEnv
 
 def rust_step_ms(endpoint: str, envs: int, seconds: float) -> float:
     out = subprocess.run(
-        [str(find_ecmsim()), "bench", "step", "--connect", endpoint, "--envs", str(envs), "--seconds", str(seconds),
-         "--json"],
+        [
+            str(find_ecmsim()),
+            "bench",
+            "step",
+            "--connect",
+            endpoint,
+            "--envs",
+            str(envs),
+            "--seconds",
+            str(seconds),
+            "--json",
+        ],
         check=True,
         capture_output=True,
         text=True,
@@ -67,8 +77,9 @@ def main() -> None:
             rust = rust_step_ms(server.endpoint, args.envs, args.seconds)
             gym_ms, n_gym = python_step_ms(gym_env, args.seconds, torchrl=False)
             trl_ms, n_trl = python_step_ms(trl_env, args.seconds, torchrl=True)
-            rows.append({"rust_ms": rust, "gym_ms": gym_ms, "torchrl_ms": trl_ms, "gym_steps": n_gym,
-                         "torchrl_steps": n_trl})
+            rows.append(
+                {"rust_ms": rust, "gym_ms": gym_ms, "torchrl_ms": trl_ms, "gym_steps": n_gym, "torchrl_steps": n_trl}
+            )
         gym_env.close()
         trl_env.close()
     for r in rows:

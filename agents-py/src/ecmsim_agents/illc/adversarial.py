@@ -1,0 +1,75 @@
+"""The adversarial rewards: AIRL (ILLC) and GAIL.
+
+AIRL (Fu et al. 2018, paper §III-D). With ``f(s, s') = r_b(s) + γ·(1 − terminated)·h(s') − h(s)``
+the discriminator is ``D = exp(f) / (exp(f) + π(a|s)) = σ(f − log π(a|s))``; it is trained with
+cross-entropy, expert transitions labelled 1 and policy transitions 0, and the policy's reward is
+``log D − log(1 − D) = f − log π(a|s)`` (the paper writes the same with the opposite sign
+convention). **Terminals**: a success (or out-of-scene) end is a true terminal, so the potential of
+the state after it is masked (``(1 − terminated)·h(s')``): a shaping term must vanish at absorbing
+states, otherwise a policy is paid for ending early or late. A truncation (16 steps) is not a true
+terminal and keeps ``h(s')`` (and PPO bootstraps there). The last transition of every expert
+demonstration reaches the goal and counts as terminated.
+
+GAIL (Ho & Ermon 2016): ``D(s, a) = σ(d(s, a))``, expert 1, policy 0; reward ``−log(1 − D)``
+(= softplus of the logit), positive, so it needs no terminal handling beyond PPO's.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from .nets import SmallNet
+
+
+def discriminator_loss(expert_logits: torch.Tensor, policy_logits: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy with expert → 1, policy → 0."""
+    return F.binary_cross_entropy_with_logits(
+        expert_logits, torch.ones_like(expert_logits)
+    ) + F.binary_cross_entropy_with_logits(policy_logits, torch.zeros_like(policy_logits))
+
+
+class AIRL(nn.Module):
+    """State-only AIRL discriminator: reward net ``r_b(s)`` and shaping net ``h(s)``, separate weights."""
+
+    def __init__(self, use_depth: bool, gamma: float):
+        super().__init__()
+        self.r_b = SmallNet(use_depth)
+        self.h = SmallNet(use_depth)
+        self.gamma = gamma
+
+    def f(self, s: dict, s_next: dict, terminated: torch.Tensor) -> torch.Tensor:
+        """``r_b(s) + γ (1 − terminated) h(s') − h(s)``."""
+        keep = 1.0 - terminated.float().reshape(-1)
+        return (
+            self.r_b(s["rgb"], s.get("depth"))
+            + self.gamma * keep * self.h(s_next["rgb"], s_next.get("depth"))
+            - self.h(s["rgb"], s.get("depth"))
+        )
+
+    def logits(self, s, s_next, terminated, log_pi: torch.Tensor) -> torch.Tensor:
+        """The discriminator's logit ``f − log π`` (D = sigmoid of it)."""
+        return self.f(s, s_next, terminated) - log_pi
+
+    @torch.no_grad()
+    def reward(self, s, s_next, terminated, log_pi: torch.Tensor) -> torch.Tensor:
+        """The policy's reward ``log D − log(1 − D) = f − log π``."""
+        return self.logits(s, s_next, terminated, log_pi)
+
+
+class GAIL(nn.Module):
+    """A discriminator on (s, a)."""
+
+    def __init__(self, use_depth: bool):
+        super().__init__()
+        self.d = SmallNet(use_depth, extra=6)
+
+    def logits(self, s, s_next, terminated, log_pi, actions: torch.Tensor) -> torch.Tensor:
+        """The logit of D(s, a)."""
+        return self.d(s["rgb"], s.get("depth"), actions)
+
+    @torch.no_grad()
+    def reward(self, s, s_next, terminated, log_pi, actions: torch.Tensor) -> torch.Tensor:
+        """``−log(1 − D(s, a))``."""
+        return F.softplus(self.logits(s, s_next, terminated, log_pi, actions))

@@ -1,0 +1,204 @@
+"""``illc``: train, evaluate and run the paper's experiments.
+
+illc train --algo {illc,bc,gail,ppo} --preset {cpu,paper,tiny} (--server ENDPOINT | --scenes DIR) --out RUN
+illc eval --run RUN --split test --episodes 50 (--server ENDPOINT | --scenes DIR)
+illc eval --baseline {expert,random} ...
+illc experiment {compare,ablation} --preset cpu (--server ENDPOINT | --scenes DIR) --out DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from ..client import Client
+from ..server import ServerProcess
+from .evaluate import TABLE_HEADER, evaluate, expert_policy, markdown_row, net_policy, random_policy_factory, write_eval
+from .presets import PRESETS, Config, preset
+from .train import load_policy, log_line, train
+
+
+@contextlib.contextmanager
+def connect(args):
+    """A client of ``--server``, or of a server started here on ``--scenes``."""
+    if args.server:
+        with Client(args.server, timeout=120.0) as c:
+            yield c
+    elif args.scenes:
+        with (
+            ServerProcess(args.scenes, args=("--renderer", args.renderer)) as s,
+            Client(s.endpoint, timeout=120.0) as c,
+        ):
+            yield c
+    else:
+        raise SystemExit("give --server ENDPOINT or --scenes DIR")
+
+
+def _server_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--server", help="endpoint of a running ecmsim server")
+    p.add_argument("--scenes", help="scene set: start a server on it for this command")
+    p.add_argument("--renderer", default="auto", help="renderer of a server started here")
+
+
+def _overrides(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=int)
+    p.add_argument("--iterations", type=int)
+    p.add_argument("--max-minutes", type=float)
+    p.add_argument("--bc-epochs", type=int)
+    p.add_argument("--spta-rate", type=int)
+    p.add_argument("--num-envs", type=int)
+    p.add_argument("--no-depth", action="store_true", help='RGB only (the "w/o depth" ablation)')
+
+
+def _config(args) -> Config:
+    cfg = preset(
+        args.preset,
+        seed=args.seed,
+        iterations=args.iterations,
+        max_minutes=args.max_minutes,
+        bc_epochs=args.bc_epochs,
+        spta_rate=args.spta_rate,
+        num_envs=args.num_envs,
+    )
+    if getattr(args, "algo", None):
+        cfg = replace(cfg, algo=args.algo)
+    if args.no_depth:
+        cfg = replace(cfg, use_depth=False)
+    return cfg
+
+
+def _eval_run(
+    client: Client, run: Path, split: str, episodes: int | None, name: str | None = None, file: str = "policy.pt"
+) -> dict:
+    net, cfg = load_policy(run, file)
+    result = evaluate(
+        client,
+        net_policy(net),
+        split=split,
+        episodes=episodes or cfg.eval_episodes,
+        num_envs=cfg.eval_envs,
+        width=cfg.width,
+        height=cfg.height,
+        depth=cfg.use_depth,
+    )
+    suffix = "" if file == "policy.pt" else "-" + file.removesuffix(".pt")
+    write_eval(result, run / f"eval-{split}{suffix}", name or cfg.algo)
+    return result
+
+
+def _eval_baseline(client: Client, which: str, cfg: Config, split: str, episodes: int, out: Path | None) -> dict:
+    policy = expert_policy if which == "expert" else random_policy_factory(cfg.seed)
+    result = evaluate(
+        client, policy, split=split, episodes=episodes, num_envs=cfg.eval_envs, width=cfg.width, height=cfg.height
+    )
+    if out:
+        write_eval(result, out, which)
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    p = argparse.ArgumentParser(prog="illc", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train one algorithm")
+    t.add_argument("--algo", choices=["illc", "bc", "gail", "ppo"], default="illc")
+    t.add_argument("--preset", choices=list(PRESETS), default="cpu")
+    t.add_argument("--out", required=True, type=Path)
+    t.add_argument("--eval", action="store_true", help="evaluate on the test split afterwards")
+    _server_args(t)
+    _overrides(t)
+    e = sub.add_parser("eval", help="evaluate a run (or a baseline) on a split")
+    e.add_argument("--run", type=Path)
+    e.add_argument("--baseline", choices=["expert", "random"])
+    e.add_argument("--preset", choices=list(PRESETS), default="cpu", help="image size of a baseline")
+    e.add_argument("--split", default="test")
+    e.add_argument("--episodes", type=int, default=50)
+    e.add_argument("--out", type=Path, help="folder for a baseline's eval.json/eval.md")
+    _server_args(e)
+    x = sub.add_parser("experiment", help="the paper's Table II (compare) or Table III (ablation)")
+    x.add_argument("which", choices=["compare", "ablation"])
+    x.add_argument("--preset", choices=list(PRESETS), default="cpu")
+    x.add_argument("--out", required=True, type=Path)
+    x.add_argument("--episodes", type=int)
+    _server_args(x)
+    _overrides(x)
+    args = p.parse_args(argv)
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+
+    with connect(args) as client:
+        if args.command == "train":
+            cfg = _config(args)
+            train(cfg, client, args.out)
+            log_line(f"trained {cfg.algo} into {args.out}")
+            if args.eval:
+                r = _eval_run(client, args.out, "test", cfg.eval_episodes)
+                print(TABLE_HEADER)
+                print(markdown_row(cfg.algo, r))
+        elif args.command == "eval":
+            if args.run:
+                r = _eval_run(client, args.run, args.split, args.episodes)
+                name = load_policy(args.run)[1].algo
+                if (args.run / "prior.pt").exists():
+                    # The BC prior of an ILLC run is the BC baseline: evaluated beside it.
+                    _eval_run(client, args.run, args.split, args.episodes, "BC (prior)", "prior.pt")
+            elif args.baseline:
+                r = _eval_baseline(client, args.baseline, preset(args.preset), args.split, args.episodes, args.out)
+                name = args.baseline
+            else:
+                raise SystemExit("give --run RUN or --baseline expert|random")
+            print(json.dumps(r["summary"], indent=2))
+            print(TABLE_HEADER)
+            print(markdown_row(name, r))
+        else:
+            experiment(args, client)
+    return 0
+
+
+def experiment(args, client: Client) -> None:
+    """Trains and evaluates the rows of Table II or III; writes ``<out>/table.md`` and ``.json``."""
+    base = _config(args)
+    episodes = args.episodes or base.eval_episodes
+    if args.which == "compare":
+        rows = [
+            ("Expert", None),
+            ("Random", None),
+            ("BC", replace(base, algo="bc")),
+            ("GAIL", replace(base, algo="gail")),
+        ]
+        rows.append(("ILLC", replace(base, algo="illc")))
+    else:
+        rows = [
+            ("ILLC (SPTA@32x)", replace(base, algo="illc", spta_rate=32)),
+            ("w/o SPTA", replace(base, algo="illc", spta_rate=0)),
+            ("SPTA@8x", replace(base, algo="illc", spta_rate=8)),
+            ("w/o prior policy", replace(base, algo="ppo", bc_epochs=0)),
+            ("w/o depth", replace(base, algo="illc", use_depth=False)),
+        ]
+    results = {}
+    lines = [TABLE_HEADER]
+    for name, cfg in rows:
+        slug = name.lower().replace(" ", "-").replace("/", "").replace("(", "").replace(")", "").replace("@", "")
+        if cfg is None:
+            r = _eval_baseline(client, name.lower(), base, "test", episodes, args.out / slug)
+        else:
+            run = args.out / slug
+            if not (run / "policy.pt").exists():
+                train(cfg, client, run)
+            r = _eval_run(client, run, "test", episodes, name)
+        results[name] = r["summary"]
+        lines.append(markdown_row(name, r))
+        log_line(lines[-1])
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.md").write_text("\n".join(lines) + "\n")
+    (args.out / "table.json").write_text(json.dumps(results, indent=2))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

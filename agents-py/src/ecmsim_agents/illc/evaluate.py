@@ -1,0 +1,139 @@
+"""The paper's evaluation on unseen scenes: SR, action efficiency and steps per scene, mean ± std
+across scenes (Table II/III).
+
+Starts do not depend on the policy: episodes run in waves; in wave w every env is reset with a
+seed derived from (seed, w) and a fixed scene, so every policy meets exactly the same starts.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..client import Client
+from ..metrics import Episode, metrics, summarize
+from .nets import ActorCritic
+
+Policy = Callable[[object, object], np.ndarray]
+
+
+def net_policy(net: ActorCritic) -> Policy:
+    """The deterministic policy ``tanh(μ(s))`` of a network."""
+
+    def act(result, group) -> np.ndarray:
+        rgb = torch.as_tensor(np.array(result.rgb))
+        depth = torch.as_tensor(np.array(result.depth)).unsqueeze(-1) if net.use_depth else None
+        with torch.no_grad():
+            a, *_ = net.act(rgb, depth, deterministic=True)
+        return a.numpy()
+
+    return act
+
+
+def expert_policy(result, group) -> np.ndarray:
+    """The server's expert."""
+    return group.expert()
+
+
+def random_policy_factory(seed: int) -> Policy:
+    """Uniform random actions in [-1, 1]."""
+    rng = np.random.default_rng(seed)
+    return lambda result, group: rng.uniform(-1, 1, (group.num_envs, 6)).astype(np.float32)
+
+
+def evaluate(
+    client: Client,
+    policy: Policy,
+    split: str = "test",
+    episodes: int = 50,
+    num_envs: int = 64,
+    width: int = 160,
+    height: int = 128,
+    depth: bool = True,
+    seed: int = 12345,
+    trace: bool = False,
+) -> dict:
+    """Runs ``episodes`` episodes in every scene of ``split``; returns per-scene and overall metrics
+    (and, with ``trace``, every episode's poses)."""
+    names = client.info()["splits"][split]
+    jobs = [(s, k) for s in names for k in range(episodes)]
+    per_scene: dict[str, list[Episode]] = {s: [] for s in names}
+    traces = []
+    with client.create_group(
+        min(num_envs, len(jobs)),
+        scenes=names,
+        width=width,
+        height=height,
+        depth="float32" if depth else "none",
+        # Finished envs restart by themselves and run on uncounted until their wave ends.
+        autoreset="next_step",
+    ) as group:
+        n = group.num_envs
+        for wave, start in enumerate(range(0, len(jobs), n)):
+            batch = jobs[start : start + n]
+            # Envs beyond the last job repeat the first scene; their episodes are not counted.
+            scenes = [batch[i][0] if i < len(batch) else batch[0][0] for i in range(n)]
+            r = group.reset(seed=seed * 1_000_003 + wave, scenes=scenes)
+            start_pos = np.array(r.info["pose"][:, :3])
+            poses = [[np.array(r.info["pose"][i])] for i in range(n)]
+            active = np.ones(n, bool)
+            while active.any():
+                a = np.asarray(policy(r, group), dtype=np.float32)
+                a[~active] = 0.0
+                r = group.step(a)
+                done = np.array(r.terminated | r.truncated)
+                for i in np.flatnonzero(active):
+                    poses[i].append(np.array(r.info["pose"][i]))
+                    if done[i]:
+                        active[i] = False
+                        if i < len(batch):
+                            per_scene[scenes[i]].append(
+                                Episode(
+                                    success=bool(r.info["success"][i] and r.terminated[i]),
+                                    steps=int(r.info["steps"][i]),
+                                    start=start_pos[i].tolist(),
+                                    end=np.array(r.info["pose"][i][:3]).tolist(),
+                                )
+                            )
+                            if trace:
+                                traces.append({"scene": scenes[i], "poses": np.array(poses[i]).tolist()})
+    scene_metrics = {s: metrics(eps) for s, eps in per_scene.items()}
+    out = {
+        "split": split,
+        "episodes_per_scene": episodes,
+        "per_scene": {s: m.as_dict() for s, m in scene_metrics.items()},
+        "summary": summarize(list(scene_metrics.values())).as_dict(),
+    }
+    if trace:
+        out["traces"] = traces
+    return out
+
+
+def markdown_row(name: str, result: dict) -> str:
+    """One table row: SR (%), a_eff (mm/step), steps, as mean ± std across scenes."""
+    s = result["summary"]
+
+    def ms(k):
+        return f"{s[k]['mean']:.2f} ± {s[k]['std']:.2f}"
+
+    return f"| {name} | {ms('success_rate')} | {ms('action_efficiency')} | {ms('steps')} |"
+
+
+TABLE_HEADER = "| method | SR (%) | a_eff (mm/step) | steps |\n|---|---|---|---|"
+
+
+def write_eval(result: dict, path: Path, name: str) -> None:
+    """Writes ``eval.json`` and ``eval.md`` (per-scene table and the summary row)."""
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "eval.json").write_text(json.dumps(result, indent=2))
+    lines = [f"# {name} on the {result['split']} split ({result['episodes_per_scene']} episodes per scene)", ""]
+    lines += ["| scene | SR (%) | a_eff (mm/step) | steps |", "|---|---|---|---|"]
+    for scene, m in result["per_scene"].items():
+        eff = "–" if m["action_efficiency"] is None else f"{m['action_efficiency']:.2f}"
+        lines.append(f"| {scene} | {m['success_rate']:.1f} | {eff} | {m['steps']:.2f} |")
+    lines += ["", TABLE_HEADER, markdown_row(name, result), ""]
+    (path / "eval.md").write_text("\n".join(lines))

@@ -1,0 +1,132 @@
+"""Networks: the shared-encoder actor-critic (tanh-squashed Gaussian policy head of 6, value head),
+AIRL's reward ``r_b(s)`` and shaping ``h(s)`` nets, and a GAIL discriminator on (s, a).
+
+Observations enter as ``rgb`` uint8 ``[B, H, W, 3]`` and ``depth`` float32 mm ``[B, H, W, 1]``; they
+become a ``[B, 4, H, W]`` float tensor (RGB / 255, depth / 100 mm), or ``[B, 3, H, W]`` without depth
+(the "w/o depth" ablation).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+DEPTH_SCALE_MM = 100.0
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+# Expert actions sit on the ±1 limits (steps are split at full speed); their pre-tanh value is
+# taken at ±(1 − ACTION_EPS) so that their log-likelihood stays finite.
+ACTION_EPS = 1e-3
+
+
+def obs_tensor(rgb: torch.Tensor, depth: torch.Tensor | None, use_depth: bool = True) -> torch.Tensor:
+    """``[B, C, H, W]`` float input from uint8 RGB ``[B, H, W, 3]`` and depth mm ``[B, H, W, 1]``."""
+    x = rgb.permute(0, 3, 1, 2).float() / 255.0
+    if use_depth:
+        if depth is None:
+            raise ValueError("this network takes depth, and the observation has none")
+        x = torch.cat([x, depth.permute(0, 3, 1, 2).float() / DEPTH_SCALE_MM], dim=1)
+    return x
+
+
+def _conv_stack(in_ch: int, channels: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    c = in_ch
+    for i, out in enumerate(channels):
+        # Stride 2 on every other layer: the image shrinks by 2**(len/2).
+        layers += [nn.Conv2d(c, out, 3, stride=2 if i % 2 == 0 else 1, padding=1), nn.ReLU()]
+        c = out
+    return nn.Sequential(*layers)
+
+
+class Encoder(nn.Module):
+    """The shared 6-layer CNN (paper Fig. 2b), global-average-pooled, then an MLP."""
+
+    def __init__(self, in_ch: int, channels: list[int], hidden: int):
+        super().__init__()
+        assert len(channels) == 6, "the paper's encoder has 6 conv layers"
+        self.conv = _conv_stack(in_ch, channels)
+        self.mlp = nn.Sequential(nn.Linear(channels[-1], hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Features of a ``[B, C, H, W]`` input."""
+        return self.mlp(self.conv(x).mean(dim=(2, 3)))
+
+
+class ActorCritic(nn.Module):
+    """Policy and value over one shared encoder.
+
+    The policy is a Gaussian over pre-tanh actions ``u`` with state-dependent mean and std; the
+    action is ``tanh(u)`` in [-1, 1] (the server scales it to 1.5 mm / 3°).
+    """
+
+    def __init__(self, use_depth: bool = True, channels: list[int] | None = None, hidden: int = 256):
+        super().__init__()
+        self.use_depth = use_depth
+        self.encoder = Encoder(4 if use_depth else 3, channels or [32, 32, 64, 64, 128, 128], hidden)
+        self.mu = nn.Linear(hidden, 6)
+        self.log_std = nn.Linear(hidden, 6)
+        self.value = nn.Linear(hidden, 1)
+
+    def features(self, rgb, depth) -> torch.Tensor:
+        """The last shared layer's features (t-SNE, Fig. 6a)."""
+        return self.encoder(obs_tensor(rgb, depth, self.use_depth))
+
+    def forward(self, rgb, depth):
+        """Returns ``(mu, log_std, value)`` of pre-tanh actions."""
+        z = self.features(rgb, depth)
+        log_std = self.log_std(z).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mu(z), log_std, self.value(z).squeeze(-1)
+
+    @staticmethod
+    def log_prob_u(mu, log_std, u) -> torch.Tensor:
+        """Log π(tanh(u) | s): the Gaussian density of ``u`` with the tanh change of variables."""
+        var = torch.exp(2 * log_std)
+        gauss = -((u - mu) ** 2) / (2 * var) - log_std - 0.5 * math.log(2 * math.pi)
+        # log |d tanh(u)/du| = log(1 - tanh(u)^2), in a numerically stable form.
+        jac = 2 * (math.log(2.0) - u - nn.functional.softplus(-2 * u))
+        return (gauss - jac).sum(-1)
+
+    @staticmethod
+    def u_of_action(a: torch.Tensor) -> torch.Tensor:
+        """Pre-tanh value of an action in [-1, 1] (clamped inside the open interval)."""
+        return torch.atanh(a.clamp(-1 + ACTION_EPS, 1 - ACTION_EPS))
+
+    def log_prob(self, rgb, depth, actions) -> torch.Tensor:
+        """Log π(a | s) of given actions (e.g. expert ones)."""
+        mu, log_std, _ = self(rgb, depth)
+        return self.log_prob_u(mu, log_std, self.u_of_action(actions))
+
+    @torch.no_grad()
+    def act(self, rgb, depth, deterministic: bool = False):
+        """Samples actions; returns ``(action, u, log_prob, value)``."""
+        mu, log_std, v = self(rgb, depth)
+        u = mu if deterministic else mu + torch.exp(log_std) * torch.randn_like(mu)
+        return torch.tanh(u), u, self.log_prob_u(mu, log_std, u), v
+
+
+class SmallNet(nn.Module):
+    """2 conv layers followed by an MLP [32, 32, 1] (the paper's r_b and h); ``extra`` inputs (the
+    action, for GAIL) join after the convolutions."""
+
+    def __init__(self, use_depth: bool = True, channels: tuple[int, int] = (16, 32), extra: int = 0):
+        super().__init__()
+        self.use_depth = use_depth
+        c0 = 4 if use_depth else 3
+        self.conv = nn.Sequential(
+            nn.Conv2d(c0, channels[0], 5, stride=2, padding=2),
+            nn.ReLU(),
+            nn.Conv2d(channels[0], channels[1], 5, stride=2, padding=2),
+            nn.ReLU(),
+        )
+        self.mlp = nn.Sequential(
+            nn.Linear(channels[1] + extra, 32), nn.ReLU(), nn.Linear(32, 32), nn.ReLU(), nn.Linear(32, 1)
+        )
+
+    def forward(self, rgb, depth, extra: torch.Tensor | None = None) -> torch.Tensor:
+        """One scalar per observation."""
+        z = self.conv(obs_tensor(rgb, depth, self.use_depth)).mean(dim=(2, 3))
+        if extra is not None:
+            z = torch.cat([z, extra], dim=-1)
+        return self.mlp(z).squeeze(-1)

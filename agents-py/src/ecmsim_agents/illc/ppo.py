@@ -1,0 +1,83 @@
+"""PPO on TorchRL: rollouts from a ``Collector`` over the server's TorchRL env (one group over all
+training scenes), advantages by TorchRL's GAE, and one fused clipped loss for the shared-encoder
+actor-critic (TorchRL's ``ClipPPOLoss`` would run the shared encoder twice per minibatch)."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.objectives.value.functional import generalized_advantage_estimate
+
+from .nets import ActorCritic
+
+
+class _Act(nn.Module):
+    """The actor-critic as a collector policy: samples ``action`` and records what PPO needs."""
+
+    def __init__(self, net: ActorCritic):
+        super().__init__()
+        self.net = net
+
+    def forward(self, rgb, depth=None):
+        """Samples an action."""
+        return self.net.act(rgb, depth)
+
+
+def collector_policy(net: ActorCritic) -> TensorDictModule:
+    """``rgb``/``depth`` → ``action``, ``u`` (pre-tanh), ``sample_log_prob``, ``state_value``."""
+    in_keys = ["rgb", "depth"] if net.use_depth else ["rgb"]
+    return TensorDictModule(_Act(net), in_keys=in_keys, out_keys=["action", "u", "sample_log_prob", "state_value"])
+
+
+def obs_of(td: TensorDict, use_depth: bool) -> dict:
+    """The observation entries of a tensordict (``rgb`` and maybe ``depth``)."""
+    return {"rgb": td["rgb"], "depth": td["depth"] if use_depth else None}
+
+
+def gae(
+    reward: torch.Tensor,
+    value: torch.Tensor,
+    next_value: torch.Tensor,
+    done: torch.Tensor,
+    terminated: torch.Tensor,
+    gamma: float,
+    lmbda: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Advantages and value targets for ``[N, T]`` rollouts (TorchRL's GAE).
+
+    At a terminated step nothing is bootstrapped; at a truncated one (done but not terminated) the
+    value of the final observation is (``next_value`` is computed on it, before the reset).
+    """
+
+    def col(x):
+        return x.reshape(*reward.shape[:2], 1)
+
+    adv, target = generalized_advantage_estimate(
+        gamma, lmbda, col(value), col(next_value), col(reward), col(done).bool(), col(terminated).bool()
+    )
+    return adv.squeeze(-1), target.squeeze(-1)
+
+
+def ppo_loss(net: ActorCritic, batch: TensorDict, cfg, use_depth: bool, value_only: bool = False):
+    """The clipped surrogate + value loss (+ entropy bonus) of one minibatch; returns (loss, stats)."""
+    mu, log_std, v = net(batch["rgb"], batch["depth"] if use_depth else None)
+    logp = net.log_prob_u(mu, log_std, batch["u"])
+    ratio = torch.exp(logp - batch["sample_log_prob"])
+    adv = batch["advantage"]
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    surrogate = torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
+    value_loss = 0.5 * ((v - batch["value_target"]) ** 2).mean()
+    # A sample-based entropy estimate (the tanh-Gaussian has no closed form).
+    entropy = -logp.mean()
+    loss = cfg.value_coef * value_loss
+    if not value_only:
+        loss = loss - surrogate - cfg.entropy_coef * entropy
+    with torch.no_grad():
+        stats = {
+            "value_loss": float(value_loss),
+            "approx_kl": float((batch["sample_log_prob"] - logp).mean()),
+            "clip_frac": float(((ratio - 1).abs() > cfg.clip).float().mean()),
+        }
+    return loss, stats

@@ -1,0 +1,118 @@
+"""Training presets: ``paper`` (the paper's sizes, for a GPU), ``cpu`` (sized for a 2-core machine)
+and ``tiny`` (seconds; CI smoke runs). Every field can be overridden from the CLI."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+
+@dataclass
+class Config:
+    """Everything a training run depends on (saved with the run)."""
+
+    algo: str = "illc"
+    """illc (BC prior + PPO/AIRL), bc, gail (PPO + GAIL reward), ppo (PPO/AIRL without the prior)."""
+    seed: int = 0
+    """Seeds torch, the server groups and the demonstrations."""
+    width: int = 160
+    """Image width."""
+    height: int = 128
+    """Image height."""
+    use_depth: bool = True
+    """RGB-D input (False: the "w/o depth" ablation)."""
+    channels: list[int] = field(default_factory=lambda: [32, 32, 64, 64, 128, 128])
+    """Channels of the 6 conv layers of the shared encoder."""
+    hidden: int = 256
+    """Width of the encoder's MLP."""
+    spta_rate: int = 32
+    """SPTA paths per training scene (0 = the expert's path only: "w/o SPTA")."""
+    bc_epochs: int = 50
+    """Behaviour-cloning epochs over the demonstrations (the prior; 0 = "w/o prior policy")."""
+    bc_lr: float = 3e-4
+    """Behaviour-cloning learning rate."""
+    num_envs: int = 64
+    """Envs collecting rollouts in parallel (one server group over all training scenes)."""
+    rollout_steps: int = 64
+    """Steps per env per iteration: num_envs × rollout_steps = the rollout buffer (4096)."""
+    iterations: int = 500
+    """PPO iterations."""
+    max_minutes: float = 0.0
+    """Stop the adversarial phase after this wall time (0 = no limit)."""
+    ppo_lr: float = 1e-5
+    """PPO learning rate (paper: 1e-5)."""
+    ppo_epochs: int = 10
+    """PPO epochs per iteration."""
+    batch_size: int = 64
+    """Minibatch of PPO, the discriminator and BC (paper: 64)."""
+    clip: float = 0.2
+    """PPO ratio clip."""
+    gamma: float = 0.99
+    """Discount."""
+    lmbda: float = 0.95
+    """GAE λ."""
+    value_coef: float = 0.5
+    """Value loss weight."""
+    entropy_coef: float = 0.0
+    """Entropy bonus (AIRL's reward already carries −log π)."""
+    max_grad_norm: float = 0.5
+    """Gradient clipping."""
+    value_warmup: int = 5
+    """First iterations train only the value head (the prior policy stays as it is)."""
+    disc_lr: float = 3e-4
+    """Discriminator learning rate (paper: 3e-4)."""
+    disc_steps: int = 16
+    """Discriminator minibatches per iteration."""
+    eval_episodes: int = 50
+    """Evaluation episodes per test scene."""
+    eval_envs: int = 64
+    """Envs used for evaluation."""
+
+    def to_dict(self) -> dict:
+        """As a plain dict (saved in the run folder)."""
+        return asdict(self)
+
+
+PRESETS: dict[str, Config] = {
+    "paper": Config(),
+    "cpu": Config(
+        width=40,
+        height=32,
+        channels=[16, 16, 32, 32, 64, 64],
+        hidden=128,
+        bc_epochs=10,
+        bc_lr=1e-3,
+        num_envs=32,
+        rollout_steps=32,
+        iterations=150,
+        max_minutes=10.0,
+        ppo_lr=3e-5,
+        ppo_epochs=4,
+        disc_steps=16,
+        value_warmup=5,
+        eval_episodes=50,
+    ),
+    "tiny": Config(
+        width=16,
+        height=16,
+        channels=[8, 8, 8, 8, 8, 8],
+        hidden=32,
+        spta_rate=1,
+        bc_epochs=1,
+        num_envs=4,
+        rollout_steps=8,
+        iterations=2,
+        ppo_epochs=1,
+        batch_size=16,
+        disc_steps=2,
+        value_warmup=1,
+        eval_episodes=2,
+        eval_envs=8,
+    ),
+}
+
+
+def preset(name: str, **overrides) -> Config:
+    """A preset with some fields replaced."""
+    if name not in PRESETS:
+        raise KeyError(f"no preset {name!r} (have: {', '.join(PRESETS)})")
+    return replace(PRESETS[name], **{k: v for k, v in overrides.items() if v is not None})

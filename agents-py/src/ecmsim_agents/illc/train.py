@@ -1,0 +1,224 @@
+"""Training runs: the BC prior, then the adversarial phase (PPO against AIRL or GAIL), with CSV
+logs, atomic checkpoints after every phase and iteration, and resumption of interrupted runs.
+
+A run folder holds ``config.json``, ``bc_log.csv``, ``log.csv``, ``checkpoint.pt`` (everything
+needed to resume) and, when finished, ``policy.pt`` (the network and its config).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+from torchrl.collectors import Collector
+
+from ..client import Client
+from ..demos import DemoDataset
+from ..torchrl_env import ECMSimTorchEnv
+from .adversarial import AIRL, GAIL, discriminator_loss
+from .bc import train_bc
+from .nets import ActorCritic
+from .ppo import collector_policy, gae, obs_of, ppo_loss
+from .presets import Config
+
+
+def log_line(msg: str) -> None:
+    """Progress to stderr."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+def save_atomic(obj, path: Path) -> None:
+    """``torch.save`` to a temporary file, then rename: a crash never leaves half a checkpoint."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def make_net(cfg: Config) -> ActorCritic:
+    """The actor-critic of a config."""
+    return ActorCritic(cfg.use_depth, list(cfg.channels), cfg.hidden)
+
+
+def load_policy(run: Path, file: str = "policy.pt") -> tuple[ActorCritic, Config]:
+    """The trained network of a finished run (``prior.pt``: its BC prior)."""
+    blob = torch.load(run / file, weights_only=False)
+    cfg = Config(**blob["config"])
+    net = make_net(cfg)
+    net.load_state_dict(blob["net"])
+    net.eval()
+    return net, cfg
+
+
+def load_demos(client: Client, cfg: Config) -> DemoDataset:
+    """The training split's expert + SPTA demonstrations, rendered by the server."""
+    return DemoDataset.from_server(
+        client,
+        split="train",
+        rate=cfg.spta_rate,
+        seed=cfg.seed,
+        width=cfg.width,
+        height=cfg.height,
+        depth=cfg.use_depth,
+    )
+
+
+def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
+    """Trains ``cfg.algo`` into the run folder ``out`` (resuming what is already there)."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    torch.manual_seed(cfg.seed)
+    net = make_net(cfg)
+    ckpt_path = out / "checkpoint.pt"
+    ckpt = torch.load(ckpt_path, weights_only=False) if ckpt_path.exists() else None
+    if ckpt:
+        net.load_state_dict(ckpt["net"])
+        log(f"resuming {out} at phase {ckpt['phase']}, iteration {ckpt.get('iteration', 0)}")
+    phase = ckpt["phase"] if ckpt else "bc"
+    t0 = time.monotonic()
+    demos = load_demos(client, cfg)
+    log(f"{len(demos)} demonstration transitions from {len(demos.scenes)} scenes ({time.monotonic() - t0:.1f} s)")
+    if phase == "bc":
+        if cfg.algo in ("illc", "bc"):
+            hist = train_bc(net, demos, cfg.bc_epochs, cfg.bc_lr, cfg.batch_size, log)
+            with open(out / "bc_log.csv", "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["epoch", "nll"])
+                w.writerows([(i + 1, h) for i, h in enumerate(hist)])
+            # The prior alone is the BC baseline (same data, same epochs).
+            save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": net.state_dict()}, out / "prior.pt")
+        phase = "adversarial" if cfg.algo != "bc" else "done"
+        save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
+    if phase == "adversarial":
+        adversarial(cfg, net, demos, client, out, ckpt if ckpt and ckpt["phase"] == "adversarial" else None, log)
+    save_atomic({"config": cfg.to_dict(), "net": net.state_dict()}, out / "policy.pt")
+    return out / "policy.pt"
+
+
+def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Client, out: Path, ckpt, log) -> None:
+    """PPO against the AIRL (illc, ppo) or GAIL discriminator, rollouts from all training scenes."""
+    airl = cfg.algo in ("illc", "ppo")
+    disc = AIRL(cfg.use_depth, cfg.gamma) if airl else GAIL(cfg.use_depth)
+    opt_pi = torch.optim.Adam(net.parameters(), lr=cfg.ppo_lr)
+    opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
+    start = 0
+    if ckpt:
+        disc.load_state_dict(ckpt["disc"])
+        opt_pi.load_state_dict(ckpt["opt_pi"])
+        opt_d.load_state_dict(ckpt["opt_d"])
+        start = ckpt["iteration"]
+    n, t = cfg.num_envs, cfg.rollout_steps
+    env = ECMSimTorchEnv(
+        n, client=client, split="train", width=cfg.width, height=cfg.height, depth=cfg.use_depth, seed=cfg.seed + start
+    )
+    collector = Collector(
+        env, collector_policy(net), frames_per_batch=n * t, total_frames=-1, auto_register_policy_transforms=False
+    )
+    expert_rb = demos.replay_buffer(batch_size=cfg.batch_size, seed=cfg.seed)
+    log_path = out / "log.csv"
+    fields = [
+        "iteration", "frames", "minutes", "disc_loss", "d_expert", "d_policy", "adv_reward", "task_reward",
+        "episodes", "rollout_sr", "value_loss", "approx_kl", "clip_frac",
+    ]  # fmt: skip
+    new_log = not log_path.exists() or start == 0
+    logf = open(log_path, "w" if new_log else "a", newline="")
+    writer = csv.DictWriter(logf, fieldnames=fields)
+    if new_log:
+        writer.writeheader()
+    t0 = time.monotonic()
+    d = cfg.use_depth
+    try:
+        for it, td in enumerate(collector, start=start):
+            if it >= cfg.iterations or (cfg.max_minutes and time.monotonic() - t0 > 60 * cfg.max_minutes):
+                break
+            flat = td.reshape(-1)
+            extra = (lambda x: (x["action"],)) if not airl else (lambda x: ())
+            # Discriminator: expert transitions (label 1) against this rollout (label 0).
+            d_loss = d_e = d_p = 0.0
+            for _ in range(cfg.disc_steps):
+                e = expert_rb.sample()
+                p = flat[torch.randint(len(flat), (cfg.batch_size,))]
+                with torch.no_grad():
+                    log_pi_e = net.log_prob(e["rgb"], e["depth"] if d else None, e["action"])
+                le = disc.logits(obs_of(e, d), obs_of(e["next"], d), e["next", "done"], log_pi_e, *extra(e))
+                lp = disc.logits(
+                    obs_of(p, d), obs_of(p["next"], d), p["next", "terminated"], p["sample_log_prob"], *extra(p)
+                )
+                loss = discriminator_loss(le, lp)
+                opt_d.zero_grad()
+                loss.backward()
+                opt_d.step()
+                d_loss += loss.item() / cfg.disc_steps
+                d_e += float(torch.sigmoid(le).mean()) / cfg.disc_steps
+                d_p += float(torch.sigmoid(lp).mean()) / cfg.disc_steps
+            # Rewards of the whole rollout under the updated discriminator, values, GAE.
+            with torch.no_grad():
+                reward = disc.reward(
+                    obs_of(flat, d), obs_of(flat["next"], d), flat["next", "terminated"], flat["sample_log_prob"],
+                    *extra(flat),
+                )  # fmt: skip
+                next_value = net(flat["next", "rgb"], flat["next", "depth"] if d else None)[2]
+            adv, target = gae(
+                reward.view(n, t),
+                flat["state_value"].view(n, t),
+                next_value.view(n, t),
+                flat["next", "done"].view(n, t),
+                flat["next", "terminated"].view(n, t),
+                cfg.gamma,
+                cfg.lmbda,
+            )
+            flat["advantage"], flat["value_target"] = adv.reshape(-1), target.reshape(-1)
+            stats_sum: dict[str, float] = {}
+            batches = 0
+            for _ in range(cfg.ppo_epochs):
+                for idx in torch.randperm(len(flat)).split(cfg.batch_size):
+                    loss, stats = ppo_loss(net, flat[idx], cfg, d, value_only=it < cfg.value_warmup)
+                    opt_pi.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+                    opt_pi.step()
+                    for k, v in stats.items():
+                        stats_sum[k] = stats_sum.get(k, 0.0) + v
+                    batches += 1
+            done = flat["next", "done"].reshape(-1)
+            wins = (flat["next", "success"].reshape(-1) & flat["next", "terminated"].reshape(-1)).sum()
+            row = {
+                "iteration": it + 1,
+                "frames": (it + 1) * n * t,
+                "minutes": round((time.monotonic() - t0) / 60, 3),
+                "disc_loss": round(d_loss, 4),
+                "d_expert": round(d_e, 3),
+                "d_policy": round(d_p, 3),
+                "adv_reward": round(float(reward.mean()), 4),
+                "task_reward": round(float(flat["next", "reward"].mean()), 4),
+                "episodes": int(done.sum()),
+                "rollout_sr": round(100 * float(wins) / max(int(done.sum()), 1), 2),
+                **{k: round(v / max(batches, 1), 5) for k, v in stats_sum.items()},
+            }
+            writer.writerow(row)
+            logf.flush()
+            log(
+                f"[{cfg.algo} {it + 1}/{cfg.iterations}] frames {row['frames']} D(expert) {d_e:.2f} "
+                f"D(policy) {d_p:.2f} rollout SR {row['rollout_sr']:.1f}% ({row['episodes']} episodes) "
+                f"{row['minutes']:.1f} min"
+            )
+            save_atomic(
+                {
+                    "phase": "adversarial",
+                    "iteration": it + 1,
+                    "net": net.state_dict(),
+                    "disc": disc.state_dict(),
+                    "opt_pi": opt_pi.state_dict(),
+                    "opt_d": opt_d.state_dict(),
+                },
+                out / "checkpoint.pt",
+            )
+    finally:
+        logf.close()
+        collector.shutdown()
+        env.close()
