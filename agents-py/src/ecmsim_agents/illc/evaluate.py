@@ -82,7 +82,7 @@ def evaluate(
             poses = [[np.array(r.info["pose"][i])] for i in range(n)]
             active = np.ones(n, bool)
             while active.any():
-                a = np.asarray(policy(r, group), dtype=np.float32)
+                a = np.array(policy(r, group), dtype=np.float32)  # a writable copy
                 a[~active] = 0.0
                 r = group.step(a)
                 done = np.array(r.terminated | r.truncated)

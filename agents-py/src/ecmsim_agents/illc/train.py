@@ -154,8 +154,8 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
                 loss.backward()
                 opt_d.step()
                 d_loss += loss.item() / cfg.disc_steps
-                d_e += float(torch.sigmoid(le).mean()) / cfg.disc_steps
-                d_p += float(torch.sigmoid(lp).mean()) / cfg.disc_steps
+                d_e += torch.sigmoid(le).mean().item() / cfg.disc_steps
+                d_p += torch.sigmoid(lp).mean().item() / cfg.disc_steps
             # Rewards of the whole rollout under the updated discriminator, values, GAE.
             with torch.no_grad():
                 reward = disc.reward(

@@ -1,0 +1,47 @@
+import csv
+from dataclasses import replace
+
+import pytest
+
+from ecmsim_agents.illc.cli import main
+from ecmsim_agents.illc.evaluate import evaluate, expert_policy, net_policy, random_policy_factory
+from ecmsim_agents.illc.presets import preset
+from ecmsim_agents.illc.train import load_policy, train
+
+
+@pytest.mark.parametrize("algo", ["illc", "bc", "gail", "ppo"])
+def test_every_algorithm_trains_and_evaluates(client, tmp_path, algo):
+    cfg = replace(preset("tiny"), algo=algo)
+    train(cfg, client, tmp_path / algo)
+    net, saved = load_policy(tmp_path / algo)
+    assert saved.algo == algo
+    r = evaluate(client, net_policy(net), split="test", episodes=2, num_envs=4, width=16, height=16)
+    assert r["summary"]["scenes"] == 2
+    assert all(m["episodes"] == 2 for m in r["per_scene"].values())
+    if algo != "bc":
+        rows = list(csv.DictReader(open(tmp_path / algo / "log.csv")))
+        assert [int(x["iteration"]) for x in rows] == [1, 2]
+
+
+def test_baselines_and_policy_independent_starts(client):
+    expert = evaluate(client, expert_policy, split="test", episodes=4, num_envs=4, width=16, height=16)
+    assert expert["summary"]["success_rate"]["mean"] == 100.0
+    rand = evaluate(client, random_policy_factory(0), split="test", episodes=4, num_envs=4, width=16, height=16)
+    assert rand["summary"]["success_rate"]["mean"] < 50.0
+
+
+def test_interrupted_runs_resume(client, tmp_path):
+    cfg = replace(preset("tiny"), iterations=1)
+    train(cfg, client, tmp_path / "run")
+    train(replace(cfg, iterations=3), client, tmp_path / "run")
+    rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
+    assert [int(x["iteration"]) for x in rows] == [1, 2, 3]
+
+
+def test_cli_train_and_eval(server, tmp_path, capsys):
+    assert main(["train", "--preset", "tiny", "--server", server.endpoint, "--out", str(tmp_path / "r"), "--eval"]) == 0
+    assert "| illc |" in capsys.readouterr().out
+    assert (tmp_path / "r" / "eval-test" / "eval.md").exists()
+    assert main(["eval", "--run", str(tmp_path / "r"), "--episodes", "2", "--server", server.endpoint]) == 0
+    out = capsys.readouterr().out
+    assert "success_rate" in out and (tmp_path / "r" / "eval-test-prior" / "eval.json").exists()

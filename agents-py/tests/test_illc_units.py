@@ -1,0 +1,99 @@
+import math
+
+import torch
+from torch.distributions import Normal, TransformedDistribution
+from torch.distributions.transforms import TanhTransform
+
+from ecmsim_agents.illc.adversarial import AIRL, GAIL, discriminator_loss
+from ecmsim_agents.illc.nets import ActorCritic
+from ecmsim_agents.illc.ppo import gae
+
+
+def obs(b=4, h=16, w=16, fill=0):
+    return {"rgb": torch.full((b, h, w, 3), fill, dtype=torch.uint8), "depth": torch.full((b, h, w, 1), 50.0)}
+
+
+def test_tanh_gaussian_log_prob_matches_torch():
+    mu, log_std = torch.randn(5, 6), torch.randn(5, 6).clamp(-2, 0.5)
+    u = mu + torch.exp(log_std) * torch.randn(5, 6)
+    ours = ActorCritic.log_prob_u(mu, log_std, u)
+    ref = TransformedDistribution(Normal(mu, torch.exp(log_std)), [TanhTransform()]).log_prob(torch.tanh(u)).sum(-1)
+    assert torch.allclose(ours, ref, atol=1e-3)
+
+
+def test_airl_logit_reward_and_terminal_masking():
+    torch.manual_seed(0)
+    airl = AIRL(use_depth=True, gamma=0.9)
+    s, s2 = obs(fill=10), obs(fill=200)
+    term = torch.tensor([0.0, 1.0, 0.0, 1.0])
+    log_pi = torch.tensor([0.0, 0.0, -2.0, -2.0])
+    rb, h, h2 = airl.r_b(s["rgb"], s["depth"]), airl.h(s["rgb"], s["depth"]), airl.h(s2["rgb"], s2["depth"])
+    f = airl.f(s, s2, term)
+    # f = r_b(s) + γ (1 − terminated) h(s') − h(s): the potential of s' is masked at true terminals.
+    assert torch.allclose(f, rb + 0.9 * (1 - term) * h2 - h, atol=1e-6)
+    assert torch.allclose(f[1], rb[1] - h[1], atol=1e-6)
+    # D = σ(f − log π) and the policy's reward log D − log(1 − D) = f − log π.
+    logits = airl.logits(s, s2, term, log_pi)
+    assert torch.allclose(logits, f - log_pi, atol=1e-6)
+    d = torch.sigmoid(logits)
+    assert torch.allclose(airl.reward(s, s2, term, log_pi), torch.log(d) - torch.log1p(-d), atol=1e-4)
+    # A less likely action under π (lower log π) raises D and the reward: the entropy term.
+    assert logits[2] > logits[0] - 1e-6 + 1.9
+
+
+def test_discriminator_loss_signs():
+    # Expert labelled 1, policy 0: confident right answers cost little, wrong ones a lot.
+    right = discriminator_loss(torch.tensor([5.0]), torch.tensor([-5.0]))
+    wrong = discriminator_loss(torch.tensor([-5.0]), torch.tensor([5.0]))
+    assert right < 0.02 < 9 < wrong
+    g = GAIL(use_depth=True)
+    s = obs()
+    a = torch.zeros(4, 6)
+    r = g.reward(s, s, torch.zeros(4), torch.zeros(4), a)
+    assert torch.allclose(r, torch.nn.functional.softplus(g.logits(s, s, None, None, a))) and (r > 0).all()
+
+
+def test_gae_terminal_versus_truncated():
+    # One env, 3 steps, reward 1 each, V(s) = 10 everywhere, γ = 0.5, λ = 1.
+    reward = torch.ones(1, 3)
+    value = torch.full((1, 3), 10.0)
+    next_value = torch.full((1, 3), 10.0)
+    done = torch.tensor([[0, 0, 1]])
+    # Terminated at the last step: no bootstrap. Returns: 1 + .5(1 + .5·1) = 1.75, 1.5, 1.
+    adv_t, ret_t = gae(reward, value, next_value, done, done, gamma=0.5, lmbda=1.0)
+    assert torch.allclose(ret_t, torch.tensor([[1.75, 1.5, 1.0]]))
+    assert torch.allclose(adv_t, ret_t - 10)
+    # Truncated (done, not terminated): the last step bootstraps V(s_T) = 10: 1 + .5·10 = 6, ...
+    adv_u, ret_u = gae(reward, value, next_value, done, torch.zeros_like(done), gamma=0.5, lmbda=1.0)
+    assert torch.allclose(ret_u, torch.tensor([[1 + 0.5 * (1 + 0.5 * 6), 1 + 0.5 * 6, 6.0]]))
+    # And an episode boundary in the middle stops the sum at the boundary.
+    done_mid = torch.tensor([[1, 0, 0]])
+    _, ret_m = gae(reward, value, next_value, done_mid, done_mid, gamma=0.5, lmbda=1.0)
+    assert math.isclose(float(ret_m[0, 0]), 1.0)
+
+
+def test_bc_fits_expert_actions():
+    from ecmsim_agents.demos import DemoDataset
+    from ecmsim_agents.illc.bc import train_bc
+
+    torch.manual_seed(0)
+    n = 64
+    rgb = torch.randint(0, 255, (n, 16, 16, 3), dtype=torch.uint8)
+    # The "expert" moves +x when the image is bright, −x when dark, at full speed.
+    action = torch.zeros(n, 6)
+    action[:, 0] = torch.where(rgb.float().mean((1, 2, 3)) > 127, 1.0, -1.0)
+    ds = DemoDataset(
+        rgb,
+        torch.full((n, 16, 16), 50.0),
+        torch.arange(n),
+        torch.arange(n),
+        action,
+        torch.zeros(n),
+        torch.zeros(n),
+        torch.zeros(n),
+        torch.zeros(n),
+        ["s"],
+    )
+    net = ActorCritic(True, [8] * 6, 32)
+    hist = train_bc(net, ds, epochs=30, lr=3e-3, batch_size=16)
+    assert hist[-1] < hist[0] - 3, hist
