@@ -45,3 +45,12 @@ def test_cli_train_and_eval(server, tmp_path, capsys):
     assert main(["eval", "--run", str(tmp_path / "r"), "--episodes", "2", "--server", server.endpoint]) == 0
     out = capsys.readouterr().out
     assert "success_rate" in out and (tmp_path / "r" / "eval-test-prior" / "eval.json").exists()
+
+
+def test_plots(server, tmp_path):
+    run = tmp_path / "r"
+    assert main(["train", "--preset", "tiny", "--server", server.endpoint, "--out", str(run)]) == 0
+    assert main(["plots", "--run", str(run), "--server", server.endpoint]) == 0
+    for name in ["learning_curves", "trajectories", "frame_strips", "value_frames", "tsne"]:
+        png = run / "figures" / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name

@@ -121,6 +121,11 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--episodes", type=int, default=50)
     e.add_argument("--out", type=Path, help="folder for a baseline's eval.json/eval.md")
     _server_args(e)
+    f = sub.add_parser("plots", help="learning curves, trajectories, frame strips, t-SNE, value frames of a run")
+    f.add_argument("--run", required=True, type=Path)
+    f.add_argument("--scene", help="test scene for the trajectories (default: the first)")
+    f.add_argument("--out", type=Path, help="default: RUN/figures")
+    _server_args(f)
     x = sub.add_parser("experiment", help="the paper's Table II (compare) or Table III (ablation)")
     x.add_argument("which", choices=["compare", "ablation"])
     x.add_argument("--preset", choices=list(PRESETS), default="cpu")
@@ -155,6 +160,18 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(r["summary"], indent=2))
             print(TABLE_HEADER)
             print(markdown_row(name, r))
+        elif args.command == "plots":
+            from .figures import learning_curves, trajectories, tsne
+
+            net, cfg = load_policy(args.run)
+            out = args.out or args.run / "figures"
+            out.mkdir(parents=True, exist_ok=True)
+            test = client.info()["splits"]["test"]
+            paths = [learning_curves(args.run, out)]
+            paths += trajectories(client, net, cfg, out, args.scene or test[0])
+            paths.append(tsne(client, net, cfg, out, test[:5]))
+            for p in paths:
+                print(p)
         else:
             experiment(args, client)
     return 0

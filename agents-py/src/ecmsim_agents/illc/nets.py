@@ -61,9 +61,15 @@ class ActorCritic(nn.Module):
     action is ``tanh(u)`` in [-1, 1] (the server scales it to 1.5 mm / 3°).
     """
 
-    def __init__(self, use_depth: bool = True, channels: list[int] | None = None, hidden: int = 256):
+    def __init__(
+        self, use_depth: bool = True, channels: list[int] | None = None, hidden: int = 256, detach_value: bool = True
+    ):
         super().__init__()
         self.use_depth = use_depth
+        # The critic reads the shared features but does not train them (docs/decisions.md): the
+        # encoder is the prior's, and value gradients from the first, noisy adversarial returns
+        # overwrote it (rollout SR 46 % → 0 % in 3 value-only iterations when they flowed).
+        self.detach_value = detach_value
         self.encoder = Encoder(4 if use_depth else 3, channels or [32, 32, 64, 64, 128, 128], hidden)
         self.mu = nn.Linear(hidden, 6)
         self.log_std = nn.Linear(hidden, 6)
@@ -77,7 +83,8 @@ class ActorCritic(nn.Module):
         """Returns ``(mu, log_std, value)`` of pre-tanh actions."""
         z = self.features(rgb, depth)
         log_std = self.log_std(z).clamp(LOG_STD_MIN, LOG_STD_MAX)
-        return self.mu(z), log_std, self.value(z).squeeze(-1)
+        v = self.value(z.detach() if self.detach_value else z).squeeze(-1)
+        return self.mu(z), log_std, v
 
     @staticmethod
     def log_prob_u(mu, log_std, u) -> torch.Tensor:

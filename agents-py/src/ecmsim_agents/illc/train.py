@@ -28,6 +28,26 @@ from .ppo import collector_policy, gae, obs_of, ppo_loss
 from .presets import Config
 
 
+class RunningStd:
+    """Running standard deviation of every reward seen (Welford, merged per batch)."""
+
+    def __init__(self):
+        self.n, self.mean, self.m2 = 0, 0.0, 0.0
+
+    def update(self, x: torch.Tensor) -> None:
+        """Adds a batch."""
+        k, mu, var = x.numel(), float(x.mean()), float(x.var(unbiased=False))
+        delta, total = mu - self.mean, self.n + k
+        self.mean += delta * k / total
+        self.m2 += var * k + delta**2 * self.n * k / total
+        self.n = total
+
+    @property
+    def std(self) -> float:
+        """The standard deviation (1 before any data)."""
+        return (self.m2 / self.n) ** 0.5 + 1e-8 if self.n > 1 else 1.0
+
+
 def log_line(msg: str) -> None:
     """Progress to stderr."""
     print(msg, file=sys.stderr, flush=True)
@@ -120,6 +140,9 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
         env, collector_policy(net), frames_per_batch=n * t, total_frames=-1, auto_register_policy_transforms=False
     )
     expert_rb = demos.replay_buffer(batch_size=cfg.batch_size, seed=cfg.seed)
+    reward_scale = RunningStd()
+    if ckpt and "reward_scale" in ckpt:
+        reward_scale.__dict__.update(ckpt["reward_scale"])
     log_path = out / "log.csv"
     fields = [
         "iteration", "frames", "minutes", "disc_loss", "d_expert", "d_policy", "adv_reward", "task_reward",
@@ -163,6 +186,11 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
                     *extra(flat),
                 )  # fmt: skip
                 next_value = net(flat["next", "rgb"], flat["next", "depth"] if d else None)[2]
+            # Scale by a running std (keeping the sign: AIRL's reward is mostly negative, which is
+            # what makes reaching the goal early worth it) and clip: the raw f − log π spans
+            # orders of magnitude as the discriminator sharpens.
+            reward_scale.update(reward)
+            reward = (reward / reward_scale.std).clamp(-cfg.reward_clip, cfg.reward_clip)
             adv, target = gae(
                 reward.view(n, t),
                 flat["state_value"].view(n, t),
@@ -215,6 +243,7 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
                     "disc": disc.state_dict(),
                     "opt_pi": opt_pi.state_dict(),
                     "opt_d": opt_d.state_dict(),
+                    "reward_scale": dict(reward_scale.__dict__),
                 },
                 out / "checkpoint.pt",
             )
