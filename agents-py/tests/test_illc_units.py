@@ -32,13 +32,14 @@ def test_airl_logit_reward_and_terminal_masking():
     # f = r_b(s) + γ (1 − terminated) h(s') − h(s): the potential of s' is masked at true terminals.
     assert torch.allclose(f, rb + 0.9 * (1 - term) * h2 - h, atol=1e-6)
     assert torch.allclose(f[1], rb[1] - h[1], atol=1e-6)
-    # D = σ(f − log π) and the policy's reward log D − log(1 − D) = f − log π.
+    # D = σ(f − log π); the policy's reward is log D, never positive (docs/decisions.md).
     logits = airl.logits(s, s2, term, log_pi)
     assert torch.allclose(logits, f - log_pi, atol=1e-6)
     d = torch.sigmoid(logits)
-    assert torch.allclose(airl.reward(s, s2, term, log_pi), torch.log(d) - torch.log1p(-d), atol=1e-4)
+    reward = airl.reward(s, s2, term, log_pi)
+    assert torch.allclose(reward, torch.log(d), atol=1e-5) and (reward <= 0).all()
     # A less likely action under π (lower log π) raises D and the reward: the entropy term.
-    assert logits[2] > logits[0] - 1e-6 + 1.9
+    assert logits[2] > logits[0] + 1.9 and reward[2] > reward[0]
 
 
 def test_discriminator_loss_signs():
@@ -50,7 +51,7 @@ def test_discriminator_loss_signs():
     s = obs()
     a = torch.zeros(4, 6)
     r = g.reward(s, s, torch.zeros(4), torch.zeros(4), a)
-    assert torch.allclose(r, torch.nn.functional.softplus(g.logits(s, s, None, None, a))) and (r > 0).all()
+    assert torch.allclose(r, torch.log(torch.sigmoid(g.logits(s, s, None, None, a))), atol=1e-5) and (r <= 0).all()
 
 
 def test_gae_terminal_versus_truncated():

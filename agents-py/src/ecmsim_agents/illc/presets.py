@@ -54,8 +54,8 @@ class Config:
     """Value loss weight."""
     entropy_coef: float = 0.0
     """Entropy bonus (AIRL's reward already carries −log π)."""
-    reward_clip: float = 10.0
-    """Clip of the adversarial reward after scaling by its running std."""
+    reward_clip: float = 5.0
+    """Lower clip of the (scaled) adversarial reward; also the per-step cost after leaving the scene."""
     max_grad_norm: float = 0.5
     """Gradient clipping."""
     value_warmup: int = 5

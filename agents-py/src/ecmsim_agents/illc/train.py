@@ -186,11 +186,16 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
                     *extra(flat),
                 )  # fmt: skip
                 next_value = net(flat["next", "rgb"], flat["next", "depth"] if d else None)[2]
-            # Scale by a running std (keeping the sign: AIRL's reward is mostly negative, which is
-            # what makes reaching the goal early worth it) and clip: the raw f − log π spans
-            # orders of magnitude as the discriminator sharpens.
+            # log D ≤ 0, scaled by its running std (not centred: its sign is what makes reaching the
+            # goal early worth it) and clipped below: it spans orders of magnitude as D sharpens.
             reward_scale.update(reward)
-            reward = (reward / reward_scale.std).clamp(-cfg.reward_clip, cfg.reward_clip)
+            reward = (reward / reward_scale.std).clamp(min=-cfg.reward_clip)
+            # Absorbing terminals: success ends the (non-positive) rewards; leaving the scene costs
+            # the worst reward for every step left to the limit, so it is never a way out.
+            nxt = flat["next"]
+            failed = nxt["terminated"].reshape(-1) & ~nxt["success"].reshape(-1)
+            left = (env.group.episode["max_steps"] - nxt["episode_steps"].reshape(-1)).clamp(min=0)
+            reward = reward - cfg.reward_clip * failed.float() * left.float()
             adv, target = gae(
                 reward.view(n, t),
                 flat["state_value"].view(n, t),
