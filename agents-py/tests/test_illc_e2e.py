@@ -54,3 +54,11 @@ def test_plots(server, tmp_path):
     for name in ["learning_curves", "trajectories", "frame_strips", "value_frames", "tsne"]:
         png = run / "figures" / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+
+
+def test_experiment_compare_writes_table_two(server, tmp_path):
+    out = tmp_path / "exp"
+    assert main(["experiment", "compare", "--preset", "tiny", "--episodes", "2", "--server", server.endpoint,
+                 "--out", str(out)]) == 0  # fmt: skip
+    table = (out / "table.md").read_text().splitlines()
+    assert [row.split("|")[1].strip() for row in table[2:]] == ["Expert", "Random", "BC", "GAIL", "ILLC"]
