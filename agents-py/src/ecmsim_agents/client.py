@@ -227,6 +227,31 @@ class Client:
         message.update({k: v for k, v in options.items() if v is not None})
         return Group(self, self.call("create", message))
 
+    def env_group(
+        self,
+        num_envs: int,
+        split: str | None,
+        scenes: Sequence[str] | None,
+        width: int,
+        height: int,
+        depth: bool,
+        max_steps: int | None,
+        autoreset: str,
+        seed: int = 0,
+    ) -> "Group":
+        """The group behind an environment: named scenes, else a split; float32 depth or none."""
+        return self.create_group(
+            num_envs,
+            split=None if scenes else split,
+            scenes=list(scenes) if scenes else None,
+            width=width,
+            height=height,
+            depth="float32" if depth else "none",
+            max_steps=max_steps,
+            seed=seed,
+            autoreset=autoreset,
+        )
+
     def demos(self, **request: Any) -> dict:
         """A page of demonstrations (PROTOCOL.md ``demos``), tensors as numpy arrays."""
         m = self.call("demos", {k: v for k, v in request.items() if v is not None})

@@ -109,16 +109,7 @@ class ECMSimEnv(gym.Env):
         config_file: str | None = None,
     ):
         self.client, self._owns_client = _connect(client, endpoint, config_file)
-        self.group = self.client.create_group(
-            1,
-            split=None if scenes else split,
-            scenes=scenes,
-            width=width,
-            height=height,
-            depth="float32" if depth else "none",
-            max_steps=max_steps,
-            autoreset="disabled",
-        )
+        self.group = self.client.env_group(1, split, scenes, width, height, depth, max_steps, "disabled")
         self.observation_space = observation_space(width, height, depth)
         self.action_space = ACTION_SPACE
         self.render_mode = render_mode
@@ -212,16 +203,8 @@ class ECMSimVectorEnv(VectorEnv):
     ):
         self.client, self._owns_client = _connect(client, endpoint, config_file)
         mode = AutoresetMode(autoreset_mode)
-        self.group = self.client.create_group(
-            num_envs,
-            split=None if scenes else split,
-            scenes=scenes,
-            width=width,
-            height=height,
-            depth="float32" if depth else "none",
-            max_steps=max_steps,
-            seed=seed,
-            autoreset=_AUTORESET[mode],
+        self.group = self.client.env_group(
+            num_envs, split, scenes, width, height, depth, max_steps, _AUTORESET[mode], seed
         )
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": mode, "render_modes": ["rgb_array"]}

@@ -55,17 +55,7 @@ class ECMSimTorchEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self._owns_client = client is None
         self.client = client if client is not None else Client(endpoint, config_file=config_file)
-        self.group = self.client.create_group(
-            num_envs,
-            split=None if scenes else split,
-            scenes=scenes,
-            width=width,
-            height=height,
-            depth="float32" if depth else "none",
-            max_steps=max_steps,
-            seed=seed,
-            autoreset="disabled",
-        )
+        self.group = self.client.env_group(num_envs, split, scenes, width, height, depth, max_steps, "disabled", seed)
         self._depth = depth
         self._pending_seed: int | None = None
         n = (num_envs,)
