@@ -40,6 +40,8 @@ def learning_curves(run: Path, out: Path) -> Path:
         axes[2].plot(f, [float(r["d_policy"]) for r in rows], label="D(policy)")
         axes[2].set(title="discriminator", xlabel="env frames", ylim=(0, 1))
         axes[2].legend()
+        for ax in axes[1:]:
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(3, 3))
     fig.tight_layout()
     path = out / "learning_curves.png"
     fig.savefig(path, dpi=110)
