@@ -42,7 +42,7 @@ def rust_step_ms(endpoint: str, envs: int, seconds: float) -> float:
 
 def python_step_ms(env, seconds: float, torchrl: bool) -> tuple[float, float]:
     rng = np.random.default_rng(0)
-    lat, render = [], []
+    lat = []
     t0 = time.perf_counter()
     td = env.reset() if torchrl else None
     if not torchrl:
@@ -57,7 +57,6 @@ def python_step_ms(env, seconds: float, torchrl: bool) -> tuple[float, float]:
         else:
             env.step(a)
         lat.append((time.perf_counter() - t) * 1e3)
-        render.append(env.group.client and 0)
     return float(np.median(lat[2:])), len(lat)
 
 

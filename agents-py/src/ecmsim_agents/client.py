@@ -126,17 +126,6 @@ class StepResult:
         )
 
 
-def _payload_view(zbytes: zenoh.ZBytes) -> bytes | memoryview:
-    """The payload's bytes; a shared-memory payload is read in place when Zenoh allows it."""
-    shm = zbytes.as_shm() if hasattr(zbytes, "as_shm") else None
-    if shm is not None:
-        try:
-            return memoryview(shm)
-        except TypeError:
-            pass
-    return zbytes.to_bytes()
-
-
 class Client:
     """A connection to one ECMSim server namespace.
 
@@ -184,7 +173,7 @@ class Client:
             self._token.undeclare()
             self._session.close()
 
-    def call_raw(self, method: str, payload: bytes = b"") -> bytes | memoryview:
+    def call_raw(self, method: str, payload: bytes = b"") -> bytes:
         """Sends raw bytes to a method; returns the raw reply payload or raises."""
         if self._closed:
             raise ECMSimError("the client is closed")
@@ -197,7 +186,8 @@ class Client:
         if reply is None:
             raise NoServerError(f"no server answered {key}")
         if reply.ok is not None:
-            return _payload_view(reply.ok.payload)
+            # One copy out of Zenoh: eclipse-zenoh 1.10's ZBytes/ZShm offer no buffer protocol.
+            return reply.ok.payload.to_bytes()
         err = reply.err.payload.to_bytes()
         try:
             m = wire.decode(err)

@@ -128,14 +128,6 @@ impl Catalog {
         shared.push(((width, height), r.clone()));
         Ok(Box::new(SharedRenderer(r)))
     }
-
-    /// Name of the backend groups render with.
-    pub fn renderer_name(&self) -> String {
-        match self.renderer(8, 8) {
-            Ok(r) => r.name(),
-            Err(e) => format!("unavailable ({e})"),
-        }
-    }
 }
 
 /// A renderer several groups use in turn.

@@ -155,12 +155,13 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
         writer.writeheader()
     t0 = time.monotonic()
     d = cfg.use_depth
+    # GAIL's discriminator also reads the action.
+    extra = (lambda x: (x["action"],)) if not airl else (lambda x: ())
     try:
         for it, td in enumerate(collector, start=start):
             if it >= cfg.iterations or (cfg.max_minutes and time.monotonic() - t0 > 60 * cfg.max_minutes):
                 break
             flat = td.reshape(-1)
-            extra = (lambda x: (x["action"],)) if not airl else (lambda x: ())
             # Discriminator: expert transitions (label 1) against this rollout (label 0).
             d_loss = d_e = d_p = 0.0
             for _ in range(cfg.disc_steps):
