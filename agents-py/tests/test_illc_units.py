@@ -23,7 +23,7 @@ def test_tanh_gaussian_log_prob_matches_torch():
 
 def test_airl_logit_reward_and_terminal_masking():
     torch.manual_seed(0)
-    airl = AIRL(use_depth=True, gamma=0.9)
+    airl = AIRL(use_depth=True, gamma=0.9, size=(16, 16))
     s, s2 = obs(fill=10), obs(fill=200)
     term = torch.tensor([0.0, 1.0, 0.0, 1.0])
     log_pi = torch.tensor([0.0, 0.0, -2.0, -2.0])
@@ -47,7 +47,7 @@ def test_discriminator_loss_signs():
     right = discriminator_loss(torch.tensor([5.0]), torch.tensor([-5.0]))
     wrong = discriminator_loss(torch.tensor([-5.0]), torch.tensor([5.0]))
     assert right < 0.02 < 9 < wrong
-    g = GAIL(use_depth=True)
+    g = GAIL(use_depth=True, size=(16, 16))
     s = obs()
     a = torch.zeros(4, 6)
     r = g.reward(s, s, torch.zeros(4), torch.zeros(4), a)
@@ -95,6 +95,6 @@ def test_bc_fits_expert_actions():
         torch.zeros(n),
         ["s"],
     )
-    net = ActorCritic(True, [8] * 6, 32)
+    net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
     hist = train_bc(net, ds, epochs=30, lr=3e-3, batch_size=16)
-    assert hist[-1] < hist[0] - 3, hist
+    assert hist[-1]["nll"] < hist[0]["nll"] - 3, hist

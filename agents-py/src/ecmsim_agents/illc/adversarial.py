@@ -46,11 +46,19 @@ def policy_reward(logits: torch.Tensor) -> torch.Tensor:
 class AIRL(nn.Module):
     """State-only AIRL discriminator: reward net ``r_b(s)`` and shaping net ``h(s)``, separate weights."""
 
-    def __init__(self, use_depth: bool, gamma: float):
+    def __init__(
+        self,
+        use_depth: bool,
+        gamma: float,
+        size: tuple[int, int] = (128, 160),
+        pool: str = "flatten",
+        logpi_weight: float = 1.0,
+    ):
         super().__init__()
-        self.r_b = SmallNet(use_depth)
-        self.h = SmallNet(use_depth)
+        self.r_b = SmallNet(use_depth, size=size, pool=pool)
+        self.h = SmallNet(use_depth, size=size, pool=pool)
         self.gamma = gamma
+        self.logpi_weight = logpi_weight
 
     def f(self, s: dict, s_next: dict, terminated: torch.Tensor) -> torch.Tensor:
         """``r_b(s) + γ (1 − terminated) h(s') − h(s)``."""
@@ -62,8 +70,8 @@ class AIRL(nn.Module):
         )
 
     def logits(self, s, s_next, terminated, log_pi: torch.Tensor) -> torch.Tensor:
-        """The discriminator's logit ``f − log π`` (D = sigmoid of it)."""
-        return self.f(s, s_next, terminated) - log_pi
+        """The discriminator's logit ``f − β·log π`` (D = sigmoid of it; β = 1 is AIRL)."""
+        return self.f(s, s_next, terminated) - self.logpi_weight * log_pi
 
     @torch.no_grad()
     def reward(self, s, s_next, terminated, log_pi: torch.Tensor) -> torch.Tensor:
@@ -74,9 +82,9 @@ class AIRL(nn.Module):
 class GAIL(nn.Module):
     """A discriminator on (s, a)."""
 
-    def __init__(self, use_depth: bool):
+    def __init__(self, use_depth: bool, size: tuple[int, int] = (128, 160), pool: str = "flatten"):
         super().__init__()
-        self.d = SmallNet(use_depth, extra=6)
+        self.d = SmallNet(use_depth, extra=6, size=size, pool=pool)
 
     def logits(self, s, s_next, terminated, log_pi, actions: torch.Tensor) -> torch.Tensor:
         """The logit of D(s, a)."""

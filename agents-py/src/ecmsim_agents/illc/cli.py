@@ -12,7 +12,7 @@ import argparse
 import contextlib
 import json
 import sys
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import torch
@@ -54,6 +54,13 @@ def _overrides(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spta-rate", type=int)
     p.add_argument("--num-envs", type=int)
     p.add_argument("--no-depth", action="store_true", help='RGB only (the "w/o depth" ablation)')
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override any config field (illc/presets.py), e.g. --set pool=mean --set bc_mirror=true",
+    )
 
 
 def _config(args) -> Config:
@@ -70,7 +77,30 @@ def _config(args) -> Config:
         cfg = replace(cfg, algo=args.algo)
     if args.no_depth:
         cfg = replace(cfg, use_depth=False)
-    return cfg
+    return apply_sets(cfg, args.set)
+
+
+def apply_sets(cfg: Config, sets: list[str]) -> Config:
+    """``FIELD=VALUE`` overrides, each VALUE parsed as JSON (bare words stay strings)."""
+    known = {f.name for f in fields(Config)}
+    changes = {}
+    for item in sets:
+        key, sep, raw = item.partition("=")
+        if not sep or key not in known:
+            raise SystemExit(f"--set {item!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(known))}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        old = getattr(cfg, key)
+        if isinstance(old, bool) != isinstance(value, bool) or (
+            not isinstance(old, bool)
+            and not isinstance(value, type(old))
+            and not (type(old) is float and type(value) is int)
+        ):
+            raise SystemExit(f"--set {item!r}: {key} is a {type(old).__name__}")
+        changes[key] = float(value) if type(old) is float else value
+    return replace(cfg, **changes)
 
 
 def _eval_run(

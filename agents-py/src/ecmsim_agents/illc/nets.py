@@ -40,18 +40,39 @@ def _conv_stack(in_ch: int, channels: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-class Encoder(nn.Module):
-    """The shared 6-layer CNN (paper Fig. 2b), global-average-pooled, then an MLP."""
+def _pooled_size(conv: nn.Module, in_ch: int, size: tuple[int, int], pool: str) -> int:
+    """Length of the conv features after pooling, for a ``(height, width)`` input."""
+    with torch.no_grad():
+        return _pool(conv(torch.zeros(1, in_ch, *size)), pool).shape[-1]
 
-    def __init__(self, in_ch: int, channels: list[int], hidden: int):
+
+def _pool(x: torch.Tensor, pool: str) -> torch.Tensor:
+    """``[B, C, h, w]`` conv features → ``[B, F]``.
+
+    ``flatten`` keeps where things are in the image; ``mean`` (global average pooling) keeps only
+    what is there — blind to the very thing the task is about (where the instruments are).
+    """
+    if pool == "flatten":
+        return x.flatten(1)
+    if pool == "mean":
+        return x.mean(dim=(2, 3))
+    raise ValueError(f"unknown pooling {pool!r} (flatten, mean)")
+
+
+class Encoder(nn.Module):
+    """The shared 6-layer CNN (paper Fig. 2b), its feature map flattened (or averaged), then an MLP."""
+
+    def __init__(self, in_ch: int, channels: list[int], hidden: int, size: tuple[int, int], pool: str = "flatten"):
         super().__init__()
         assert len(channels) == 6, "the paper's encoder has 6 conv layers"
+        self.pool = pool
         self.conv = _conv_stack(in_ch, channels)
-        self.mlp = nn.Sequential(nn.Linear(channels[-1], hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        n = _pooled_size(self.conv, in_ch, size, pool)
+        self.mlp = nn.Sequential(nn.Linear(n, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Features of a ``[B, C, H, W]`` input."""
-        return self.mlp(self.conv(x).mean(dim=(2, 3)))
+        return self.mlp(_pool(self.conv(x), self.pool))
 
 
 class ActorCritic(nn.Module):
@@ -62,7 +83,13 @@ class ActorCritic(nn.Module):
     """
 
     def __init__(
-        self, use_depth: bool = True, channels: list[int] | None = None, hidden: int = 256, detach_value: bool = True
+        self,
+        use_depth: bool = True,
+        channels: list[int] | None = None,
+        hidden: int = 256,
+        detach_value: bool = True,
+        size: tuple[int, int] = (128, 160),
+        pool: str = "flatten",
     ):
         super().__init__()
         self.use_depth = use_depth
@@ -70,7 +97,7 @@ class ActorCritic(nn.Module):
         # encoder is the prior's, and value gradients from the first, noisy adversarial returns
         # overwrote it (rollout SR 46 % → 0 % in 3 value-only iterations when they flowed).
         self.detach_value = detach_value
-        self.encoder = Encoder(4 if use_depth else 3, channels or [32, 32, 64, 64, 128, 128], hidden)
+        self.encoder = Encoder(4 if use_depth else 3, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool)
         self.mu = nn.Linear(hidden, 6)
         self.log_std = nn.Linear(hidden, 6)
         self.value = nn.Linear(hidden, 1)
@@ -117,9 +144,17 @@ class SmallNet(nn.Module):
     """2 conv layers followed by an MLP [32, 32, 1] (the paper's r_b and h); ``extra`` inputs (the
     action, for GAIL) join after the convolutions."""
 
-    def __init__(self, use_depth: bool = True, channels: tuple[int, int] = (16, 32), extra: int = 0):
+    def __init__(
+        self,
+        use_depth: bool = True,
+        channels: tuple[int, int] = (16, 32),
+        extra: int = 0,
+        size: tuple[int, int] = (128, 160),
+        pool: str = "flatten",
+    ):
         super().__init__()
         self.use_depth = use_depth
+        self.pool = pool
         c0 = 4 if use_depth else 3
         self.conv = nn.Sequential(
             nn.Conv2d(c0, channels[0], 5, stride=2, padding=2),
@@ -127,13 +162,12 @@ class SmallNet(nn.Module):
             nn.Conv2d(channels[0], channels[1], 5, stride=2, padding=2),
             nn.ReLU(),
         )
-        self.mlp = nn.Sequential(
-            nn.Linear(channels[1] + extra, 32), nn.ReLU(), nn.Linear(32, 32), nn.ReLU(), nn.Linear(32, 1)
-        )
+        n = _pooled_size(self.conv, c0, size, pool)
+        self.mlp = nn.Sequential(nn.Linear(n + extra, 32), nn.ReLU(), nn.Linear(32, 32), nn.ReLU(), nn.Linear(32, 1))
 
     def forward(self, rgb, depth, extra: torch.Tensor | None = None) -> torch.Tensor:
         """One scalar per observation."""
-        z = self.conv(obs_tensor(rgb, depth, self.use_depth)).mean(dim=(2, 3))
+        z = _pool(self.conv(obs_tensor(rgb, depth, self.use_depth)), self.pool)
         if extra is not None:
             z = torch.cat([z, extra], dim=-1)
         return self.mlp(z).squeeze(-1)

@@ -24,6 +24,15 @@ class Config:
     """Channels of the 6 conv layers of the shared encoder."""
     hidden: int = 256
     """Width of the encoder's MLP."""
+    pool: str = "flatten"
+    """How conv features enter the MLPs: ``flatten`` (keeps where things are) or ``mean`` (global
+    average pooling, position-blind; the first version's choice, kept for comparison)."""
+    bc_mirror: bool = False
+    """Mirror half of every BC minibatch left–right, with the action mirrored (illc/augment.py)."""
+    bc_jitter: float = 0.0
+    """Colour jitter of BC minibatches (brightness, contrast, channel gains ±this)."""
+    airl_logpi_weight: float = 1.0
+    """Weight β of ``log π`` in AIRL's logit ``f − β·log π`` (1 = AIRL)."""
     spta_rate: int = 32
     """SPTA paths per training scene (0 = the expert's path only: "w/o SPTA")."""
     bc_epochs: int = 50

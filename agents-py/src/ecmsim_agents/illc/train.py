@@ -62,7 +62,7 @@ def save_atomic(obj, path: Path) -> None:
 
 def make_net(cfg: Config) -> ActorCritic:
     """The actor-critic of a config."""
-    return ActorCritic(cfg.use_depth, list(cfg.channels), cfg.hidden)
+    return ActorCritic(cfg.use_depth, list(cfg.channels), cfg.hidden, size=(cfg.height, cfg.width), pool=cfg.pool)
 
 
 def load_policy(run: Path, file: str = "policy.pt") -> tuple[ActorCritic, Config]:
@@ -105,11 +105,13 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
     log(f"{len(demos)} demonstration transitions from {len(demos.scenes)} scenes ({time.monotonic() - t0:.1f} s)")
     if phase == "bc":
         if cfg.algo in ("illc", "bc"):
-            hist = train_bc(net, demos, cfg.bc_epochs, cfg.bc_lr, cfg.batch_size, log)
+            hist = train_bc(
+                net, demos, cfg.bc_epochs, cfg.bc_lr, cfg.batch_size, log, mirror=cfg.bc_mirror, jitter=cfg.bc_jitter
+            )
             with open(out / "bc_log.csv", "w", newline="") as f:
-                w = csv.writer(f)
-                w.writerow(["epoch", "nll"])
-                w.writerows([(i + 1, h) for i, h in enumerate(hist)])
+                w = csv.DictWriter(f, fieldnames=list(hist[0]) if hist else ["epoch", "nll"])
+                w.writeheader()
+                w.writerows(hist)
             # The prior alone is the BC baseline (same data, same epochs).
             save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": net.state_dict()}, out / "prior.pt")
         phase = "adversarial" if cfg.algo != "bc" else "done"
@@ -123,7 +125,12 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
 def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Client, out: Path, ckpt, log) -> None:
     """PPO against the AIRL (illc, ppo) or GAIL discriminator, rollouts from all training scenes."""
     airl = cfg.algo in ("illc", "ppo")
-    disc = AIRL(cfg.use_depth, cfg.gamma) if airl else GAIL(cfg.use_depth)
+    size = (cfg.height, cfg.width)
+    disc = (
+        AIRL(cfg.use_depth, cfg.gamma, size, cfg.pool, cfg.airl_logpi_weight)
+        if airl
+        else GAIL(cfg.use_depth, size, cfg.pool)
+    )
     opt_pi = torch.optim.Adam(net.parameters(), lr=cfg.ppo_lr)
     opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
     start = 0

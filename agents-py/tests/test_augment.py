@@ -1,0 +1,71 @@
+"""The BC augmentation keeps the expert's action right (illc/augment.py)."""
+
+import numpy as np
+import torch
+
+from ecmsim_agents.illc.augment import augment, mirror_action
+from ecmsim_agents.illc.cli import apply_sets
+from ecmsim_agents.illc.presets import preset
+
+
+def rot(axis: int, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = [k for k in range(3) if k != axis]
+    m = np.eye(3)
+    m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
+    return m
+
+
+def motion(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``camera_from_next`` of an action (DESIGN.md §2): t, R = Rz(γ)·Ry(β)·Rx(α)."""
+    x, y, z, al, be, ga = a
+    return np.array([x, y, z]), rot(2, ga) @ rot(1, be) @ rot(0, al)
+
+
+def test_mirror_action_is_the_reflected_motion():
+    # Reflecting the camera's x axis (S = diag(−1, 1, 1)) maps the motion (t, R) to (S t, S R S).
+    s = np.diag([-1.0, 1.0, 1.0])
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.uniform(-1, 1, 6)
+        t, r = motion(a)
+        tm, rm = motion(mirror_action(torch.tensor(a)).numpy())
+        assert np.allclose(tm, s @ t) and np.allclose(rm, s @ r @ s)
+
+
+def test_mirror_flips_image_depth_and_action_together():
+    torch.manual_seed(0)
+    b, h, w = 64, 4, 6
+    rgb = torch.arange(w, dtype=torch.uint8).repeat(b, h, 1)[..., None].repeat(1, 1, 1, 3)
+    depth = torch.arange(w, dtype=torch.float32).repeat(b, h, 1)[..., None] + 40
+    action = torch.tensor([[0.5, 0.2, -0.1, 0.3, 0.4, -0.6]]).repeat(b, 1)
+    x, d, a = augment(rgb, depth, action, mirror=True, jitter=0.0)
+    flipped = x[:, 0, 0, 0] == w - 1
+    assert 10 < int(flipped.sum()) < 54  # about half
+    assert torch.equal(d[flipped, 0, 0, 0], torch.full((int(flipped.sum()),), 40.0 + w - 1))
+    assert torch.allclose(a[flipped], mirror_action(action[flipped]))
+    assert torch.equal(a[~flipped], action[~flipped]) and torch.equal(x[~flipped], rgb[~flipped].float())
+
+
+def test_jitter_changes_colour_only_within_range():
+    torch.manual_seed(1)
+    rgb = torch.randint(0, 256, (32, 8, 8, 3), dtype=torch.uint8)
+    depth = torch.rand(32, 8, 8, 1) * 100
+    action = torch.rand(32, 6) * 2 - 1
+    x, d, a = augment(rgb, depth, action, mirror=False, jitter=0.2)
+    assert torch.equal(d, depth) and torch.equal(a, action)
+    assert x.min() >= 0 and x.max() <= 255 and not torch.allclose(x, rgb.float())
+
+
+def test_set_overrides_parse_and_reject():
+    cfg = apply_sets(
+        preset("tiny"), ["pool=mean", "bc_mirror=true", "bc_jitter=0.1", "ppo_lr=1", "channels=[4,4,4,4,4,4]"]
+    )
+    assert (cfg.pool, cfg.bc_mirror, cfg.bc_jitter, cfg.ppo_lr, cfg.channels) == ("mean", True, 0.1, 1.0, [4] * 6)
+    for bad in ["nope=1", "bc_mirror=2", "iterations=abc", "pool"]:
+        try:
+            apply_sets(preset("tiny"), [bad])
+        except SystemExit as e:
+            assert "--set" in str(e)
+        else:
+            raise AssertionError(bad)

@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# Does behaviour cloning generalize with more training scenes? Trains BC (cpu preset) on N extra
+# generated training scenes (seed 1, so none is a benchmark scene) and evaluates it on the
+# benchmark's 15 unseen test scenes, keeping the demonstration count about that of the 80-scene
+# benchmark (SPTA rate ≈ 33·80/N − 1). A diagnostic, not the benchmark: the benchmark stays 80/15.
+#
+#   bash bench/scene_scaling.sh 160 320     # one BC run per N; prints one table row each
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/setup.sh
+source scripts/setup_python.sh
+cargo build --release -p ecmsim
+bin=target/release/ecmsim
+out=${ECMSIM_OUT:-out}
+seed=${ECMSIM_SEED:-0}
+port=${ECMSIM_PORT:-7451}
+bench="$out/benchmark"
+[ -f "$bench/manifest.toml" ] || "$bin" scenes generate --count 95 --test 15 --seed 0 --out "$bench"
+for n in "${@:-320}"; do
+  root="$out/scaling/n$n"
+  mkdir -p "$root/scenes"
+  [ -f "$root/extra/manifest.toml" ] || "$bin" scenes generate --count "$n" --test 0 --seed 1 --out "$root/extra"
+  "$ECMSIM_VENV/bin/python" - "$root" "$bench" <<'PY'
+import os, sys, tomllib
+from pathlib import Path
+root, bench = Path(sys.argv[1]).resolve(), Path(sys.argv[2]).resolve()
+extra = tomllib.loads((root / "extra" / "manifest.toml").read_text())["splits"]["train"]
+test = tomllib.loads((bench / "manifest.toml").read_text())["splits"]["test"]
+links = {f"x{s}": root / "extra" / s for s in extra} | {s: bench / s for s in test}
+for name, target in links.items():
+    link = root / "scenes" / name
+    if not link.exists():
+        link.symlink_to(target)
+q = lambda names: "[" + ", ".join(f'"{n}"' for n in names) + "]"
+train = [f"x{s}" for s in extra]
+(root / "scenes" / "manifest.toml").write_text(
+    f"format = 1\nscenes = {q(train + test)}\n\n[splits]\ntrain = {q(train)}\ntest = {q(test)}\n"
+)
+PY
+  rate=$(( (33 * 80 + n / 2) / n - 1 ))
+  "$bin" serve --scenes "$root/scenes" --listen "tcp/127.0.0.1:$port" 2> "$root/serve.log" &
+  server=$!
+  trap 'kill $server 2>/dev/null; wait $server 2>/dev/null' EXIT
+  for _ in $(seq 150); do
+    "$ECMSIM_VENV/bin/ecmsim-agents" --endpoint "tcp/127.0.0.1:$port" info >/dev/null 2>&1 && break
+    sleep 0.2
+  done
+  "$ECMSIM_VENV/bin/illc" train --algo bc --preset cpu --seed "$seed" --spta-rate "$rate" \
+    --server "tcp/127.0.0.1:$port" --out "$root/bc" 2> "$root/train.log"
+  "$ECMSIM_VENV/bin/illc" eval --run "$root/bc" --split test --server "tcp/127.0.0.1:$port" > "$root/eval.txt"
+  echo "| $n training scenes (SPTA@${rate}x) | $(tail -1 "$root/eval.txt" | cut -d'|' -f3-)"
+  kill $server; wait $server 2>/dev/null || true
+  trap - EXIT
+done
