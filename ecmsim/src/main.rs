@@ -25,6 +25,8 @@ struct Cli {
 enum Command {
     /// Serve the scenes to many clients over Zenoh (protocol/PROTOCOL.md).
     Serve(cli::serve::ServeArgs),
+    /// A Zenoh router that servers and clients on other machines connect to (docker-compose.yml).
+    Router(cli::router::RouterArgs),
     /// Scene sets: generate the synthetic benchmark, print statistics.
     Scenes {
         #[command(subcommand)]
@@ -234,6 +236,7 @@ fn main() -> Result<()> {
             ScenesCommand::Stats { dir, json } => stats(&dir, json),
         },
         Command::Serve(args) => cli::serve::serve(&args),
+        Command::Router(args) => cli::router::router(&args),
         Command::Render(args) => render(&args),
         Command::PlotTrajectories {
             scene,

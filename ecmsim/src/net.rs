@@ -32,6 +32,8 @@ pub enum Mode {
     Peer,
     /// A client: connects to the given endpoints and fails fast when nobody is there.
     Client,
+    /// A router (`ecmsim router`): forwards between the peers and clients that connect to it.
+    Router,
 }
 
 impl ZenohArgs {
@@ -44,7 +46,7 @@ impl ZenohArgs {
     }
 
     /// The Zenoh configuration: the file (or defaults), then mode, endpoints and scouting.
-    /// Without a file and without `--listen`, a peer listens on `tcp/127.0.0.1:7447`.
+    /// Without a file and without `--listen`, a peer or router listens on `tcp/127.0.0.1:7447`.
     pub fn zenoh_config(&self, mode: Mode) -> Result<zenoh::Config, String> {
         let mut c = match &self.config {
             Some(path) => zenoh::Config::from_file(path).map_err(|e| format!("{}: {e}", path.display()))?,
@@ -54,14 +56,18 @@ impl ZenohArgs {
             c.insert_json5(key, &value)
                 .map_err(|e| format!("{key} = {value}: {e}"))
         };
-        if self.config.is_none() || mode == Mode::Client {
-            let m = if mode == Mode::Peer { "peer" } else { "client" };
+        if self.config.is_none() || mode != Mode::Peer {
+            let m = match mode {
+                Mode::Peer => "peer",
+                Mode::Client => "client",
+                Mode::Router => "router",
+            };
             set(&mut c, "mode", format!("\"{m}\""))?;
         }
         let json = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
         if !self.listen.is_empty() {
             set(&mut c, "listen/endpoints", json(&self.listen))?;
-        } else if self.config.is_none() && mode == Mode::Peer {
+        } else if self.config.is_none() && mode != Mode::Client {
             set(
                 &mut c,
                 "listen/endpoints",
@@ -101,7 +107,7 @@ impl ZenohArgs {
             (Some(0), _) => None,
             (Some(mib), _) => Some(mib << 20),
             (None, Mode::Peer) => Some(256 << 20),
-            (None, Mode::Client) => None,
+            (None, Mode::Client | Mode::Router) => None,
         }
     }
 

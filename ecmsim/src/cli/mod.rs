@@ -1,4 +1,5 @@
-//! Subcommands that talk Zenoh: `serve` and `bench step`.
+//! Subcommands that talk Zenoh: `serve`, `router` and `bench step`.
 
 pub mod bench_step;
+pub mod router;
 pub mod serve;

@@ -45,6 +45,7 @@ pub struct ServerProcess {
     pub endpoint: String,
     pub log: PathBuf,
     client_config: Option<PathBuf>,
+    namespace: String,
     _logdir: tempfile::TempDir,
 }
 
@@ -73,11 +74,17 @@ impl ServerProcess {
             .stderr(std::fs::File::create(&log).expect("log file"))
             .spawn()
             .expect("spawn ecmsim serve");
+        let namespace = extra
+            .windows(2)
+            .find(|w| w[0] == "--namespace")
+            .map_or("default", |w| w[1])
+            .to_owned();
         let server = ServerProcess {
             child,
             endpoint,
             log,
             client_config,
+            namespace,
             _logdir: logdir,
         };
         let deadline = Instant::now() + Duration::from_secs(60);
@@ -102,7 +109,7 @@ impl ServerProcess {
             config: self.client_config.clone(),
             ..ZenohArgs::connect_to(&self.endpoint)
         };
-        let mut c = Client::connect(&args, "default")?;
+        let mut c = Client::connect(&args, &self.namespace)?;
         c.timeout = Duration::from_secs(20);
         Ok(c)
     }
@@ -135,6 +142,42 @@ impl ServerProcess {
 }
 
 impl Drop for ServerProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A running `ecmsim router` on a free loopback port; killed on drop.
+pub struct RouterProcess {
+    pub child: Child,
+    pub endpoint: String,
+}
+
+impl RouterProcess {
+    /// Starts `ecmsim router` and waits until its port accepts connections.
+    pub fn start() -> RouterProcess {
+        let port = free_port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let child = Command::new(env!("CARGO_BIN_EXE_ecmsim"))
+            .args(["router", "--listen", &endpoint])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn ecmsim router");
+        assert!(
+            eventually(Duration::from_secs(30), || std::net::TcpStream::connect((
+                "127.0.0.1",
+                port
+            ))
+            .is_ok()),
+            "router did not come up"
+        );
+        RouterProcess { child, endpoint }
+    }
+}
+
+impl Drop for RouterProcess {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();

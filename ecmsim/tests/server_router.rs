@@ -1,0 +1,64 @@
+//! Servers and clients that meet through an `ecmsim router` (the topology of docker-compose.yml):
+//! real processes on loopback ports, the clients knowing only the router.
+
+mod common;
+
+use std::time::Duration;
+
+use common::{RouterProcess, ServerProcess, eventually};
+use ecmsim::client::Client;
+use ecmsim::net::ZenohArgs;
+use protocol::{CreateGroup, Reset};
+
+#[test]
+fn clients_reach_two_servers_through_one_router() {
+    let router = RouterProcess::start();
+    let a = ServerProcess::start(&["--connect", &router.endpoint, "--namespace", "a"]);
+    let b = ServerProcess::start(&["--connect", &router.endpoint, "--namespace", "b"]);
+    let via_router = |ns: &str| {
+        let mut c = Client::connect(&ZenohArgs::connect_to(&router.endpoint), ns).expect("connect");
+        c.timeout = Duration::from_secs(20);
+        c
+    };
+    let (ca, cb) = (via_router("a"), via_router("b"));
+    // The servers join the router asynchronously: wait until both answer through it.
+    assert!(eventually(Duration::from_secs(30), || ca.ping().is_ok() && cb.ping().is_ok()));
+    let (ia, ib) = (ca.info().unwrap(), cb.info().unwrap());
+    assert_eq!((ia.namespace.as_str(), ib.namespace.as_str()), ("a", "b"));
+    assert_ne!(ia.server_id, ib.server_id);
+
+    // A full episode step through the router.
+    let g = ca
+        .create(&CreateGroup {
+            num_envs: 3,
+            split: Some("train".into()),
+            width: Some(32),
+            height: Some(24),
+            seed: 5,
+            ..Default::default()
+        })
+        .unwrap()
+        .group;
+    ca.reset(&Reset {
+        group: g,
+        ..Default::default()
+    })
+    .unwrap();
+    let reply = ca.step(g, &[0.0; 18]).unwrap();
+    let step = reply.step_reply().unwrap();
+    assert_eq!(step.reward.shape, vec![3]);
+    assert_eq!(step.obs.rgb.shape, vec![3, 24, 32, 3]);
+
+    // The client's liveliness token also travels through the router: when the client goes, the
+    // server frees its group.
+    let observer = a.client();
+    assert_eq!(observer.info().unwrap().load.groups, 1);
+    drop(ca);
+    assert!(
+        eventually(Duration::from_secs(15), || observer.info().unwrap().load.groups
+            == 0),
+        "the group of a client gone from the router is freed:\n{}",
+        a.log_text()
+    );
+    drop(b);
+}
