@@ -79,10 +79,15 @@ def test_bc_fits_expert_actions():
 
     torch.manual_seed(0)
     n = 64
-    rgb = torch.randint(0, 255, (n, 16, 16, 3), dtype=torch.uint8)
+    bright = torch.rand(n) < 0.5
+    rgb = torch.where(
+        bright[:, None, None, None],
+        torch.randint(155, 256, (n, 16, 16, 3)),
+        torch.randint(0, 101, (n, 16, 16, 3)),
+    ).to(torch.uint8)
     # The "expert" moves +x when the image is bright, −x when dark, at full speed.
     action = torch.zeros(n, 6)
-    action[:, 0] = torch.where(rgb.float().mean((1, 2, 3)) > 127, 1.0, -1.0)
+    action[:, 0] = torch.where(bright, 1.0, -1.0)
     ds = DemoDataset(
         rgb,
         torch.full((n, 16, 16), 50.0),
@@ -95,6 +100,13 @@ def test_bc_fits_expert_actions():
         torch.zeros(n),
         ["s"],
     )
-    net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
-    hist = train_bc(net, ds, epochs=30, lr=3e-3, batch_size=16)
-    assert hist[-1]["nll"] < hist[0]["nll"] - 3, hist
+    for loss in ("mse", "nll"):
+        torch.manual_seed(0)
+        net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
+        hist = train_bc(net, ds, epochs=30, lr=3e-3, batch_size=16, loss=loss)
+        # Each loss lowers its own objective and the likelihood of the expert's actions.
+        assert hist[-1]["nll"] < hist[0]["nll"] - 3, (loss, hist)
+        if loss == "mse":
+            assert hist[-1]["mse"] < 0.2 * hist[0]["mse"], hist
+            a, *_ = net.act(ds.rgb, ds.depth, deterministic=True)
+            assert torch.equal(torch.sign(a[:, 0]), action[:, 0])

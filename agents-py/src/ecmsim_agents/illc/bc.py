@@ -1,6 +1,16 @@
-"""The prior policy: maximum-likelihood behaviour cloning on the (SPTA-augmented) demonstrations,
-``φ_init = argmax Π π_φ(a_i | s_i)`` (paper Eq. 5), with Adam, label-preserving augmentation
-(``augment``) and, optionally, the epoch chosen on held-out training scenes."""
+"""The prior policy: behaviour cloning on the (SPTA-augmented) demonstrations, with Adam,
+label-preserving augmentation (``augment``) and, optionally, the epoch chosen by a validation score.
+
+Two losses (docs/decisions.md):
+
+* ``nll``: maximum likelihood of the tanh-Gaussian, ``φ_init = argmax Π π_φ(a_i | s_i)`` (paper
+  Eq. 5). Expert actions sit on the ±1 limits, where the pre-tanh target is ±atanh(1 − 10⁻³) = ±3.8
+  and the likelihood grows without bound as σ shrinks: the fit chases those points, and the policy
+  generalizes worst (7 % success on unseen scenes against 14 % for ``mse``, cpu preset).
+* ``mse`` (default): the mean action ``tanh(μ)`` regresses the expert action (squared error), and
+  the log-std head is then fitted by maximum likelihood around that mean on the same features
+  without training them, so that the prior is still a calibrated stochastic policy for PPO.
+"""
 
 from __future__ import annotations
 
@@ -24,33 +34,52 @@ def train_bc(
     mirror: bool = False,
     jitter: float = 0.0,
     validate: Callable[[ActorCritic], float] | None = None,
+    loss: str = "mse",
 ) -> list[dict]:
-    """Fits the policy head and encoder to the expert actions.
+    """Fits the policy head and encoder to the expert actions with ``loss`` (``mse`` or ``nll``).
 
     ``validate(net)`` (higher is better) runs after every epoch; the best epoch's weights are kept.
-    Returns one row per epoch: ``epoch``, ``nll`` (mean over the epoch) and ``val`` when validating.
+    Returns one row per epoch: ``epoch``, ``nll`` (of the expert actions under the tanh-Gaussian)
+    and ``mse`` (of the mean action), averaged over the epoch, and ``val`` when validating.
     """
+    if loss not in ("mse", "nll"):
+        raise ValueError(f"unknown BC loss {loss!r} (mse, nll)")
     if epochs <= 0:
         return []
     opt = torch.optim.Adam(net.parameters(), lr=lr)
+    std_params = set(net.log_std.parameters()) if loss == "mse" else set()
+    clipped = [p for p in net.parameters() if p not in std_params]
     loader = torch.utils.data.DataLoader(demos, batch_size=batch_size, shuffle=True, drop_last=len(demos) > batch_size)
     history: list[dict] = []
     best = (float("-inf"), None)
     for epoch in range(epochs):
         net.train()
-        total, n = 0.0, 0
+        sums, n = {"nll": 0.0, "mse": 0.0}, 0
         for batch in loader:
             depth = batch.get("depth") if net.use_depth else None
             rgb, depth, action = augment(batch["rgb"], depth, batch["action"], mirror=mirror, jitter=jitter)
-            nll = -net.log_prob(rgb, depth, action).mean()
+            z = net.features(rgb, depth)
+            mu = net.mu(z)
+            u = net.u_of_action(action)
+            mse = ((torch.tanh(mu) - action) ** 2).mean()
+            if loss == "nll":
+                nll = -net.log_prob_u(mu, net.bounded_log_std(z), u).mean()
+                objective = nll
+            else:
+                log_std = net.bounded_log_std(z.detach())
+                nll = -net.log_prob_u(mu.detach(), log_std, u).mean()
+                objective = mse + nll
             opt.zero_grad()
-            nll.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            objective.backward()
+            # The std head's likelihood gradients are large while σ settles; kept out of the clip
+            # so that they do not scale down the mean's.
+            torch.nn.utils.clip_grad_norm_(clipped, 1.0)
             opt.step()
-            total += nll.item() * len(action)
+            sums["nll"] += nll.item() * len(action)
+            sums["mse"] += mse.item() * len(action)
             n += len(action)
-        row = {"epoch": epoch + 1, "nll": total / max(n, 1)}
-        msg = f"bc epoch {epoch + 1}/{epochs}: nll {row['nll']:.3f}"
+        row = {"epoch": epoch + 1, **{k: v / max(n, 1) for k, v in sums.items()}}
+        msg = f"bc epoch {epoch + 1}/{epochs}: mse {row['mse']:.4f}, nll {row['nll']:.3f}"
         if validate is not None:
             net.eval()
             row["val"] = float(validate(net))

@@ -106,10 +106,19 @@ class ActorCritic(nn.Module):
         """The last shared layer's features (t-SNE, Fig. 6a)."""
         return self.encoder(obs_tensor(rgb, depth, self.use_depth))
 
+    def bounded_log_std(self, z: torch.Tensor) -> torch.Tensor:
+        """The log-std head squashed smoothly into [LOG_STD_MIN, LOG_STD_MAX], 0 at a raw 0.
+
+        Not a hard clamp: a clamped output gets no gradient, and a std stuck at the floor while
+        the mean still moves makes the likelihood explode (seen when fitting the std in BC).
+        """
+        span = LOG_STD_MAX - LOG_STD_MIN
+        return LOG_STD_MIN + span * torch.sigmoid(self.log_std(z) + math.log(-LOG_STD_MIN / LOG_STD_MAX))
+
     def forward(self, rgb, depth):
         """Returns ``(mu, log_std, value)`` of pre-tanh actions."""
         z = self.features(rgb, depth)
-        log_std = self.log_std(z).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        log_std = self.bounded_log_std(z)
         v = self.value(z.detach() if self.detach_value else z).squeeze(-1)
         return self.mu(z), log_std, v
 

@@ -27,6 +27,8 @@ class Config:
     pool: str = "flatten"
     """How conv features enter the MLPs: ``flatten`` (keeps where things are) or ``mean`` (global
     average pooling, position-blind; the first version's choice, kept for comparison)."""
+    bc_loss: str = "mse"
+    """``mse`` (mean action regressed, std by likelihood around it) or ``nll`` (paper Eq. 5); see bc.py."""
     bc_mirror: bool = False
     """Mirror half of every BC minibatch left–right, with the action mirrored (illc/augment.py)."""
     bc_jitter: float = 0.0

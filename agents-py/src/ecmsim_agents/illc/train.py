@@ -106,7 +106,15 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
     if phase == "bc":
         if cfg.algo in ("illc", "bc"):
             hist = train_bc(
-                net, demos, cfg.bc_epochs, cfg.bc_lr, cfg.batch_size, log, mirror=cfg.bc_mirror, jitter=cfg.bc_jitter
+                net,
+                demos,
+                cfg.bc_epochs,
+                cfg.bc_lr,
+                cfg.batch_size,
+                log,
+                mirror=cfg.bc_mirror,
+                jitter=cfg.bc_jitter,
+                loss=cfg.bc_loss,
             )
             with open(out / "bc_log.csv", "w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=list(hist[0]) if hist else ["epoch", "nll"])
