@@ -110,3 +110,33 @@ def test_bc_fits_expert_actions():
             assert hist[-1]["mse"] < 0.2 * hist[0]["mse"], hist
             a, *_ = net.act(ds.rgb, ds.depth, deterministic=True)
             assert torch.equal(torch.sign(a[:, 0]), action[:, 0])
+
+
+def test_bc_keeps_the_best_validated_epoch():
+    from ecmsim_agents.demos import DemoDataset
+    from ecmsim_agents.illc.bc import train_bc
+
+    torch.manual_seed(0)
+    n = 32
+    ds = DemoDataset(
+        torch.randint(0, 255, (n, 16, 16, 3), dtype=torch.uint8),
+        torch.full((n, 16, 16), 50.0),
+        torch.arange(n),
+        torch.arange(n),
+        torch.rand(n, 6) * 2 - 1,
+        torch.zeros(n),
+        torch.zeros(n),
+        torch.zeros(n),
+        torch.zeros(n),
+        ["s"],
+    )
+    net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
+    snapshots = []
+
+    def validate(m):
+        snapshots.append({k: v.clone() for k, v in m.state_dict().items()})
+        return [0.1, 0.9, 0.5, 0.2][len(snapshots) - 1]  # epoch 2 is the best
+
+    hist = train_bc(net, ds, epochs=4, lr=1e-2, batch_size=8, validate=validate)
+    assert [h["val"] for h in hist] == [0.1, 0.9, 0.5, 0.2]
+    assert all(torch.equal(v, snapshots[1][k]) for k, v in net.state_dict().items())

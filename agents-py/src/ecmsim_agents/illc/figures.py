@@ -28,7 +28,14 @@ def learning_curves(run: Path, out: Path) -> Path:
     bc = run / "bc_log.csv"
     if bc.exists():
         rows = list(csv.DictReader(open(bc)))
-        axes[0].plot([int(r["epoch"]) for r in rows], [float(r["nll"]) for r in rows], marker="o")
+        epochs = [int(r["epoch"]) for r in rows]
+        axes[0].plot(epochs, [float(r["nll"]) for r in rows], marker="o", label="−log π(a_E | s)")
+        if rows and "mse" in rows[0]:
+            twin = axes[0].twinx()
+            twin.plot(epochs, [float(r["mse"]) for r in rows], marker="s", color="tab:orange", label="MSE")
+            twin.set(ylabel="action MSE", yscale="log")
+            twin.legend(loc="upper right")
+        axes[0].legend(loc="upper left")
     axes[0].set(title="BC prior", xlabel="epoch", ylabel="−log π(a_E | s)")
     log = run / "log.csv"
     if log.exists():
