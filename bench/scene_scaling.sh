@@ -5,6 +5,7 @@
 # benchmark (SPTA rate ≈ 33·80/N − 1). A diagnostic, not the benchmark: the benchmark stays 80/15.
 #
 #   bash bench/scene_scaling.sh 160 320     # one BC run per N; prints one table row each
+#   SCALING_ARGS="--set bc_loss=nll" bash bench/scene_scaling.sh 80   # extra `illc train` arguments
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
@@ -45,8 +46,9 @@ PY
     "$ECMSIM_VENV/bin/ecmsim-agents" --endpoint "tcp/127.0.0.1:$port" info >/dev/null 2>&1 && break
     sleep 0.2
   done
+  rm -rf "$root/bc"  # a fresh run: illc train would resume a finished one
   "$ECMSIM_VENV/bin/illc" train --algo bc --preset cpu --seed "$seed" --spta-rate "$rate" \
-    --server "tcp/127.0.0.1:$port" --out "$root/bc" 2> "$root/train.log"
+    --server "tcp/127.0.0.1:$port" --out "$root/bc" ${SCALING_ARGS:-} 2> "$root/train.log"
   "$ECMSIM_VENV/bin/illc" eval --run "$root/bc" --split test --server "tcp/127.0.0.1:$port" > "$root/eval.txt"
   echo "| $n training scenes (SPTA@${rate}x) | $(tail -1 "$root/eval.txt" | cut -d'|' -f3-)"
   kill $server; wait $server 2>/dev/null || true
