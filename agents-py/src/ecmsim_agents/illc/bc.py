@@ -5,8 +5,9 @@ Two losses (docs/decisions.md):
 
 * ``nll``: maximum likelihood of the tanh-Gaussian, ``φ_init = argmax Π π_φ(a_i | s_i)`` (paper
   Eq. 5). Expert actions sit on the ±1 limits, where the pre-tanh target is ±atanh(1 − 10⁻³) = ±3.8
-  and the likelihood grows without bound as σ shrinks: the fit chases those points, and the policy
-  generalizes worst (7 % success on unseen scenes against 14 % for ``mse``, cpu preset).
+  and the likelihood grows without bound as σ shrinks: the fit chases those points (on the
+  benchmark, 7–8 % success on unseen scenes against 12–14 % for ``mse``, cpu preset; equal on
+  another set of 80 scenes, docs/results.md).
 * ``mse`` (default): the mean action ``tanh(μ)`` regresses the expert action (squared error), and
   the log-std head is then fitted by maximum likelihood around that mean on the same features
   without training them, so that the prior is still a calibrated stochastic policy for PPO.
