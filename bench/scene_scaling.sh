@@ -10,6 +10,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
 source scripts/setup_python.sh
+source scripts/server.sh
 cargo build --release -p ecmsim
 bin=target/release/ecmsim
 out=${ECMSIM_OUT:-out}
@@ -39,18 +40,11 @@ train = [f"x{s}" for s in extra]
 )
 PY
   rate=$(( (33 * 80 + n / 2) / n - 1 ))
-  "$bin" serve --scenes "$root/scenes" --listen "tcp/127.0.0.1:$port" 2> "$root/serve.log" &
-  server=$!
-  trap 'kill $server 2>/dev/null; wait $server 2>/dev/null' EXIT
-  for _ in $(seq 150); do
-    "$ECMSIM_VENV/bin/ecmsim-agents" --endpoint "tcp/127.0.0.1:$port" info >/dev/null 2>&1 && break
-    sleep 0.2
-  done
+  start_server "$root/scenes" "tcp/127.0.0.1:$port" "$root/serve.log"
   rm -rf "$root/bc"  # a fresh run: illc train would resume a finished one
   "$ECMSIM_VENV/bin/illc" train --algo bc --preset cpu --seed "$seed" --spta-rate "$rate" \
     --server "tcp/127.0.0.1:$port" --out "$root/bc" ${SCALING_ARGS:-} 2> "$root/train.log"
   "$ECMSIM_VENV/bin/illc" eval --run "$root/bc" --split test --server "tcp/127.0.0.1:$port" > "$root/eval.txt"
   echo "| $n training scenes (SPTA@${rate}x) | $(tail -1 "$root/eval.txt" | cut -d'|' -f3-)"
-  kill $server; wait $server 2>/dev/null || true
-  trap - EXIT
+  stop_server
 done

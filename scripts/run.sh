@@ -7,9 +7,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
 source scripts/setup_python.sh
+source scripts/server.sh
 
 out=${ECMSIM_OUT:-out}
-seed=${ECMSIM_SEED:-0}
+seed=${ECMSIM_SEED:-0}        # the benchmark scenes
+train_seed=${ILLC_SEED:-$seed}  # the training run (torch, demonstrations, rollouts)
 preset=${ILLC_PRESET:-cpu}
 cargo build --release -p ecmsim
 bin=target/release/ecmsim
@@ -24,17 +26,11 @@ echo "## Benchmark scenes (seed $seed)"
 
 port=${ECMSIM_PORT:-7447}
 endpoint="tcp/127.0.0.1:$port"
-"$bin" serve --scenes "$out/benchmark" --renderer auto --listen "$endpoint" 2> "$out/serve.log" &
-server=$!
-trap 'kill $server 2>/dev/null; wait $server 2>/dev/null' EXIT
-for _ in $(seq 100); do
-  "$ECMSIM_VENV/bin/ecmsim-agents" --endpoint "$endpoint" info >/dev/null 2>&1 && break
-  sleep 0.2
-done
+start_server "$out/benchmark" "$endpoint" "$out/serve.log" --renderer auto
 
-run="$out/runs/illc-$preset-seed$seed"
-echo "## Training ILLC (preset $preset, seed $seed) into $run"
-"$illc" train --algo illc --preset "$preset" --seed "$seed" --server "$endpoint" --out "$run"
+run="$out/runs/illc-$preset-seed$train_seed"
+echo "## Training ILLC (preset $preset, seed $train_seed) into $run"
+"$illc" train --algo illc --preset "$preset" --seed "$train_seed" --server "$endpoint" --out "$run"
 echo "## Evaluation on the unseen test scenes"
 "$illc" eval --run "$run" --split test --server "$endpoint" > "$run/eval-summary.txt"
 "$illc" eval --baseline expert --preset "$preset" --server "$endpoint" --out "$out/runs/expert" > /dev/null

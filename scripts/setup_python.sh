@@ -15,8 +15,13 @@ stamp="$venv/.agents-py.stamp"
 want=$(cat agents-py/pyproject.toml agents-py/constraints.txt | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "setup: installing agents-py and its dependencies into $venv (torch is large: minutes)" >&2
-  "$venv/bin/pip" install -q --upgrade pip
-  "$venv/bin/pip" install -q -c agents-py/constraints.txt -e "agents-py[test]"
+  # torch from PyPI brings its CUDA libraries: about 6 GB installed, 3 GB more while unpacking.
+  free_gb=$(df -Pk "$(dirname "$venv")" | awk 'NR == 2 { print int($4 / 1048576) }')
+  if [ "$free_gb" -lt 10 ]; then
+    echo "setup: warning: only $free_gb GB free beside $venv; installing torch needs about 9 GB" >&2
+  fi
+  "$venv/bin/pip" install -q --no-cache-dir --upgrade pip
+  "$venv/bin/pip" install -q --no-cache-dir -c agents-py/constraints.txt -e "agents-py[test]"
   echo "$want" > "$stamp"
 fi
 export ECMSIM_VENV="$venv"

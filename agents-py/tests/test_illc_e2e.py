@@ -23,6 +23,15 @@ def test_every_algorithm_trains_and_evaluates(client, tmp_path, algo):
         assert [int(x["iteration"]) for x in rows] == [1, 2]
 
 
+def test_bc_term_during_ppo_is_logged(client, tmp_path):
+    cfg = replace(preset("tiny"), bc_coef=1.0, iterations=3)
+    train(cfg, client, tmp_path / "run")
+    rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
+    # Value warm-up iterations leave the policy alone, so the term starts after them.
+    assert [r["bc_mse"] for r in rows[: cfg.value_warmup]] == [""] * cfg.value_warmup
+    assert all(0 <= float(r["bc_mse"]) < 1 for r in rows[cfg.value_warmup :])
+
+
 def test_baselines_and_policy_independent_starts(client):
     expert = evaluate(client, expert_policy, split="test", episodes=4, num_envs=4, width=16, height=16)
     assert expert["summary"]["success_rate"]["mean"] == 100.0

@@ -140,3 +140,33 @@ def test_bc_keeps_the_best_validated_epoch():
     hist = train_bc(net, ds, epochs=4, lr=1e-2, batch_size=8, validate=validate)
     assert [h["val"] for h in hist] == [0.1, 0.9, 0.5, 0.2]
     assert all(torch.equal(v, snapshots[1][k]) for k, v in net.state_dict().items())
+
+
+def test_bc_loss_terms_and_which_heads_they_train():
+    from ecmsim_agents.illc.bc import bc_loss
+
+    torch.manual_seed(0)
+    net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
+    o = obs()
+    action = torch.tensor([[1.0, -1.0, 0.5, 0.0, 0.2, -0.3]]).repeat(4, 1)
+    z = net.features(o["rgb"], o["depth"])
+    mse_ref = ((torch.tanh(net.mu(z)) - action) ** 2).mean()
+
+    def grads(loss, fit_std):
+        net.zero_grad()
+        objective, mse, nll = bc_loss(net, o["rgb"], o["depth"], action, loss, fit_std)
+        objective.backward()
+        std = sum(float(p.grad.abs().sum()) for p in net.log_std.parameters() if p.grad is not None)
+        mu = sum(float(p.grad.abs().sum()) for p in net.mu.parameters() if p.grad is not None)
+        return objective, mse, nll, std, mu
+
+    # mse without the std fit (the PPO-time term): only the mean head and the encoder learn.
+    objective, mse, _, std, mu = grads("mse", False)
+    assert torch.allclose(objective, mse_ref) and torch.allclose(mse, mse_ref)
+    assert std == 0 and mu > 0
+    # mse with the std fit (BC): the std head learns too, and the objective adds its NLL.
+    objective, mse, nll, std, _ = grads("mse", True)
+    assert torch.allclose(objective, mse + nll) and std > 0
+    # nll (paper Eq. 5): the objective is the likelihood itself.
+    objective, _, nll, std, mu = grads("nll", False)
+    assert torch.equal(objective, nll) and std > 0 and mu > 0

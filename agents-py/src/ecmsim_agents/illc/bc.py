@@ -23,6 +23,32 @@ import torch
 from ..demos import DemoDataset
 from .augment import augment
 from .nets import ActorCritic
+from .progress import bar
+
+
+def bc_loss(
+    net: ActorCritic,
+    rgb: torch.Tensor,
+    depth: torch.Tensor | None,
+    action: torch.Tensor,
+    loss: str = "mse",
+    fit_std: bool = True,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(objective, mse, nll)`` of one batch of expert transitions under ``loss``.
+
+    ``mse`` is that of the mean action ``tanh(μ)`` (mean over dimensions), ``nll`` that of the
+    expert actions under the tanh-Gaussian. With ``loss="mse"`` the objective is the MSE plus, if
+    ``fit_std``, the NLL of the std head on detached features and mean; with ``nll`` it is the NLL.
+    """
+    z = net.features(rgb, depth)
+    mu = net.mu(z)
+    u = net.u_of_action(action)
+    mse = ((torch.tanh(mu) - action) ** 2).mean()
+    if loss == "nll":
+        nll = -net.log_prob_u(mu, net.bounded_log_std(z), u).mean()
+        return nll, mse, nll
+    nll = -net.log_prob_u(mu.detach(), net.bounded_log_std(z.detach()), u).mean()
+    return (mse + nll if fit_std else mse), mse, nll
 
 
 def train_bc(
@@ -53,23 +79,14 @@ def train_bc(
     loader = torch.utils.data.DataLoader(demos, batch_size=batch_size, shuffle=True, drop_last=len(demos) > batch_size)
     history: list[dict] = []
     best = (float("-inf"), None)
+    progress = bar(epochs * len(loader), "bc", "batch")
     for epoch in range(epochs):
         net.train()
         sums, n = {"nll": 0.0, "mse": 0.0}, 0
         for batch in loader:
             depth = batch.get("depth") if net.use_depth else None
             rgb, depth, action = augment(batch["rgb"], depth, batch["action"], mirror=mirror, jitter=jitter)
-            z = net.features(rgb, depth)
-            mu = net.mu(z)
-            u = net.u_of_action(action)
-            mse = ((torch.tanh(mu) - action) ** 2).mean()
-            if loss == "nll":
-                nll = -net.log_prob_u(mu, net.bounded_log_std(z), u).mean()
-                objective = nll
-            else:
-                log_std = net.bounded_log_std(z.detach())
-                nll = -net.log_prob_u(mu.detach(), log_std, u).mean()
-                objective = mse + nll
+            objective, mse, nll = bc_loss(net, rgb, depth, action, loss)
             opt.zero_grad()
             objective.backward()
             # The std head's likelihood gradients are large while σ settles; kept out of the clip
@@ -79,6 +96,7 @@ def train_bc(
             sums["nll"] += nll.item() * len(action)
             sums["mse"] += mse.item() * len(action)
             n += len(action)
+            progress.update()
         row = {"epoch": epoch + 1, **{k: v / max(n, 1) for k, v in sums.items()}}
         msg = f"bc epoch {epoch + 1}/{epochs}: mse {row['mse']:.4f}, nll {row['nll']:.3f}"
         if validate is not None:
@@ -90,6 +108,7 @@ def train_bc(
         history.append(row)
         if log:
             log(msg)
+    progress.close()
     if best[1] is not None:
         net.load_state_dict(best[1])
         if log:

@@ -21,7 +21,8 @@ from ..client import Client
 from ..server import ServerProcess
 from .evaluate import TABLE_HEADER, evaluate, expert_policy, markdown_row, net_policy, random_policy_factory, write_eval
 from .presets import PRESETS, Config, preset
-from .train import load_policy, log_line, train
+from .progress import log_line
+from .train import load_policy, train
 
 
 @contextlib.contextmanager

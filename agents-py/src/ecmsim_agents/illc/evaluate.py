@@ -17,6 +17,7 @@ import torch
 from ..client import Client
 from ..metrics import Episode, metrics, summarize
 from .nets import ActorCritic
+from .progress import bar
 
 Policy = Callable[[object, object], np.ndarray]
 
@@ -63,15 +64,18 @@ def evaluate(
     jobs = [(s, k) for s in names for k in range(episodes)]
     per_scene: dict[str, list[Episode]] = {s: [] for s in names}
     traces = []
-    with client.create_group(
-        min(num_envs, len(jobs)),
-        scenes=names,
-        width=width,
-        height=height,
-        depth="float32" if depth else "none",
-        # Finished envs restart by themselves and run on uncounted until their wave ends.
-        autoreset="next_step",
-    ) as group:
+    with (
+        client.create_group(
+            min(num_envs, len(jobs)),
+            scenes=names,
+            width=width,
+            height=height,
+            depth="float32" if depth else "none",
+            # Finished envs restart by themselves and run on uncounted until their wave ends.
+            autoreset="next_step",
+        ) as group,
+        bar(len(jobs), f"eval {split}", "episode") as progress,
+    ):
         n = group.num_envs
         for wave, start in enumerate(range(0, len(jobs), n)):
             batch = jobs[start : start + n]
@@ -91,6 +95,7 @@ def evaluate(
                     if done[i]:
                         active[i] = False
                         if i < len(batch):
+                            progress.update()
                             per_scene[scenes[i]].append(
                                 Episode(
                                     success=bool(r.info["success"][i] and r.terminated[i]),

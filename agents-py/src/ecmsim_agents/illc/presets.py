@@ -35,6 +35,9 @@ class Config:
     """Colour jitter of BC minibatches (brightness, contrast, channel gains ±this)."""
     airl_logpi_weight: float = 1.0
     """Weight β of ``log π`` in AIRL's logit ``f − β·log π`` (1 = AIRL)."""
+    bc_coef: float = 0.0
+    """Weight of a behaviour-cloning term (``bc_loss`` on an expert minibatch, mean action only)
+    added to every PPO minibatch, to keep the prior through the adversarial phase (0 = the paper)."""
     spta_rate: int = 32
     """SPTA paths per training scene (0 = the expert's path only: "w/o SPTA")."""
     bc_epochs: int = 50

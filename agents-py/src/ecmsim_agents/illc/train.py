@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -22,10 +21,11 @@ from ..client import Client
 from ..demos import DemoDataset
 from ..torchrl_env import ECMSimTorchEnv
 from .adversarial import AIRL, GAIL, discriminator_loss
-from .bc import train_bc
+from .bc import bc_loss, train_bc
 from .nets import ActorCritic
 from .ppo import collector_policy, gae, obs_of, ppo_loss
 from .presets import Config
+from .progress import bar, log_line
 
 
 class RunningStd:
@@ -46,11 +46,6 @@ class RunningStd:
     def std(self) -> float:
         """The standard deviation (1 before any data)."""
         return (self.m2 / self.n) ** 0.5 + 1e-8 if self.n > 1 else 1.0
-
-
-def log_line(msg: str) -> None:
-    """Progress to stderr."""
-    print(msg, file=sys.stderr, flush=True)
 
 
 def save_atomic(obj, path: Path) -> None:
@@ -161,7 +156,7 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
     log_path = out / "log.csv"
     fields = [
         "iteration", "frames", "minutes", "disc_loss", "d_expert", "d_policy", "adv_reward", "task_reward",
-        "episodes", "rollout_sr", "value_loss", "approx_kl", "clip_frac",
+        "episodes", "rollout_sr", "value_loss", "approx_kl", "clip_frac", "bc_mse",
     ]  # fmt: skip
     new_log = not log_path.exists() or start == 0
     logf = open(log_path, "w" if new_log else "a", newline="")
@@ -172,6 +167,7 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
     d = cfg.use_depth
     # GAIL's discriminator also reads the action.
     extra = (lambda x: (x["action"],)) if not airl else (lambda x: ())
+    progress = bar(cfg.iterations, cfg.algo, "iter", initial=min(start, cfg.iterations))
     try:
         for it, td in enumerate(collector, start=start):
             if it >= cfg.iterations or (cfg.max_minutes and time.monotonic() - t0 > 60 * cfg.max_minutes):
@@ -226,7 +222,13 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
             batches = 0
             for _ in range(cfg.ppo_epochs):
                 for idx in torch.randperm(len(flat)).split(cfg.batch_size):
-                    loss, stats = ppo_loss(net, flat[idx], cfg, d, value_only=it < cfg.value_warmup)
+                    value_only = it < cfg.value_warmup
+                    loss, stats = ppo_loss(net, flat[idx], cfg, d, value_only=value_only)
+                    if cfg.bc_coef > 0 and not value_only:
+                        e = expert_rb.sample()
+                        bc, mse, _ = bc_loss(net, e["rgb"], e["depth"] if d else None, e["action"], cfg.bc_loss, False)
+                        loss = loss + cfg.bc_coef * bc
+                        stats["bc_mse"] = mse.item()
                     opt_pi.zero_grad()
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
@@ -251,6 +253,8 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
             }
             writer.writerow(row)
             logf.flush()
+            progress.set_postfix({"D(e)": f"{d_e:.2f}", "D(p)": f"{d_p:.2f}", "SR": f"{row['rollout_sr']:.0f}%"})
+            progress.update()
             log(
                 f"[{cfg.algo} {it + 1}/{cfg.iterations}] frames {row['frames']} D(expert) {d_e:.2f} "
                 f"D(policy) {d_p:.2f} rollout SR {row['rollout_sr']:.1f}% ({row['episodes']} episodes) "
@@ -269,6 +273,7 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
                 out / "checkpoint.pt",
             )
     finally:
+        progress.close()
         logf.close()
         collector.shutdown()
         env.close()
