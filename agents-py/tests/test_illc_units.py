@@ -1,5 +1,6 @@
 import math
 
+import pytest
 import torch
 from torch.distributions import Normal, TransformedDistribution
 from torch.distributions.transforms import TanhTransform
@@ -170,3 +171,35 @@ def test_bc_loss_terms_and_which_heads_they_train():
     # nll (paper Eq. 5): the objective is the likelihood itself.
     objective, _, nll, std, mu = grads("nll", False)
     assert torch.equal(objective, nll) and std > 0 and mu > 0
+
+
+def test_across_runs_is_the_spread_of_run_means(tmp_path, capsys):
+    import json
+
+    from ecmsim_agents.illc.cli import main
+    from ecmsim_agents.illc.evaluate import across_runs
+
+    def result(sr, eff, steps):
+        return {"summary": {"success_rate": {"mean": sr, "std": 9.0}, "action_efficiency": {"mean": eff, "std": 1.0},
+                            "steps": {"mean": steps, "std": 2.0}}}  # fmt: skip
+
+    # A run with no success has no a_eff (None): it is left out of that column only.
+    runs = [result(10.0, 0.5, 14.0), result(20.0, None, 12.0), result(30.0, 0.7, 10.0)]
+    a = across_runs(runs)
+    # Mean and sample std (ddof = 1) of the runs' means; the across-scene stds play no part.
+    assert a["runs"] == 3 and a["success_rate_per_run"] == [10.0, 20.0, 30.0]
+    assert a["success_rate"] == {"mean": 20.0, "std": 10.0}
+    assert math.isclose(a["action_efficiency"]["mean"], 0.6) and math.isclose(a["action_efficiency"]["std"], 0.02**0.5)
+    assert a["steps"] == {"mean": 12.0, "std": 2.0}
+    assert across_runs(runs[:1])["success_rate"]["std"] == 0.0
+    for i, r in enumerate(runs):
+        (tmp_path / f"r{i}").mkdir()
+        (tmp_path / f"r{i}" / "eval.json").write_text(json.dumps(r))
+    # Folders or eval.json files, comma-separated.
+    assert main(["summarize", f"X={tmp_path / 'r0'},{tmp_path / 'r1'},{tmp_path / 'r2' / 'eval.json'}"]) == 0
+    row = capsys.readouterr().out.splitlines()[-1]
+    assert row == "| X | 3 | 10.00, 20.00, 30.00 | 20.00 ± 10.00 | 0.60 ± 0.14 | 12.00 ± 2.00 |"
+    with pytest.raises(SystemExit, match="cannot read"):
+        main(["summarize", f"X={tmp_path / 'missing'}"])
+    with pytest.raises(SystemExit, match="expected NAME=EVAL"):
+        main(["summarize", "no-name"])

@@ -4,6 +4,7 @@ illc train --algo {illc,bc,gail,ppo} --preset {cpu,paper,tiny} (--server ENDPOIN
 illc eval --run RUN --split test --episodes 50 (--server ENDPOINT | --scenes DIR)
 illc eval --baseline {expert,random} ...
 illc experiment {compare,ablation} --preset cpu (--server ENDPOINT | --scenes DIR) --out DIR
+illc summarize "BC=RUN0/eval-test-prior,RUN1/eval-test-prior" "ILLC=RUN0/eval-test,RUN1/eval-test"
 """
 
 from __future__ import annotations
@@ -19,7 +20,17 @@ import torch
 
 from ..client import Client
 from ..server import ServerProcess
-from .evaluate import TABLE_HEADER, evaluate, expert_policy, markdown_row, net_policy, random_policy_factory, write_eval
+from .evaluate import (
+    RUNS_HEADER,
+    TABLE_HEADER,
+    evaluate,
+    expert_policy,
+    markdown_row,
+    net_policy,
+    random_policy_factory,
+    runs_row,
+    write_eval,
+)
 from .presets import PRESETS, Config, preset
 from .progress import log_line
 from .train import load_policy, train
@@ -164,7 +175,12 @@ def main(argv: list[str] | None = None) -> int:
     x.add_argument("--episodes", type=int)
     _server_args(x)
     _overrides(x)
+    m = sub.add_parser("summarize", help="mean ± std across runs (seeds) of evaluations already made")
+    m.add_argument("rows", nargs="+", metavar="NAME=EVAL[,EVAL...]", help="EVAL: an eval.json or its folder")
     args = p.parse_args(argv)
+    if args.command == "summarize":
+        print(summarize_runs(args.rows))
+        return 0
     torch.set_num_threads(max(1, torch.get_num_threads()))
 
     with connect(args) as client:
@@ -206,6 +222,24 @@ def main(argv: list[str] | None = None) -> int:
         else:
             experiment(args, client)
     return 0
+
+
+def summarize_runs(rows: list[str]) -> str:
+    """The across-runs table of ``NAME=EVAL[,EVAL...]`` rows (``illc summarize``)."""
+    lines = [RUNS_HEADER]
+    for row in rows:
+        name, sep, paths = row.partition("=")
+        if not sep or not name or not paths:
+            raise SystemExit(f"{row!r}: expected NAME=EVAL[,EVAL...]")
+        results = []
+        for path in map(Path, paths.split(",")):
+            file = path / "eval.json" if path.is_dir() else path
+            try:
+                results.append(json.loads(file.read_text()))
+            except (OSError, json.JSONDecodeError) as e:
+                raise SystemExit(f"{row!r}: cannot read {file}: {e}") from e
+        lines.append(runs_row(name, results))
+    return "\n".join(lines)
 
 
 def experiment(args, client: Client) -> None:

@@ -130,6 +130,34 @@ def markdown_row(name: str, result: dict) -> str:
 
 TABLE_HEADER = "| method | SR (%) | a_eff (mm/step) | steps |\n|---|---|---|---|"
 
+RUNS_HEADER = "| method | runs | SR per run (%) | SR (%) | a_eff (mm/step) | steps |\n|---|---|---|---|---|---|"
+
+
+def across_runs(results: list[dict]) -> dict:
+    """Mean and sample std (0 for one run) across runs (seeds) of each run's across-scene mean SR,
+    a_eff and steps, with the per-run SRs: the spread of training, not of scenes."""
+    out: dict = {"runs": len(results), "success_rate_per_run": []}
+    for key in ("success_rate", "action_efficiency", "steps"):
+        v = np.array([r["summary"][key]["mean"] for r in results], dtype=float)
+        v = v[np.isfinite(v)]
+        out[key] = {
+            "mean": float(v.mean()) if len(v) else float("nan"),
+            "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
+        }
+    out["success_rate_per_run"] = [float(r["summary"]["success_rate"]["mean"]) for r in results]
+    return out
+
+
+def runs_row(name: str, results: list[dict]) -> str:
+    """One row of the across-runs table (``RUNS_HEADER``)."""
+    a = across_runs(results)
+
+    def ms(k):
+        return f"{a[k]['mean']:.2f} ± {a[k]['std']:.2f}"
+
+    per_run = ", ".join(f"{x:.2f}" for x in a["success_rate_per_run"])
+    return f"| {name} | {a['runs']} | {per_run} | {ms('success_rate')} | {ms('action_efficiency')} | {ms('steps')} |"
+
 
 def write_eval(result: dict, path: Path, name: str) -> None:
     """Writes ``eval.json`` and ``eval.md`` (per-scene table and the summary row)."""
