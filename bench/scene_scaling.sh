@@ -4,7 +4,8 @@
 # benchmark's 15 unseen test scenes, keeping the demonstration count about that of the 80-scene
 # benchmark (SPTA rate ≈ 33·80/N − 1). A diagnostic, not the benchmark: the benchmark stays 80/15.
 #
-#   bash bench/scene_scaling.sh 160 320     # one BC run per N; prints one table row each
+#   bash bench/scene_scaling.sh 160 320     # one BC run per N into out/scaling/nN/bc-seedS; a table row each
+#   ECMSIM_SEED=1 bash bench/scene_scaling.sh 640   # another training seed (the scenes stay the same)
 #   SCALING_ARGS="--set bc_loss=nll" bash bench/scene_scaling.sh 80   # extra `illc train` arguments
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -41,10 +42,11 @@ train = [f"x{s}" for s in extra]
 PY
   rate=$(( (33 * 80 + n / 2) / n - 1 ))
   start_server "$root/scenes" "tcp/127.0.0.1:$port" "$root/serve.log"
-  rm -rf "$root/bc"  # a fresh run: illc train would resume a finished one
-  "$ECMSIM_VENV/bin/illc" train --algo bc --preset cpu --seed "$seed" --spta-rate "$rate" \
-    --server "tcp/127.0.0.1:$port" --out "$root/bc" ${SCALING_ARGS:-} 2> "$root/train.log"
-  "$ECMSIM_VENV/bin/illc" eval --run "$root/bc" --split test --server "tcp/127.0.0.1:$port" > "$root/eval.txt"
-  echo "| $n training scenes (SPTA@${rate}x) | $(tail -1 "$root/eval.txt" | cut -d'|' -f3-)"
+  run="$root/bc-seed$seed"
+  rm -rf "$run"  # a fresh run: illc train would resume a finished one
+  TQDM_DISABLE=1 "$ECMSIM_VENV/bin/illc" train --algo bc --preset cpu --seed "$seed" --spta-rate "$rate" \
+    --server "tcp/127.0.0.1:$port" --out "$run" ${SCALING_ARGS:-} 2> "$run.train.log"
+  "$ECMSIM_VENV/bin/illc" eval --run "$run" --split test --server "tcp/127.0.0.1:$port" > "$run.eval.txt"
+  echo "| $n training scenes (SPTA@${rate}x), seed $seed | $(tail -1 "$run.eval.txt" | cut -d'|' -f3-)"
   stop_server
 done
