@@ -4,10 +4,10 @@ label-preserving augmentation (``augment``) and, optionally, the epoch chosen by
 Two losses (docs/decisions.md):
 
 * ``nll``: maximum likelihood of the tanh-Gaussian, ``φ_init = argmax Π π_φ(a_i | s_i)`` (paper
-  Eq. 5). Expert actions sit on the ±1 limits, where the pre-tanh target is ±atanh(1 − 10⁻³) = ±3.8
-  and the likelihood grows without bound as σ shrinks: the fit chases those points (on the
-  benchmark, 7–8 % success on unseen scenes against 12–14 % for ``mse``, cpu preset; equal on
-  another set of 80 scenes, docs/results.md).
+  Eq. 5). With a state-dependent σ the likelihood of any training point the network fits grows
+  without bound as its σ shrinks, so the fit pays most for memorizing (NLL −7 to −10 after 10
+  epochs; on the benchmark 7–8 % success on unseen scenes against 12–14 % for ``mse``, cpu preset;
+  equal on another set of 80 scenes, docs/results.md).
 * ``mse`` (default): the mean action ``tanh(μ)`` regresses the expert action (squared error), and
   the log-std head is then fitted by maximum likelihood around that mean on the same features
   without training them, so that the prior is still a calibrated stochastic policy for PPO.

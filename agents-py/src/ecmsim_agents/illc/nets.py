@@ -15,8 +15,9 @@ from torch import nn
 
 DEPTH_SCALE_MM = 100.0
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
-# Expert actions sit on the ±1 limits (steps are split at full speed); their pre-tanh value is
-# taken at ±(1 − ACTION_EPS) so that their log-likelihood stays finite.
+# An action on a ±1 limit (a split expert step; rare: waypoints are 1 mm apart, two thirds of a
+# step) has an infinite pre-tanh value: it is taken at ±(1 − ACTION_EPS) so that its
+# log-likelihood stays finite.
 ACTION_EPS = 1e-3
 
 
