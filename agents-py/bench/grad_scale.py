@@ -1,6 +1,7 @@
 """How large is a BC term's gradient next to PPO's? Loads a run's prior and, on minibatches of
-expert transitions, compares the gradient norms (policy head and encoder) of the clipped-PPO
-surrogate with unit-normal advantages (ratio 1: the scale of an iteration's first step) and of
+expert transitions, compares the gradient norms (policy head and encoder) of PPO's loss
+(``ppo.ppo_loss``: the policy's own samples, unit-normal advantages, ratio 1 as at an iteration's
+first step; the value loss trains only the detached value head, left out of the norm) and of
 the BC terms ``mse`` and ``nll`` (illc/bc.py). Their ratio sizes ``bc_coef`` (docs/decisions.md).
 
     python agents-py/bench/grad_scale.py --server tcp/127.0.0.1:7447 --run out/runs/illc-cpu-seed0
@@ -14,9 +15,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
+from tensordict import TensorDict
 
 from ecmsim_agents.client import Client
 from ecmsim_agents.illc.bc import bc_loss
+from ecmsim_agents.illc.ppo import ppo_loss
 from ecmsim_agents.illc.train import load_demos, load_policy
 
 
@@ -45,10 +48,15 @@ def main() -> None:
         b = demos[torch.randint(len(demos), (cfg.batch_size,))]
         rgb, depth, action = b["rgb"], b.get("depth") if cfg.use_depth else None, b["action"]
         with torch.no_grad():
-            _, u, logp_old, _ = net.act(rgb, depth)
-        mu, log_std, _ = net(rgb, depth)
-        ratio = torch.exp(net.log_prob_u(mu, log_std, u) - logp_old)
-        norms["ppo surrogate"].append(norm(-(ratio * torch.randn(len(u))).mean()))
+            _, u, logp_old, value = net.act(rgb, depth)
+        n = len(u)
+        batch = TensorDict(
+            {"rgb": rgb, "u": u, "sample_log_prob": logp_old, "advantage": torch.randn(n), "value_target": value},
+            batch_size=[n],
+        )
+        if depth is not None:
+            batch["depth"] = depth
+        norms["ppo surrogate"].append(norm(ppo_loss(net, batch, cfg, cfg.use_depth)[0]))
         norms["bc mse"].append(norm(bc_loss(net, rgb, depth, action, "mse", fit_std=False)[0]))
         norms["bc nll"].append(norm(bc_loss(net, rgb, depth, action, "nll")[0]))
     base = statistics.median(norms["ppo surrogate"])

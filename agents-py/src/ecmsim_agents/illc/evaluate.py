@@ -118,14 +118,17 @@ def evaluate(
     return out
 
 
+TABLE_METRICS = ("success_rate", "action_efficiency", "steps")
+
+
+def _cells(summary: dict) -> str:
+    """``mean ± std`` of each of ``TABLE_METRICS``, as table cells."""
+    return " | ".join(f"{summary[k]['mean']:.2f} ± {summary[k]['std']:.2f}" for k in TABLE_METRICS)
+
+
 def markdown_row(name: str, result: dict) -> str:
     """One table row: SR (%), a_eff (mm/step), steps, as mean ± std across scenes."""
-    s = result["summary"]
-
-    def ms(k):
-        return f"{s[k]['mean']:.2f} ± {s[k]['std']:.2f}"
-
-    return f"| {name} | {ms('success_rate')} | {ms('action_efficiency')} | {ms('steps')} |"
+    return f"| {name} | {_cells(result['summary'])} |"
 
 
 TABLE_HEADER = "| method | SR (%) | a_eff (mm/step) | steps |\n|---|---|---|---|"
@@ -136,8 +139,8 @@ RUNS_HEADER = "| method | runs | SR per run (%) | SR (%) | a_eff (mm/step) | ste
 def across_runs(results: list[dict]) -> dict:
     """Mean and sample std (0 for one run) across runs (seeds) of each run's across-scene mean SR,
     a_eff and steps, with the per-run SRs: the spread of training, not of scenes."""
-    out: dict = {"runs": len(results), "success_rate_per_run": []}
-    for key in ("success_rate", "action_efficiency", "steps"):
+    out: dict = {"runs": len(results)}
+    for key in TABLE_METRICS:
         v = np.array([r["summary"][key]["mean"] for r in results], dtype=float)
         v = v[np.isfinite(v)]
         out[key] = {
@@ -151,12 +154,8 @@ def across_runs(results: list[dict]) -> dict:
 def runs_row(name: str, results: list[dict]) -> str:
     """One row of the across-runs table (``RUNS_HEADER``)."""
     a = across_runs(results)
-
-    def ms(k):
-        return f"{a[k]['mean']:.2f} ± {a[k]['std']:.2f}"
-
     per_run = ", ".join(f"{x:.2f}" for x in a["success_rate_per_run"])
-    return f"| {name} | {a['runs']} | {per_run} | {ms('success_rate')} | {ms('action_efficiency')} | {ms('steps')} |"
+    return f"| {name} | {a['runs']} | {per_run} | {_cells(a)} |"
 
 
 def write_eval(result: dict, path: Path, name: str) -> None:
