@@ -22,3 +22,4 @@ pub mod scene;
 pub mod server;
 pub mod stats;
 pub mod trajectory;
+pub mod view_goal;

@@ -21,6 +21,15 @@ struct Cli {
     command: Command,
 }
 
+/// A policy `ecmsim expert` can evaluate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum EvalPolicy {
+    /// The expert path (knows the goal).
+    Expert,
+    /// The image-only visual servo.
+    Servo,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Serve the scenes to many clients over Zenoh (protocol/PROTOCOL.md).
@@ -46,9 +55,15 @@ enum Command {
         /// Episodes per scene.
         #[arg(long, default_value_t = 50)]
         episodes: usize,
-        /// Seed of the start poses (episode k of scene i uses seed·1e6 + i·1e3 + k).
-        #[arg(long, default_value_t = 0)]
+        /// Evaluation seed: episode k of scene S starts at `eval_start_seed(seed, S, k)`, the
+        /// same start the server gives a `reset` with `episodes` (and so `illc eval`, whose
+        /// default seed this is too).
+        #[arg(long, default_value_t = 12345)]
         seed: u64,
+        /// `expert` (the scene's expert) or `servo` (the image-only visual servo: rendered
+        /// RGB-D and intrinsics only, `view_goal`).
+        #[arg(long, value_enum, default_value_t = EvalPolicy::Expert)]
+        policy: EvalPolicy,
         /// Print JSON instead of markdown.
         #[arg(long)]
         json: bool,
@@ -87,9 +102,12 @@ enum ScenesCommand {
         /// Number of scenes.
         #[arg(long, default_value_t = 95)]
         count: usize,
-        /// How many (the last ones) form the test split.
+        /// How many (after the training scenes) form the `test` split.
         #[arg(long, default_value_t = 15)]
         test: usize,
+        /// How many (the last ones) form the `test-large` split (none by default).
+        #[arg(long, default_value_t = 0)]
+        test_large: usize,
         /// Master seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -230,9 +248,10 @@ fn main() -> Result<()> {
             ScenesCommand::Generate {
                 count,
                 test,
+                test_large,
                 seed,
                 out,
-            } => generate(count, test, seed, &out),
+            } => generate(count, test, test_large, seed, &out),
             ScenesCommand::Stats { dir, json } => stats(&dir, json),
         },
         Command::Serve(args) => cli::serve::serve(&args),
@@ -249,8 +268,9 @@ fn main() -> Result<()> {
             split,
             episodes,
             seed,
+            policy,
             json,
-        } => expert(&scenes, &split, episodes, seed, json),
+        } => expert(&scenes, &split, episodes, seed, policy, json),
         Command::Demos(args) => demos(&args),
         Command::Bench { command } => match command {
             BenchCommand::Step(args) => cli::bench_step::bench_step(&args),
@@ -283,13 +303,14 @@ fn main() -> Result<()> {
     }
 }
 
-fn generate(count: usize, test: usize, seed: u64, out: &Path) -> Result<()> {
-    if test > count {
-        bail!("--test {test} exceeds --count {count}");
+fn generate(count: usize, test: usize, test_large: usize, seed: u64, out: &Path) -> Result<()> {
+    if test + test_large > count {
+        bail!("--test {test} and --test-large {test_large} together exceed --count {count}");
     }
     let cfg = GenerateConfig {
         count,
         test,
+        test_large,
         seed,
         ..GenerateConfig::default()
     };
@@ -301,13 +322,18 @@ fn generate(count: usize, test: usize, seed: u64, out: &Path) -> Result<()> {
     );
     bar.set_prefix("generating");
     let t = std::time::Instant::now();
-    generate_set(&cfg, out, || bar.inc(1))?;
+    let summary = generate_set(&cfg, out, || bar.inc(1))?;
     bar.finish_and_clear();
     eprintln!(
-        "wrote {count} scenes ({} train, {test} test) to {} in {:.1} s",
-        count - test,
+        "wrote {count} scenes ({} train, {test} test, {test_large} test-large) to {} in {:.1} s; \
+         {} draw(s) redrawn because the view rule could not be computed; largest rule correction \
+         at a goal {:.3} mm / {:.3}°",
+        count - test - test_large,
         out.display(),
-        t.elapsed().as_secs_f64()
+        t.elapsed().as_secs_f64(),
+        summary.redraws,
+        summary.worst_goal_residual.0,
+        summary.worst_goal_residual.1,
     );
     Ok(())
 }
@@ -544,9 +570,10 @@ fn bench_episode(dir: &Path, n_envs: usize, repeats: usize) -> Result<()> {
     Ok(())
 }
 
-fn expert(dir: &Path, split: &str, episodes: usize, seed: u64, json: bool) -> Result<()> {
-    use ecmsim::episode::{EnvBatch, EpisodeConfig, Task};
+fn expert(dir: &Path, split: &str, episodes: usize, seed: u64, policy: EvalPolicy, json: bool) -> Result<()> {
+    use ecmsim::episode::{EnvBatch, EpisodeConfig, Task, eval_start_seed};
     use ecmsim::metrics::{EpisodeRecord, metrics, summarize};
+    use rayon::prelude::*;
     let set = SceneSet::load(dir)?;
     let ids = set
         .split(split)
@@ -571,11 +598,8 @@ fn expert(dir: &Path, split: &str, episodes: usize, seed: u64, json: bool) -> Re
     let mut envs = EnvBatch::new(renderer, tasks, slots, &env_tasks, cfg)?;
     let resets: Vec<(usize, u64, Option<usize>)> = (0..env_tasks.len())
         .map(|e| {
-            (
-                e,
-                seed * 1_000_000 + ids[e / episodes] as u64 * 1000 + (e % episodes) as u64,
-                None,
-            )
+            let name = &scenes[e / episodes].name;
+            (e, eval_start_seed(seed, name, (e % episodes) as u64), None)
         })
         .collect();
     envs.reset(&resets)?;
@@ -587,13 +611,37 @@ fn expert(dir: &Path, split: &str, episodes: usize, seed: u64, json: bool) -> Re
     let mut records: Vec<Option<EpisodeRecord>> = vec![None; env_tasks.len()];
     while records.iter().any(Option::is_none) {
         let active: Vec<usize> = (0..env_tasks.len()).filter(|&e| records[e].is_none()).collect();
-        let all = envs.expert_actions();
-        let actions: Vec<[f64; 6]> = active.iter().map(|&e| all[e]).collect();
+        let actions: Vec<[f64; 6]> = match policy {
+            EvalPolicy::Expert => {
+                let all = envs.expert_actions();
+                active.iter().map(|&e| all[e]).collect()
+            }
+            EvalPolicy::Servo => {
+                let (obs, limits) = (envs.observation(), envs.config().limits);
+                let k: Vec<_> = active
+                    .iter()
+                    .map(|&e| {
+                        envs.tasks()[envs.envs()[e].task]
+                            .intrinsics
+                            .scaled_to(obs.width, obs.height)
+                    })
+                    .collect();
+                active
+                    .par_iter()
+                    .zip(k)
+                    .map(|(&e, k)| {
+                        let view = ecmsim::view_goal::estimate_goal(obs.rgb_frame(e), obs.depth_frame(e), &k);
+                        ecmsim::view_goal::servo_action(view.as_ref(), &limits)
+                    })
+                    .collect()
+            }
+        };
         for (k, info) in envs.step_envs(&active, &actions)?.into_iter().enumerate() {
             if info.terminated || info.truncated {
                 let e = active[k];
                 records[e] = Some(EpisodeRecord {
-                    success: info.success && info.out_of_scene.is_none(),
+                    // Success takes precedence over out-of-scene in the batch: one rule.
+                    success: info.success,
                     steps: info.steps,
                     start: starts[e],
                     end: [info.pose[0], info.pose[1], info.pose[2]],
@@ -608,12 +656,19 @@ fn expert(dir: &Path, split: &str, episodes: usize, seed: u64, json: bool) -> Re
         let rows: Vec<_> = scenes
             .iter()
             .zip(&per_scene)
-            .map(|(s, m)| serde_json::json!({ "scene": s.name, "metrics": m }))
+            .zip(records.chunks(episodes))
+            .map(|((s, m), eps)| {
+                let outcomes: Vec<_> = eps
+                    .iter()
+                    .map(|r| serde_json::json!({ "success": r.success, "steps": r.steps }))
+                    .collect();
+                serde_json::json!({ "scene": s.name, "metrics": m, "episodes": outcomes })
+            })
             .collect();
         println!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
-                "policy": "expert", "split": split, "episodes_per_scene": episodes, "seed": seed,
+                "policy": format!("{policy:?}").to_lowercase(), "split": split, "episodes_per_scene": episodes, "seed": seed,
                 "per_scene": rows, "summary": summary,
             }))?
         );
@@ -622,8 +677,12 @@ fn expert(dir: &Path, split: &str, episodes: usize, seed: u64, json: bool) -> Re
             "| policy | split | scenes | SR / % | a_eff / mm per step | steps |\n|---|---|---|---|---|---|"
         );
         println!(
-            "| expert | {split} | {} | {} | {} | {} |",
-            summary.scenes, summary.success_rate, summary.action_efficiency, summary.steps
+            "| {} | {split} | {} | {} | {} | {} |",
+            format!("{policy:?}").to_lowercase(),
+            summary.scenes,
+            summary.success_rate,
+            summary.action_efficiency,
+            summary.steps
         );
     }
     Ok(())

@@ -1,7 +1,7 @@
 //! The synthetic benchmark: deterministic per seed, written scenes load back, and the set has
 //! the statistics of the paper's Table I.
 
-use ecmsim::generate::{GenerateConfig, WORKING_DISTANCE_MM, generate_scene, generate_set};
+use ecmsim::generate::{GenerateConfig, generate_scene, generate_set};
 use ecmsim::scene::SceneSet;
 use ecmsim::stats::MeanStd;
 use rayon::prelude::*;
@@ -47,26 +47,76 @@ fn same_seed_same_bytes_other_seed_other_scenes() {
 }
 
 #[test]
-fn final_view_is_fixed_by_the_instrument_tips() {
-    for i in 0..10 {
-        let g = generate_scene(&GenerateConfig::default(), i);
-        let end = g.trajectory.endpoint();
-        let aim = g.tips.iter().sum::<nalgebra::Vector3<f64>>() / g.tips.len() as f64;
-        let in_camera = end.inverse_transform_point(&aim.into());
-        // The tips' midpoint sits on the optical axis at the working distance, up to the hand
-        // noise the generator adds (well inside the 2 mm success radius).
-        assert!(
-            in_camera.x.abs() < 1.5 && in_camera.y.abs() < 1.5,
-            "scene {i}: {in_camera:?}"
-        );
-        assert!(
-            (in_camera.z - WORKING_DISTANCE_MM).abs() < 2.0,
-            "scene {i}: {in_camera:?}"
-        );
-        // Horizon level: the camera's x axis is horizontal.
-        let x_axis = end.rotation * nalgebra::Vector3::x();
-        assert!(x_axis.z.abs() < 0.05, "scene {i}: {x_axis:?}");
-    }
+fn final_view_is_the_view_rules_fixed_point() {
+    use ecmsim::episode::{EpisodeConfig, Task};
+    use ecmsim::generate::{GOAL_TOLERANCE, RuleCamera};
+    use ecmsim::view_goal::{WORKING_DISTANCE_MM, correction};
+    use nalgebra::Vector3;
+    let summary_redraws: usize = (0..12)
+        .map(|i| {
+            let g = generate_scene(&GenerateConfig::default(), i);
+            let (tips, redraws) = (g.tips.clone(), g.redraws);
+            let meta = g.meta.clone();
+            let scene = g.into_scene(format!("scene-{i:03}"));
+            let goal = *Task::new(&scene, &EpisodeConfig::default()).unwrap().goal();
+            let mut camera = RuleCamera::new(
+                scene.cloud.clone(),
+                &meta.intrinsics,
+                meta.near as f32,
+                meta.far as f32,
+            );
+            // The scored goal's own view asks for (almost) no correction...
+            let e = camera.estimate(&goal, tips.len(), "goal").unwrap();
+            let (mm, rad) = correction(&e);
+            assert!(
+                mm < GOAL_TOLERANCE && rad.to_degrees() < GOAL_TOLERANCE,
+                "scene {i}: the rule moves the goal by {mm:.3} mm / {:.3}°",
+                rad.to_degrees()
+            );
+            // ...and that view is what the rule says in words: the true tips' mean (the jaw ends'
+            // midpoints) near the image centre at about the working distance — the rule's tip is
+            // the visible distal end, a few mm up the jaws towards the camera — and the shafts
+            // entering from the bottom edge.
+            let aim = tips.iter().sum::<Vector3<f64>>() / tips.len() as f64;
+            let p = goal.inverse_transform_point(&aim.into());
+            assert!(p.x.abs() < 2.0 && p.y.abs() < 2.0, "scene {i}: aim at {p:?}");
+            assert!((p.z - WORKING_DISTANCE_MM).abs() < 4.0, "scene {i}: aim at {p:?}");
+            let down: Vector3<f64> = e.shafts.iter().sum();
+            let angle = down.y.atan2(down.x).to_degrees();
+            assert!(
+                (angle - 90.0).abs() < 1.0,
+                "scene {i}: shafts point {angle:.1}° from image right"
+            );
+            // The expert starts with the rule computable too.
+            camera
+                .estimate(&scene.trajectory.poses[0], tips.len(), "start")
+                .unwrap();
+            redraws
+        })
+        .sum();
+    // Redraws happen (a view without enough tissue, an instrument split in two) but are rare.
+    assert!(summary_redraws <= 6, "{summary_redraws} redraws in 12 scenes");
+}
+
+#[test]
+fn splits_include_test_large_and_the_summary_counts_redraws() {
+    let cfg = GenerateConfig {
+        count: 6,
+        test: 2,
+        test_large: 3,
+        seed: 3,
+        points: (4e4, 1e4),
+        ..GenerateConfig::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let summary = generate_set(&cfg, dir.path(), || {}).unwrap();
+    let redraws: usize = (0..6).map(|i| generate_scene(&cfg, i).redraws).sum();
+    assert_eq!(summary.redraws, redraws);
+    let set = SceneSet::load(dir.path()).unwrap();
+    assert_eq!(set.split("train").unwrap(), vec![0]);
+    assert_eq!(set.split("test").unwrap(), vec![1, 2]);
+    assert_eq!(set.split("test-large").unwrap(), vec![3, 4, 5]);
+    assert_eq!(set.manifest.format, ecmsim::scene::SCENE_SET_FORMAT);
 }
 
 #[test]

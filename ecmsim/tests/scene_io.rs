@@ -234,33 +234,52 @@ fn manifests_are_checked() {
     let m = dir.path().join("manifest.toml");
     let write = |text: &str| std::fs::write(&m, text).unwrap();
 
-    write("format = 1\nscenes = []\n");
+    write("format = 2\nscenes = []\n");
     assert!(matches!(
         SceneSet::load(dir.path()).unwrap_err(),
         SceneError::EmptyManifest { .. }
     ));
-    write("format = 1\nscenes = [\"../etc\"]\n");
+    // A set from before benchmark v2 names its version and the command that regenerates it.
+    write("format = 1\nscenes = [\"a\"]\n");
+    let e = SceneSet::load(dir.path()).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            SceneError::Format {
+                found: 1,
+                expected: 2,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let text = e.to_string();
+    assert!(
+        text.contains("format 1") && text.contains("ecmsim scenes generate"),
+        "{text}"
+    );
+    write("format = 2\nscenes = [\"../etc\"]\n");
     assert!(
         SceneSet::load(dir.path())
             .unwrap_err()
             .to_string()
             .contains("plain folder name")
     );
-    write("format = 1\nscenes = [\"a\"]\n[splits]\ntest = [\"b\"]\n");
+    write("format = 2\nscenes = [\"a\"]\n[splits]\ntest = [\"b\"]\n");
     assert!(
         SceneSet::load(dir.path())
             .unwrap_err()
             .to_string()
             .contains("unknown scene `b`")
     );
-    write("format = 1\nscenes = [\"a\", \"a\"]\n");
+    write("format = 2\nscenes = [\"a\", \"a\"]\n");
     assert!(
         SceneSet::load(dir.path())
             .unwrap_err()
             .to_string()
             .contains("twice")
     );
-    write("format = 1\nscenes = [\"a\", \"missing\"]\n");
+    write("format = 2\nscenes = [\"a\", \"missing\"]\n");
     assert!(
         SceneSet::load(dir.path())
             .unwrap_err()
@@ -269,7 +288,7 @@ fn manifests_are_checked() {
     );
 
     let good = Manifest {
-        format: 1,
+        format: 2,
         scenes: vec!["a".into()],
         splits: [("train".to_owned(), vec!["a".to_owned()])].into_iter().collect(),
     };

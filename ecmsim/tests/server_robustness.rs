@@ -216,6 +216,7 @@ fn fuzzed_messages_never_harm_the_server_or_other_clients() {
             mask: Some(vec![true, false]),
             seed: Some(3),
             scenes: None,
+            episodes: None,
         }),
         protocol::encode(&CreateGroup {
             client_id: fuzzer.id().into(),

@@ -196,6 +196,23 @@ pub struct GroupCreated {
     pub episode: EpisodeLimits,
     /// Autoreset mode.
     pub autoreset: Autoreset,
+    /// Pinhole intrinsics of each of `scenes` at the group's image size: what a policy needs
+    /// to turn depth into 3-D points. Empty from servers older than protocol 2's v2 benchmark.
+    #[serde(default)]
+    pub intrinsics: Vec<CameraIntrinsics>,
+}
+
+/// Pinhole intrinsics in pixels (OpenCV: pixel centres at integers; +x right, +y down).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CameraIntrinsics {
+    /// Focal length along x (px).
+    pub fx: f64,
+    /// Focal length along y (px).
+    pub fy: f64,
+    /// Principal point x (px).
+    pub cx: f64,
+    /// Principal point y (px).
+    pub cy: f64,
 }
 
 /// `reset` request.
@@ -210,6 +227,10 @@ pub struct Reset {
     pub seed: Option<u64>,
     /// Scene per reset env (names, one per env reset, in env order); absent = drawn from the seed.
     pub scenes: Option<Vec<String>>,
+    /// Evaluation episode index per reset env (needs `scenes`): env k starts the canonical start
+    /// of episode `episodes[k]` of `scenes[k]` under this reset's seed (or the group's), the
+    /// same start `ecmsim expert` uses. Absent = the group's ordinary episode draws.
+    pub episodes: Option<Vec<u64>>,
 }
 
 /// `step` request.

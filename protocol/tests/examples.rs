@@ -92,6 +92,12 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                     success_deg: 5.0,
                 },
                 autoreset: Autoreset::NextStep,
+                intrinsics: vec![CameraIntrinsics {
+                    fx: 1.5625,
+                    fy: 1.953125,
+                    cx: 0.5,
+                    cy: 0.5,
+                }],
             }),
         ),
         (
@@ -101,6 +107,7 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                 mask: Some(vec![true]),
                 seed: Some(7),
                 scenes: None,
+                episodes: None,
             }),
         ),
         (

@@ -289,6 +289,8 @@ class Group:
         self.depth_scale_mm = float(created["depth_u16_scale_mm"])
         self.autoreset = created["autoreset"]
         self.episode = dict(created["episode"])
+        #: ``{fx, fy, cx, cy}`` (px, at the group's image size) per scene of ``scenes``.
+        self.intrinsics = [dict(k) for k in created.get("intrinsics", [])]
         self.closed = False
 
     def __enter__(self) -> "Group":
@@ -302,8 +304,19 @@ class Group:
         mask: Sequence[bool] | np.ndarray | None = None,
         seed: int | None = None,
         scenes: Sequence[str] | None = None,
+        episodes: Sequence[int] | None = None,
     ) -> StepResult:
-        """Starts new episodes in the masked envs (all without a mask)."""
+        """Starts new episodes in the masked envs (all without a mask).
+
+        Args:
+            mask: Which envs to reset (length ``num_envs``); all when absent.
+            seed: Reseeds the group (episode counters restart).
+            scenes: One scene name per reset env, in env order.
+            episodes: One evaluation episode index per reset env (needs ``scenes``): env k then
+                starts the canonical evaluation start of episode ``episodes[k]`` of ``scenes[k]``
+                under ``seed`` (PROTOCOL.md, "Evaluation episodes"), the start ``ecmsim expert``
+                uses too.
+        """
         message: dict[str, Any] = {"group": self.id}
         if mask is not None:
             message["mask"] = [bool(x) for x in np.asarray(mask).reshape(-1)]
@@ -311,6 +324,8 @@ class Group:
             message["seed"] = int(seed)
         if scenes is not None:
             message["scenes"] = list(scenes)
+        if episodes is not None:
+            message["episodes"] = [int(k) for k in episodes]
         return StepResult.from_message(self.client.call("reset", message))
 
     def step(self, actions: np.ndarray) -> StepResult:

@@ -320,6 +320,9 @@ impl EnvBatch {
         let goal = self.tasks[e.task].goal();
         let (dp, dr) = (position_error(&e.pose, goal), rotation_error(&e.pose, goal));
         let success = dp < self.cfg.success_position_mm && dr < self.cfg.success_rotation_rad;
+        // Success takes precedence: an episode succeeds exactly when the step that ends it is
+        // within both thresholds (the one evaluation rule of every tool).
+        let out = if success { None } else { out };
         let terminated = e.steps > 0 && (success || out.is_some());
         let (t, q) = pose_to_tum(&e.pose);
         let info = StepInfo {

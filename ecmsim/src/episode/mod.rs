@@ -13,11 +13,13 @@
 mod batch;
 mod expert;
 mod reward;
+mod seeding;
 mod task;
 
 pub use batch::{EnvBatch, EnvSlot, StepInfo};
 pub use expert::{expert_action, expert_path_from};
 pub use reward::{RewardConfig, task_reward};
+pub use seeding::{eval_start_seed, mix};
 pub use task::Task;
 
 use serde::{Deserialize, Serialize};

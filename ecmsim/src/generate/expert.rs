@@ -1,29 +1,17 @@
-//! The expert's camera motion: where it ends (fixed by what is visible) and how a surgeon's hand
-//! gets there (curved path, uneven speed, tremor).
+//! How a surgeon's hand brings the camera to the final view (curved path, uneven speed, tremor
+//! that settles at the end). The final view itself is the view rule's fixed point (`goal`).
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 
 use super::normal;
-use crate::pose::{Pose, interpolate, look_at};
+use crate::pose::{Pose, interpolate};
 use crate::trajectory::Trajectory;
 
-/// Distance from the camera to the instrument tips in the expert's final view (mm).
-pub const WORKING_DISTANCE_MM: f64 = 45.0;
-/// Tilt of the final optical axis from straight down, towards +y (the scope's port side).
-pub const VIEW_TILT_DEG: f64 = 20.0;
 /// The camera never starts closer than this to the tissue below it (mm).
 pub const MIN_START_CLEARANCE_MM: f64 = 30.0;
-
-/// The expert's final view: tips centred, at the working distance, horizon level (image up =
-/// world +y). Small hand-placement noise keeps it well inside the 2 mm / 5° success region.
-pub fn final_view(rng: &mut impl Rng, tips: &Vector3<f64>) -> Pose {
-    let tilt = (VIEW_TILT_DEG + 0.5 * normal(rng) as f64).to_radians();
-    let dir = Vector3::new(0.0, -tilt.sin(), tilt.cos());
-    let distance = WORKING_DISTANCE_MM + 0.4 * normal(rng) as f64;
-    let aim = tips + Vector3::new(normal(rng) as f64, normal(rng) as f64, 0.0) * 0.25;
-    look_at(&(aim + dir * distance), &aim, &Vector3::y())
-}
+/// Start poses drawn before a scene's motion counts as impossible (and the scene is redrawn).
+const MAX_START_DRAWS: usize = 2000;
 
 /// Parameters of one raw expert trajectory.
 #[derive(Debug, Clone, Copy)]
@@ -42,28 +30,34 @@ pub struct MotionStyle {
 
 /// A raw trajectory ending at `end`: it starts `distance_mm` away (mostly sideways in the end
 /// view's image plane, the rest in depth) with a few degrees of orientation offset, follows a
-/// curved path with a minimum-jerk speed profile warped to be uneven, and carries tremor.
-/// `clearance(p)` gives the camera centre's height above the tissue at p.
+/// curved path with a minimum-jerk speed profile warped to be uneven, and carries tremor that
+/// fades out as the camera settles (the final frame is the goal itself). `accept_start` says
+/// whether a start pose is usable (clear of the tissue, goal content in view); others are redrawn.
 pub fn raw_trajectory(
     rng: &mut impl Rng,
     end: &Pose,
     style: &MotionStyle,
-    clearance: impl Fn(&Vector3<f64>) -> f64,
-) -> Trajectory {
+    mut accept_start: impl FnMut(&Pose) -> bool,
+) -> Option<Trajectory> {
+    let mut tries = 0;
     let start = loop {
+        tries += 1;
+        if tries > MAX_START_DRAWS {
+            return None;
+        }
         let d = Vector3::new(normal(rng) as f64, normal(rng) as f64, 0.6 * normal(rng) as f64);
         if d.norm() < 1e-6 {
             continue;
         }
         let offset_cam = d.normalize() * style.distance_mm;
         let centre = end * nalgebra::Point3::from(offset_cam);
-        if clearance(&centre.coords) < MIN_START_CLEARANCE_MM {
-            continue;
-        }
         let axis = Vector3::new(normal(rng) as f64, normal(rng) as f64, normal(rng) as f64);
         let angle = rng.random_range(3f64..10.0).to_radians();
         let rot = UnitQuaternion::from_scaled_axis(axis.normalize() * angle);
-        break Isometry3::from_parts(Translation3::from(centre.coords), end.rotation * rot);
+        let start = Isometry3::from_parts(Translation3::from(centre.coords), end.rotation * rot);
+        if accept_start(&start) {
+            break start;
+        }
     };
 
     let frames = ((style.duration_s * style.frame_rate).round() as usize).max(4) + 1;
@@ -93,15 +87,16 @@ pub fn raw_trajectory(
         let s = warped.powi(3) * (10.0 - 15.0 * warped + 6.0 * warped * warped);
         let pos = p0 * (1.0 - s).powi(2) + p1 * (2.0 * s * (1.0 - s)) + p2 * (s * s);
         let base = interpolate(&start, end, s);
-        let tremor_t =
-            Vector3::new(normal(rng) as f64, normal(rng) as f64, normal(rng) as f64) * style.tremor_mm;
-        let tremor_r =
-            Vector3::new(normal(rng) as f64, normal(rng) as f64, normal(rng) as f64) * style.tremor_rad;
+        let settle = 1.0 - s;
+        let tremor_t = Vector3::new(normal(rng) as f64, normal(rng) as f64, normal(rng) as f64)
+            * (style.tremor_mm * settle);
+        let tremor_r = Vector3::new(normal(rng) as f64, normal(rng) as f64, normal(rng) as f64)
+            * (style.tremor_rad * settle);
         t.timestamps.push(t0 + f as f64 / style.frame_rate);
         t.poses.push(Isometry3::from_parts(
             Translation3::from(pos + tremor_t),
             base.rotation * UnitQuaternion::from_scaled_axis(tremor_r),
         ));
     }
-    t
+    Some(t)
 }

@@ -3,7 +3,7 @@
 use nalgebra::Vector3;
 use rand::Rng;
 
-use super::Sampler;
+use super::shading::{Sampler, Surfel};
 
 /// One instrument, described from its tip (the midpoint of the jaw ends) back to its port.
 #[derive(Debug, Clone)]
@@ -28,11 +28,10 @@ const WRIST_MM: f32 = 6.0;
 const SHAFT_MM: f32 = 55.0;
 
 impl Instrument {
-    /// An instrument whose tip is at `tip`, entering from the side `side` (−1 left, +1 right).
-    pub fn random(rng: &mut impl Rng, tip: Vector3<f32>, side: f32) -> Self {
-        let elevation: f32 = rng.random_range(25f32..50.0).to_radians();
-        let azimuth: f32 = rng.random_range(-35f32..35.0).to_radians();
-        let horizontal = Vector3::new(side * azimuth.cos(), azimuth.sin() - 0.3, 0.0).normalize();
+    /// An instrument whose tip is at `tip` and whose shaft rises towards its port along the
+    /// horizontal unit direction `horizontal`.
+    pub fn random(rng: &mut impl Rng, tip: Vector3<f32>, horizontal: Vector3<f32>) -> Self {
+        let elevation: f32 = rng.random_range(30f32..55.0).to_radians();
         let axis = (horizontal * elevation.cos() + Vector3::z() * elevation.sin()).normalize();
         let jaw_length = rng.random_range(7.0..11.0);
         let opening = rng.random_range(4f32..28.0).to_radians();
@@ -57,18 +56,18 @@ impl Instrument {
         self.joint - self.axis * (self.jaw_length * self.opening.cos())
     }
 
-    /// Samples the instrument's surfaces at `density` points/mm², shaded for a light at `light`.
-    pub fn sample(&self, rng: &mut impl Rng, density: f32, light: &Vector3<f32>, out: &mut Sampler) {
+    /// Samples the instrument's surfaces at `density` points/mm².
+    pub fn sample(&self, rng: &mut impl Rng, density: f32, out: &mut Sampler) {
         let (u, v) = perpendiculars(&self.axis);
         let metal = [178.0, 178.0, 184.0];
         let dark = [42.0, 42.0, 48.0];
         let wrist_end = self.joint + self.axis * WRIST_MM;
-        self.cylinder(rng, self.joint, WRIST_MM, (u, v), density, metal, light, out);
-        self.cylinder(rng, wrist_end, SHAFT_MM, (u, v), density, dark, light, out);
+        self.cylinder(rng, self.joint, WRIST_MM, (u, v), density, metal, out);
+        self.cylinder(rng, wrist_end, SHAFT_MM, (u, v), density, dark, out);
         for side in [-1.0f32, 1.0] {
             let dir =
                 (-self.axis * self.opening.cos() + self.open_dir * side * self.opening.sin()).normalize();
-            self.jaw(rng, dir, density, light, out);
+            self.jaw(rng, dir, density, out);
         }
     }
 
@@ -80,33 +79,29 @@ impl Instrument {
         length: f32,
         (u, v): (Vector3<f32>, Vector3<f32>),
         density: f32,
-        color: [f32; 3],
-        light: &Vector3<f32>,
+        albedo: [f32; 3],
         out: &mut Sampler,
     ) {
         let circumference = std::f32::consts::TAU * self.radius;
         out.jittered_grid(rng, length, circumference, density, |t, s| {
             let angle = s / self.radius;
             let n = u * angle.cos() + v * angle.sin();
-            let p = start + self.axis * t + n * self.radius;
-            (p, shade(color, &n, &p, light, 30.0))
+            Surfel {
+                position: start + self.axis * t + n * self.radius,
+                normal: n,
+                albedo,
+                shininess: 30.0,
+            }
         });
     }
 
-    fn jaw(
-        &self,
-        rng: &mut impl Rng,
-        dir: Vector3<f32>,
-        density: f32,
-        light: &Vector3<f32>,
-        out: &mut Sampler,
-    ) {
+    fn jaw(&self, rng: &mut impl Rng, dir: Vector3<f32>, density: f32, out: &mut Sampler) {
         // A slim box along `dir`: `width` across the opening plane, `thickness` within it.
         let across = dir.cross(&self.open_dir).normalize();
         let within = across.cross(&dir).normalize();
         let width = self.radius * 1.1;
         let thickness = 1.2f32;
-        let color = [150.0, 150.0, 156.0];
+        let albedo = [150.0, 150.0, 156.0];
         let faces = [
             (across, within, width * 0.5, thickness),
             (-across, within, width * 0.5, thickness),
@@ -118,7 +113,12 @@ impl Instrument {
                 // Taper towards the jaw end, like a real grasper.
                 let taper = 1.0 - 0.45 * t / self.jaw_length;
                 let p = self.joint + dir * t + n * (offset * taper) + tangent * ((s - extent * 0.5) * taper);
-                (p, shade(color, &n, &p, light, 40.0))
+                Surfel {
+                    position: p,
+                    normal: n,
+                    albedo,
+                    shininess: 40.0,
+                }
             });
         }
     }
@@ -133,19 +133,4 @@ pub fn perpendiculars(a: &Vector3<f32>) -> (Vector3<f32>, Vector3<f32>) {
     };
     let u = a.cross(&helper).normalize();
     (u, a.cross(&u))
-}
-
-/// Baked lighting from a point light at the laparoscope: ambient + Lambert + a wet specular
-/// highlight (light and eye coincide, so the half vector is the light direction).
-pub fn shade(
-    albedo: [f32; 3],
-    n: &Vector3<f32>,
-    p: &Vector3<f32>,
-    light: &Vector3<f32>,
-    shininess: f32,
-) -> [u8; 3] {
-    let l = (light - p).normalize();
-    let lambert = n.dot(&l).abs();
-    let spec = 110.0 * lambert.powf(shininess);
-    albedo.map(|a| (a * (0.3 + 0.75 * lambert) + spec).clamp(0.0, 255.0) as u8)
 }

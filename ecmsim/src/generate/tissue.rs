@@ -45,8 +45,8 @@ impl Tissue {
                 (
                     angle.cos(),
                     angle.sin(),
-                    rng.random_range(0.8..3.0),
-                    std::f32::consts::TAU / rng.random_range(12.0..32.0),
+                    rng.random_range(0.5..2.0),
+                    std::f32::consts::TAU / rng.random_range(16.0..36.0),
                     rng.random_range(0.0..std::f32::consts::TAU),
                 )
             })

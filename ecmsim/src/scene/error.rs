@@ -113,6 +113,18 @@ pub enum SceneError {
         /// The file.
         path: PathBuf,
     },
+    /// The set was written in another format version (an older generator's benchmark).
+    #[error(
+        "{path}: scene-set format {found}, this ecmsim reads format {expected} (benchmark v2: the goal is fixed by what the view shows); regenerate it with `ecmsim scenes generate --count 195 --test 15 --test-large 100 --seed 0 --out DIR`"
+    )]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// The version found.
+        found: u32,
+        /// The version read.
+        expected: u32,
+    },
     /// The manifest is inconsistent (unknown scene in a split, unsafe name, duplicate, ...).
     #[error("{path}: {message}")]
     Manifest {

@@ -9,6 +9,10 @@ use serde::{Deserialize, Serialize};
 use super::Scene;
 use super::error::SceneError;
 
+/// The scene-set format version this build reads and writes. 2: the expert's final view is the
+/// view rule's fixed point (`view_goal`); sets of format 1 are rejected by name.
+pub const FORMAT: u32 = 2;
+
 /// Manifest file name inside a scene set folder.
 pub const MANIFEST_FILE: &str = "manifest.toml";
 
@@ -16,7 +20,7 @@ pub const MANIFEST_FILE: &str = "manifest.toml";
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
-    /// Format version (1).
+    /// Format version ([`FORMAT`]).
     pub format: u32,
     /// Scene folder names, in id order.
     pub scenes: Vec<String>,
@@ -42,8 +46,12 @@ impl Manifest {
             path: path.to_owned(),
             message,
         };
-        if self.format != 1 {
-            return Err(bad(format!("unsupported format {} (expected 1)", self.format)));
+        if self.format != FORMAT {
+            return Err(SceneError::Format {
+                path: path.to_owned(),
+                found: self.format,
+                expected: FORMAT,
+            });
         }
         if self.scenes.is_empty() {
             return Err(SceneError::EmptyManifest {

@@ -9,7 +9,7 @@ mod ply;
 use std::path::{Path, PathBuf};
 
 pub use error::SceneError;
-pub use manifest::{MANIFEST_FILE, Manifest, SceneSet};
+pub use manifest::{FORMAT as SCENE_SET_FORMAT, MANIFEST_FILE, Manifest, SceneSet};
 pub use meta::{Provenance, SceneMeta};
 pub use ply::{PlyPoints, read_ply, write_ply};
 

@@ -12,20 +12,12 @@ use protocol::{
 use rayon::prelude::*;
 
 use super::catalog::Catalog;
-use crate::episode::{EnvBatch, EpisodeConfig, EpisodeError, OutOfScene, StepInfo};
+pub use crate::episode::mix;
+use crate::episode::{EnvBatch, EpisodeConfig, EpisodeError, OutOfScene, StepInfo, eval_start_seed};
 use crate::render::RgbdBatch;
 
 /// Salt that separates an episode's scene draw from its start draw.
 const SCENE_SALT: u64 = 0x5CE7_E5A1_7000_0001;
-
-/// splitmix64 of `a` combined with `b`: independent streams from one seed.
-pub fn mix(a: u64, b: u64) -> u64 {
-    let mut z = a ^ b.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17);
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
 
 /// What a group was created with (validated).
 #[derive(Debug, Clone)]
@@ -115,12 +107,16 @@ impl Group {
         (env, seed, Some(task))
     }
 
-    /// `reset`: the masked envs (all without a mask) start new episodes.
+    /// `reset`: the masked envs (all without a mask) start new episodes. With `episodes` (which
+    /// needs `scenes`), reset env k starts evaluation episode `episodes[k]` of its scene: the
+    /// canonical start [`eval_start_seed`]`(seed, scene, episode)`, `seed` being this reset's
+    /// seed or else the group's.
     pub fn reset(
         &mut self,
         mask: Option<&[bool]>,
         seed: Option<u64>,
         scenes: Option<&[usize]>,
+        episodes: Option<&[u64]>,
     ) -> Result<(), ErrorReply> {
         let n = self.len();
         if let Some(m) = mask
@@ -141,15 +137,39 @@ impl Group {
                 envs.len()
             )));
         }
+        if let Some(ep) = episodes {
+            if scenes.is_none() {
+                return Err(bad(
+                    "episodes needs scenes: an evaluation episode is (scene, index)",
+                ));
+            }
+            if ep.len() != envs.len() {
+                return Err(bad(format!(
+                    "episodes has {} entries, but {} envs are reset",
+                    ep.len(),
+                    envs.len()
+                )));
+            }
+        }
         if let Some(seed) = seed {
             self.seed = seed;
             self.episodes.fill(0);
         }
-        let resets: Vec<_> = envs
-            .iter()
-            .enumerate()
-            .map(|(k, &e)| self.next_episode(e, scenes.map(|s| s[k])))
-            .collect();
+        let resets: Vec<_> = match (episodes, scenes) {
+            (Some(ep), Some(sc)) => envs
+                .iter()
+                .enumerate()
+                .map(|(k, &e)| {
+                    let name = &self.batch.tasks()[sc[k]].name;
+                    (e, eval_start_seed(self.seed, name, ep[k]), Some(sc[k]))
+                })
+                .collect(),
+            _ => envs
+                .iter()
+                .enumerate()
+                .map(|(k, &e)| self.next_episode(e, scenes.map(|s| s[k])))
+                .collect(),
+        };
         let t = Instant::now();
         let infos = self.batch.reset(&resets).map_err(episode_error)?;
         self.render_ms = t.elapsed().as_secs_f64() * 1e3;

@@ -3,9 +3,9 @@
 use std::time::Instant;
 
 use protocol::{
-    ActionSpec, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DemoRecord, DemosReply, DemosRequest,
-    EpisodeLimits, ErrorCode, ErrorReply, ExpertReply, ExpertRequest, GroupCreated, Info, Limits, Load,
-    ObservationSpec, PROTOCOL_VERSION, Pong, Reset, SceneInfo, Step, Tensor, keys,
+    ActionSpec, CameraIntrinsics, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DemoRecord, DemosReply,
+    DemosRequest, EpisodeLimits, ErrorCode, ErrorReply, ExpertReply, ExpertRequest, GroupCreated, Info,
+    Limits, Load, ObservationSpec, PROTOCOL_VERSION, Pong, Reset, SceneInfo, Step, Tensor, keys,
 };
 use serde::{Deserialize, Serialize};
 
@@ -247,6 +247,19 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
         depth_u16_scale_mm: DEPTH_U16_SCALE_MM,
         episode: limits_of(&spec.episode),
         autoreset: spec.autoreset,
+        intrinsics: spec
+            .scenes
+            .iter()
+            .map(|&i| {
+                let k = server.catalog.scenes[i].task.intrinsics.scaled_to(width, height);
+                CameraIntrinsics {
+                    fx: k.fx,
+                    fy: k.fy,
+                    cx: k.cx,
+                    cy: k.cy,
+                }
+            })
+            .collect(),
     }))
 }
 
@@ -276,7 +289,12 @@ fn reset<E: Encoder>(server: &Server, req: Reset, enc: &E) -> Result<E::Out, Err
                 .collect::<Result<Vec<_>, _>>()?,
         ),
     };
-    group.reset(req.mask.as_deref(), req.seed, scenes.as_deref())?;
+    group.reset(
+        req.mask.as_deref(),
+        req.seed,
+        scenes.as_deref(),
+        req.episodes.as_deref(),
+    )?;
     let reply = group.reply(t.elapsed().as_secs_f64() * 1e3);
     Ok(enc.encode(&reply))
 }

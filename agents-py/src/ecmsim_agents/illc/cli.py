@@ -2,7 +2,7 @@
 
 illc train --algo {illc,bc,gail,ppo} --preset {cpu,paper,tiny} (--server ENDPOINT | --scenes DIR) --out RUN
 illc eval --run RUN --split test --episodes 50 (--server ENDPOINT | --scenes DIR)
-illc eval --baseline {expert,random} ...
+illc eval --baseline {expert,random,servo} ...
 illc experiment {compare,ablation} --preset cpu (--server ENDPOINT | --scenes DIR) --out DIR
 illc summarize "BC=RUN0/eval-test-prior,RUN1/eval-test-prior" "ILLC=RUN0/eval-test,RUN1/eval-test"
 """
@@ -20,6 +20,7 @@ import torch
 
 from ..client import Client
 from ..server import ServerProcess
+from ..servo import servo_policy
 from .evaluate import (
     RUNS_HEADER,
     TABLE_HEADER,
@@ -135,9 +136,16 @@ def _eval_run(
 
 
 def _eval_baseline(client: Client, which: str, cfg: Config, split: str, episodes: int, out: Path | None) -> dict:
-    policy = expert_policy if which == "expert" else random_policy_factory(cfg.seed)
+    size = (cfg.width, cfg.height)
+    if which == "expert":
+        policy = expert_policy
+    elif which == "servo":
+        # The servo reads the view rule at the size it is defined on (the default policy input).
+        policy, size = servo_policy(client), (160, 128)
+    else:
+        policy = random_policy_factory(cfg.seed)
     result = evaluate(
-        client, policy, split=split, episodes=episodes, num_envs=cfg.eval_envs, width=cfg.width, height=cfg.height
+        client, policy, split=split, episodes=episodes, num_envs=cfg.eval_envs, width=size[0], height=size[1]
     )
     if out:
         write_eval(result, out, which)
@@ -157,7 +165,11 @@ def main(argv: list[str] | None = None) -> int:
     _overrides(t)
     e = sub.add_parser("eval", help="evaluate a run (or a baseline) on a split")
     e.add_argument("--run", type=Path)
-    e.add_argument("--baseline", choices=["expert", "random"])
+    e.add_argument(
+        "--baseline",
+        choices=["expert", "random", "servo"],
+        help="servo: the image-only visual servo (RGB-D and intrinsics only), at 160x128",
+    )
     e.add_argument("--preset", choices=list(PRESETS), default="cpu", help="image size of a baseline")
     e.add_argument("--split", default="test")
     e.add_argument("--episodes", type=int, default=50)
@@ -203,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                 r = _eval_baseline(client, args.baseline, preset(args.preset), args.split, args.episodes, args.out)
                 name = args.baseline
             else:
-                raise SystemExit("give --run RUN or --baseline expert|random")
+                raise SystemExit("give --run RUN or --baseline expert|random|servo")
             print(json.dumps(r["summary"], indent=2))
             print(TABLE_HEADER)
             print(markdown_row(name, r))

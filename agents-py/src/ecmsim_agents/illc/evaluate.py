@@ -1,8 +1,10 @@
 """The paper's evaluation on unseen scenes: SR, action efficiency and steps per scene, mean ± std
 across scenes (Table II/III).
 
-Starts do not depend on the policy: episodes run in waves; in wave w every env is reset with a
-seed derived from (seed, w) and a fixed scene, so every policy meets exactly the same starts.
+Starts do not depend on the policy or the batch: episode k of scene S starts at the server's
+canonical evaluation start for (seed, S, k) (``reset`` with ``episodes``, PROTOCOL.md), the same
+start ``ecmsim expert --seed`` uses. An episode succeeds when the step that ends it has
+``info.success`` (which the server gives precedence over out-of-scene).
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ def evaluate(
     (and, with ``trace``, every episode's poses)."""
     names = client.info()["splits"][split]
     jobs = [(s, k) for s in names for k in range(episodes)]
-    per_scene: dict[str, list[Episode]] = {s: [] for s in names}
+    outcomes: dict[tuple[str, int], Episode] = {}
     traces = []
     with (
         client.create_group(
@@ -77,11 +79,12 @@ def evaluate(
         bar(len(jobs), f"eval {split}", "episode") as progress,
     ):
         n = group.num_envs
-        for wave, start in enumerate(range(0, len(jobs), n)):
+        for start in range(0, len(jobs), n):
             batch = jobs[start : start + n]
-            # Envs beyond the last job repeat the first scene; their episodes are not counted.
-            scenes = [batch[i][0] if i < len(batch) else batch[0][0] for i in range(n)]
-            r = group.reset(seed=seed * 1_000_003 + wave, scenes=scenes)
+            # Envs beyond the last job repeat the first one; their episodes are not counted.
+            padded = [batch[i] if i < len(batch) else batch[0] for i in range(n)]
+            scenes = [s for s, _ in padded]
+            r = group.reset(seed=seed, scenes=scenes, episodes=[k for _, k in padded])
             start_pos = np.array(r.info["pose"][:, :3])
             poses = [[np.array(r.info["pose"][i])] for i in range(n)]
             active = np.ones(n, bool)
@@ -96,9 +99,9 @@ def evaluate(
                         active[i] = False
                         if i < len(batch):
                             progress.update()
-                            per_scene[scenes[i]].append(
+                            outcomes[padded[i]] = (
                                 Episode(
-                                    success=bool(r.info["success"][i] and r.terminated[i]),
+                                    success=bool(r.info["success"][i]),
                                     steps=int(r.info["steps"][i]),
                                     start=start_pos[i].tolist(),
                                     end=np.array(r.info["pose"][i][:3]).tolist(),
@@ -106,11 +109,14 @@ def evaluate(
                             )
                             if trace:
                                 traces.append({"scene": scenes[i], "poses": np.array(poses[i]).tolist()})
+    per_scene = {s: [outcomes[(s, k)] for k in range(episodes)] for s in names}
     scene_metrics = {s: metrics(eps) for s, eps in per_scene.items()}
     out = {
         "split": split,
         "episodes_per_scene": episodes,
         "per_scene": {s: m.as_dict() for s, m in scene_metrics.items()},
+        # Episode k of each scene, in order: (success, steps), comparable with `ecmsim expert --json`.
+        "episodes": {s: [[e.success, e.steps] for e in eps] for s, eps in per_scene.items()},
         "summary": summarize(list(scene_metrics.values())).as_dict(),
     }
     if trace:
