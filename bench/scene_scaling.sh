@@ -18,7 +18,7 @@ out=${ECMSIM_OUT:-out}
 seed=${ECMSIM_SEED:-0}
 port=${ECMSIM_PORT:-7451}
 bench="$out/benchmark"
-[ -f "$bench/manifest.toml" ] || "$bin" scenes generate --count 95 --test 15 --seed 0 --out "$bench"
+grep -q "^format = 2$" "$bench/manifest.toml" 2>/dev/null || "$bin" scenes generate --count 195 --test 15 --test-large 100 --seed 0 --out "$bench"
 for n in "${@:-320}"; do
   root="$out/scaling/n$n"
   mkdir -p "$root/scenes"
@@ -37,7 +37,7 @@ for name, target in links.items():
 q = lambda names: "[" + ", ".join(f'"{n}"' for n in names) + "]"
 train = [f"x{s}" for s in extra]
 (root / "scenes" / "manifest.toml").write_text(
-    f"format = 1\nscenes = {q(train + test)}\n\n[splits]\ntrain = {q(train)}\ntest = {q(test)}\n"
+    f"format = 2\nscenes = {q(train + test)}\n\n[splits]\ntrain = {q(train)}\ntest = {q(test)}\n"
 )
 PY
   rate=$(( (33 * 80 + n / 2) / n - 1 ))

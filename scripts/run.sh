@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# The main job (README): build, generate the synthetic benchmark (95 scenes, 80 train / 15 test),
-# print its Table I, start the server, train ILLC with the cpu preset (BC prior, then PPO against
-# AIRL), evaluate it, its BC prior, the expert and random on the unseen test scenes, and print the
-# results table. About 20-30 minutes on a 2-core machine.
+# The main job (README): build, generate the synthetic benchmark v2 (195 scenes: 80 train, the
+# paper-shaped 15 test and 100 test-large), print its Table I, start the server, train ILLC with
+# the cpu preset (BC prior, then PPO against AIRL), evaluate it, its BC prior, the expert, random
+# and the image-only servo on both unseen test splits, and print the results tables. About 20-30
+# minutes on a 2-core machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
@@ -17,8 +18,11 @@ cargo build --release -p ecmsim
 bin=target/release/ecmsim
 illc="$ECMSIM_VENV/bin/illc"
 
-if [ ! -f "$out/benchmark/manifest.toml" ] || [ "$(cat "$out/benchmark/.seed" 2>/dev/null)" != "$seed" ]; then
-  "$bin" scenes generate --count 95 --test 15 --seed "$seed" --out "$out/benchmark"
+# (Re)generated when missing, of another seed, or of an older format (v1 sets are rejected).
+if ! grep -q '^format = 2$' "$out/benchmark/manifest.toml" 2>/dev/null \
+  || [ "$(cat "$out/benchmark/.seed" 2>/dev/null)" != "$seed" ]; then
+  rm -rf "$out/benchmark"
+  "$bin" scenes generate --count 195 --test 15 --test-large 100 --seed "$seed" --out "$out/benchmark"
   echo "$seed" > "$out/benchmark/.seed"
 fi
 echo "## Benchmark scenes (seed $seed)"
@@ -31,19 +35,26 @@ start_server "$out/benchmark" "$endpoint" "$out/serve.log" --renderer auto
 run="$out/runs/illc-$preset-seed$train_seed"
 echo "## Training ILLC (preset $preset, seed $train_seed) into $run"
 "$illc" train --algo illc --preset "$preset" --seed "$train_seed" --server "$endpoint" --out "$run"
-echo "## Evaluation on the unseen test scenes"
-"$illc" eval --run "$run" --split test --server "$endpoint" > "$run/eval-summary.txt"
-"$illc" eval --baseline expert --preset "$preset" --server "$endpoint" --out "$out/runs/expert" > /dev/null
-"$illc" eval --baseline random --preset "$preset" --server "$endpoint" --out "$out/runs/random" > /dev/null
+for split in test test-large; do
+  echo "## Evaluation on the unseen $split scenes"
+  "$illc" eval --run "$run" --split "$split" --server "$endpoint" > "$run/eval-$split-summary.txt"
+  for baseline in expert random servo; do
+    "$illc" eval --baseline "$baseline" --preset "$preset" --split "$split" --server "$endpoint" \
+      --out "$out/runs/$baseline-$split" > /dev/null
+  done
+done
 "$ECMSIM_VENV/bin/python" - "$run" "$out/runs" <<'PY'
 import json, sys
 from pathlib import Path
 run, runs = Path(sys.argv[1]), Path(sys.argv[2])
-from ecmsim_agents.illc.evaluate import TABLE_HEADER, evaluate, markdown_row
-rows = [("Expert", runs / "expert" / "eval.json"), ("Random", runs / "random" / "eval.json"),
-        ("BC (the prior)", run / "eval-test-prior" / "eval.json"), ("ILLC", run / "eval-test" / "eval.json")]
-print(TABLE_HEADER)
-for name, path in rows:
-    if path.exists():
-        print(markdown_row(name, json.loads(path.read_text())))
+from ecmsim_agents.illc.evaluate import TABLE_HEADER, markdown_row
+for split in ("test", "test-large"):
+    print(f"\n### {split}\n")
+    rows = [("Expert", runs / f"expert-{split}"), ("Random", runs / f"random-{split}"),
+            ("Image-only servo", runs / f"servo-{split}"),
+            ("BC (the prior)", run / f"eval-{split}-prior"), ("ILLC", run / f"eval-{split}")]
+    print(TABLE_HEADER)
+    for name, path in rows:
+        if (path / "eval.json").exists():
+            print(markdown_row(name, json.loads((path / "eval.json").read_text())))
 PY

@@ -99,13 +99,11 @@ def evaluate(
                         active[i] = False
                         if i < len(batch):
                             progress.update()
-                            outcomes[padded[i]] = (
-                                Episode(
-                                    success=bool(r.info["success"][i]),
-                                    steps=int(r.info["steps"][i]),
-                                    start=start_pos[i].tolist(),
-                                    end=np.array(r.info["pose"][i][:3]).tolist(),
-                                )
+                            outcomes[padded[i]] = Episode(
+                                success=bool(r.info["success"][i]),
+                                steps=int(r.info["steps"][i]),
+                                start=start_pos[i].tolist(),
+                                end=np.array(r.info["pose"][i][:3]).tolist(),
                             )
                             if trace:
                                 traces.append({"scene": scenes[i], "poses": np.array(poses[i]).tolist()})
