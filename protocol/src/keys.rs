@@ -16,9 +16,10 @@ pub fn method(namespace: &str, method: &str) -> String {
     format!("{ROOT}/{namespace}/{method}")
 }
 
-/// What the server's queryable serves: `ecmsim/<namespace>/*`.
+/// What the server's queryable serves: `ecmsim/<namespace>/**` (keys deeper than a method get
+/// `unknown_method` rather than silence).
 pub fn all_methods(namespace: &str) -> String {
-    format!("{ROOT}/{namespace}/*")
+    format!("{ROOT}/{namespace}/**")
 }
 
 /// A client's liveliness token: `ecmsim/<namespace>/client/<client_id>`.

@@ -113,6 +113,9 @@ pub struct Limits {
     pub max_envs_total: u32,
     /// Largest request payload (bytes).
     pub max_request_bytes: u64,
+    /// Largest reply a request may ask for (bytes; `too_large` beyond, sized before rendering).
+    #[serde(default)]
+    pub max_reply_bytes: u64,
     /// Most demonstrations in one `demos` reply.
     pub max_demos_per_request: u32,
     /// A group whose owner shows no liveliness token is freed after this long without a request (s).
@@ -147,7 +150,8 @@ pub enum DepthEncoding {
 
 /// `create` request: a new env group.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+// `client_id` and `num_envs` are required (a request without them is `malformed`); the rest
+// default.
 pub struct CreateGroup {
     /// The client's id; its liveliness token is `ecmsim/<namespace>/client/<client_id>`.
     pub client_id: String,
@@ -162,6 +166,7 @@ pub struct CreateGroup {
     /// Image height.
     pub height: Option<u32>,
     /// Depth encoding.
+    #[serde(default)]
     pub depth: DepthEncoding,
     /// Steps before truncation (1..=1024).
     pub max_steps: Option<u32>,
@@ -170,8 +175,10 @@ pub struct CreateGroup {
     /// Success rotation threshold (degrees).
     pub success_deg: Option<f64>,
     /// Group seed: every start and scene choice derives from it.
+    #[serde(default)]
     pub seed: u64,
     /// Autoreset mode.
+    #[serde(default)]
     pub autoreset: Autoreset,
 }
 
@@ -366,7 +373,8 @@ pub struct DemosRequest {
     pub seed: u64,
     /// First demonstration (scene-major: scene 0's expert, its SPTA paths, then scene 1's...).
     pub start: u32,
-    /// Demonstrations wanted (capped at `limits.max_demos_per_request`).
+    /// Demonstrations wanted (at most `limits.max_demos_per_request`; a page may hold fewer when
+    /// its rendered frames would exceed `limits.max_reply_bytes`).
     pub count: u32,
     /// Render the states (else poses and actions only).
     pub observations: bool,

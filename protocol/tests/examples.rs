@@ -58,6 +58,7 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                     max_envs_per_group: 1024,
                     max_envs_total: 4096,
                     max_request_bytes: 4194304,
+                    max_reply_bytes: 268435456,
                     max_demos_per_request: 256,
                     lease_s: 60.0,
                 },

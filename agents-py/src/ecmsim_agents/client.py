@@ -8,6 +8,7 @@ server restart: their calls then fail with ``ServerError(code="unknown_group")``
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import secrets
@@ -296,8 +297,14 @@ class Group:
     def __enter__(self) -> "Group":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        # Already failing (most often: the server is gone). Freeing the group must not add a
+        # second error to the first; a gone client's groups are freed through liveliness anyway.
+        with contextlib.suppress(ECMSimError):
+            self.close()
 
     def reset(
         self,

@@ -38,6 +38,10 @@ pub struct ServeArgs {
     /// Largest request (bytes).
     #[arg(long, default_value_t = 4 << 20)]
     pub max_request_bytes: u64,
+    /// Largest reply a request may ask for (bytes), sized before rendering: larger groups are
+    /// refused at `create` and `demos` pages end before it (`too_large` with the numbers).
+    #[arg(long, default_value_t = ecmsim::server::DEFAULT_MAX_REPLY_BYTES)]
+    pub max_reply_bytes: u64,
     /// Seconds without a request after which a group whose client shows no liveliness token is freed.
     #[arg(long, default_value_t = 60.0)]
     pub lease_s: f64,
@@ -53,6 +57,7 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
         max_envs_per_group: args.max_envs_per_group,
         max_envs_total: args.max_envs_total,
         max_request_bytes: args.max_request_bytes,
+        max_reply_bytes: args.max_reply_bytes,
         lease: Duration::from_secs_f64(args.lease_s.max(0.0)),
         shm_pool_bytes: args.zenoh.shm_pool_bytes(Mode::Peer),
         ..ServerConfig::default()

@@ -53,6 +53,8 @@ pub struct Group {
     reset: Vec<bool>,
     depth_u16: Vec<u16>,
     final_envs: Vec<u32>,
+    /// The scene (group index) of each of `final_envs`' ended episodes: `info` describes those.
+    final_scenes: Vec<u32>,
     final_obs: RgbdBatch,
     final_u16: Vec<u16>,
     render_ms: f64,
@@ -81,6 +83,7 @@ impl Group {
             reset: vec![false; spec.num_envs],
             depth_u16: Vec::new(),
             final_envs: Vec::new(),
+            final_scenes: Vec::new(),
             final_obs: RgbdBatch::default(),
             final_u16: Vec::new(),
             render_ms: 0.0,
@@ -179,7 +182,7 @@ impl Group {
             self.infos[e] = info;
             self.reset[e] = true;
         }
-        self.final_envs.clear();
+        self.clear_final();
         Ok(())
     }
 
@@ -233,11 +236,20 @@ impl Group {
             self.infos[e] = info;
             self.reward[e] = info.reward as f32;
         }
-        self.final_envs.clear();
+        self.clear_final();
         if self.spec.autoreset == Autoreset::SameStep {
             self.same_step_reset()?;
         }
         Ok(())
+    }
+
+    /// No env ended in this call: no final frames (an empty `[0, H, W]` batch, not the last
+    /// call's frames).
+    fn clear_final(&mut self) {
+        self.final_envs.clear();
+        self.final_scenes.clear();
+        let (w, h) = (self.spec.width, self.spec.height);
+        self.final_obs.reset(w, h, 0);
     }
 
     /// Same-step autoreset: keeps the final frames of the envs that just ended, then resets them.
@@ -255,12 +267,19 @@ impl Group {
             self.final_obs.rgb[k * rgb_px..(k + 1) * rgb_px].copy_from_slice(obs.rgb_frame(e));
             self.final_obs.depth[k * px..(k + 1) * px].copy_from_slice(obs.depth_frame(e));
         }
+        let scenes: Vec<u32> = ended.iter().map(|&e| self.batch.envs()[e].task as u32).collect();
         let resets: Vec<_> = ended.iter().map(|&e| self.next_episode(e, None)).collect();
         let t = Instant::now();
         self.batch.reset(&resets).map_err(episode_error)?;
         self.render_ms += t.elapsed().as_secs_f64() * 1e3;
         self.final_envs = ended.iter().map(|&e| e as u32).collect();
+        self.final_scenes = scenes;
         Ok(())
+    }
+
+    /// The first env that was never reset, if any.
+    pub fn never_reset(&self) -> Option<usize> {
+        self.batch.envs().iter().position(|s| !s.started)
     }
 
     /// The expert's action for every env (float32 `[n, 6]`).
@@ -299,13 +318,14 @@ impl Group {
                     .map(|i| out_code(i.out_of_scene))
                     .collect::<Vec<u8>>(),
             ),
+            // Like the rest of `info`, the scene of a same-step-reset env is its ended episode's.
             scene: Tensor::from_u32(
                 &[n],
-                &self
-                    .batch
-                    .envs()
-                    .iter()
-                    .map(|s| s.task as u32)
+                &(0..n)
+                    .map(|e| match self.final_envs.iter().position(|&f| f as usize == e) {
+                        Some(k) => self.final_scenes[k],
+                        None => self.batch.envs()[e].task as u32,
+                    })
                     .collect::<Vec<_>>(),
             ),
             pose: Tensor::from_f64(&[n, 7], &infos.iter().flat_map(|i| i.pose).collect::<Vec<_>>()),

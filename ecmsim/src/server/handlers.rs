@@ -3,9 +3,10 @@
 use std::time::Instant;
 
 use protocol::{
-    ActionSpec, CameraIntrinsics, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DemoRecord, DemosReply,
-    DemosRequest, EpisodeLimits, ErrorCode, ErrorReply, ExpertReply, ExpertRequest, GroupCreated, Info,
-    Limits, Load, ObservationSpec, PROTOCOL_VERSION, Pong, Reset, SceneInfo, Step, Tensor, keys,
+    ActionSpec, Autoreset, CameraIntrinsics, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DemoRecord,
+    DemosReply, DemosRequest, DepthEncoding, EpisodeLimits, ErrorCode, ErrorReply, ExpertReply,
+    ExpertRequest, GroupCreated, Info, Limits, Load, ObservationSpec, PROTOCOL_VERSION, Pong, Reset,
+    SceneInfo, Step, Tensor, keys,
 };
 use serde::{Deserialize, Serialize};
 
@@ -71,6 +72,35 @@ pub fn handle<E: Encoder>(
     }
 }
 
+/// Reply bytes of one frame: RGB and the depth encoding.
+fn frame_bytes(width: u32, height: u32, depth: DepthEncoding) -> u64 {
+    let d = match depth {
+        DepthEncoding::Float32 => 4,
+        DepthEncoding::Uint16 => 2,
+        DepthEncoding::None => 0,
+    };
+    width as u64 * height as u64 * (3 + d)
+}
+
+/// Reply bytes per env besides its frame (info fields, reward, flags; generous).
+const INFO_BYTES_PER_ENV: u64 = 160;
+
+/// `too_large`, with the numbers, when a reply of `bytes` would exceed the server's budget.
+fn check_reply_size(server: &Server, what: &str, bytes: u64) -> Result<(), ErrorReply> {
+    let limit = server.config.max_reply_bytes;
+    if bytes > limit {
+        return Err(ErrorReply::new(
+            ErrorCode::TooLarge,
+            format!(
+                "{what} would be {bytes} bytes ({:.1} MiB), over the server's reply limit of {limit} bytes ({:.1} MiB, --max-reply-bytes): ask for fewer envs, fewer demonstrations or smaller images",
+                bytes as f64 / 1048576.0,
+                limit as f64 / 1048576.0
+            ),
+        ));
+    }
+    Ok(())
+}
+
 fn decode<'a, T: Deserialize<'a>>(payload: &'a [u8]) -> Result<T, ErrorReply> {
     protocol::decode(payload).map_err(|e| ErrorReply::new(ErrorCode::Malformed, e.to_string()))
 }
@@ -127,6 +157,7 @@ pub fn info(server: &Server) -> Info {
             max_envs_per_group: c.max_envs_per_group,
             max_envs_total: c.max_envs_total,
             max_request_bytes: c.max_request_bytes,
+            max_reply_bytes: c.max_reply_bytes,
             max_demos_per_request: c.max_demos_per_request,
             lease_s: c.lease.as_secs_f64(),
         },
@@ -194,6 +225,19 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
         .catalog
         .select(req.scenes.as_deref(), req.split.as_deref())?;
     let (width, height) = image_size(server, req.width, req.height)?;
+    // A step reply holds every env's frame (and, same-step, up to as many final frames): sized
+    // here, so that no reset or step of the group can outgrow the budget.
+    let frames = req.num_envs as u64
+        * if req.autoreset == Autoreset::SameStep {
+            2
+        } else {
+            1
+        };
+    check_reply_size(
+        server,
+        "a step reply of this group",
+        frames * frame_bytes(width, height, req.depth) + req.num_envs as u64 * INFO_BYTES_PER_ENV,
+    )?;
     let mut episode = EpisodeConfig::default();
     if let Some(m) = req.max_steps {
         if !(1..=1024).contains(&m) {
@@ -323,6 +367,12 @@ fn step<E: Encoder>(server: &Server, req: Step<'_>, enc: &E) -> Result<E::Out, E
 fn expert<E: Encoder>(server: &Server, req: ExpertRequest, enc: &E) -> Result<E::Out, ErrorReply> {
     let entry = server.registry.get(req.group)?;
     let group = entry.group.lock().expect("group lock");
+    if let Some(e) = group.never_reset() {
+        return Err(ErrorReply::new(
+            ErrorCode::NeedsReset,
+            format!("env {e} was never reset: the expert acts from a pose, call reset first"),
+        ));
+    }
     let actions = group.expert();
     Ok(enc.encode(&ExpertReply {
         actions: Tensor::from_f32(&[group.len(), 6], &actions),
@@ -344,8 +394,24 @@ fn demos<E: Encoder>(server: &Server, req: DemosRequest, enc: &E) -> Result<E::O
     let per_scene = 1 + req.rate as usize;
     let total = scenes.len() * per_scene;
     let start = req.start as usize;
-    let count =
-        (req.count.min(server.config.max_demos_per_request) as usize).min(total.saturating_sub(start));
+    if req.count > server.config.max_demos_per_request {
+        return Err(ErrorReply::new(
+            ErrorCode::LimitExceeded,
+            format!(
+                "count = {}: at most {} demonstrations per request (limits.max_demos_per_request)",
+                req.count, server.config.max_demos_per_request
+            ),
+        ));
+    }
+    let count = (req.count as usize).min(total.saturating_sub(start));
+    // Frames are sized before anything is rendered; the page ends before the reply budget.
+    let per_frame = if req.observations {
+        let (w, h) = image_size(server, req.width, req.height)?;
+        frame_bytes(w, h, req.depth)
+    } else {
+        0
+    };
+    let mut reply_bytes = 0u64;
     let pre = EpisodeConfig::default().preprocess;
     let spta_cfg = crate::augment::SptaConfig {
         rate: req.rate as usize,
@@ -365,6 +431,14 @@ fn demos<E: Encoder>(server: &Server, req: DemosRequest, enc: &E) -> Result<E::O
         }
         let demo = &cached.as_ref().expect("filled above").1[path];
         let poses = demo.states();
+        let bytes = poses.len() as u64 * (per_frame + 7 * 8) + demo.actions.len() as u64 * 6 * 4 + 64;
+        if reply_bytes + bytes > server.config.max_reply_bytes {
+            if records.is_empty() {
+                check_reply_size(server, "one demonstration", bytes)?;
+            }
+            break;
+        }
+        reply_bytes += bytes;
         let tum: Vec<f64> = poses
             .iter()
             .flat_map(|p| {

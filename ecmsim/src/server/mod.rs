@@ -45,6 +45,9 @@ pub struct ServerConfig {
     pub max_envs_total: u32,
     /// Largest request payload (bytes).
     pub max_request_bytes: u64,
+    /// Largest reply a request may ask for (bytes), checked before any rendering: a group whose
+    /// step reply would be larger is refused at `create`, a `demos` page stops before it.
+    pub max_reply_bytes: u64,
     /// Largest width × height of an image.
     pub max_pixels: u64,
     /// Most demonstrations per `demos` reply.
@@ -60,6 +63,11 @@ pub struct ServerConfig {
     pub shm_pool_bytes: Option<usize>,
 }
 
+/// Default reply budget: the default shared-memory pool (a larger reply could not use it), and
+/// with 8 workers at most ≈ 4 GB in flight (render buffers and encoded replies, twice the budget
+/// each).
+pub const DEFAULT_MAX_REPLY_BYTES: u64 = 256 << 20;
+
 impl Default for ServerConfig {
     fn default() -> Self {
         Self {
@@ -70,6 +78,7 @@ impl Default for ServerConfig {
             max_envs_per_group: 1024,
             max_envs_total: 4096,
             max_request_bytes: 4 << 20,
+            max_reply_bytes: DEFAULT_MAX_REPLY_BYTES,
             max_pixels: 1280 * 1024,
             max_demos_per_request: 256,
             lease: Duration::from_secs(60),

@@ -65,11 +65,13 @@ impl Encoder for ZenohEncoder {
     }
 }
 
-/// Answers one query: the method is the key's last chunk; the reply is the encoded result or an
-/// error reply `{code, message}`. A failed send (the client left) is only logged.
+/// Answers one query: the method is the key's rest after `ecmsim/<namespace>/` (a rest of more
+/// than one chunk is no method: `unknown_method`); the reply is the encoded result or an error
+/// reply `{code, message}`. A failed send (the client left) is only logged.
 pub fn answer_query(server: &Server, query: &Query, enc: &ZenohEncoder) {
     let key = query.key_expr().as_str();
-    let method = key.rsplit('/').next().unwrap_or_default();
+    let prefix = protocol::keys::method(&server.config.namespace, "");
+    let method = key.strip_prefix(prefix.as_str()).unwrap_or(key);
     let payload = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
     let sent = match server.answer(method, &payload, enc) {
         Ok(bytes) => query.reply(query.key_expr().clone(), bytes).wait(),

@@ -126,13 +126,22 @@ impl ServerProcess {
 
     /// Resident memory of the server process (kB).
     pub fn rss_kb(&self) -> u64 {
+        self.proc_status_kb("VmRSS:")
+    }
+
+    /// Peak resident memory of the server process so far (kB).
+    pub fn peak_rss_kb(&self) -> u64 {
+        self.proc_status_kb("VmHWM:")
+    }
+
+    fn proc_status_kb(&self, field: &str) -> u64 {
         let status =
             std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).expect("proc status");
         status
             .lines()
-            .find_map(|l| l.strip_prefix("VmRSS:"))
+            .find_map(|l| l.strip_prefix(field))
             .and_then(|v| v.split_whitespace().next()?.parse().ok())
-            .expect("VmRSS")
+            .unwrap_or_else(|| panic!("{field} in /proc/status"))
     }
 
     /// True while the process runs.

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from ..client import Client
+from ..client import Client, ECMSimError
 from ..server import ServerProcess
 from ..servo import servo_policy
 from .evaluate import (
@@ -194,7 +194,20 @@ def main(argv: list[str] | None = None) -> int:
         print(summarize_runs(args.rows))
         return 0
     torch.set_num_threads(max(1, torch.get_num_threads()))
+    try:
+        return _run(args)
+    except ECMSimError as e:
+        # One line, not a traceback: what failed, where, and how to go on.
+        where = args.server or f"a server started on {args.scenes}"
+        hint = ""
+        if args.command == "train":
+            hint = f"; `illc train` with the same arguments resumes from {args.out / 'checkpoint.pt'}"
+        print(f"illc {args.command}: {e} (server: {where}){hint}", file=sys.stderr)
+        return 1
 
+
+def _run(args) -> int:
+    """Runs a command that needs a server."""
     with connect(args) as client:
         if args.command == "train":
             cfg = _config(args)

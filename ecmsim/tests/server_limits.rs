@@ -1,0 +1,210 @@
+//! Replies the server sizes before doing the work, and the corner cases of the spec: the request
+//! that once grew the server to 23.7 GB, same-step final frames and scenes, strict required
+//! fields, deeper keys, `expert` before `reset`, `demos` counts.
+
+mod common;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use common::ServerProcess;
+use ecmsim::client::{Client, ClientError};
+use protocol::{Autoreset, CreateGroup, DemosReply, DemosRequest, ErrorCode, Reset, StepReply};
+
+fn code(r: Result<impl Sized, ClientError>) -> ErrorCode {
+    match r {
+        Err(ClientError::Server(e)) => e.code,
+        Err(e) => panic!("expected a server error reply, got {e}"),
+        Ok(_) => panic!("expected an error reply, got a reply"),
+    }
+}
+
+fn message(r: Result<impl Sized, ClientError>) -> String {
+    match r {
+        Err(ClientError::Server(e)) => e.message,
+        Err(e) => panic!("expected a server error reply, got {e}"),
+        Ok(_) => panic!("expected an error reply, got a reply"),
+    }
+}
+
+fn group(c: &Client, envs: u32, seed: u64, autoreset: Autoreset) -> u64 {
+    c.create(&CreateGroup {
+        client_id: c.id().into(),
+        num_envs: envs,
+        width: Some(16),
+        height: Some(8),
+        seed,
+        autoreset,
+        ..Default::default()
+    })
+    .expect("create")
+    .group
+}
+
+/// Peak memory of the server under the largest requests the limits allow (kB): the scenes
+/// (8 × ~1.9e5 points, ≈ 30 MB) plus at most a budget-sized reply twice over (render buffer and
+/// encoded reply) and the process's own ≈ 100 MB.
+const PEAK_RSS_BOUND_KB: u64 = 900 * 1024;
+
+#[test]
+fn oversized_requests_get_too_large_before_any_work_and_nobody_else_notices() {
+    let server = ServerProcess::start(&[]);
+    let (c, stepper) = (server.client(), server.client());
+    let g = group(&stepper, 4, 1, Autoreset::NextStep);
+    stepper
+        .reset(&Reset {
+            group: g,
+            ..Default::default()
+        })
+        .unwrap();
+    let stop = AtomicBool::new(false);
+    /// Stops the stepping thread however the checks end (a failed check must not hang the test).
+    struct StopOnDrop<'a>(&'a AtomicBool);
+    impl Drop for StopOnDrop<'_> {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::Relaxed);
+        }
+    }
+    std::thread::scope(|s| {
+        let _stop = StopOnDrop(&stop);
+        let steps = s.spawn(|| {
+            let mut n = 0;
+            while !stop.load(Ordering::Relaxed) {
+                stepper
+                    .step(g, &[0.1f32; 24])
+                    .expect("the stepping client is unharmed");
+                n += 1;
+            }
+            n
+        });
+        // The request of the bug report: 256 demonstrations with 1280×1024 frames (~2.4 GB).
+        let p = c
+            .demos(&DemosRequest {
+                split: Some("train".into()),
+                rate: 256,
+                count: 256,
+                observations: true,
+                width: Some(1280),
+                height: Some(1024),
+                ..Default::default()
+            })
+            .expect("a page that fits the budget");
+        let r: DemosReply<'_> = p.decode().unwrap();
+        assert!(
+            !r.demos.is_empty() && r.demos.len() < 256,
+            "the page ends at the byte budget: {} demos",
+            r.demos.len()
+        );
+        assert!(
+            p.len() as u64 <= ecmsim::server::DEFAULT_MAX_REPLY_BYTES,
+            "{} bytes",
+            p.len()
+        );
+        // A group whose every step reply would be 587 MB is refused at create, with the numbers.
+        let big = CreateGroup {
+            client_id: c.id().into(),
+            num_envs: 64,
+            width: Some(1280),
+            height: Some(1024),
+            ..Default::default()
+        };
+        let m = message(c.create(&big));
+        assert!(m.contains("560.0 MiB") && m.contains("--max-reply-bytes"), "{m}");
+        assert_eq!(code(c.create(&big)), ErrorCode::TooLarge);
+        std::thread::sleep(Duration::from_millis(200));
+        stop.store(true, Ordering::Relaxed);
+        assert!(steps.join().unwrap() > 0);
+    });
+    let peak = server.peak_rss_kb();
+    assert!(peak < PEAK_RSS_BOUND_KB, "peak RSS {peak} kB");
+
+    // One demonstration that alone exceeds a small budget is refused outright.
+    let small = ServerProcess::start(&["--max-reply-bytes", "20000000"]);
+    let c = small.client();
+    let one = DemosRequest {
+        split: Some("train".into()),
+        count: 1,
+        observations: true,
+        width: Some(1280),
+        height: Some(1024),
+        ..Default::default()
+    };
+    assert_eq!(code(c.demos(&one)), ErrorCode::TooLarge);
+    assert!(c.info().unwrap().limits.max_reply_bytes == 20_000_000);
+}
+
+#[test]
+fn same_step_final_frames_and_scenes_describe_the_ended_episodes() {
+    let server = ServerProcess::start(&[]);
+    let c = server.client();
+    let (same, next) = (
+        group(&c, 3, 8, Autoreset::SameStep),
+        group(&c, 3, 8, Autoreset::NextStep),
+    );
+    c.reset(&Reset {
+        group: next,
+        ..Default::default()
+    })
+    .unwrap();
+    let p = c
+        .reset(&Reset {
+            group: same,
+            ..Default::default()
+        })
+        .unwrap();
+    let r: StepReply<'_> = p.step_reply().unwrap();
+    assert_eq!(
+        r.final_obs.as_ref().unwrap().rgb.shape,
+        vec![0, 8, 16, 3],
+        "empty, with the frame size"
+    );
+    let mut ended_some = false;
+    for _ in 0..16 {
+        let (a, b) = (c.expert(same).unwrap(), c.expert(next).unwrap());
+        assert_eq!(a, b, "twin groups (same seed) move alike");
+        let (ps, pn) = (c.step(same, &a).unwrap(), c.step(next, &b).unwrap());
+        let (rs, rn): (StepReply<'_>, StepReply<'_>) = (ps.step_reply().unwrap(), pn.step_reply().unwrap());
+        let finals = rs.final_envs.as_ref().unwrap().to_u32().unwrap();
+        let fo = rs.final_obs.as_ref().unwrap();
+        assert_eq!(
+            fo.rgb.shape,
+            vec![finals.len() as u64, 8, 16, 3],
+            "no stale frames"
+        );
+        // The ended env's info (scene included) is its ended episode's, as in the twin.
+        assert_eq!(rs.info.scene.to_u32().unwrap(), rn.info.scene.to_u32().unwrap());
+        assert_eq!(rs.info.pose.to_f64().unwrap(), rn.info.pose.to_f64().unwrap());
+        if !finals.is_empty() {
+            ended_some = true;
+            break;
+        }
+    }
+    assert!(ended_some);
+}
+
+#[test]
+fn spec_corner_cases_get_the_spec_codes() {
+    let server = ServerProcess::start(&[]);
+    let c = server.client();
+    // Required fields missing: malformed, not a default that fails later.
+    assert_eq!(code(c.call_raw("create", vec![0x80])), ErrorCode::Malformed);
+    #[derive(serde::Serialize)]
+    struct OnlyId<'a> {
+        client_id: &'a str,
+    }
+    assert_eq!(
+        code(c.call("create", &OnlyId { client_id: c.id() })),
+        ErrorCode::Malformed
+    );
+    // A key deeper than a method is no method.
+    assert_eq!(code(c.call_raw("step/x", vec![0x80])), ErrorCode::UnknownMethod);
+    // The expert acts from a pose: none before the first reset.
+    let g = group(&c, 2, 1, Autoreset::NextStep);
+    assert_eq!(code(c.expert(g)), ErrorCode::NeedsReset);
+    // More demonstrations than one request may ask for: an error, not a silent cut.
+    let many = DemosRequest {
+        count: 257,
+        ..Default::default()
+    };
+    assert_eq!(code(c.demos(&many)), ErrorCode::LimitExceeded);
+}
