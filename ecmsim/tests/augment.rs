@@ -22,7 +22,11 @@ fn scenes() -> &'static [Trajectory] {
     static CACHE: OnceLock<Vec<Trajectory>> = OnceLock::new();
     CACHE.get_or_init(|| {
         (0..SCENES)
-            .map(|i| generate_scene(&GenerateConfig::default(), i).trajectory)
+            .map(|i| {
+                generate_scene(&GenerateConfig::default(), i)
+                    .into_scene("s")
+                    .trajectory
+            })
             .collect()
     })
 }

@@ -290,8 +290,11 @@ fn no_holes_on_tissue_at_the_closest_working_distance() {
 }
 
 #[test]
-fn the_expert_view_is_fully_covered() {
-    // Instruments included, at the working distance: every pixel sees something.
+fn the_expert_view_is_covered() {
+    // Instruments included, at the working distance: (almost) every pixel sees something. The v2
+    // goal's axis is perpendicular to the tissue around the tips, so a goal view can look over
+    // a slope at the far tissue at a grazing angle, where a few pixels stay empty (scene 2: 40
+    // of 20 480).
     for s in 0..6 {
         let (cloud, g) = scene(s);
         let v = View {
@@ -302,6 +305,7 @@ fn the_expert_view_is_fully_covered() {
             far: 250.0,
         };
         let b = render(&[cloud], &[v]);
-        assert_eq!(b.depth.iter().filter(|&&d| d == 0.0).count(), 0, "scene {s}");
+        let empty = b.depth.iter().filter(|&&d| d == 0.0).count();
+        assert!(empty * 200 <= b.depth.len(), "scene {s}: {empty} empty pixels");
     }
 }

@@ -371,9 +371,10 @@ fn idle_groups_without_liveliness_expire() {
     for _ in 0..6 {
         std::thread::sleep(Duration::from_millis(300));
         let r = session
-            .get("ecmsim/default/expert")
-            .payload(protocol::encode(&protocol::ExpertRequest {
+            .get("ecmsim/default/reset")
+            .payload(protocol::encode(&Reset {
                 group: created.group,
+                ..Default::default()
             }))
             .wait()
             .unwrap()

@@ -103,7 +103,8 @@ pub struct GeneratedScene {
     pub meta: SceneMeta,
     /// The points.
     pub points: PlyPoints,
-    /// The raw expert trajectory.
+    /// The raw expert trajectory (quaternions unit to ~1e-8, as written; the TUM reader and
+    /// [`GeneratedScene::into_scene`] renormalize them).
     pub trajectory: Trajectory,
     /// Instrument tips in world coordinates (what the final view centres on).
     pub tips: Vec<Vector3<f64>>,
@@ -120,12 +121,18 @@ impl GeneratedScene {
     /// The scene as loading its written folder would give it (named `name`, no folder): for
     /// tests and benchmarks that need no files.
     pub fn into_scene(self, name: impl Into<String>) -> Scene {
+        // Like the TUM reader, which renormalizes nearly unit quaternions: the fixed point's
+        // rotations are unit only to ~1e-8 (they start from an f32 tissue normal).
+        let mut trajectory = self.trajectory;
+        for pose in &mut trajectory.poses {
+            pose.rotation = nalgebra::UnitQuaternion::new_normalize(pose.rotation.into_inner());
+        }
         Scene {
             name: name.into(),
             dir: std::path::PathBuf::new(),
             cloud: PointCloud::new(&self.points.positions, &self.points.colors),
             meta: self.meta,
-            trajectory: self.trajectory,
+            trajectory,
         }
     }
 
