@@ -50,9 +50,7 @@ def main() -> None:
         t.start()
         with Client(s.endpoint, timeout=120) as c:
             t0 = time.monotonic()
-            r = c.demos(
-                split="train", rate=256, seed=0, start=0, count=256, observations=True, width=1280, height=1024
-            )
+            r = c.demos(split="train", rate=256, seed=0, start=0, count=256, observations=True, width=1280, height=1024)
             out["demos_1280x1024"] = {
                 "asked": 256,
                 "got": len(r["demos"]),

@@ -30,6 +30,37 @@ enum EvalPolicy {
     Servo,
 }
 
+/// Vulkan's loader prints `error: XDG_RUNTIME_DIR is invalid or not set` on every adapter probe
+/// (`--renderer auto` probes) unless that variable names a private directory: give it one.
+/// The one `unsafe` of the crate: `set_var` before any thread exists is sound.
+#[allow(unsafe_code)]
+fn private_runtime_dir() {
+    use std::os::unix::fs::PermissionsExt;
+    let usable = std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_dir());
+    if usable {
+        return;
+    }
+    // One per user (the uid from /proc), as scripts/setup.sh makes it.
+    let uid = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find_map(|l| {
+                l.strip_prefix("Uid:")?
+                    .split_whitespace()
+                    .next()
+                    .map(String::from)
+            })
+        })
+        .unwrap_or_else(|| "0".into());
+    let dir = std::env::temp_dir().join(format!("ecmsim-xdg-{uid}"));
+    if std::fs::create_dir_all(&dir).is_ok()
+        && std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).is_ok()
+    {
+        // SAFETY: called first thing in `main`, before any other thread exists.
+        unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Serve the scenes to many clients over Zenoh (protocol/PROTOCOL.md).
@@ -236,12 +267,16 @@ enum BenchCommand {
 }
 
 fn main() -> Result<()> {
+    private_runtime_dir();
+    use std::io::IsTerminal;
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| "info,wgpu=warn,naga=warn".into()),
         )
         .with_writer(std::io::stderr)
+        // Colour codes only for people: a log file gets plain text.
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
     match Cli::parse().command {
         Command::Scenes { command } => match command {
