@@ -196,6 +196,11 @@ fn spec_corner_cases_get_the_spec_codes() {
         code(c.call("create", &OnlyId { client_id: c.id() })),
         ErrorCode::Malformed
     );
+    // One encoding: maps keyed by name, nothing positional, nothing after the map.
+    let positional = vec![0x92, 0xa4, b'p', b'y', b'-', b'x', 0x01];
+    assert_eq!(code(c.call_raw("create", positional)), ErrorCode::Malformed);
+    let trailing = [protocol::encode(&protocol::Close { group: 1 }), vec![0xc0]].concat();
+    assert_eq!(code(c.call_raw("close", trailing)), ErrorCode::Malformed);
     // A key deeper than a method is no method.
     assert_eq!(code(c.call_raw("step/x", vec![0x80])), ErrorCode::UnknownMethod);
     // The expert acts from a pose: none before the first reset.

@@ -102,6 +102,7 @@ fn check_reply_size(server: &Server, what: &str, bytes: u64) -> Result<(), Error
 }
 
 fn decode<'a, T: Deserialize<'a>>(payload: &'a [u8]) -> Result<T, ErrorReply> {
+    super::strict::check(payload).map_err(|e| ErrorReply::new(ErrorCode::Malformed, e))?;
     protocol::decode(payload).map_err(|e| ErrorReply::new(ErrorCode::Malformed, e.to_string()))
 }
 

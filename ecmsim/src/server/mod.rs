@@ -9,6 +9,7 @@ mod catalog;
 mod group;
 mod handlers;
 mod registry;
+mod strict;
 pub mod transport;
 
 use std::path::PathBuf;

@@ -196,7 +196,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(max(1, torch.get_num_threads()))
     try:
         return _run(args)
-    except ECMSimError as e:
+    except Exception as raised:
+        # A protocol error may arrive wrapped (a collector re-raises what its env raised).
+        e = raised
+        while e is not None and not isinstance(e, ECMSimError):
+            e = e.__cause__ or e.__context__
+        if e is None:
+            raise
         # One line, not a traceback: what failed, where, and how to go on.
         where = args.server or f"a server started on {args.scenes}"
         hint = ""
