@@ -168,9 +168,7 @@ pub fn generate_scene(cfg: &GenerateConfig, index: usize) -> GeneratedScene {
                 return g;
             }
             Err(e) => {
-                if std::env::var_os("ECMSIM_RULE_DEBUG").is_some() {
-                    eprintln!("scene {index} draw {draw}: {e}");
-                }
+                tracing::debug!("scene {index} draw {draw} redrawn: {e}");
                 last = Some(e)
             }
         }

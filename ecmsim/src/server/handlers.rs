@@ -3,8 +3,8 @@
 use std::time::Instant;
 
 use protocol::{
-    ActionSpec, Autoreset, CameraIntrinsics, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DemoRecord,
-    DemosReply, DemosRequest, DepthEncoding, EpisodeLimits, ErrorCode, ErrorReply, ExpertReply,
+    ActionSpec, Autoreset, CameraIntrinsics, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DType,
+    DemoRecord, DemosReply, DemosRequest, DepthEncoding, EpisodeLimits, ErrorCode, ErrorReply, ExpertReply,
     ExpertRequest, GroupCreated, Info, Limits, Load, ObservationSpec, PROTOCOL_VERSION, Pong, Reset,
     SceneInfo, Step, Tensor, keys,
 };
@@ -75,11 +75,11 @@ pub fn handle<E: Encoder>(
 /// Reply bytes of one frame: RGB and the depth encoding.
 fn frame_bytes(width: u32, height: u32, depth: DepthEncoding) -> u64 {
     let d = match depth {
-        DepthEncoding::Float32 => 4,
-        DepthEncoding::Uint16 => 2,
+        DepthEncoding::Float32 => DType::Float32.size(),
+        DepthEncoding::Uint16 => DType::Uint16.size(),
         DepthEncoding::None => 0,
     };
-    width as u64 * height as u64 * (3 + d)
+    width as u64 * height as u64 * (3 + d as u64)
 }
 
 /// Reply bytes per env besides its frame (info fields, reward, flags; generous).
