@@ -5,7 +5,7 @@ import torch
 from torch.distributions import Normal, TransformedDistribution
 from torch.distributions.transforms import TanhTransform
 
-from ecmsim_agents.illc.adversarial import AIRL, GAIL, discriminator_loss
+from ecmsim_agents.illc.adversarial import AIRL, GAIL, Transitions, discriminator_loss, gradient_penalty
 from ecmsim_agents.illc.nets import ActorCritic
 from ecmsim_agents.illc.ppo import gae
 
@@ -29,15 +29,16 @@ def test_airl_logit_reward_and_terminal_masking():
     term = torch.tensor([0.0, 1.0, 0.0, 1.0])
     log_pi = torch.tensor([0.0, 0.0, -2.0, -2.0])
     rb, h, h2 = airl.r_b(s["rgb"], s["depth"]), airl.h(s["rgb"], s["depth"]), airl.h(s2["rgb"], s2["depth"])
-    f = airl.f(s, s2, term)
+    batch = Transitions(s, s2, term, log_pi, torch.zeros(4, 6))
+    f = airl.f(batch)
     # f = r_b(s) + γ (1 − terminated) h(s') − h(s): the potential of s' is masked at true terminals.
     assert torch.allclose(f, rb + 0.9 * (1 - term) * h2 - h, atol=1e-6)
     assert torch.allclose(f[1], rb[1] - h[1], atol=1e-6)
     # D = σ(f − log π); the policy's reward is log D, never positive (docs/decisions.md).
-    logits = airl.logits(s, s2, term, log_pi)
+    logits = airl.logits(batch)
     assert torch.allclose(logits, f - log_pi, atol=1e-6)
     d = torch.sigmoid(logits)
-    reward = airl.reward(s, s2, term, log_pi)
+    reward = airl.reward(batch)
     assert torch.allclose(reward, torch.log(d), atol=1e-5) and (reward <= 0).all()
     # A less likely action under π (lower log π) raises D and the reward: the entropy term.
     assert logits[2] > logits[0] + 1.9 and reward[2] > reward[0]
@@ -51,8 +52,37 @@ def test_discriminator_loss_signs():
     g = GAIL(use_depth=True, size=(16, 16))
     s = obs()
     a = torch.zeros(4, 6)
-    r = g.reward(s, s, torch.zeros(4), torch.zeros(4), a)
-    assert torch.allclose(r, torch.log(torch.sigmoid(g.logits(s, s, None, None, a))), atol=1e-5) and (r <= 0).all()
+    batch = Transitions(s, s, torch.zeros(4), torch.zeros(4), a)
+    r = g.reward(batch)
+    assert torch.allclose(r, torch.log(torch.sigmoid(g.logits(batch))), atol=1e-5) and (r <= 0).all()
+
+
+class LinearDisc(torch.nn.Module):
+    """logit = w · (RGB / 255) summed + v · (depth / 100) summed: its input gradient is known."""
+
+    def __init__(self, w, v):
+        super().__init__()
+        self.w, self.v = w, v
+
+    def logits(self, t):
+        return self.w * (t.obs["rgb"] / 255.0).flatten(1).sum(1) + self.v * (t.obs["depth"] / 100.0).flatten(1).sum(1)
+
+
+def test_gradient_penalty_by_hand():
+    # d logit / d(rgb/255) = w at each of H·W·3 inputs, d / d(depth/100) = v at H·W: ‖∇‖² = n_rgb w² + n_d v².
+    s = obs(b=2, h=4, w=5)
+    t = Transitions(s, s, torch.zeros(2), torch.zeros(2), torch.zeros(2, 6))
+    w = torch.tensor(0.3, requires_grad=True)
+    gp = gradient_penalty(LinearDisc(w, 2.0), t)
+    assert gp.item() == pytest.approx(60 * 0.09 + 20 * 4.0, rel=1e-5)
+    # The penalty trains the discriminator: its gradient with respect to w is 2 · 60 · w.
+    (g,) = torch.autograd.grad(gp, w)
+    assert g.item() == pytest.approx(2 * 60 * 0.3, rel=1e-5)
+    # An AIRL discriminator's penalty is finite and differentiable in its weights.
+    airl = AIRL(use_depth=True, gamma=0.9, size=(4, 5))
+    gp = gradient_penalty(airl, t)
+    gp.backward()
+    assert gp.item() >= 0 and airl.r_b.conv[0].weight.grad is not None
 
 
 def test_gae_terminal_versus_truncated():
@@ -155,7 +185,7 @@ def test_bc_loss_terms_and_which_heads_they_train():
 
     def grads(loss, fit_std):
         net.zero_grad()
-        objective, mse, nll = bc_loss(net, o["rgb"], o["depth"], action, loss, fit_std)
+        objective, mse, nll, _ = bc_loss(net, o["rgb"], o["depth"], action, loss, fit_std)
         objective.backward()
         std = sum(float(p.grad.abs().sum()) for p in net.log_std.parameters() if p.grad is not None)
         mu = sum(float(p.grad.abs().sum()) for p in net.mu.parameters() if p.grad is not None)

@@ -3,7 +3,9 @@
 Two sources, one layout: the folders ``ecmsim demos`` writes (docs/demos.md: safetensors shards,
 states stored once, transitions by index) and the server's ``demos`` method (paged over the
 protocol). Each item is a transition: ``rgb`` uint8 ``[H, W, 3]``, ``depth`` float32 mm ``[H, W, 1]``,
-``next_rgb``, ``next_depth``, ``action`` float32 ``[6]``, ``done`` bool, ``scene``, ``demo``, ``step``.
+``next_rgb``, ``next_depth``, ``action`` float32 ``[6]``, ``done`` bool, ``scene``, ``demo``, ``step``
+and, where the states' poses are known, ``goal`` float32 ``[6]``: the demonstration's last pose (the
+goal) relative to the state's camera, as an action (``goal_action``).
 """
 
 from __future__ import annotations
@@ -14,10 +16,45 @@ from pathlib import Path
 import numpy as np
 import torch
 from safetensors.numpy import load_file
+from scipy.spatial.transform import Rotation
 from tensordict import TensorDict
 from torch.utils.data import Dataset
 
 from .client import Client
+
+ACTION_LIMITS = (1.5, np.deg2rad(3.0))
+"""The default action limits, mm and rad (DESIGN.md §2): the units of ``goal_action``."""
+
+
+def goal_action(poses: np.ndarray, limits: tuple[float, float] = ACTION_LIMITS) -> np.ndarray:
+    """``[T, 6]`` float32: for TUM poses ``[T, 7]`` of one path (world_from_camera, mm), the motion
+    from each pose to the last one, as the (unbounded) normalized action that makes it in one step:
+    translation in the camera frame and the Euler angles of ``R = Rz(γ)·Ry(β)·Rx(α)``, divided by
+    the limits. The label of the auxiliary goal head: it depends on the state alone (benchmark v2's
+    goal is the view rule's), where the expert's next action also depends on its path."""
+    poses = np.asarray(poses, dtype=np.float64)
+    rot = Rotation.from_quat(poses[:, 3:7])  # scipy takes x, y, z, w, as TUM does
+    goal_rot, goal_t = rot[-1], poses[-1, :3]
+    t = rot.inv().apply(goal_t - poses[:, :3])
+    gamma, beta, alpha = (rot.inv() * goal_rot).as_euler("ZYX").T
+    angles = np.stack([alpha, beta, gamma], axis=1)
+    return np.concatenate([t / limits[0], angles / limits[1]], axis=1).astype(np.float32)
+
+
+def _goal_labels(state_pose: np.ndarray, obs: np.ndarray, next_obs: np.ndarray, done: np.ndarray) -> np.ndarray:
+    """``goal_action`` of every transition of a shard: each demonstration's goal is the state after
+    its last (``done``) transition."""
+    goal_state = np.empty(len(obs), dtype=np.int64)
+    begin = 0
+    for end in np.flatnonzero(np.asarray(done, bool)):
+        goal_state[begin : end + 1] = next_obs[end]
+        begin = end + 1
+    goal_state[begin:] = next_obs[-1] if len(obs) else 0
+    out = np.empty((len(obs), 6), np.float32)
+    for g in np.unique(goal_state):
+        rows = np.flatnonzero(goal_state == g)
+        out[rows] = goal_action(np.concatenate([state_pose[obs[rows]], state_pose[g][None]]))[:-1]
+    return out
 
 
 class DemoDataset(Dataset):
@@ -33,9 +70,10 @@ class DemoDataset(Dataset):
         done: bool ``[N]``: last transition of its demonstration.
         scene, demo, step: int64 ``[N]``.
         scenes: Scene names (``scene`` indexes them).
+        goal: float32 ``[N, 6]`` (``goal_action`` of each transition's state), or None.
     """
 
-    def __init__(self, rgb, depth, obs, next_obs, action, done, scene, demo, step, scenes):
+    def __init__(self, rgb, depth, obs, next_obs, action, done, scene, demo, step, scenes, goal=None):
         self.rgb = torch.as_tensor(rgb)
         self.depth = None if depth is None else torch.as_tensor(depth, dtype=torch.float32).reshape(*rgb.shape[:3], 1)
         self.obs = torch.as_tensor(obs, dtype=torch.int64)
@@ -46,6 +84,7 @@ class DemoDataset(Dataset):
         self.demo = torch.as_tensor(demo, dtype=torch.int64)
         self.step = torch.as_tensor(step, dtype=torch.int64)
         self.scenes = list(scenes)
+        self.goal = None if goal is None else torch.as_tensor(goal, dtype=torch.float32)
 
     @classmethod
     def from_folder(cls, folder: str | Path) -> "DemoDataset":
@@ -62,6 +101,7 @@ class DemoDataset(Dataset):
                 parts.setdefault(k, []).append(t[k])
             parts.setdefault("obs", []).append(t["obs"] + base)
             parts.setdefault("next_obs", []).append(t["next_obs"] + base)
+            parts.setdefault("goal", []).append(_goal_labels(t["state_pose"], t["obs"], t["next_obs"], t["done"]))
             base += t["rgb"].shape[0]
         cat = {k: np.concatenate(v) for k, v in parts.items()}
         return cls(scenes=index["scenes"], **{k: cat[k] for k in cat})
@@ -90,7 +130,7 @@ class DemoDataset(Dataset):
             "height": height,
             "depth": "float32" if depth else "none",
         }
-        rgb, dep, obs, nxt, act, done, scn, dem, stp, names = [], [], [], [], [], [], [], [], [], []
+        rgb, dep, obs, nxt, act, done, scn, dem, stp, names, goal = [], [], [], [], [], [], [], [], [], [], []
         start, base, total = 0, 0, None
         while total is None or start < total:
             p = client.demos(start=start, count=page, **req)
@@ -107,6 +147,7 @@ class DemoDataset(Dataset):
                 obs.append(base + np.arange(t))
                 nxt.append(base + 1 + np.arange(t))
                 act.append(np.array(d["actions"]))
+                goal.append(goal_action(np.array(d["poses"]))[:t])
                 done.append(np.arange(t) == t - 1)
                 scn.append(np.full(t, names.index(d["scene"])))
                 dem.append(np.full(t, d["path"]))
@@ -124,7 +165,18 @@ class DemoDataset(Dataset):
             np.concatenate(dem),
             np.concatenate(stp),
             names,
+            np.concatenate(goal),
         )
+
+    def subset(self, scenes: list[str]) -> "DemoDataset":
+        """The transitions of some scenes only (states kept as they are, names re-indexed)."""
+        keep_names = [s for s in self.scenes if s in set(scenes)]
+        old = torch.tensor([keep_names.index(s) if s in keep_names else -1 for s in self.scenes])
+        m = old[self.scene] >= 0
+        return DemoDataset(
+            self.rgb, self.depth, self.obs[m], self.next_obs[m], self.action[m], self.done[m], old[self.scene[m]],
+            self.demo[m], self.step[m], keep_names, None if self.goal is None else self.goal[m],
+        )  # fmt: skip
 
     def __len__(self) -> int:
         return int(self.action.shape[0])
@@ -142,6 +194,8 @@ class DemoDataset(Dataset):
         }
         if self.depth is not None:
             item["depth"], item["next_depth"] = self.depth[o], self.depth[n]
+        if self.goal is not None:
+            item["goal"] = self.goal[i]
         return item
 
     def as_tensordict(self) -> TensorDict:
@@ -154,6 +208,7 @@ class DemoDataset(Dataset):
             "scene": item["scene"],
             "demo": item["demo"],
             "step": item["step"],
+            **({"goal": item["goal"]} if self.goal is not None else {}),
             "next": {"rgb": item["next_rgb"], "done": item["done"].unsqueeze(-1)},
         }
         if self.depth is not None:

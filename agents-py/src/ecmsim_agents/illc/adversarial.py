@@ -20,15 +20,57 @@ terminal and keeps ``h(s')`` (and PPO bootstraps there). The last transition of 
 demonstration reaches the goal and counts as terminated.
 
 GAIL (Ho & Ermon 2016): ``D(s, a) = σ(d(s, a))``, expert 1, policy 0.
+
+Both take a ``Transitions`` batch and read what they use (AIRL: states, next states, terminals and
+log π; GAIL: states and actions). ``update_discriminator`` is one iteration's training of either,
+with an optional gradient penalty; ``rollout_reward`` is the policy's reward of a rollout.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import torch
+from tensordict import TensorDict
 from torch import nn
 from torch.nn import functional as F
 
-from .nets import SmallNet
+from .nets import DEPTH_SCALE_MM, ActorCritic, SmallNet
+
+
+@dataclass
+class Transitions:
+    """A batch of transitions as the discriminators read them. ``obs``/``next_obs``: ``{"rgb",
+    "depth"}`` (depth None without it); ``terminated``: bool ``[B]`` (a true terminal, whose next
+    state's potential is masked); ``log_pi``: log π(a|s) under the current policy; ``action``."""
+
+    obs: dict
+    next_obs: dict
+    terminated: torch.Tensor
+    log_pi: torch.Tensor
+    action: torch.Tensor
+
+
+def _obs(td: TensorDict, use_depth: bool) -> dict:
+    return {"rgb": td["rgb"], "depth": td["depth"] if use_depth else None}
+
+
+def expert_transitions(e: TensorDict, net: ActorCritic, use_depth: bool) -> Transitions:
+    """Expert transitions of a demonstration sample (its last one reaches the goal: terminated),
+    with log π of the expert's actions under ``net``."""
+    with torch.no_grad():
+        log_pi = net.log_prob(e["rgb"], e["depth"] if use_depth else None, e["action"])
+    return Transitions(_obs(e, use_depth), _obs(e["next"], use_depth), e["next", "done"].reshape(-1), log_pi,
+                       e["action"])  # fmt: skip
+
+
+def rollout_transitions(p: TensorDict, use_depth: bool) -> Transitions:
+    """Policy transitions of a (flattened) rollout, with the log π recorded when they were sampled."""
+    return Transitions(
+        _obs(p, use_depth), _obs(p["next"], use_depth), p["next", "terminated"].reshape(-1), p["sample_log_prob"],
+        p["action"],
+    )  # fmt: skip
 
 
 def discriminator_loss(expert_logits: torch.Tensor, policy_logits: torch.Tensor) -> torch.Tensor:
@@ -41,6 +83,79 @@ def discriminator_loss(expert_logits: torch.Tensor, policy_logits: torch.Tensor)
 def policy_reward(logits: torch.Tensor) -> torch.Tensor:
     """``log D = log σ(logit) = −softplus(−logit)``, never positive."""
     return -F.softplus(-logits)
+
+
+def gradient_penalty(disc: nn.Module, t: Transitions) -> torch.Tensor:
+    """R1 (Mescheder et al. 2018): the mean over the batch of the squared norm of the logit's
+    gradient with respect to the input images, in the units the nets see (RGB / 255, depth /
+    100 mm), at expert transitions. Keeps the discriminator smooth where the expert is, so that
+    its reward does not jump at the first pixel that tells the two apart."""
+    leaves: list[torch.Tensor] = []
+
+    def scaled(o: dict) -> dict:
+        rgb = (o["rgb"].float() / 255.0).requires_grad_(True)
+        leaves.append(rgb)
+        out = {"rgb": rgb * 255.0, "depth": None}
+        if o["depth"] is not None:
+            depth = (o["depth"].float() / DEPTH_SCALE_MM).requires_grad_(True)
+            leaves.append(depth)
+            out["depth"] = depth * DEPTH_SCALE_MM
+        return out
+
+    logits = disc.logits(Transitions(scaled(t.obs), scaled(t.next_obs), t.terminated, t.log_pi, t.action))
+    grads = torch.autograd.grad(logits.sum(), leaves, create_graph=True, allow_unused=True)
+    sq = torch.zeros(logits.shape[0])
+    for g in grads:
+        if g is not None:
+            sq = sq + g.pow(2).flatten(1).sum(1)
+    return sq.mean()
+
+
+def update_discriminator(
+    disc: nn.Module,
+    opt: torch.optim.Optimizer,
+    sample_expert: Callable[[], Transitions],
+    sample_policy: Callable[[], Transitions],
+    steps: int,
+    gp_coef: float = 0.0,
+) -> dict:
+    """``steps`` minibatches of cross-entropy (plus ``gp_coef`` × ``gradient_penalty``); returns
+    the means of ``disc_loss``, ``d_expert`` and ``d_policy`` (D's mean on each) and ``grad_penalty``."""
+    out = {"disc_loss": 0.0, "d_expert": 0.0, "d_policy": 0.0, "grad_penalty": 0.0}
+    for _ in range(steps):
+        e, p = sample_expert(), sample_policy()
+        le, lp = disc.logits(e), disc.logits(p)
+        loss = discriminator_loss(le, lp)
+        if gp_coef > 0:
+            gp = gradient_penalty(disc, e)
+            loss = loss + gp_coef * gp
+            out["grad_penalty"] += gp.item() / steps
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        out["disc_loss"] += loss.item() / steps
+        out["d_expert"] += torch.sigmoid(le).mean().item() / steps
+        out["d_policy"] += torch.sigmoid(lp).mean().item() / steps
+    return out
+
+
+@torch.no_grad()
+def rollout_reward(disc: nn.Module, t: Transitions, chunk: int = 1024) -> torch.Tensor:
+    """The policy's reward ``log D`` of every transition of a rollout (in chunks)."""
+    n = t.terminated.shape[0]
+
+    def part(d: dict, sl: slice) -> dict:
+        return {k: None if v is None else v[sl] for k, v in d.items()}
+
+    out = []
+    for i in range(0, n, chunk):
+        sl = slice(i, i + chunk)
+        out.append(
+            disc.reward(
+                Transitions(part(t.obs, sl), part(t.next_obs, sl), t.terminated[sl], t.log_pi[sl], t.action[sl])
+            )  # fmt: skip
+        )
+    return torch.cat(out)
 
 
 class AIRL(nn.Module):
@@ -60,23 +175,24 @@ class AIRL(nn.Module):
         self.gamma = gamma
         self.logpi_weight = logpi_weight
 
-    def f(self, s: dict, s_next: dict, terminated: torch.Tensor) -> torch.Tensor:
+    def f(self, t: Transitions) -> torch.Tensor:
         """``r_b(s) + γ (1 − terminated) h(s') − h(s)``."""
-        keep = 1.0 - terminated.float().reshape(-1)
+        s, s_next = t.obs, t.next_obs
+        keep = 1.0 - t.terminated.float().reshape(-1)
         return (
             self.r_b(s["rgb"], s.get("depth"))
             + self.gamma * keep * self.h(s_next["rgb"], s_next.get("depth"))
             - self.h(s["rgb"], s.get("depth"))
         )
 
-    def logits(self, s, s_next, terminated, log_pi: torch.Tensor) -> torch.Tensor:
+    def logits(self, t: Transitions) -> torch.Tensor:
         """The discriminator's logit ``f − β·log π`` (D = sigmoid of it; β = 1 is AIRL)."""
-        return self.f(s, s_next, terminated) - self.logpi_weight * log_pi
+        return self.f(t) - self.logpi_weight * t.log_pi
 
     @torch.no_grad()
-    def reward(self, s, s_next, terminated, log_pi: torch.Tensor) -> torch.Tensor:
+    def reward(self, t: Transitions) -> torch.Tensor:
         """The policy's reward ``log D = log σ(f − log π)`` (≤ 0)."""
-        return policy_reward(self.logits(s, s_next, terminated, log_pi))
+        return policy_reward(self.logits(t))
 
 
 class GAIL(nn.Module):
@@ -86,11 +202,11 @@ class GAIL(nn.Module):
         super().__init__()
         self.d = SmallNet(use_depth, extra=6, size=size, pool=pool)
 
-    def logits(self, s, s_next, terminated, log_pi, actions: torch.Tensor) -> torch.Tensor:
+    def logits(self, t: Transitions) -> torch.Tensor:
         """The logit of D(s, a)."""
-        return self.d(s["rgb"], s.get("depth"), actions)
+        return self.d(t.obs["rgb"], t.obs.get("depth"), t.action)
 
     @torch.no_grad()
-    def reward(self, s, s_next, terminated, log_pi, actions: torch.Tensor) -> torch.Tensor:
+    def reward(self, t: Transitions) -> torch.Tensor:
         """``log D(s, a)`` (≤ 0)."""
-        return policy_reward(self.logits(s, s_next, terminated, log_pi, actions))
+        return policy_reward(self.logits(t))

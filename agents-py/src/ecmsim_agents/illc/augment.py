@@ -23,8 +23,9 @@ MIRROR_SIGNS = torch.tensor([-1.0, 1.0, 1.0, 1.0, -1.0, -1.0])
 
 
 def mirror_action(action: torch.Tensor) -> torch.Tensor:
-    """The mirrored image's action: ``(x, y, z, α, β, γ) → (−x, y, z, α, −β, −γ)``."""
-    return action * MIRROR_SIGNS.to(action)
+    """The mirrored image's action: ``(x, y, z, α, β, γ) → (−x, y, z, α, −β, −γ)`` (each of several
+    actions side by side in a ``[B, 6k]`` tensor, e.g. an action and the goal label)."""
+    return action * MIRROR_SIGNS.to(action).repeat(action.shape[-1] // 6)
 
 
 def augment(
@@ -35,7 +36,7 @@ def augment(
     jitter: float = 0.2,
     generator: torch.Generator | None = None,
 ):
-    """Augments a ``[B, H, W, 3]`` uint8 batch (and depth ``[B, H, W, 1]``, actions ``[B, 6]``).
+    """Augments a ``[B, H, W, 3]`` uint8 batch (and depth ``[B, H, W, 1]``, actions ``[B, 6k]``).
 
     Half of the samples are mirrored (when ``mirror``); every sample gets a brightness ×(1 ± j),
     contrast ×(1 ± j) and channel gains ×(1 ± j/2) with ``j = jitter``. Returns float RGB in

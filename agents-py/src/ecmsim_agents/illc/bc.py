@@ -17,13 +17,30 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
+from typing import NamedTuple
 
 import torch
+from torch.nn import functional as F
 
 from ..demos import DemoDataset
 from .augment import augment
 from .nets import ActorCritic
 from .progress import bar
+
+
+class BCLoss(NamedTuple):
+    """One batch's behaviour-cloning objective and its parts."""
+
+    objective: torch.Tensor
+    mse: torch.Tensor
+    nll: torch.Tensor
+    goal: torch.Tensor
+
+
+def goal_loss(net: ActorCritic, z: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """The auxiliary loss: Huber (δ = 1 action unit) of the goal head's prediction of the goal
+    relative to the camera (``demos.goal_action``), mean over dimensions."""
+    return F.smooth_l1_loss(net.goal(z), goal)
 
 
 def bc_loss(
@@ -33,22 +50,27 @@ def bc_loss(
     action: torch.Tensor,
     loss: str = "mse",
     fit_std: bool = True,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(objective, mse, nll)`` of one batch of expert transitions under ``loss``.
+    goal: torch.Tensor | None = None,
+    goal_coef: float = 0.0,
+) -> BCLoss:
+    """``(objective, mse, nll, goal)`` of one batch of expert transitions under ``loss``.
 
     ``mse`` is that of the mean action ``tanh(μ)`` (mean over dimensions), ``nll`` that of the
     expert actions under the tanh-Gaussian. With ``loss="mse"`` the objective is the MSE plus, if
     ``fit_std``, the NLL of the std head on detached features and mean; with ``nll`` it is the NLL.
+    With ``goal`` labels and a goal head, ``goal_coef`` × ``goal_loss`` is added (``goal`` is 0
+    otherwise).
     """
     z = net.features(rgb, depth)
     mu = net.mu(z)
     u = net.u_of_action(action)
     mse = ((torch.tanh(mu) - action) ** 2).mean()
+    aux = goal_loss(net, z, goal) if goal is not None and net.goal is not None and goal_coef else torch.zeros(())
     if loss == "nll":
         nll = -net.log_prob_u(mu, net.bounded_log_std(z), u).mean()
-        return nll, mse, nll
+        return BCLoss(nll + goal_coef * aux, mse, nll, aux)
     nll = -net.log_prob_u(mu.detach(), net.bounded_log_std(z.detach()), u).mean()
-    return (mse + nll if fit_std else mse), mse, nll
+    return BCLoss((mse + nll if fit_std else mse) + goal_coef * aux, mse, nll, aux)
 
 
 def train_bc(
@@ -62,18 +84,29 @@ def train_bc(
     jitter: float = 0.0,
     validate: Callable[[ActorCritic], float] | None = None,
     loss: str = "mse",
+    goal_coef: float = 0.0,
+    weight_decay: float = 0.0,
 ) -> list[dict]:
     """Fits the policy head and encoder to the expert actions with ``loss`` (``mse`` or ``nll``).
 
     ``validate(net)`` (higher is better) runs after every epoch; the best epoch's weights are kept.
-    Returns one row per epoch: ``epoch``, ``nll`` (of the expert actions under the tanh-Gaussian)
-    and ``mse`` (of the mean action), averaged over the epoch, and ``val`` when validating.
+    ``goal_coef`` weighs the auxiliary goal loss (the net needs a goal head, the demos goal labels);
+    ``weight_decay`` > 0 makes the optimizer AdamW. Returns one row per epoch: ``epoch``, ``nll``
+    (of the expert actions under the tanh-Gaussian), ``mse`` (of the mean action) and ``goal`` (the
+    auxiliary loss, 0 without it), averaged over the epoch, and ``val`` when validating.
     """
     if loss not in ("mse", "nll"):
         raise ValueError(f"unknown BC loss {loss!r} (mse, nll)")
     if epochs <= 0:
         return []
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    use_goal = goal_coef > 0
+    if use_goal and (net.goal is None or demos.goal is None):
+        raise ValueError("the goal loss needs a net with a goal head and demonstrations with goal labels")
+    opt = (
+        torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
+        if weight_decay > 0
+        else torch.optim.Adam(net.parameters(), lr=lr)
+    )
     std_params = set(net.log_std.parameters()) if loss == "mse" else set()
     clipped = [p for p in net.parameters() if p not in std_params]
     loader = torch.utils.data.DataLoader(demos, batch_size=batch_size, shuffle=True, drop_last=len(demos) > batch_size)
@@ -82,11 +115,15 @@ def train_bc(
     progress = bar(epochs * len(loader), "bc", "batch")
     for epoch in range(epochs):
         net.train()
-        sums, n = {"nll": 0.0, "mse": 0.0}, 0
+        sums, n = {"nll": 0.0, "mse": 0.0, "goal": 0.0}, 0
         for batch in loader:
             depth = batch.get("depth") if net.use_depth else None
-            rgb, depth, action = augment(batch["rgb"], depth, batch["action"], mirror=mirror, jitter=jitter)
-            objective, mse, nll = bc_loss(net, rgb, depth, action, loss)
+            # The goal label is mirrored with the action (the same units).
+            labels = torch.cat([batch["action"], batch["goal"]], dim=1) if use_goal else batch["action"]
+            rgb, depth, labels = augment(batch["rgb"], depth, labels, mirror=mirror, jitter=jitter)
+            action, goal = labels[:, :6], (labels[:, 6:] if use_goal else None)
+            objective, mse, nll, aux = bc_loss(net, rgb, depth, action, loss, goal=goal, goal_coef=goal_coef)
+            sums["goal"] += aux.item() * len(action)
             opt.zero_grad()
             objective.backward()
             # The std head's likelihood gradients are large while σ settles; kept out of the clip
@@ -99,6 +136,8 @@ def train_bc(
             progress.update()
         row = {"epoch": epoch + 1, **{k: v / max(n, 1) for k, v in sums.items()}}
         msg = f"bc epoch {epoch + 1}/{epochs}: mse {row['mse']:.4f}, nll {row['nll']:.3f}"
+        if use_goal:
+            msg += f", goal {row['goal']:.4f}"
         if validate is not None:
             net.eval()
             row["val"] = float(validate(net))

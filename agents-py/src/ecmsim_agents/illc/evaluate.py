@@ -59,10 +59,13 @@ def evaluate(
     depth: bool = True,
     seed: int = 12345,
     trace: bool = False,
+    scenes: list[str] | None = None,
+    show: bool = True,
 ) -> dict:
-    """Runs ``episodes`` episodes in every scene of ``split``; returns per-scene and overall metrics
-    (and, with ``trace``, every episode's poses)."""
-    names = client.info()["splits"][split]
+    """Runs ``episodes`` episodes in every scene of ``split`` (or of ``scenes``, a list of names);
+    returns per-scene and overall metrics (and, with ``trace``, every episode's poses). ``show``:
+    a progress bar."""
+    names = list(scenes) if scenes else client.info()["splits"][split]
     jobs = [(s, k) for s in names for k in range(episodes)]
     outcomes: dict[tuple[str, int], Episode] = {}
     traces = []
@@ -76,7 +79,7 @@ def evaluate(
             # Finished envs restart by themselves and run on uncounted until their wave ends.
             autoreset="next_step",
         ) as group,
-        bar(len(jobs), f"eval {split}", "episode") as progress,
+        bar(len(jobs), f"eval {split}", "episode", disable=not show) as progress,
     ):
         n = group.num_envs
         for start in range(0, len(jobs), n):

@@ -31,18 +31,60 @@ def obs_tensor(rgb: torch.Tensor, depth: torch.Tensor | None, use_depth: bool = 
     return x
 
 
-def _conv_stack(in_ch: int, channels: list[int]) -> nn.Sequential:
+POOLS = ("flatten", "mean", "spatial")
+
+
+def _conv_stack(in_ch: int, channels: list[int], strides: list[int] | None = None) -> nn.Sequential:
+    """3×3 convolutions with ReLU; by default stride 2 on every other layer (the image shrinks by
+    2**(len/2))."""
+    strides = strides or [2 if i % 2 == 0 else 1 for i in range(len(channels))]
+    if len(strides) != len(channels):
+        raise ValueError(f"{len(strides)} strides for {len(channels)} conv layers")
     layers: list[nn.Module] = []
     c = in_ch
-    for i, out in enumerate(channels):
-        # Stride 2 on every other layer: the image shrinks by 2**(len/2).
-        layers += [nn.Conv2d(c, out, 3, stride=2 if i % 2 == 0 else 1, padding=1), nn.ReLU()]
+    for out, stride in zip(channels, strides, strict=True):
+        layers += [nn.Conv2d(c, out, 3, stride=stride, padding=1), nn.ReLU()]
         c = out
     return nn.Sequential(*layers)
 
 
+def coord_channels(x: torch.Tensor) -> torch.Tensor:
+    """``x`` with two more channels, the pixel's column and row in [-1, 1] (CoordConv, Liu et al.
+    2018): a convolution is translation-invariant, and the task is about where things are."""
+    b, _, h, w = x.shape
+    ys = torch.linspace(-1.0, 1.0, h, dtype=x.dtype).view(1, 1, h, 1).expand(b, 1, h, w)
+    xs = torch.linspace(-1.0, 1.0, w, dtype=x.dtype).view(1, 1, 1, w).expand(b, 1, h, w)
+    return torch.cat([x, xs, ys], dim=1)
+
+
+class SpatialSoftmax(nn.Module):
+    """Keypoints of a feature map (Levine et al. 2016; robomimic's visual encoder): per channel, a
+    softmax over the image (learned temperature) and the expected column and row in [-1, 1] under
+    it, plus the expected value of a ``[B, 1, H, W]`` map (the depth) there: where each feature is,
+    and how far, in a few numbers that do not depend on which pixel it sits on."""
+
+    def __init__(self):
+        super().__init__()
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+
+    def forward(self, x: torch.Tensor, value: torch.Tensor | None = None) -> torch.Tensor:
+        """``[B, C, h, w]`` → ``[B, 2C]`` (x, y of each channel) or ``[B, 3C]`` with ``value``."""
+        b, c, h, w = x.shape
+        att = torch.softmax(x.flatten(2) / self.log_temperature.exp(), dim=-1)  # [B, C, hw]
+        ys = torch.linspace(-1.0, 1.0, h, dtype=x.dtype).view(h, 1).expand(h, w).reshape(-1)
+        xs = torch.linspace(-1.0, 1.0, w, dtype=x.dtype).view(1, w).expand(h, w).reshape(-1)
+        out = [att @ xs, att @ ys]
+        if value is not None:
+            v = nn.functional.adaptive_avg_pool2d(value, (h, w)).flatten(2)  # [B, 1, hw]
+            out.append((att * v).sum(-1))
+        return torch.cat(out, dim=-1)
+
+
 def _pooled_size(conv: nn.Module, in_ch: int, size: tuple[int, int], pool: str) -> int:
     """Length of the conv features after pooling, for a ``(height, width)`` input."""
+    if pool == "spatial":
+        # Keypoints (x, y, depth) and the mean of each channel.
+        return 4 * [m for m in conv if isinstance(m, nn.Conv2d)][-1].out_channels
     with torch.no_grad():
         return _pool(conv(torch.zeros(1, in_ch, *size)), pool).shape[-1]
 
@@ -57,23 +99,50 @@ def _pool(x: torch.Tensor, pool: str) -> torch.Tensor:
         return x.flatten(1)
     if pool == "mean":
         return x.mean(dim=(2, 3))
-    raise ValueError(f"unknown pooling {pool!r} (flatten, mean)")
+    raise ValueError(f"unknown pooling {pool!r} ({', '.join(POOLS)})")
 
 
 class Encoder(nn.Module):
-    """The shared 6-layer CNN (paper Fig. 2b), its feature map flattened (or averaged), then an MLP."""
+    """The shared 6-layer CNN (paper Fig. 2b), its feature map pooled, then an MLP.
 
-    def __init__(self, in_ch: int, channels: list[int], hidden: int, size: tuple[int, int], pool: str = "flatten"):
+    ``pool``: ``flatten`` (the map as it is: every image position has its own weights), ``mean``
+    (global average: position-blind) or ``spatial`` (``SpatialSoftmax`` keypoints with their depth,
+    and the channel means). ``coord_conv`` adds pixel-coordinate input channels; ``strides`` sets
+    each layer's stride (default 2, 1, 2, 1, 2, 1).
+    """
+
+    def __init__(
+        self,
+        in_ch: int,
+        channels: list[int],
+        hidden: int,
+        size: tuple[int, int],
+        pool: str = "flatten",
+        coord_conv: bool = False,
+        strides: list[int] | None = None,
+    ):
         super().__init__()
         assert len(channels) == 6, "the paper's encoder has 6 conv layers"
+        if pool not in POOLS:
+            raise ValueError(f"unknown pooling {pool!r} ({', '.join(POOLS)})")
         self.pool = pool
-        self.conv = _conv_stack(in_ch, channels)
-        n = _pooled_size(self.conv, in_ch, size, pool)
+        self.coord_conv = coord_conv
+        c0 = in_ch + (2 if coord_conv else 0)
+        self.conv = _conv_stack(c0, channels, strides)
+        self.keypoints = SpatialSoftmax() if pool == "spatial" else None
+        n = _pooled_size(self.conv, c0, size, pool)
         self.mlp = nn.Sequential(nn.Linear(n, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Features of a ``[B, C, H, W]`` input."""
-        return self.mlp(_pool(self.conv(x), self.pool))
+        """Features of a ``[B, C, H, W]`` input (depth, if any, is its channel 3)."""
+        h = self.conv(coord_channels(x) if self.coord_conv else x)
+        if self.keypoints is not None:
+            depth = x[:, 3:4] if x.shape[1] > 3 else None
+            kp = self.keypoints(h, depth)
+            if depth is None:
+                kp = torch.cat([kp, torch.zeros_like(kp[:, : h.shape[1]])], dim=-1)
+            return self.mlp(torch.cat([kp, h.mean(dim=(2, 3))], dim=-1))
+        return self.mlp(_pool(h, self.pool))
 
 
 class ActorCritic(nn.Module):
@@ -91,6 +160,9 @@ class ActorCritic(nn.Module):
         detach_value: bool = True,
         size: tuple[int, int] = (128, 160),
         pool: str = "flatten",
+        coord_conv: bool = False,
+        strides: list[int] | None = None,
+        goal_head: bool = False,
     ):
         super().__init__()
         self.use_depth = use_depth
@@ -98,10 +170,14 @@ class ActorCritic(nn.Module):
         # encoder is the prior's, and value gradients from the first, noisy adversarial returns
         # overwrote it (rollout SR 46 % → 0 % in 3 value-only iterations when they flowed).
         self.detach_value = detach_value
-        self.encoder = Encoder(4 if use_depth else 3, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool)
+        self.encoder = Encoder(
+            4 if use_depth else 3, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool, coord_conv, strides
+        )
         self.mu = nn.Linear(hidden, 6)
         self.log_std = nn.Linear(hidden, 6)
         self.value = nn.Linear(hidden, 1)
+        # The auxiliary head: the goal's pose relative to the camera, in action units (bc.py).
+        self.goal = nn.Linear(hidden, 6) if goal_head else None
 
     def features(self, rgb, depth) -> torch.Tensor:
         """The last shared layer's features (t-SNE, Fig. 6a)."""
@@ -161,6 +237,9 @@ class SmallNet(nn.Module):
         extra: int = 0,
         size: tuple[int, int] = (128, 160),
         pool: str = "flatten",
+        coord_conv: bool = False,
+        strides: list[int] | None = None,
+        goal_head: bool = False,
     ):
         super().__init__()
         self.use_depth = use_depth

@@ -4,6 +4,8 @@ actor-critic (TorchRL's ``ClipPPOLoss`` would run the shared encoder twice per m
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
@@ -81,3 +83,43 @@ def ppo_loss(net: ActorCritic, batch: TensorDict, cfg, use_depth: bool, value_on
             "clip_frac": float(((ratio - 1).abs() > cfg.clip).float().mean()),
         }
     return loss, stats
+
+
+def ppo_update(
+    net: ActorCritic,
+    opt: torch.optim.Optimizer,
+    flat: TensorDict,
+    cfg,
+    use_depth: bool,
+    value_only: bool = False,
+    extra_loss: Callable[[], tuple[torch.Tensor, dict]] | None = None,
+) -> dict:
+    """``cfg.ppo_epochs`` epochs of minibatches over a rollout with ``advantage`` and
+    ``value_target``; ``extra_loss()`` (e.g. the BC term) is added to every minibatch's loss when
+    the policy trains. With ``cfg.target_kl`` > 0 the epochs stop once an epoch's mean approximate
+    KL exceeds 1.5 × the target (the policy has moved far enough on this data). Returns the mean
+    of each statistic and ``ppo_epochs_run``."""
+    sums: dict[str, float] = {}
+    batches = epochs_run = 0
+    for _ in range(cfg.ppo_epochs):
+        kl_sum, kl_n = 0.0, 0
+        for idx in torch.randperm(len(flat)).split(cfg.batch_size):
+            loss, stats = ppo_loss(net, flat[idx], cfg, use_depth, value_only=value_only)
+            if extra_loss is not None and not value_only:
+                extra, extra_stats = extra_loss()
+                loss = loss + extra
+                stats.update(extra_stats)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+            opt.step()
+            for k, v in stats.items():
+                sums[k] = sums.get(k, 0.0) + v
+            batches += 1
+            kl_sum, kl_n = kl_sum + stats["approx_kl"], kl_n + 1
+        epochs_run += 1
+        if cfg.target_kl > 0 and not value_only and kl_sum / max(kl_n, 1) > 1.5 * cfg.target_kl:
+            break
+    out = {k: v / max(batches, 1) for k, v in sums.items()}
+    out["ppo_epochs_run"] = epochs_run
+    return out

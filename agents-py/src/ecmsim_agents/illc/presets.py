@@ -27,8 +27,24 @@ class Config:
     pool: str = "flatten"
     """How conv features enter the MLPs: ``flatten`` (keeps where things are) or ``mean`` (global
     average pooling, position-blind; the first version's choice, kept for comparison)."""
+    coord_conv: bool = False
+    """Add pixel-coordinate channels to the encoder's input (CoordConv)."""
+    strides: list[int] = field(default_factory=list)
+    """Stride of each conv layer (empty: 2, 1, 2, 1, 2, 1)."""
     bc_loss: str = "mse"
     """``mse`` (mean action regressed, std by likelihood around it) or ``nll`` (paper Eq. 5); see bc.py."""
+    bc_goal_coef: float = 0.0
+    """Weight of the auxiliary loss on the goal's pose relative to the camera (a head of its own;
+    the label comes free with every demonstration state; 0 = no head)."""
+    bc_weight_decay: float = 0.0
+    """AdamW weight decay of behaviour cloning (0 = Adam)."""
+    val_scenes: int = 0
+    """Training scenes held out as validation (never trained on): BC keeps its best epoch on them,
+    and the adversarial phase is watched on them (0 = none)."""
+    val_episodes: int = 20
+    """Validation episodes per held-out scene."""
+    val_every: int = 10
+    """Adversarial iterations between validations."""
     bc_mirror: bool = False
     """Mirror half of every BC minibatch left–right, with the action mirrored (illc/augment.py)."""
     bc_jitter: float = 0.0
@@ -74,6 +90,11 @@ class Config:
     """Gradient clipping."""
     value_warmup: int = 5
     """First iterations train only the value head (the prior policy stays as it is)."""
+    target_kl: float = 0.0
+    """Stop an iteration's PPO epochs once the mean approximate KL of one exceeds 1.5 × this
+    (0 = always ``ppo_epochs``)."""
+    disc_gp: float = 0.0
+    """Weight of the discriminator's R1 gradient penalty at expert transitions (0 = none)."""
     disc_lr: float = 3e-4
     """Discriminator learning rate (paper: 3e-4)."""
     disc_steps: int = 16

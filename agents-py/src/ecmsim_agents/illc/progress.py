@@ -11,9 +11,13 @@ import sys
 from tqdm import tqdm
 
 
-def bar(total: int, desc: str, unit: str = "it", initial: int = 0) -> tqdm:
-    """A progress bar to stderr, hidden when stderr is not a terminal, cleared when done."""
-    return tqdm(total=total, desc=desc, unit=unit, initial=initial, disable=None, leave=False, file=sys.stderr)
+def bar(total: int, desc: str, unit: str = "it", initial: int = 0, disable: bool = False) -> tqdm:
+    """A progress bar to stderr, hidden when stderr is not a terminal (or when ``disable``),
+    cleared when done."""
+    return tqdm(
+        total=total, desc=desc, unit=unit, initial=initial, disable=True if disable else None, leave=False,
+        file=sys.stderr,
+    )  # fmt: skip
 
 
 def log_line(msg: str) -> None:

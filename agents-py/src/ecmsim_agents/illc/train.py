@@ -14,16 +14,18 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import torch
 from torchrl.collectors import Collector
 
 from ..client import Client
 from ..demos import DemoDataset
 from ..torchrl_env import ECMSimTorchEnv
-from .adversarial import AIRL, GAIL, discriminator_loss
+from .adversarial import AIRL, GAIL, expert_transitions, rollout_reward, rollout_transitions, update_discriminator
 from .bc import bc_loss, train_bc
+from .evaluate import evaluate, net_policy
 from .nets import ActorCritic
-from .ppo import collector_policy, gae, obs_of, ppo_loss
+from .ppo import collector_policy, gae, ppo_update
 from .presets import Config
 from .progress import bar, log_line
 
@@ -57,7 +59,16 @@ def save_atomic(obj, path: Path) -> None:
 
 def make_net(cfg: Config) -> ActorCritic:
     """The actor-critic of a config."""
-    return ActorCritic(cfg.use_depth, list(cfg.channels), cfg.hidden, size=(cfg.height, cfg.width), pool=cfg.pool)
+    return ActorCritic(
+        cfg.use_depth,
+        list(cfg.channels),
+        cfg.hidden,
+        size=(cfg.height, cfg.width),
+        pool=cfg.pool,
+        coord_conv=cfg.coord_conv,
+        strides=list(cfg.strides) or None,
+        goal_head=cfg.bc_goal_coef > 0,
+    )
 
 
 def load_policy(run: Path, file: str = "policy.pt") -> tuple[ActorCritic, Config]:
@@ -68,6 +79,32 @@ def load_policy(run: Path, file: str = "policy.pt") -> tuple[ActorCritic, Config
     net.load_state_dict(blob["net"])
     net.eval()
     return net, cfg
+
+
+def validation_split(train_scenes: list[str], cfg: Config) -> tuple[list[str], list[str]]:
+    """``(fit, validation)``: ``cfg.val_scenes`` training scenes drawn by ``cfg.seed`` are held out
+    (never trained on, by BC or the adversarial phase), the rest is trained on."""
+    if cfg.val_scenes <= 0:
+        return list(train_scenes), []
+    if cfg.val_scenes >= len(train_scenes):
+        raise ValueError(f"val_scenes={cfg.val_scenes} leaves none of the {len(train_scenes)} training scenes")
+    order = np.random.default_rng(cfg.seed).permutation(len(train_scenes))
+    held = set(order[: cfg.val_scenes].tolist())
+    return (
+        [s for i, s in enumerate(train_scenes) if i not in held],
+        [s for i, s in enumerate(train_scenes) if i in held],
+    )
+
+
+def validation_sr(client: Client, net: ActorCritic, cfg: Config, scenes: list[str]) -> float:
+    """SR (%) of the deterministic policy on the held-out training scenes, from their canonical
+    evaluation starts (the same starts every time, so values are comparable across a run)."""
+    net.eval()
+    r = evaluate(
+        client, net_policy(net), episodes=cfg.val_episodes, num_envs=cfg.eval_envs, width=cfg.width,
+        height=cfg.height, depth=cfg.use_depth, scenes=scenes, show=False,
+    )  # fmt: skip
+    return float(r["summary"]["success_rate"]["mean"])
 
 
 def load_demos(client: Client, cfg: Config) -> DemoDataset:
@@ -97,7 +134,12 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
     phase = ckpt["phase"] if ckpt else "bc"
     t0 = time.monotonic()
     demos = load_demos(client, cfg)
+    fit, val = validation_split(demos.scenes, cfg)
+    if val:
+        demos = demos.subset(fit)
+        log(f"validation: {len(val)} training scenes held out ({', '.join(val)})")
     log(f"{len(demos)} demonstration transitions from {len(demos.scenes)} scenes ({time.monotonic() - t0:.1f} s)")
+    validate = (lambda n: validation_sr(client, n, cfg, val)) if val else None
     if phase == "bc":
         if cfg.algo in ("illc", "bc"):
             hist = train_bc(
@@ -109,7 +151,10 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
                 log,
                 mirror=cfg.bc_mirror,
                 jitter=cfg.bc_jitter,
+                validate=validate,
                 loss=cfg.bc_loss,
+                goal_coef=cfg.bc_goal_coef,
+                weight_decay=cfg.bc_weight_decay,
             )
             with open(out / "bc_log.csv", "w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=list(hist[0]) if hist else ["epoch", "nll"])
@@ -120,13 +165,39 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
         phase = "adversarial" if cfg.algo != "bc" else "done"
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
     if phase == "adversarial":
-        adversarial(cfg, net, demos, client, out, ckpt if ckpt and ckpt["phase"] == "adversarial" else None, log)
+        adversarial(
+            cfg,
+            net,
+            demos,
+            client,
+            out,
+            ckpt if ckpt and ckpt["phase"] == "adversarial" else None,
+            log,
+            fit if val else None,
+            validate,
+        )
     save_atomic({"config": cfg.to_dict(), "net": net.state_dict()}, out / "policy.pt")
     return out / "policy.pt"
 
 
-def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Client, out: Path, ckpt, log) -> None:
-    """PPO against the AIRL (illc, ppo) or GAIL discriminator, rollouts from all training scenes."""
+def adversarial(
+    cfg: Config,
+    net: ActorCritic,
+    demos: DemoDataset,
+    client: Client,
+    out: Path,
+    ckpt,
+    log,
+    scenes: list[str] | None = None,
+    validate=None,
+) -> None:
+    """PPO against the AIRL (illc, ppo) or GAIL discriminator, rollouts from the training scenes
+    (``scenes``: those not held out).
+
+    With ``validate(net)`` (SR on held-out training scenes), the policy is validated before the
+    first update and every ``cfg.val_every`` iterations, and the best one (the prior unless an
+    iterate beats it) is what the run keeps: the phase cannot end below its prior there.
+    """
     airl = cfg.algo in ("illc", "ppo")
     size = (cfg.height, cfg.width)
     disc = (
@@ -144,8 +215,15 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
         start = ckpt["iteration"]
     n, t = cfg.num_envs, cfg.rollout_steps
     env = ECMSimTorchEnv(
-        n, client=client, split="train", width=cfg.width, height=cfg.height, depth=cfg.use_depth, seed=cfg.seed + start
-    )
+        n, client=client, split=None if scenes else "train", scenes=scenes, width=cfg.width, height=cfg.height,
+        depth=cfg.use_depth, seed=cfg.seed + start,
+    )  # fmt: skip
+    best_path = out / "best.pt"
+    best_val = ckpt.get("best_val") if ckpt else None
+    if validate is not None and best_val is None:
+        best_val = validate(net)
+        save_atomic({"net": net.state_dict(), "iteration": start}, best_path)
+        log(f"[{cfg.algo}] validation SR before the adversarial phase {best_val:.2f}%")
     collector = Collector(
         env, collector_policy(net), frames_per_batch=n * t, total_frames=-1, auto_register_policy_transforms=False
     )
@@ -156,7 +234,8 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
     log_path = out / "log.csv"
     fields = [
         "iteration", "frames", "minutes", "disc_loss", "d_expert", "d_policy", "adv_reward", "task_reward",
-        "episodes", "rollout_sr", "value_loss", "approx_kl", "clip_frac", "bc_mse",
+        "episodes", "rollout_sr", "value_loss", "approx_kl", "clip_frac", "bc_mse", "ppo_epochs_run",
+        "grad_penalty", "val_sr",
     ]  # fmt: skip
     new_log = not log_path.exists() or start == 0
     logf = open(log_path, "w" if new_log else "a", newline="")
@@ -165,38 +244,31 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
         writer.writeheader()
     t0 = time.monotonic()
     d = cfg.use_depth
-    # GAIL's discriminator also reads the action.
-    extra = (lambda x: (x["action"],)) if not airl else (lambda x: ())
     progress = bar(cfg.iterations, cfg.algo, "iter", initial=min(start, cfg.iterations))
+
+    def bc_term() -> tuple[torch.Tensor, dict]:
+        e = expert_rb.sample()
+        bc, mse, *_ = bc_loss(net, e["rgb"], e["depth"] if d else None, e["action"], cfg.bc_loss, False)
+        return cfg.bc_coef * bc, {"bc_mse": mse.item()}
+
     try:
         for it, td in enumerate(collector, start=start):
             if it >= cfg.iterations or (cfg.max_minutes and time.monotonic() - t0 > 60 * cfg.max_minutes):
                 break
             flat = td.reshape(-1)
             # Discriminator: expert transitions (label 1) against this rollout (label 0).
-            d_loss = d_e = d_p = 0.0
-            for _ in range(cfg.disc_steps):
-                e = expert_rb.sample()
-                p = flat[torch.randint(len(flat), (cfg.batch_size,))]
-                with torch.no_grad():
-                    log_pi_e = net.log_prob(e["rgb"], e["depth"] if d else None, e["action"])
-                le = disc.logits(obs_of(e, d), obs_of(e["next"], d), e["next", "done"], log_pi_e, *extra(e))
-                lp = disc.logits(
-                    obs_of(p, d), obs_of(p["next"], d), p["next", "terminated"], p["sample_log_prob"], *extra(p)
-                )
-                loss = discriminator_loss(le, lp)
-                opt_d.zero_grad()
-                loss.backward()
-                opt_d.step()
-                d_loss += loss.item() / cfg.disc_steps
-                d_e += torch.sigmoid(le).mean().item() / cfg.disc_steps
-                d_p += torch.sigmoid(lp).mean().item() / cfg.disc_steps
+            disc_stats = update_discriminator(
+                disc,
+                opt_d,
+                lambda: expert_transitions(expert_rb.sample(), net, d),
+                lambda flat=flat: rollout_transitions(flat[torch.randint(len(flat), (cfg.batch_size,))], d),
+                cfg.disc_steps,
+                cfg.disc_gp,
+            )
+            d_e, d_p = disc_stats["d_expert"], disc_stats["d_policy"]
             # Rewards of the whole rollout under the updated discriminator, values, GAE.
+            reward = rollout_reward(disc, rollout_transitions(flat, d))
             with torch.no_grad():
-                reward = disc.reward(
-                    obs_of(flat, d), obs_of(flat["next"], d), flat["next", "terminated"], flat["sample_log_prob"],
-                    *extra(flat),
-                )  # fmt: skip
                 next_value = net(flat["next", "rgb"], flat["next", "depth"] if d else None)[2]
             # log D ≤ 0, scaled by its running std (not centred: its sign is what makes reaching the
             # goal early worth it) and clipped below: it spans orders of magnitude as D sharpens.
@@ -218,39 +290,32 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
                 cfg.lmbda,
             )
             flat["advantage"], flat["value_target"] = adv.reshape(-1), target.reshape(-1)
-            stats_sum: dict[str, float] = {}
-            batches = 0
-            for _ in range(cfg.ppo_epochs):
-                for idx in torch.randperm(len(flat)).split(cfg.batch_size):
-                    value_only = it < cfg.value_warmup
-                    loss, stats = ppo_loss(net, flat[idx], cfg, d, value_only=value_only)
-                    if cfg.bc_coef > 0 and not value_only:
-                        e = expert_rb.sample()
-                        bc, mse, _ = bc_loss(net, e["rgb"], e["depth"] if d else None, e["action"], cfg.bc_loss, False)
-                        loss = loss + cfg.bc_coef * bc
-                        stats["bc_mse"] = mse.item()
-                    opt_pi.zero_grad()
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
-                    opt_pi.step()
-                    for k, v in stats.items():
-                        stats_sum[k] = stats_sum.get(k, 0.0) + v
-                    batches += 1
+            ppo_stats = ppo_update(
+                net, opt_pi, flat, cfg, d, value_only=it < cfg.value_warmup,
+                extra_loss=bc_term if cfg.bc_coef > 0 else None,
+            )  # fmt: skip
             done = flat["next", "done"].reshape(-1)
             wins = (flat["next", "success"].reshape(-1) & flat["next", "terminated"].reshape(-1)).sum()
             row = {
                 "iteration": it + 1,
                 "frames": (it + 1) * n * t,
                 "minutes": round((time.monotonic() - t0) / 60, 3),
-                "disc_loss": round(d_loss, 4),
+                "disc_loss": round(disc_stats["disc_loss"], 4),
+                "grad_penalty": round(disc_stats["grad_penalty"], 4),
                 "d_expert": round(d_e, 3),
                 "d_policy": round(d_p, 3),
                 "adv_reward": round(float(reward.mean()), 4),
                 "task_reward": round(float(flat["next", "reward"].mean()), 4),
                 "episodes": int(done.sum()),
                 "rollout_sr": round(100 * float(wins) / max(int(done.sum()), 1), 2),
-                **{k: round(v / max(batches, 1), 5) for k, v in stats_sum.items()},
+                **{k: round(v, 5) for k, v in ppo_stats.items()},
             }
+            if validate is not None and ((it + 1) % cfg.val_every == 0 or it + 1 == cfg.iterations):
+                row["val_sr"] = round(validate(net), 2)
+                if row["val_sr"] > best_val:
+                    best_val = row["val_sr"]
+                    save_atomic({"net": net.state_dict(), "iteration": it + 1}, best_path)
+                net.train()
             writer.writerow(row)
             logf.flush()
             progress.set_postfix({"D(e)": f"{d_e:.2f}", "D(p)": f"{d_p:.2f}", "SR": f"{row['rollout_sr']:.0f}%"})
@@ -269,6 +334,7 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
                     "opt_pi": opt_pi.state_dict(),
                     "opt_d": opt_d.state_dict(),
                     "reward_scale": dict(reward_scale.__dict__),
+                    "best_val": best_val,
                 },
                 out / "checkpoint.pt",
             )
@@ -277,3 +343,7 @@ def adversarial(cfg: Config, net: ActorCritic, demos: DemoDataset, client: Clien
         logf.close()
         collector.shutdown()
         env.close()
+    if validate is not None and best_path.exists():
+        best = torch.load(best_path, weights_only=False)
+        net.load_state_dict(best["net"])
+        log(f"[{cfg.algo}] keeping iteration {best['iteration']} (validation SR {best_val:.2f}%)")
