@@ -71,8 +71,9 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                 client_id: "py-4f1c".into(),
                 num_envs: 1,
                 split: Some("train".into()),
-                width: Some(2),
-                height: Some(2),
+                // The smallest image a server accepts (8..=4096 px a side).
+                width: Some(8),
+                height: Some(8),
                 seed: 7,
                 ..Default::default()
             }),
@@ -83,8 +84,8 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                 group: 5234199773127,
                 num_envs: 1,
                 scenes: vec!["scene-000".into()],
-                width: 2,
-                height: 2,
+                width: 8,
+                height: 8,
                 depth: DepthEncoding::Float32,
                 depth_u16_scale_mm: DEPTH_U16_SCALE_MM,
                 episode: EpisodeLimits {
@@ -94,10 +95,10 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                 },
                 autoreset: Autoreset::NextStep,
                 intrinsics: vec![CameraIntrinsics {
-                    fx: 1.5625,
-                    fy: 1.953125,
-                    cx: 0.5,
-                    cy: 0.5,
+                    fx: 6.25,
+                    fy: 7.8125,
+                    cx: 3.5,
+                    cy: 3.5,
                 }],
             }),
         ),
@@ -122,8 +123,8 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
             "step-reply",
             encode(&StepReply {
                 obs: Obs {
-                    rgb: Tensor::from_bytes(DType::Uint8, &[1, 2, 2, 3], (0..12).collect::<Vec<u8>>()),
-                    depth: Some(Tensor::from_f32(&[1, 2, 2], &[40.0, 40.5, 0.0, 41.0])),
+                    rgb: Tensor::from_bytes(DType::Uint8, &[1, 8, 8, 3], (0..192).collect::<Vec<u8>>()),
+                    depth: Some(Tensor::from_f32(&[1, 8, 8], &example_depth())),
                 },
                 reward: Tensor::from_f32(&[1], &[0.125]),
                 terminated: Tensor::from_bool(&[false]),
@@ -209,6 +210,17 @@ fn hex(bytes: &[u8]) -> String {
     out
 }
 
+/// The step reply's 8×8 depth: 40 mm rising by 0.5 mm a pixel, one empty pixel (0).
+fn example_depth() -> Vec<f32> {
+    (0..64)
+        .map(|i| if i == 2 { 0.0 } else { 40.0 + 0.5 * i as f32 })
+        .collect()
+}
+
+/// The longest binary the decoded view shows in full; longer ones show their first 16 bytes and
+/// `…` (the hex dump has every byte).
+const SHOWN_BIN_BYTES: usize = 64;
+
 /// The decoded value, JSON-like; binary shown as `bin(n) <hex>`.
 fn show(v: &rmpv::Value, indent: usize, out: &mut String) {
     let pad = "  ".repeat(indent + 1);
@@ -250,8 +262,13 @@ fn show(v: &rmpv::Value, indent: usize, out: &mut String) {
             write!(out, "{}]", "  ".repeat(indent)).unwrap();
         }
         rmpv::Value::Binary(b) => {
-            let h: String = b.iter().map(|x| format!("{x:02x}")).collect();
-            write!(out, "bin({}) {h}", b.len()).unwrap();
+            let h: String = b
+                .iter()
+                .take(if b.len() > SHOWN_BIN_BYTES { 16 } else { b.len() })
+                .map(|x| format!("{x:02x}"))
+                .collect();
+            let more = if b.len() > SHOWN_BIN_BYTES { "…" } else { "" };
+            write!(out, "bin({}) {h}{more}", b.len()).unwrap();
         }
         rmpv::Value::String(s) => write!(out, "{:?}", s.as_str().unwrap_or("")).unwrap(),
         other => write!(out, "{other}").unwrap(),
@@ -323,10 +340,7 @@ fn protocol_md_examples_match_the_encoder() {
 fn examples_round_trip() {
     let ex: BTreeMap<_, _> = examples().into_iter().collect();
     let step: StepReply<'_> = decode(&ex["step-reply"]).unwrap();
-    assert_eq!(
-        step.obs.depth.unwrap().to_f32().unwrap(),
-        vec![40.0, 40.5, 0.0, 41.0]
-    );
+    assert_eq!(step.obs.depth.unwrap().to_f32().unwrap(), example_depth());
     assert_eq!(step.info.pose.to_f64().unwrap()[6], 1.0);
     let req: Step<'_> = decode(&ex["step-request"]).unwrap();
     assert_eq!(req.actions.to_f64_lossless().unwrap()[2], -1.0);
