@@ -9,6 +9,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from ecmsim_agents.demos import _goal_labels, goal_action
+from ecmsim_agents.illc.adversarial import AIRL, Transitions
 from ecmsim_agents.illc.augment import mirror_action
 from ecmsim_agents.illc.bc import bc_loss, goal_loss
 from ecmsim_agents.illc.nets import ActorCritic, SpatialSoftmax, coord_channels
@@ -25,6 +26,7 @@ def test_encoder_shapes(pool):
     net = ActorCritic(True, [8, 8, 16, 16, 16, 16], 32, size=(32, 40), pool=pool, coord_conv=True,
                       strides=[2, 1, 1, 1, 1, 1], goal_head=True)  # fmt: skip
     rgb, depth = obs()
+    o = {"rgb": rgb, "depth": depth}
     mu, log_std, v = net(rgb, depth)
     assert mu.shape == (3, 6) and log_std.shape == (3, 6) and v.shape == (3,)
     assert net.goal(net.features(rgb, depth)).shape == (3, 6)
@@ -34,6 +36,10 @@ def test_encoder_shapes(pool):
     # Without depth the keypoints have no depth to read.
     rgb_only = ActorCritic(False, [8] * 6, 32, size=(32, 40), pool=pool)
     assert rgb_only(rgb, None)[0].shape == (3, 6)
+    depth_only = ActorCritic(True, [8] * 6, 32, size=(32, 40), pool=pool, use_rgb=False)
+    assert depth_only.encoder.conv[0].in_channels == 1 and depth_only(rgb, depth)[0].shape == (3, 6)
+    # The discriminators' small nets pool the same way.
+    assert AIRL(True, 0.9, size=(32, 40), pool=pool).f(Transitions(o, o, torch.zeros(3), None, None)).shape == (3,)
 
 
 def test_strides_must_match_layers():

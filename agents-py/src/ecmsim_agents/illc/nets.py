@@ -21,14 +21,19 @@ LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
 ACTION_EPS = 1e-3
 
 
-def obs_tensor(rgb: torch.Tensor, depth: torch.Tensor | None, use_depth: bool = True) -> torch.Tensor:
-    """``[B, C, H, W]`` float input from uint8 RGB ``[B, H, W, 3]`` and depth mm ``[B, H, W, 1]``."""
-    x = rgb.permute(0, 3, 1, 2).float() / 255.0
+def obs_tensor(
+    rgb: torch.Tensor, depth: torch.Tensor | None, use_depth: bool = True, use_rgb: bool = True
+) -> torch.Tensor:
+    """``[B, C, H, W]`` float input from uint8 RGB ``[B, H, W, 3]`` and depth mm ``[B, H, W, 1]``
+    (RGB channels first; ``use_rgb=False`` leaves them out: depth alone)."""
+    parts = [rgb.permute(0, 3, 1, 2).float() / 255.0] if use_rgb else []
     if use_depth:
         if depth is None:
             raise ValueError("this network takes depth, and the observation has none")
-        x = torch.cat([x, depth.permute(0, 3, 1, 2).float() / DEPTH_SCALE_MM], dim=1)
-    return x
+        parts.append(depth.permute(0, 3, 1, 2).float() / DEPTH_SCALE_MM)
+    if not parts:
+        raise ValueError("a network needs RGB, depth or both")
+    return torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
 
 
 POOLS = ("flatten", "mean", "spatial")
@@ -102,6 +107,21 @@ def _pool(x: torch.Tensor, pool: str) -> torch.Tensor:
     raise ValueError(f"unknown pooling {pool!r} ({', '.join(POOLS)})")
 
 
+def _pooled(
+    h: torch.Tensor, x: torch.Tensor, pool: str, keypoints: SpatialSoftmax | None, depth_channel: int | None
+) -> torch.Tensor:
+    """Conv features ``h`` of the input ``x`` pooled to ``[B, F]``; ``spatial``: the keypoints
+    (with the depth of channel ``depth_channel`` of ``x`` there, 0 without depth) and the channel
+    means."""
+    if keypoints is None:
+        return _pool(h, pool)
+    depth = x[:, depth_channel : depth_channel + 1] if depth_channel is not None else None
+    kp = keypoints(h, depth)
+    if depth is None:
+        kp = torch.cat([kp, torch.zeros_like(kp[:, : h.shape[1]])], dim=-1)
+    return torch.cat([kp, h.mean(dim=(2, 3))], dim=-1)
+
+
 class Encoder(nn.Module):
     """The shared 6-layer CNN (paper Fig. 2b), its feature map pooled, then an MLP.
 
@@ -120,9 +140,11 @@ class Encoder(nn.Module):
         pool: str = "flatten",
         coord_conv: bool = False,
         strides: list[int] | None = None,
+        depth_channel: int | None = 3,
     ):
         super().__init__()
         assert len(channels) == 6, "the paper's encoder has 6 conv layers"
+        self.depth_channel = depth_channel
         if pool not in POOLS:
             raise ValueError(f"unknown pooling {pool!r} ({', '.join(POOLS)})")
         self.pool = pool
@@ -134,15 +156,9 @@ class Encoder(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(n, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Features of a ``[B, C, H, W]`` input (depth, if any, is its channel 3)."""
+        """Features of a ``[B, C, H, W]`` input (depth, if any, is channel ``depth_channel``)."""
         h = self.conv(coord_channels(x) if self.coord_conv else x)
-        if self.keypoints is not None:
-            depth = x[:, 3:4] if x.shape[1] > 3 else None
-            kp = self.keypoints(h, depth)
-            if depth is None:
-                kp = torch.cat([kp, torch.zeros_like(kp[:, : h.shape[1]])], dim=-1)
-            return self.mlp(torch.cat([kp, h.mean(dim=(2, 3))], dim=-1))
-        return self.mlp(_pool(h, self.pool))
+        return self.mlp(_pooled(h, x, self.pool, self.keypoints, self.depth_channel))
 
 
 class ActorCritic(nn.Module):
@@ -163,15 +179,19 @@ class ActorCritic(nn.Module):
         coord_conv: bool = False,
         strides: list[int] | None = None,
         goal_head: bool = False,
+        use_rgb: bool = True,
     ):
         super().__init__()
         self.use_depth = use_depth
+        self.use_rgb = use_rgb
+        in_ch = 3 * use_rgb + use_depth
+        depth_channel = (3 if use_rgb else 0) if use_depth else None
         # The critic reads the shared features but does not train them (docs/decisions.md): the
         # encoder is the prior's, and value gradients from the first, noisy adversarial returns
         # overwrote it (rollout SR 46 % → 0 % in 3 value-only iterations when they flowed).
         self.detach_value = detach_value
         self.encoder = Encoder(
-            4 if use_depth else 3, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool, coord_conv, strides
+            in_ch, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool, coord_conv, strides, depth_channel
         )
         self.mu = nn.Linear(hidden, 6)
         self.log_std = nn.Linear(hidden, 6)
@@ -181,7 +201,7 @@ class ActorCritic(nn.Module):
 
     def features(self, rgb, depth) -> torch.Tensor:
         """The last shared layer's features (t-SNE, Fig. 6a)."""
-        return self.encoder(obs_tensor(rgb, depth, self.use_depth))
+        return self.encoder(obs_tensor(rgb, depth, self.use_depth, self.use_rgb))
 
     def bounded_log_std(self, z: torch.Tensor) -> torch.Tensor:
         """The log-std head squashed smoothly into [LOG_STD_MIN, LOG_STD_MAX], 0 at a raw 0.
@@ -237,9 +257,6 @@ class SmallNet(nn.Module):
         extra: int = 0,
         size: tuple[int, int] = (128, 160),
         pool: str = "flatten",
-        coord_conv: bool = False,
-        strides: list[int] | None = None,
-        goal_head: bool = False,
     ):
         super().__init__()
         self.use_depth = use_depth
@@ -251,12 +268,14 @@ class SmallNet(nn.Module):
             nn.Conv2d(channels[0], channels[1], 5, stride=2, padding=2),
             nn.ReLU(),
         )
+        self.keypoints = SpatialSoftmax() if pool == "spatial" else None
         n = _pooled_size(self.conv, c0, size, pool)
         self.mlp = nn.Sequential(nn.Linear(n + extra, 32), nn.ReLU(), nn.Linear(32, 32), nn.ReLU(), nn.Linear(32, 1))
 
     def forward(self, rgb, depth, extra: torch.Tensor | None = None) -> torch.Tensor:
         """One scalar per observation."""
-        z = _pool(self.conv(obs_tensor(rgb, depth, self.use_depth)), self.pool)
+        x = obs_tensor(rgb, depth, self.use_depth)
+        z = _pooled(self.conv(x), x, self.pool, self.keypoints, 3 if self.use_depth else None)
         if extra is not None:
             z = torch.cat([z, extra], dim=-1)
         return self.mlp(z).squeeze(-1)

@@ -20,6 +20,8 @@ class Config:
     """Image height."""
     use_depth: bool = True
     """RGB-D input (False: the "w/o depth" ablation)."""
+    use_rgb: bool = True
+    """The policy sees RGB (False: depth alone, which shows no tissue texture to memorize)."""
     channels: list[int] = field(default_factory=lambda: [32, 32, 64, 64, 128, 128])
     """Channels of the 6 conv layers of the shared encoder."""
     hidden: int = 256

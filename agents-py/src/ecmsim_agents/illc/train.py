@@ -68,6 +68,7 @@ def make_net(cfg: Config) -> ActorCritic:
         coord_conv=cfg.coord_conv,
         strides=list(cfg.strides) or None,
         goal_head=cfg.bc_goal_coef > 0,
+        use_rgb=cfg.use_rgb,
     )
 
 
