@@ -2,6 +2,7 @@ import csv
 from dataclasses import replace
 
 import pytest
+import torch
 
 from ecmsim_agents.illc.cli import main
 from ecmsim_agents.illc.evaluate import evaluate, expert_policy, net_policy, random_policy_factory
@@ -30,6 +31,27 @@ def test_bc_term_during_ppo_is_logged(client, tmp_path):
     # Value warm-up iterations leave the policy alone, so the term starts after them.
     assert [r["bc_mse"] for r in rows[: cfg.value_warmup]] == [""] * cfg.value_warmup
     assert all(0 <= float(r["bc_mse"]) < 1 for r in rows[cfg.value_warmup :])
+
+
+def test_validation_holds_out_scenes_and_keeps_the_best(client, tmp_path):
+    # The position-aware encoder, the goal head, the adversarial levers and validation together.
+    cfg = replace(
+        preset("tiny"), iterations=4, val_scenes=1, val_episodes=2, val_every=2, pool="spatial", coord_conv=True,
+        bc_goal_coef=1.0, bc_weight_decay=0.01, disc_gp=1.0, target_kl=0.01, bc_coef=1.0,
+    )  # fmt: skip
+    run = tmp_path / "run"
+    train(cfg, client, run)
+    rows = list(csv.DictReader(open(run / "log.csv")))
+    assert [r["val_sr"] != "" for r in rows] == [False, True, False, True]
+    assert all(float(r["grad_penalty"]) >= 0 for r in rows)
+    assert all(1 <= int(r["ppo_epochs_run"]) <= cfg.ppo_epochs for r in rows)
+    bc = list(csv.DictReader(open(run / "bc_log.csv")))
+    assert all("val" in r and float(r["goal"]) > 0 for r in bc)
+    best = torch.load(run / "best.pt", weights_only=False)
+    net, _ = load_policy(run)
+    # The kept policy is the best validated one (the prior, iteration 0, unless an iterate beat it).
+    assert all(torch.equal(net.state_dict()[k], v) for k, v in best["net"].items())
+    assert best["iteration"] in (0, 2, 4)
 
 
 def test_baselines_and_policy_independent_starts(client):
