@@ -6,6 +6,13 @@
 #
 #   bash bench/v2_results.sh            # seeds 0 1 2 into out/v2/
 #   V2_SEEDS="3 4" bash bench/v2_results.sh
+#   V2_ROOT=out/v2-learning V2_SEEDS="0 1 2 3 4" V2_ALGOS=illc V2_JOBS=2 bash bench/v2_results.sh
+#
+# V2_ROOT: the folder of runs and baselines (out/v2); V2_ALGOS: what to train per seed ("illc
+# gail"); V2_JOBS: seeds trained at once (1; training is bounded by iterations, not wall time,
+# unless a run hits the preset's max_minutes, so sharing the cores changes times, not results);
+# V2_TRAIN_ARGS: extra `illc train` arguments (e.g. "--set bc_coef=10").
+# The summary pairs ILLC with its prior by seed (`--compare`: 95 % CI over seeds, then scenes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
@@ -18,7 +25,7 @@ out=${ECMSIM_OUT:-out}
 bench="$out/benchmark"
 grep -q '^format = 2$' "$bench/manifest.toml" 2>/dev/null \
   || "$bin" scenes generate --count 195 --test 15 --test-large 100 --seed 0 --out "$bench"
-root="$out/v2"
+root=${V2_ROOT:-$out/v2}
 mkdir -p "$root"
 endpoint="tcp/127.0.0.1:${ECMSIM_PORT:-7452}"
 start_server "$bench" "$endpoint" "$root/serve.log" --renderer auto
@@ -29,22 +36,36 @@ for split in "${splits[@]}"; do
       --server "$endpoint" --out "$root/$baseline-$split" > /dev/null
   done
 done
+train_and_eval() {
+  local algo=$1 s=$2 run="$root/$1-s$2"
+  # shellcheck disable=SC2086
+  [ -f "$run/policy.pt" ] || "$illc" train --algo "$algo" --preset cpu --seed "$s" --server "$endpoint" \
+    --out "$run" ${V2_TRAIN_ARGS:-} 2> "$run.log"
+  for split in "${splits[@]}"; do
+    [ -f "$run/eval-$split/eval.json" ] || "$illc" eval --run "$run" --split "$split" --server "$endpoint" > /dev/null 2>> "$run.log"
+  done
+}
+jobs_running=0
 for s in ${V2_SEEDS:-0 1 2}; do
-  for algo in illc gail; do
-    run="$root/$algo-s$s"
-    [ -f "$run/policy.pt" ] || "$illc" train --algo "$algo" --preset cpu --seed "$s" --server "$endpoint" --out "$run"
-    for split in "${splits[@]}"; do
-      [ -f "$run/eval-$split/eval.json" ] || "$illc" eval --run "$run" --split "$split" --server "$endpoint" > /dev/null
-    done
+  for algo in ${V2_ALGOS:-illc gail}; do
+    train_and_eval "$algo" "$s" &
+    jobs_running=$((jobs_running + 1))
+    if [ "$jobs_running" -ge "${V2_JOBS:-1}" ]; then
+      wait -n
+      jobs_running=$((jobs_running - 1))
+    fi
   done
 done
+wait
 for split in "${splits[@]}"; do
   echo "### $split"
   join() { local IFS=,; echo "$*"; }
   illc_runs=() prior_runs=() gail_runs=()
   for d in "$root"/illc-s*/; do illc_runs+=("${d}eval-$split"); prior_runs+=("${d}eval-$split-prior"); done
-  for d in "$root"/gail-s*/; do gail_runs+=("${d}eval-$split"); done
+  for d in "$root"/gail-s*/; do [ -d "$d" ] && gail_runs+=("${d}eval-$split"); done
+  gail_row=()
+  [ ${#gail_runs[@]} -gt 0 ] && gail_row=("GAIL=$(join "${gail_runs[@]}")")
   "$illc" summarize "Expert=$root/expert-$split" "Random=$root/random-$split" \
     "Image-only servo=$root/servo-$split" "BC (the ILLC prior)=$(join "${prior_runs[@]}")" \
-    "GAIL=$(join "${gail_runs[@]}")" "ILLC=$(join "${illc_runs[@]}")"
+    "${gail_row[@]}" "ILLC=$(join "${illc_runs[@]}")" --compare "ILLC:BC (the ILLC prior)"
 done

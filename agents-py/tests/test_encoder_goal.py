@@ -118,3 +118,37 @@ def test_goal_loss_and_what_it_trains():
     assert net.goal.weight.grad.abs().sum() > 0
     assert net.encoder.conv[0].weight.grad.abs().sum() > 0
     assert net.mu.weight.grad is None or net.mu.weight.grad.abs().sum() == 0
+
+
+def test_euler_matrix_round_trip_matches_scipy():
+    from ecmsim_agents.illc.augment import euler_to_matrix, matrix_to_euler
+
+    angles = torch.tensor([[0.1, -0.2, 0.3], [-0.5, 0.4, 2.0]], dtype=torch.float64)
+    r = euler_to_matrix(angles)
+    ref = Rotation.from_euler("ZYX", angles.numpy()[:, ::-1]).as_matrix()
+    assert np.allclose(r.numpy(), ref, atol=1e-12)
+    assert torch.allclose(matrix_to_euler(r), angles, atol=1e-12)
+
+
+def test_roll_moves_image_and_goal_label_together():
+    from ecmsim_agents.illc.augment import roll_goal, roll_images
+
+    # A bright pixel 3 px right of the centre of a 9×9 image; the goal straight at it (+x).
+    rgb = torch.zeros(1, 9, 9, 3)
+    rgb[0, 4, 7] = 255.0
+    depth = torch.full((1, 9, 9, 1), 40.0)
+    depth[0, 4, 7] = 30.0
+    theta = torch.tensor([math.pi / 2])
+    out, d = roll_images(rgb, depth, theta)
+    # The camera rolled by +90° about +z sees it 3 px above the centre (image y points down).
+    assert out[0, 1, 4, 0] == pytest.approx(255.0) and out[0, 4, 7, 0] == pytest.approx(0.0)
+    assert d[0, 1, 4, 0] == pytest.approx(30.0)
+    goal = torch.tensor([[2.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+    rolled = roll_goal(goal, theta)
+    assert rolled[0, :3].tolist() == pytest.approx([0.0, -2.0, 1.0], abs=1e-6)
+    # The camera must turn back: −90° about z, 30 action units of 3°.
+    assert rolled[0, 3:].tolist() == pytest.approx([0.0, 0.0, -30.0], abs=1e-4)
+    # Rolling back restores both.
+    back = roll_goal(rolled, -theta)
+    assert back[0].tolist() == pytest.approx(goal[0].tolist(), abs=1e-5)
+    assert torch.allclose(roll_images(out, d, -theta)[0][0, 4, 7], rgb[0, 4, 7])

@@ -16,6 +16,7 @@ Two losses (docs/decisions.md):
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -23,7 +24,7 @@ import torch
 from torch.nn import functional as F
 
 from ..demos import DemoDataset
-from .augment import augment
+from .augment import augment, roll_goal, roll_images
 from .nets import ActorCritic
 from .progress import bar
 
@@ -52,6 +53,7 @@ def bc_loss(
     fit_std: bool = True,
     goal: torch.Tensor | None = None,
     goal_coef: float = 0.0,
+    action_rows: torch.Tensor | None = None,
 ) -> BCLoss:
     """``(objective, mse, nll, goal)`` of one batch of expert transitions under ``loss``.
 
@@ -59,13 +61,16 @@ def bc_loss(
     expert actions under the tanh-Gaussian. With ``loss="mse"`` the objective is the MSE plus, if
     ``fit_std``, the NLL of the std head on detached features and mean; with ``nll`` it is the NLL.
     With ``goal`` labels and a goal head, ``goal_coef`` × ``goal_loss`` is added (``goal`` is 0
-    otherwise).
+    otherwise). ``action_rows`` (bool ``[B]``): the rows whose action label holds (the others,
+    e.g. rolled images, train the goal head only).
     """
-    z = net.features(rgb, depth)
+    z_all = net.features(rgb, depth)
+    aux = goal_loss(net, z_all, goal) if goal is not None and net.goal is not None and goal_coef else torch.zeros(())
+    z = z_all if action_rows is None else z_all[action_rows]
+    action = action if action_rows is None else action[action_rows]
     mu = net.mu(z)
     u = net.u_of_action(action)
     mse = ((torch.tanh(mu) - action) ** 2).mean()
-    aux = goal_loss(net, z, goal) if goal is not None and net.goal is not None and goal_coef else torch.zeros(())
     if loss == "nll":
         nll = -net.log_prob_u(mu, net.bounded_log_std(z), u).mean()
         return BCLoss(nll + goal_coef * aux, mse, nll, aux)
@@ -86,12 +91,15 @@ def train_bc(
     loss: str = "mse",
     goal_coef: float = 0.0,
     weight_decay: float = 0.0,
+    roll_deg: float = 0.0,
 ) -> list[dict]:
     """Fits the policy head and encoder to the expert actions with ``loss`` (``mse`` or ``nll``).
 
     ``validate(net)`` (higher is better) runs after every epoch; the best epoch's weights are kept.
     ``goal_coef`` weighs the auxiliary goal loss (the net needs a goal head, the demos goal labels);
-    ``weight_decay`` > 0 makes the optimizer AdamW. Returns one row per epoch: ``epoch``, ``nll``
+    ``weight_decay`` > 0 makes the optimizer AdamW. ``roll_deg`` > 0 (with the goal loss): half of
+    each minibatch is rolled by up to ± that many degrees (``augment.roll_images``), its goal label
+    rolled with it, and trains the goal head only. Returns one row per epoch: ``epoch``, ``nll``
     (of the expert actions under the tanh-Gaussian), ``mse`` (of the mean action) and ``goal`` (the
     auxiliary loss, 0 without it), averaged over the epoch, and ``val`` when validating.
     """
@@ -122,7 +130,15 @@ def train_bc(
             labels = torch.cat([batch["action"], batch["goal"]], dim=1) if use_goal else batch["action"]
             rgb, depth, labels = augment(batch["rgb"], depth, labels, mirror=mirror, jitter=jitter)
             action, goal = labels[:, :6], (labels[:, 6:] if use_goal else None)
-            objective, mse, nll, aux = bc_loss(net, rgb, depth, action, loss, goal=goal, goal_coef=goal_coef)
+            rows = None
+            if use_goal and roll_deg > 0:
+                rolled = torch.rand(len(action)) < 0.5
+                theta = torch.where(rolled, (2 * torch.rand(len(action)) - 1) * math.radians(roll_deg), 0.0)
+                rgb, depth = roll_images(rgb.float(), depth, theta)
+                goal, rows = roll_goal(goal, theta), ~rolled
+            objective, mse, nll, aux = bc_loss(
+                net, rgb, depth, action, loss, goal=goal, goal_coef=goal_coef, action_rows=rows
+            )
             sums["goal"] += aux.item() * len(action)
             opt.zero_grad()
             objective.backward()

@@ -38,6 +38,9 @@ class Config:
     bc_goal_coef: float = 0.0
     """Weight of the auxiliary loss on the goal's pose relative to the camera (a head of its own;
     the label comes free with every demonstration state; 0 = no head)."""
+    bc_roll_deg: float = 0.0
+    """Roll half of each BC minibatch about the optical axis by up to ± this (degrees), with the
+    goal label rolled exactly; those samples train the goal head only (needs ``bc_goal_coef``)."""
     bc_weight_decay: float = 0.0
     """AdamW weight decay of behaviour cloning (0 = Adam)."""
     val_scenes: int = 0

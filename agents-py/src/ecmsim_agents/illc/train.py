@@ -156,6 +156,7 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
                 loss=cfg.bc_loss,
                 goal_coef=cfg.bc_goal_coef,
                 weight_decay=cfg.bc_weight_decay,
+                roll_deg=cfg.bc_roll_deg,
             )
             with open(out / "bc_log.csv", "w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=list(hist[0]) if hist else ["epoch", "nll"])
