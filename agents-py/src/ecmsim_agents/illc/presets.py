@@ -116,20 +116,38 @@ class Config:
 
 PRESETS: dict[str, Config] = {
     "paper": Config(),
+    # Learning v2 (docs/results.md "What each lever did"): a position-aware encoder at 80×64
+    # (spatial-softmax keypoints with their depth, CoordConv, two stride-2 layers), the auxiliary
+    # goal head, mirror and colour augmentation and weight decay, 8 training scenes held out
+    # for validation (BC's epoch and the adversarial phase's iterate are chosen there), and an
+    # adversarial phase with a BC term, R1 on the discriminator and a target KL.
     "cpu": Config(
-        width=40,
-        height=32,
+        width=80,
+        height=64,
         channels=[16, 16, 32, 32, 64, 64],
         hidden=128,
+        pool="spatial",
+        coord_conv=True,
+        strides=[2, 1, 2, 1, 1, 1],
         bc_epochs=10,
         bc_lr=1e-3,
+        bc_goal_coef=1.0,
+        bc_mirror=True,
+        bc_jitter=0.2,
+        bc_weight_decay=0.01,
+        val_scenes=8,
+        val_episodes=20,
+        val_every=10,
         num_envs=32,
         rollout_steps=32,
-        iterations=150,
+        iterations=40,
         max_minutes=10.0,
         ppo_lr=3e-5,
         ppo_epochs=4,
+        target_kl=0.02,
+        bc_coef=100.0,
         disc_steps=16,
+        disc_gp=10.0,
         value_warmup=5,
         eval_episodes=50,
     ),
