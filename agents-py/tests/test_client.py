@@ -111,3 +111,33 @@ def test_demos_over_the_protocol(client):
     assert p["rgb"].shape == (states, 16, 16, 3)
     for d in p["demos"]:
         assert d["poses"].shape[0] == d["actions"].shape[0] + 1
+
+
+def test_sessions_sharing_a_client_id_are_one_client(server):
+    # PROTOCOL.md §1: a client_id's groups live while any session holds its liveliness token.
+    import zenoh
+
+    from ecmsim_agents.client import zenoh_config
+
+    def groups(c):
+        return c.info()["load"]["groups"]
+
+    def wait_for(c, n):
+        deadline = time.monotonic() + 10
+        while groups(c) != n and time.monotonic() < deadline:
+            time.sleep(0.1)
+        return groups(c)
+
+    with Client(server.endpoint) as watcher:
+        a = Client(server.endpoint)
+        g = a.create_group(1, split="test", width=16, height=16)
+        g.reset(seed=0)
+        other = zenoh.open(zenoh_config(server.endpoint, None, False))
+        token = other.liveliness().declare_token(f"ecmsim/default/client/{a.id}")
+        time.sleep(0.5)
+        a.close()  # the creating session goes, the other session's token stays
+        time.sleep(1.5)
+        assert groups(watcher) == 1, "the group lives while a session holds the id's token"
+        token.undeclare()
+        other.close()
+        assert wait_for(watcher, 0) == 0, "the last token gone frees the group"

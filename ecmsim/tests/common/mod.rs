@@ -52,17 +52,22 @@ pub struct ServerProcess {
 impl ServerProcess {
     /// Starts `ecmsim serve` with extra arguments and waits until it answers `ping`.
     pub fn start(extra: &[&str]) -> ServerProcess {
-        Self::start_impl(extra, None)
+        Self::start_impl(extra, None, "tcp")
     }
 
     /// As `start`, for a server that only lets in clients with this Zenoh config (auth).
     pub fn start_with_client_config(extra: &[&str], client_config: &Path) -> ServerProcess {
-        Self::start_impl(extra, Some(client_config.to_owned()))
+        Self::start_impl(extra, Some(client_config.to_owned()), "tcp")
     }
 
-    fn start_impl(extra: &[&str], client_config: Option<PathBuf>) -> ServerProcess {
+    /// As `start_with_client_config`, listening on a TLS endpoint (`tls/127.0.0.1:PORT`).
+    pub fn start_tls(extra: &[&str], client_config: &Path) -> ServerProcess {
+        Self::start_impl(extra, Some(client_config.to_owned()), "tls")
+    }
+
+    fn start_impl(extra: &[&str], client_config: Option<PathBuf>, scheme: &str) -> ServerProcess {
         let port = free_port();
-        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let endpoint = format!("{scheme}/127.0.0.1:{port}");
         let logdir = tempfile::tempdir().expect("tempdir");
         let log = logdir.path().join("serve.log");
         let child = Command::new(env!("CARGO_BIN_EXE_ecmsim"))
