@@ -11,7 +11,9 @@
 # V2_ROOT: the folder of runs and baselines (out/v2); V2_ALGOS: what to train per seed ("illc
 # gail"); V2_JOBS: seeds trained at once (1; training is bounded by iterations, not wall time,
 # unless a run hits the preset's max_minutes, so sharing the cores changes times, not results);
-# V2_TRAIN_ARGS: extra `illc train` arguments (e.g. "--set bc_coef=10").
+# V2_TRAIN_ARGS: extra `illc train` arguments (e.g. "--set bc_coef=10"); V2_EPISODES_LARGE:
+# evaluation episodes per `test-large` scene (50). With V2_JOBS > 1 set OMP_NUM_THREADS=1: two
+# jobs of two torch threads each on two cores ran 3.4 times slower than one.
 # The summary pairs ILLC with its prior by seed (`--compare`: 95 % CI over seeds, then scenes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -42,7 +44,10 @@ train_and_eval() {
   [ -f "$run/policy.pt" ] || "$illc" train --algo "$algo" --preset cpu --seed "$s" --server "$endpoint" \
     --out "$run" ${V2_TRAIN_ARGS:-} 2> "$run.log"
   for split in "${splits[@]}"; do
-    [ -f "$run/eval-$split/eval.json" ] || "$illc" eval --run "$run" --split "$split" --server "$endpoint" > /dev/null 2>> "$run.log"
+    local episodes=50
+    [ "$split" = test-large ] && episodes=${V2_EPISODES_LARGE:-50}
+    [ -f "$run/eval-$split/eval.json" ] || "$illc" eval --run "$run" --split "$split" --episodes "$episodes" \
+      --server "$endpoint" > /dev/null 2>> "$run.log"
   done
 }
 jobs_running=0

@@ -12,94 +12,48 @@ use common::ServerProcess;
 use ecmsim::client::Client;
 use ecmsim::net::ZenohArgs;
 
-fn openssl(dir: &Path, args: &[&str]) {
+/// Runs `openssl` with whitespace-separated arguments (none here contains a space).
+fn openssl(dir: &Path, args: &str) {
     let out = Command::new("openssl")
-        .args(args)
+        .args(args.split_whitespace())
         .current_dir(dir)
         .output()
         .expect("openssl (Debian package openssl) runs");
     assert!(
         out.status.success(),
-        "openssl {args:?}: {}",
+        "openssl {args}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
 }
 
+/// A new P-256 key, unencrypted.
+const NEW_KEY: &str = "-newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes";
+
 /// A CA (`{name}-ca.pem`) and, signed by it, a certificate for 127.0.0.1 (`{name}-server.pem`,
 /// key `{name}-server.key`).
 fn make_ca_and_server_cert(dir: &Path, name: &str) {
-    let (ca_key, ca) = (format!("{name}-ca.key"), format!("{name}-ca.pem"));
     openssl(
         dir,
-        &[
-            "req",
-            "-x509",
-            "-newkey",
-            "ec",
-            "-pkeyopt",
-            "ec_paramgen_curve:P-256",
-            "-nodes",
-            "-keyout",
-            &ca_key,
-            "-out",
-            &ca,
-            "-days",
-            "2",
-            "-subj",
-            &format!("/CN={name} test CA"),
-            "-addext",
-            "basicConstraints=critical,CA:TRUE",
-            "-addext",
-            "keyUsage=critical,keyCertSign,cRLSign",
-        ],
-    );
-    let (key, csr, cert) = (
-        format!("{name}-server.key"),
-        format!("{name}-server.csr"),
-        format!("{name}-server.pem"),
+        &format!(
+            "req -x509 {NEW_KEY} -keyout {name}-ca.key -out {name}-ca.pem -days 2 -subj /CN={name}-test-CA \
+             -addext basicConstraints=critical,CA:TRUE -addext keyUsage=critical,keyCertSign,cRLSign"
+        ),
     );
     openssl(
         dir,
-        &[
-            "req",
-            "-newkey",
-            "ec",
-            "-pkeyopt",
-            "ec_paramgen_curve:P-256",
-            "-nodes",
-            "-keyout",
-            &key,
-            "-out",
-            &csr,
-            "-subj",
-            "/CN=127.0.0.1",
-        ],
+        &format!("req {NEW_KEY} -keyout {name}-server.key -out {name}-server.csr -subj /CN=127.0.0.1"),
     );
-    let ext = dir.join(format!("{name}-ext.cnf"));
     std::fs::write(
-        &ext,
+        dir.join(format!("{name}-ext.cnf")),
         "subjectAltName=IP:127.0.0.1,DNS:localhost\nbasicConstraints=CA:FALSE\nextendedKeyUsage=serverAuth\n",
     )
     .unwrap();
     openssl(
         dir,
-        &[
-            "x509",
-            "-req",
-            "-in",
-            &csr,
-            "-CA",
-            &ca,
-            "-CAkey",
-            &ca_key,
-            "-CAcreateserial",
-            "-out",
-            &cert,
-            "-days",
-            "2",
-            "-extfile",
-            ext.to_str().unwrap(),
-        ],
+        &format!(
+            "x509 -req -in {name}-server.csr -CA {name}-ca.pem -CAkey {name}-ca.key -CAcreateserial \
+             -out {name}-server.pem -days 2 -extfile {name}-ext.cnf"
+        ),
     );
 }
 
