@@ -3,7 +3,8 @@
 # quiet when everything is already there. Sourced by scripts/test.sh and scripts/run.sh.
 set -euo pipefail
 
-apt_packages=(mesa-vulkan-drivers libvulkan1 pkg-config)
+# openssl: the TLS test makes its certificates with it.
+apt_packages=(mesa-vulkan-drivers libvulkan1 pkg-config openssl)
 missing=()
 for p in "${apt_packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
