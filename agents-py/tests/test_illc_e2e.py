@@ -54,6 +54,15 @@ def test_validation_holds_out_scenes_and_keeps_the_best(client, tmp_path):
     assert best["iteration"] in (0, 2, 4)
 
 
+def test_bc_can_keep_its_last_epoch(client, tmp_path):
+    cfg = replace(preset("tiny"), algo="bc", bc_epochs=2, val_scenes=1, val_episodes=1, bc_select="last")
+    train(cfg, client, tmp_path / "run")
+    rows = list(csv.DictReader(open(tmp_path / "run" / "bc_log.csv")))
+    assert len(rows) == 2 and all(r.get("val", "") == "" for r in rows), "no validation picks the epoch"
+    with pytest.raises(ValueError, match="bc_select"):
+        train(replace(cfg, bc_select="best"), client, tmp_path / "bad")
+
+
 def test_baselines_and_policy_independent_starts(client):
     expert = evaluate(client, expert_policy, split="test", episodes=4, num_envs=4, width=16, height=16)
     assert expert["summary"]["success_rate"]["mean"] == 100.0

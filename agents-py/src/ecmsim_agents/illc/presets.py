@@ -48,6 +48,10 @@ class Config:
     and the adversarial phase is watched on them (0 = none)."""
     val_episodes: int = 20
     """Validation episodes per held-out scene."""
+    bc_select: str = "validation"
+    """Which BC epoch the prior keeps: ``validation`` (the best on the held-out scenes, when there
+    are any) or ``last``. Validation over 8 scenes × 20 episodes is noisy enough to pick a worse
+    epoch (docs/results.md, "Learning v2"); the held-out scenes still guard the adversarial phase."""
     val_every: int = 10
     """Adversarial iterations between validations."""
     bc_mirror: bool = False

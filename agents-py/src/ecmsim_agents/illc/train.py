@@ -123,6 +123,8 @@ def load_demos(client: Client, cfg: Config) -> DemoDataset:
 
 def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
     """Trains ``cfg.algo`` into the run folder ``out`` (resuming what is already there)."""
+    if cfg.bc_select not in ("validation", "last"):
+        raise ValueError(f"bc_select={cfg.bc_select!r}: expected 'validation' or 'last'")
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     torch.manual_seed(cfg.seed)
@@ -152,7 +154,7 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
                 log,
                 mirror=cfg.bc_mirror,
                 jitter=cfg.bc_jitter,
-                validate=validate,
+                validate=validate if cfg.bc_select == "validation" else None,
                 loss=cfg.bc_loss,
                 goal_coef=cfg.bc_goal_coef,
                 weight_decay=cfg.bc_weight_decay,
