@@ -50,18 +50,21 @@ train_and_eval() {
       --server "$endpoint" > /dev/null 2>> "$run.log"
   done
 }
-jobs_running=0
+# Only the training jobs are waited for (a bare `wait` would wait for the server too).
+pids=()
 for s in ${V2_SEEDS:-0 1 2}; do
   for algo in ${V2_ALGOS:-illc gail}; do
     train_and_eval "$algo" "$s" &
-    jobs_running=$((jobs_running + 1))
-    if [ "$jobs_running" -ge "${V2_JOBS:-1}" ]; then
-      wait -n
-      jobs_running=$((jobs_running - 1))
+    pids+=("$!")
+    if [ "${#pids[@]}" -ge "${V2_JOBS:-1}" ]; then
+      wait -n "${pids[@]}"
+      running=()
+      for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && running+=("$p"); done
+      pids=("${running[@]}")
     fi
   done
 done
-wait
+[ "${#pids[@]}" -eq 0 ] || wait "${pids[@]}"
 for split in "${splits[@]}"; do
   echo "### $split"
   join() { local IFS=,; echo "$*"; }
