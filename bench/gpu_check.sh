@@ -22,7 +22,7 @@ if [ -x .venv/bin/illc ]; then
   source scripts/server.sh
   ECMSIM_VENV=.venv
   start_server "$out/scenes" "tcp/127.0.0.1:7499" "$out/serve.log" --renderer auto
-  /usr/bin/time -v .venv/bin/illc train --algo illc --preset paper --seed 0 --server tcp/127.0.0.1:7499 \
+  time .venv/bin/illc train --algo illc --preset paper --seed 0 --server tcp/127.0.0.1:7499 \
     --out "$out/paper-run" --bc-epochs 1 --iterations 3 --max-minutes 3 2> "$out/paper-train.txt" || true
   .venv/bin/illc eval --run "$out/paper-run" --split test --episodes 2 --server tcp/127.0.0.1:7499 \
     > "$out/paper-eval.txt" 2>&1 || true
