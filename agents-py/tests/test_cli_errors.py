@@ -35,7 +35,10 @@ def test_a_server_killed_during_training_ends_it_with_one_line_and_a_resume_hint
             time.sleep(0.1)
         time.sleep(2.0)
         s.process.kill()
-        _, err = p.communicate(timeout=120)
+        # Usually over within a second; a request caught in flight by the kill can wait out the
+        # client's 120-s request timeout (and the cleanup's close another), seen once on a loaded
+        # CI machine. The bound is that timeout, not the test's patience.
+        _, err = p.communicate(timeout=300)
     assert p.returncode == 1, err
     assert "Traceback" not in err, err
     last = [x for x in err.splitlines() if x.strip()][-1]
