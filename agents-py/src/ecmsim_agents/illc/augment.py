@@ -22,10 +22,10 @@ the expert's action exactly right:
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch.nn import functional as F
+
+from ..demos import ACTION_LIMITS
 
 # Action components whose sign flips under the left–right mirror: x, β (about y), γ (about z).
 MIRROR_SIGNS = torch.tensor([-1.0, 1.0, 1.0, 1.0, -1.0, -1.0])
@@ -91,10 +91,6 @@ def matrix_to_euler(r: torch.Tensor) -> torch.Tensor:
     alpha = torch.atan2(r[:, 2, 1], r[:, 2, 2])
     gamma = torch.atan2(r[:, 1, 0], r[:, 0, 0])
     return torch.stack([alpha, beta, gamma], -1)
-
-
-ACTION_LIMITS = (1.5, math.radians(3.0))
-"""The default action limits (mm, rad): the units of actions and goal labels."""
 
 
 def roll_goal(goal: torch.Tensor, theta: torch.Tensor, limits: tuple[float, float] = ACTION_LIMITS) -> torch.Tensor:
