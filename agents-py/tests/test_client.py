@@ -3,6 +3,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -62,6 +63,25 @@ def test_no_server_is_a_clear_error_not_a_hang():
         with Client("tcp/127.0.0.1:9", timeout=2.0) as c:
             c.ping()
     assert time.monotonic() - t < 15
+
+
+def test_a_call_that_gave_up_leaves_no_work_running(scene_set, tmp_path):
+    """The client's timeout travels as ``timeout_ms``: the server's one worker drops the page
+    once the caller has given up, and is free for the next request long before the page would
+    have been rendered."""
+    log = tmp_path / "serve.log"
+    with ServerProcess(scene_set, args=("--renderer", "cpu", "--workers", "1"), log=log) as s:
+        with Client(s.endpoint, timeout=0.3) as c:
+            with pytest.raises(TransportError):
+                c.demos(split="train", rate=63, count=256, observations=True, width=160, height=128, depth="none")
+        deadline = time.monotonic() + 20
+        while "deadline_exceeded" not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        text = log.read_text()
+        assert "demos: deadline_exceeded: timeout_ms = 300" in text, text[-2000:]
+        assert "frames rendered" in text
+        with Client(s.endpoint, timeout=20.0) as c:
+            assert c.ping()["server_id"]
 
 
 def test_server_killed_mid_episode(scene_set):
@@ -141,3 +161,17 @@ def test_sessions_sharing_a_client_id_are_one_client(server):
         token.undeclare()
         other.close()
         assert wait_for(watcher, 0) == 0, "the last token gone frees the group"
+
+
+def test_protocol_md_ten_line_client_runs_as_written(server):
+    """PROTOCOL.md §7, run against a real server with only the endpoint changed."""
+    spec = (Path(__file__).resolve().parents[2] / "protocol" / "PROTOCOL.md").read_text()
+    section = spec.split("## 7. A client in ten lines (Python)", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    assert code.count("\n") <= 14, "the example stays short"
+    scope: dict = {}
+    exec(compile(code.replace("tcp/127.0.0.1:7447", server.endpoint), "PROTOCOL.md §7", "exec"), scope)
+    r = scope["r"]
+    assert len(r["reward"]["shape"]) == 1 and r["reward"]["shape"][0] == 4
+    assert scope["obs"]["rgb"]["shape"][0] == 4
+    scope["s"].close()

@@ -158,9 +158,14 @@ impl Client {
         }
     }
 
-    /// Encodes `req`, calls `method`.
+    /// Encodes `req` with this client's timeout as its `timeout_ms` (so the server drops the
+    /// work once this call has given up), calls `method`.
     pub fn call<T: Serialize>(&self, method: &str, req: &T) -> Result<Payload, ClientError> {
-        self.call_raw(method, protocol::encode(req))
+        let timed = protocol::WithEnvelope {
+            request: req,
+            timeout_ms: Some(self.timeout.as_millis().min(u64::MAX as u128) as u64),
+        };
+        self.call_raw(method, protocol::encode(&timed))
     }
 
     /// The server's `info`, with a protocol version check.

@@ -133,6 +133,100 @@ fn oversized_requests_get_too_large_before_any_work_and_nobody_else_notices() {
     assert!(c.info().unwrap().limits.max_reply_bytes == 20_000_000);
 }
 
+/// A request with an explicit `timeout_ms`, sent with the client's own (longer) timeout, so
+/// that the server's `deadline_exceeded` reply is read.
+fn call_with_deadline<T: serde::Serialize>(
+    c: &Client,
+    method: &str,
+    req: &T,
+    timeout_ms: u64,
+) -> Result<ecmsim::client::Payload, ClientError> {
+    let timed = protocol::WithEnvelope {
+        request: req,
+        timeout_ms: Some(timeout_ms),
+    };
+    c.call_raw(method, protocol::encode(&timed))
+}
+
+/// A page of about 3 500 frames (RGB only, so that the byte budget does not end it early):
+/// 1.5–3 s of rendering on a CPU.
+fn long_page() -> DemosRequest {
+    DemosRequest {
+        split: Some("train".into()),
+        rate: 63,
+        count: 256,
+        observations: true,
+        width: Some(160),
+        height: Some(128),
+        depth: protocol::DepthEncoding::None,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn no_work_goes_on_for_a_request_whose_deadline_has_passed() {
+    let server = ServerProcess::start(&["--workers", "1"]);
+    let c = server.client();
+    // Mid-page: the render stops at the first chunk boundary after the deadline.
+    let m = message(call_with_deadline(&c, "demos", &long_page(), 50));
+    let (done, total) = m
+        .split_once(" frames rendered")
+        .and_then(|(head, _)| head.rsplit_once(", "))
+        .and_then(|(_, frac)| frac.split_once(" of "))
+        .map(|(a, b)| (a.parse::<usize>().unwrap(), b.parse::<usize>().unwrap()))
+        .unwrap_or_else(|| panic!("no progress in: {m}"));
+    assert!(done < total, "{m}");
+    assert!(m.contains("timeout_ms = 50"), "{m}");
+
+    // In the queue: with the one worker busy on a page, a step that waits past its deadline is
+    // dropped before it begins, and the group has not moved.
+    let g = group(&c, 2, 3, Autoreset::NextStep);
+    let first = c
+        .reset(&Reset {
+            group: g,
+            ..Default::default()
+        })
+        .unwrap();
+    let pose0 = decode_step(&first).info.pose.to_f64().unwrap();
+    std::thread::scope(|s| {
+        let busy = s.spawn(|| server.client().demos(&long_page()).map(|p| p.len()));
+        std::thread::sleep(Duration::from_millis(200));
+        let step = protocol::Step {
+            group: g,
+            actions: protocol::Tensor::from_f32(&[2, 6], &[1.0; 12]),
+        };
+        let err = call_with_deadline(&c, "step", &step, 100);
+        assert!(
+            busy.join().unwrap().is_ok(),
+            "the page without a deadline is served"
+        );
+        assert_eq!(code(err), ErrorCode::DeadlineExceeded);
+    });
+    let mask = Reset {
+        group: g,
+        mask: Some(vec![false, false]),
+        ..Default::default()
+    };
+    let now = c.reset(&mask).unwrap();
+    let now = decode_step(&now);
+    assert_eq!(
+        now.info.pose.to_f64().unwrap(),
+        pose0,
+        "the dropped step moved nothing"
+    );
+    assert_eq!(now.info.steps.to_i32().unwrap(), vec![0, 0]);
+    // A deadline that has not passed changes nothing.
+    let step = protocol::Step {
+        group: g,
+        actions: protocol::Tensor::from_f32(&[2, 6], &[0.5; 12]),
+    };
+    assert!(call_with_deadline(&c, "step", &step, 60_000).is_ok());
+}
+
+fn decode_step(p: &ecmsim::client::Payload) -> StepReply<'_> {
+    p.step_reply().expect("a step reply")
+}
+
 #[test]
 fn same_step_final_frames_and_scenes_describe_the_ended_episodes() {
     let server = ServerProcess::start(&[]);

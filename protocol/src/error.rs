@@ -28,6 +28,8 @@ pub enum ErrorCode {
     NeedsReset,
     /// The client's protocol version is not the server's.
     VersionMismatch,
+    /// The request's `timeout_ms` passed before its work was done; the rest was dropped.
+    DeadlineExceeded,
     /// A server-side failure (rendering); the group is still usable.
     Internal,
 }

@@ -416,6 +416,28 @@ pub struct DemosReply<'a> {
     pub obs: Option<Obs<'a>>,
 }
 
+/// The fields every request map may carry besides its own (PROTOCOL.md §2, "Deadlines").
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Envelope {
+    /// Milliseconds, counted from the server's receipt of the request, after which the server
+    /// drops the request's remaining work and replies `deadline_exceeded` (absent: no deadline).
+    /// Clients set it to their own call timeout, so no work goes on for a caller that gave up.
+    pub timeout_ms: Option<u64>,
+}
+
+/// A request message with envelope fields, encoded as one flat map (the request's fields
+/// and `timeout_ms`).
+#[derive(Debug, Clone, Serialize)]
+pub struct WithEnvelope<'a, T> {
+    /// The request.
+    #[serde(flatten)]
+    pub request: &'a T,
+    /// See [`Envelope::timeout_ms`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timeout_ms: Option<u64>,
+}
+
 /// `ping` reply (any request payload is ignored).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Pong {

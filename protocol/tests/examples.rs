@@ -356,6 +356,33 @@ fn examples_round_trip() {
     assert_eq!((reset.mask, reset.seed), (None, None));
 }
 
+#[test]
+fn envelope_fields_ride_in_the_request_map() {
+    let close = Close { group: 3 };
+    let timed = encode(&WithEnvelope {
+        request: &close,
+        timeout_ms: Some(250),
+    });
+    // One flat map: the request's fields and the envelope's, not a nested one.
+    let mut flat = rmp_serde_like_map(&[("group", 3)]);
+    flat[0] = 0x82;
+    flat.push(0xaa);
+    flat.extend_from_slice(b"timeout_ms");
+    flat.extend_from_slice(&[0xcc, 250]);
+    assert_eq!(timed, flat);
+    let env: Envelope = decode(&timed).unwrap();
+    assert_eq!(env.timeout_ms, Some(250));
+    assert_eq!(decode::<Close>(&timed).unwrap(), close);
+    // Without a timeout the bytes are the plain request's.
+    let plain = encode(&WithEnvelope {
+        request: &close,
+        timeout_ms: None,
+    });
+    assert_eq!(plain, encode(&close));
+    assert_eq!(decode::<Envelope>(&plain).unwrap(), Envelope::default());
+    assert_eq!(decode::<Envelope>(&[]).unwrap(), Envelope::default());
+}
+
 /// A map of string → small positive int, hand-encoded (fixmap, fixstr, positive fixint).
 fn rmp_serde_like_map(fields: &[(&str, u8)]) -> Vec<u8> {
     let mut out = vec![0x80 | fields.len() as u8];

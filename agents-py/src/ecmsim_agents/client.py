@@ -197,8 +197,11 @@ class Client:
             raise TransportError(f"{method}: {err.decode('utf-8', 'replace')}") from None
 
     def call(self, method: str, message: dict | None = None) -> Any:
-        """Encodes ``message``, calls ``method`` and decodes the reply."""
-        return wire.decode(self.call_raw(method, wire.encode(message or {})))
+        """Encodes ``message`` with this client's timeout as its ``timeout_ms`` (so the server
+        drops the work once this call has given up), calls ``method`` and decodes the reply."""
+        message = dict(message or {})
+        message.setdefault("timeout_ms", max(1, int(self.timeout * 1000)))
+        return wire.decode(self.call_raw(method, wire.encode(message)))
 
     def info(self) -> dict:
         """The server's ``info`` (scenes, splits, specs, limits), with a version check."""

@@ -4,13 +4,14 @@ use std::time::Instant;
 
 use protocol::{
     ActionSpec, Autoreset, CameraIntrinsics, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DType,
-    DemoRecord, DemosReply, DemosRequest, DepthEncoding, EpisodeLimits, ErrorCode, ErrorReply, ExpertReply,
-    ExpertRequest, GroupCreated, Info, Limits, Load, ObservationSpec, PROTOCOL_VERSION, Pong, Reset,
-    SceneInfo, Step, Tensor, keys,
+    DemoRecord, DemosReply, DemosRequest, DepthEncoding, Envelope, EpisodeLimits, ErrorCode, ErrorReply,
+    ExpertReply, ExpertRequest, GroupCreated, Info, Limits, Load, ObservationSpec, PROTOCOL_VERSION, Pong,
+    Reset, SceneInfo, Step, Tensor, keys,
 };
 use serde::{Deserialize, Serialize};
 
 use super::Server;
+use super::deadline::Deadline;
 use super::group::{GroupSpec, bad, encode_obs, episode_error};
 use crate::augment::{demonstrations, path_seed};
 use crate::episode::EpisodeConfig;
@@ -36,11 +37,13 @@ impl Encoder for VecEncoder {
     }
 }
 
-/// Handles one request to `method`; the error is the reply to send instead.
+/// Handles one request to `method` that arrived at `arrived`; the error is the reply to send
+/// instead.
 pub fn handle<E: Encoder>(
     server: &Server,
     method: &str,
     payload: &[u8],
+    arrived: Instant,
     enc: &E,
 ) -> Result<E::Out, ErrorReply> {
     let limit = server.config.max_request_bytes;
@@ -51,24 +54,36 @@ pub fn handle<E: Encoder>(
         ));
     }
     match method {
-        "ping" => Ok(enc.encode(&Pong {
-            server_id: server.id.clone(),
-        })),
-        "info" => Ok(enc.encode(&info(server))),
+        "ping" => {
+            return Ok(enc.encode(&Pong {
+                server_id: server.id.clone(),
+            }));
+        }
+        "info" => return Ok(enc.encode(&info(server))),
+        m if !keys::METHODS.contains(&m) => {
+            return Err(ErrorReply::new(
+                ErrorCode::UnknownMethod,
+                format!(
+                    "no method '{}' (have: {})",
+                    m.chars().take(64).collect::<String>(),
+                    keys::METHODS.join(", ")
+                ),
+            ));
+        }
+        _ => {}
+    }
+    super::strict::check(payload).map_err(|e| ErrorReply::new(ErrorCode::Malformed, e))?;
+    let envelope: Envelope = decode(payload)?;
+    let deadline = Deadline::new(arrived, envelope.timeout_ms);
+    deadline.check(|| "before any work began (it waited for a worker)".into())?;
+    match method {
         "create" => create(server, decode(payload)?, enc),
         "reset" => reset(server, decode(payload)?, enc),
         "step" => step(server, decode(payload)?, enc),
         "expert" => expert(server, decode(payload)?, enc),
         "close" => close(server, decode(payload)?, enc),
-        "demos" => demos(server, decode(payload)?, enc),
-        other => Err(ErrorReply::new(
-            ErrorCode::UnknownMethod,
-            format!(
-                "no method '{}' (have: {})",
-                other.chars().take(64).collect::<String>(),
-                keys::METHODS.join(", ")
-            ),
-        )),
+        "demos" => demos(server, decode(payload)?, deadline, enc),
+        other => unreachable!("method {other} is in keys::METHODS but has no handler"),
     }
 }
 
@@ -101,8 +116,8 @@ fn check_reply_size(server: &Server, what: &str, bytes: u64) -> Result<(), Error
     Ok(())
 }
 
+/// Decodes a payload that `strict::check` has passed.
 fn decode<'a, T: Deserialize<'a>>(payload: &'a [u8]) -> Result<T, ErrorReply> {
-    super::strict::check(payload).map_err(|e| ErrorReply::new(ErrorCode::Malformed, e))?;
     protocol::decode(payload).map_err(|e| ErrorReply::new(ErrorCode::Malformed, e.to_string()))
 }
 
@@ -386,7 +401,16 @@ fn close<E: Encoder>(server: &Server, req: Close, enc: &E) -> Result<E::Out, Err
     Ok(enc.encode(&Closed { group: req.group }))
 }
 
-fn demos<E: Encoder>(server: &Server, req: DemosRequest, enc: &E) -> Result<E::Out, ErrorReply> {
+/// Pixels rendered between two deadline checks of a `demos` page (≈ 100 frames of 160×128; a
+/// check costs nothing next to them).
+const DEMOS_CHUNK_PIXELS: usize = 2 << 20;
+
+fn demos<E: Encoder>(
+    server: &Server,
+    req: DemosRequest,
+    deadline: Deadline,
+    enc: &E,
+) -> Result<E::Out, ErrorReply> {
     let catalog = &server.catalog;
     if req.rate > 256 {
         return Err(bad(format!("rate = {}: at most 256", req.rate)));
@@ -406,12 +430,12 @@ fn demos<E: Encoder>(server: &Server, req: DemosRequest, enc: &E) -> Result<E::O
     }
     let count = (req.count as usize).min(total.saturating_sub(start));
     // Frames are sized before anything is rendered; the page ends before the reply budget.
-    let per_frame = if req.observations {
-        let (w, h) = image_size(server, req.width, req.height)?;
-        frame_bytes(w, h, req.depth)
+    let size = if req.observations {
+        Some(image_size(server, req.width, req.height)?)
     } else {
-        0
+        None
     };
+    let per_frame = size.map_or(0, |(w, h)| frame_bytes(w, h, req.depth));
     let mut reply_bytes = 0u64;
     let pre = EpisodeConfig::default().preprocess;
     let spta_cfg = crate::augment::SptaConfig {
@@ -460,8 +484,7 @@ fn demos<E: Encoder>(server: &Server, req: DemosRequest, enc: &E) -> Result<E::O
     }
     let mut batch = RgbdBatch::default();
     let mut u16_buf = Vec::new();
-    let obs = if req.observations {
-        let (w, h) = image_size(server, req.width, req.height)?;
+    let obs = if let Some((w, h)) = size {
         let mut renderer = catalog
             .renderer(w, h)
             .map_err(|e| ErrorReply::new(ErrorCode::Internal, format!("renderer: {e}")))?;
@@ -478,9 +501,21 @@ fn demos<E: Encoder>(server: &Server, req: DemosRequest, enc: &E) -> Result<E::O
                 }
             })
             .collect();
-        renderer
-            .render(&views, &mut batch)
-            .map_err(|e| episode_error(e.into()))?;
+        // In chunks, so that a page whose caller has given up stops between two of them.
+        let chunk = (DEMOS_CHUNK_PIXELS / (w as usize * h as usize)).max(1);
+        batch.reset(w, h, 0);
+        batch.rgb.reserve(states.len() * w as usize * h as usize * 3);
+        batch.depth.reserve(states.len() * w as usize * h as usize);
+        let mut part = RgbdBatch::default();
+        for (k, views) in views.chunks(chunk).enumerate() {
+            deadline.check(|| format!("{} of {} frames rendered", k * chunk, states.len()))?;
+            renderer
+                .render(views, &mut part)
+                .map_err(|e| episode_error(e.into()))?;
+            batch.rgb.extend_from_slice(&part.rgb);
+            batch.depth.extend_from_slice(&part.depth);
+            batch.frames += part.frames;
+        }
         Some(encode_obs(&batch, req.depth, &mut u16_buf))
     } else {
         None

@@ -1,11 +1,13 @@
 //! The ECMSim server: scenes held once, env groups of many clients served over Zenoh with the
 //! wire types of the `protocol` crate (specified in protocol/PROTOCOL.md).
 //!
-//! Threads: Zenoh delivers queries into one FIFO; `workers` threads take them, so a slow request
+//! Threads: Zenoh delivers queries, stamped on arrival, into one FIFO; `workers` threads take
+//! them (dropping those whose `timeout_ms` has passed, `deadline`), so a slow request
 //! (a large group, a demos page) occupies one worker while the others go on. Requests on one
 //! group are serialized by the group's lock; rendering of all groups shares the rayon pool.
 
 mod catalog;
+mod deadline;
 mod group;
 mod handlers;
 mod registry;
@@ -15,7 +17,7 @@ pub mod transport;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use protocol::{ErrorCode, ErrorReply, keys};
 use zenoh::Wait;
@@ -68,6 +70,9 @@ pub struct ServerConfig {
 /// with 8 workers at most ≈ 4 GB in flight (render buffers and encoded replies, twice the budget
 /// each).
 pub const DEFAULT_MAX_REPLY_BYTES: u64 = 256 << 20;
+
+/// Queries waiting for a worker before Zenoh is held back (Zenoh's own FIFO default).
+const QUEUE_DEPTH: usize = 256;
 
 impl Default for ServerConfig {
     fn default() -> Self {
@@ -152,10 +157,17 @@ impl Server {
         self.registry.counts()
     }
 
-    /// Answers one request, never panicking: a panic inside becomes an `internal` error reply.
-    pub fn answer<E: Encoder>(&self, method: &str, payload: &[u8], enc: &E) -> Result<E::Out, ErrorReply> {
+    /// Answers one request that arrived at `arrived` (its `timeout_ms` counts from then),
+    /// never panicking: a panic inside becomes an `internal` error reply.
+    pub fn answer<E: Encoder>(
+        &self,
+        method: &str,
+        payload: &[u8],
+        arrived: Instant,
+        enc: &E,
+    ) -> Result<E::Out, ErrorReply> {
         std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            handle(self, method, payload, enc)
+            handle(self, method, payload, arrived, enc)
         }))
         .unwrap_or_else(|panic| {
             let what = panic
@@ -179,13 +191,18 @@ impl Server {
     ) -> Result<(), ServerError> {
         let ns = self.config.namespace.clone();
         let zerr = |e: zenoh::Error| ServerError::Zenoh(e.to_string());
-        let queryable = Arc::new(
-            session
-                .declare_queryable(keys::all_methods(&ns))
-                .complete(true)
-                .wait()
-                .map_err(zerr)?,
-        );
+        // Each query is stamped on arrival, so that a request's `timeout_ms` counts the time
+        // it waits for a worker. The bounded queue holds back Zenoh (as its own FIFO would)
+        // when every worker is busy.
+        let (queue, queued) = crossbeam_channel::bounded::<(Instant, zenoh::query::Query)>(QUEUE_DEPTH);
+        let _queryable = session
+            .declare_queryable(keys::all_methods(&ns))
+            .complete(true)
+            .callback(move |query| {
+                let _ = queue.send((Instant::now(), query));
+            })
+            .wait()
+            .map_err(zerr)?;
         let me = self.clone();
         let _clients = session
             .liveliness()
@@ -209,16 +226,16 @@ impl Server {
         let encoder = Arc::new(transport::ZenohEncoder::new(self.config.shm_pool_bytes));
         let workers: Vec<_> = (0..self.config.workers.max(1))
             .map(|i| {
-                let (me, q, stop) = (self.clone(), queryable.clone(), shutdown.clone());
+                let (me, q, stop) = (self.clone(), queued.clone(), shutdown.clone());
                 let enc = encoder.clone();
                 std::thread::Builder::new()
                     .name(format!("ecmsim-worker-{i}"))
                     .spawn(move || {
                         while !stop.load(Ordering::Relaxed) {
                             match q.recv_timeout(Duration::from_millis(100)) {
-                                Ok(Some(query)) => transport::answer_query(&me, &query, &enc),
-                                Ok(None) => {}
-                                Err(_) => break,
+                                Ok((arrived, query)) => transport::answer_query(&me, &query, arrived, &enc),
+                                Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
+                                Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
                             }
                         }
                     })

@@ -1,5 +1,7 @@
 //! Queries in, replies out; large replies are encoded straight into shared memory.
 
+use std::time::Instant;
+
 use protocol::ErrorCode;
 use serde::Serialize;
 use zenoh::Wait;
@@ -67,17 +69,19 @@ impl Encoder for ZenohEncoder {
 
 /// Answers one query: the method is the key's rest after `ecmsim/<namespace>/` (a rest of more
 /// than one chunk is no method: `unknown_method`); the reply is the encoded result or an error
-/// reply `{code, message}`. A failed send (the client left) is only logged.
-pub fn answer_query(server: &Server, query: &Query, enc: &ZenohEncoder) {
+/// reply `{code, message}`; `arrived` is when the query reached this server. A failed send (the client left) is only logged.
+pub fn answer_query(server: &Server, query: &Query, arrived: Instant, enc: &ZenohEncoder) {
     let key = query.key_expr().as_str();
     let prefix = protocol::keys::method(&server.config.namespace, "");
     let method = key.strip_prefix(prefix.as_str()).unwrap_or(key);
     let payload = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
-    let sent = match server.answer(method, &payload, enc) {
+    let sent = match server.answer(method, &payload, arrived, enc) {
         Ok(bytes) => query.reply(query.key_expr().clone(), bytes).wait(),
         Err(err) => {
             if err.code == ErrorCode::Internal {
                 tracing::warn!("{method}: {}", err.message);
+            } else if err.code == ErrorCode::DeadlineExceeded {
+                tracing::info!("{method}: deadline_exceeded: {}", err.message);
             } else {
                 tracing::debug!("{method}: {:?} {}", err.code, err.message);
             }
