@@ -1,16 +1,18 @@
 import csv
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 
+from ecmsim_agents.demos import DemoDataset, goal_action
 from ecmsim_agents.illc.cli import main
 from ecmsim_agents.illc.evaluate import evaluate, expert_policy, net_policy, random_policy_factory
 from ecmsim_agents.illc.presets import preset
 from ecmsim_agents.illc.train import load_policy, train
 
 
-@pytest.mark.parametrize("algo", ["illc", "bc", "gail", "ppo"])
+@pytest.mark.parametrize("algo", ["illc", "bc", "gail", "ppo", "dagger"])
 def test_every_algorithm_trains_and_evaluates(client, tmp_path, algo):
     cfg = replace(preset("tiny"), algo=algo)
     train(cfg, client, tmp_path / algo)
@@ -19,7 +21,7 @@ def test_every_algorithm_trains_and_evaluates(client, tmp_path, algo):
     r = evaluate(client, net_policy(net), split="test", episodes=2, num_envs=4, width=16, height=16)
     assert r["summary"]["scenes"] == 2
     assert all(m["episodes"] == 2 for m in r["per_scene"].values())
-    if algo != "bc":
+    if algo not in ("bc", "dagger"):
         rows = list(csv.DictReader(open(tmp_path / algo / "log.csv")))
         assert [int(x["iteration"]) for x in rows] == [1, 2]
 
@@ -52,6 +54,35 @@ def test_validation_holds_out_scenes_and_keeps_the_best(client, tmp_path):
     # The kept policy is the best validated one (the prior, iteration 0, unless an iterate beat it).
     assert all(torch.equal(net.state_dict()[k], v) for k, v in best["net"].items())
     assert best["iteration"] in (0, 2, 4)
+
+
+def test_dagger_adds_expert_labelled_states_each_round(client, tmp_path):
+    cfg = replace(
+        preset("tiny"), algo="dagger", dagger_rounds=2, val_scenes=1, val_episodes=1, bc_goal_coef=1.0,
+        bc_select="last",
+    )  # fmt: skip
+    run = tmp_path / "run"
+    train(cfg, client, run)
+    rows = list(csv.DictReader(open(run / "dagger_log.csv")))
+    per_round = cfg.num_envs * cfg.rollout_steps
+    assert [int(r["states"]) for r in rows] == [per_round, 2 * per_round]
+    assert all(float(r["expert_gap"]) >= 0 and r["val"] != "" for r in rows)
+    assert (run / "prior.pt").exists() and load_policy(run)[1].algo == "dagger"
+
+
+def test_dagger_goal_labels_match_the_demonstrations(client):
+    """The goal a DAgger state is labelled with (``demos.goal_pose``: the expert path's last pose)
+    reproduces the expert demonstration's own goal labels, and those of the SPTA paths, which end
+    within 0.1 action units (0.15 mm, 0.3°) of it."""
+    d = DemoDataset.from_server(client, split="train", rate=2, width=16, height=16)
+    page = client.demos(split="train", rate=2, start=0, count=6)
+    assert {demo["path"] for demo in page["demos"]} == {0, 1, 2}
+    for demo in page["demos"]:
+        poses = np.asarray(demo["poses"])
+        goal = d.goal_pose[demo["scene"]]
+        relabelled = np.stack([goal_action(np.stack([p, goal]))[0] for p in poses[:-1]])
+        atol = 1e-4 if demo["path"] == 0 else 0.1
+        np.testing.assert_allclose(relabelled, goal_action(poses)[:-1], atol=atol)
 
 
 def test_bc_can_keep_its_last_epoch(client, tmp_path):

@@ -71,9 +71,11 @@ class DemoDataset(Dataset):
         scene, demo, step: int64 ``[N]``.
         scenes: Scene names (``scene`` indexes them).
         goal: float32 ``[N, 6]`` (``goal_action`` of each transition's state), or None.
+        goal_pose: ``{scene name: TUM pose [7]}``, the goal (final view) of each scene, where
+            known (from the server); labels states that are not the demonstrations' (DAgger).
     """
 
-    def __init__(self, rgb, depth, obs, next_obs, action, done, scene, demo, step, scenes, goal=None):
+    def __init__(self, rgb, depth, obs, next_obs, action, done, scene, demo, step, scenes, goal=None, goal_pose=None):
         self.rgb = torch.as_tensor(rgb)
         self.depth = None if depth is None else torch.as_tensor(depth, dtype=torch.float32).reshape(*rgb.shape[:3], 1)
         self.obs = torch.as_tensor(obs, dtype=torch.int64)
@@ -85,6 +87,7 @@ class DemoDataset(Dataset):
         self.step = torch.as_tensor(step, dtype=torch.int64)
         self.scenes = list(scenes)
         self.goal = None if goal is None else torch.as_tensor(goal, dtype=torch.float32)
+        self.goal_pose = dict(goal_pose) if goal_pose else None
 
     @classmethod
     def from_folder(cls, folder: str | Path) -> "DemoDataset":
@@ -131,6 +134,7 @@ class DemoDataset(Dataset):
             "depth": "float32" if depth else "none",
         }
         rgb, dep, obs, nxt, act, done, scn, dem, stp, names, goal = [], [], [], [], [], [], [], [], [], [], []
+        goal_pose: dict[str, np.ndarray] = {}
         start, base, total = 0, 0, None
         while total is None or start < total:
             p = client.demos(start=start, count=page, **req)
@@ -148,6 +152,7 @@ class DemoDataset(Dataset):
                 nxt.append(base + 1 + np.arange(t))
                 act.append(np.array(d["actions"]))
                 goal.append(goal_action(np.array(d["poses"]))[:t])
+                goal_pose.setdefault(d["scene"], np.array(d["poses"][-1], dtype=np.float64))
                 done.append(np.arange(t) == t - 1)
                 scn.append(np.full(t, names.index(d["scene"])))
                 dem.append(np.full(t, d["path"]))
@@ -166,6 +171,7 @@ class DemoDataset(Dataset):
             np.concatenate(stp),
             names,
             np.concatenate(goal),
+            goal_pose,
         )
 
     def subset(self, scenes: list[str]) -> "DemoDataset":
@@ -176,7 +182,37 @@ class DemoDataset(Dataset):
         return DemoDataset(
             self.rgb, self.depth, self.obs[m], self.next_obs[m], self.action[m], self.done[m], old[self.scene[m]],
             self.demo[m], self.step[m], keep_names, None if self.goal is None else self.goal[m],
+            None if self.goal_pose is None else {k: v for k, v in self.goal_pose.items() if k in keep_names},
         )  # fmt: skip
+
+    def with_states(self, rgb, depth, action, scene: list[str], goal=None) -> "DemoDataset":
+        """A copy with single states added, each with its action label (DAgger's: states the
+        policy visited, labelled by the expert). Each is a transition to itself, not ``done``,
+        ``demo`` = −1. ``scene`` names them (new names are added); ``goal`` labels them where
+        this dataset has goal labels."""
+        if (self.goal is None) != (goal is None):
+            raise ValueError("added states need goal labels exactly when the dataset has them")
+        if (self.depth is None) != (depth is None):
+            raise ValueError("added states need depth exactly when the dataset has it")
+        names = list(self.scenes) + [s for s in dict.fromkeys(scene) if s not in self.scenes]
+        k, s0 = len(action), int(self.rgb.shape[0])
+        idx = torch.arange(s0, s0 + k)
+        rgb = torch.cat([self.rgb, torch.as_tensor(rgb)])
+        dep = None if depth is None else torch.cat([self.depth.reshape(s0, -1), torch.as_tensor(depth).reshape(k, -1)])
+        return DemoDataset(
+            rgb,
+            None if dep is None else dep.reshape(*rgb.shape[:3], 1),
+            torch.cat([self.obs, idx]),
+            torch.cat([self.next_obs, idx]),
+            torch.cat([self.action, torch.as_tensor(action, dtype=torch.float32)]),
+            torch.cat([self.done, torch.zeros(k, dtype=torch.bool)]),
+            torch.cat([self.scene, torch.tensor([names.index(s) for s in scene], dtype=torch.int64)]),
+            torch.cat([self.demo, torch.full((k,), -1, dtype=torch.int64)]),
+            torch.cat([self.step, torch.zeros(k, dtype=torch.int64)]),
+            names,
+            None if goal is None else torch.cat([self.goal, torch.as_tensor(goal, dtype=torch.float32)]),
+            self.goal_pose,
+        )
 
     def __len__(self) -> int:
         return int(self.action.shape[0])

@@ -1,6 +1,6 @@
 """``illc``: train, evaluate and run the paper's experiments.
 
-illc train --algo {illc,bc,gail,ppo} --preset {cpu,paper,tiny} (--server ENDPOINT | --scenes DIR) --out RUN
+illc train --algo {illc,bc,gail,ppo,dagger} --preset {cpu,paper,tiny} (--server ENDPOINT | --scenes DIR) --out RUN
 illc eval --run RUN --split test --episodes 50 (--server ENDPOINT | --scenes DIR)
 illc eval --baseline {expert,random,servo} ...
 illc experiment {compare,ablation} --preset cpu (--server ENDPOINT | --scenes DIR) --out DIR
@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="illc", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train one algorithm")
-    t.add_argument("--algo", choices=["illc", "bc", "gail", "ppo"], default="illc")
+    t.add_argument("--algo", choices=["illc", "bc", "gail", "ppo", "dagger"], default="illc")
     t.add_argument("--preset", choices=list(PRESETS), default="cpu")
     t.add_argument("--out", required=True, type=Path)
     t.add_argument("--eval", action="store_true", help="evaluate on the test split afterwards")

@@ -11,7 +11,9 @@ class Config:
     """Everything a training run depends on (saved with the run)."""
 
     algo: str = "illc"
-    """illc (BC prior + PPO/AIRL), bc, gail (PPO + GAIL reward), ppo (PPO/AIRL without the prior)."""
+    """illc (BC prior + PPO/AIRL), bc, gail (PPO + GAIL reward), ppo (PPO/AIRL without the prior),
+    dagger (the BC prior refit on states its rollouts visit, labelled by the served expert: an
+    upper bound for BC, not part of ILLC; illc/dagger.py)."""
     seed: int = 0
     """Seeds torch, the server groups and the demonstrations."""
     width: int = 160
@@ -108,6 +110,10 @@ class Config:
     """Discriminator learning rate (paper: 3e-4)."""
     disc_steps: int = 16
     """Discriminator minibatches per iteration."""
+    dagger_rounds: int = 8
+    """DAgger: rounds of collect (``num_envs × rollout_steps`` states), aggregate, refit."""
+    dagger_epochs: int = 1
+    """DAgger: epochs over all the data per round."""
     eval_episodes: int = 50
     """Evaluation episodes per test scene."""
     eval_envs: int = 64

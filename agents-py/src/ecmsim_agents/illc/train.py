@@ -1,4 +1,4 @@
-"""Training runs: the BC prior, then the adversarial phase (PPO against AIRL or GAIL), with CSV
+"""Training runs: the BC prior, then the adversarial phase (PPO against AIRL or GAIL) or DAgger, with CSV
 logs, atomic checkpoints after every phase and iteration, and resumption of interrupted runs.
 
 A run folder holds ``config.json``, ``bc_log.csv``, ``log.csv``, ``checkpoint.pt`` (everything
@@ -23,6 +23,7 @@ from ..demos import DemoDataset
 from ..torchrl_env import ECMSimTorchEnv
 from .adversarial import AIRL, GAIL, expert_transitions, rollout_reward, rollout_transitions, update_discriminator
 from .bc import bc_loss, train_bc
+from .dagger import train_dagger
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic
 from .ppo import collector_policy, gae, ppo_update
@@ -144,7 +145,7 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
     log(f"{len(demos)} demonstration transitions from {len(demos.scenes)} scenes ({time.monotonic() - t0:.1f} s)")
     validate = (lambda n: validation_sr(client, n, cfg, val)) if val else None
     if phase == "bc":
-        if cfg.algo in ("illc", "bc"):
+        if cfg.algo in ("illc", "bc", "dagger"):
             hist = train_bc(
                 net,
                 demos,
@@ -166,7 +167,16 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
                 w.writerows(hist)
             # The prior alone is the BC baseline (same data, same epochs).
             save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": net.state_dict()}, out / "prior.pt")
-        phase = "adversarial" if cfg.algo != "bc" else "done"
+        phase = {"bc": "done", "dagger": "dagger"}.get(cfg.algo, "adversarial")
+        save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
+    if phase == "dagger":
+        # Not resumable mid-phase: an interrupted DAgger phase starts again from the prior.
+        rows = train_dagger(cfg, net, demos, client, fit, validate, log)
+        with open(out / "dagger_log.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["round"])
+            w.writeheader()
+            w.writerows(rows)
+        phase = "done"
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
     if phase == "adversarial":
         adversarial(

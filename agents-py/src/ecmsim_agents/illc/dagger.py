@@ -1,0 +1,122 @@
+"""DAgger (Ross, Gordon & Bagnell 2011) with the served expert: an upper bound on what behaviour
+cloning reaches with the same training scenes, not part of ILLC (it queries the expert in states
+the demonstrations never visit, which a surgeon's recordings cannot).
+
+Each round rolls out the current deterministic policy on the training scenes (β = 0: the prior
+already stands for DAgger's expert-only first round), labels every visited state with the
+server's expert action (``expert``) and, when the net has a goal head, with the goal relative to
+the camera (``demos.goal_action``), adds them to the data and refits on all of it. With a
+validation function the best round is kept (the prior counts as round 0).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from ..client import Client
+from ..demos import DemoDataset, goal_action
+from .bc import train_bc
+from .evaluate import net_policy
+from .nets import ActorCritic
+from .presets import Config
+
+
+def collect(
+    client: Client, net: ActorCritic, cfg: Config, scenes: list[str], seed: int, goal_pose: dict | None
+) -> dict:
+    """``cfg.num_envs × cfg.rollout_steps`` states visited by the deterministic policy (episodes
+    restart as they end), each with the expert's action there: ``rgb``, ``depth`` (or None),
+    ``action``, ``scene`` (names) and, with ``goal_pose``, ``goal``."""
+    policy = net_policy(net)
+    rgb, depth, action, names, goal = [], [], [], [], []
+    with client.env_group(
+        cfg.num_envs, split=None, scenes=scenes, width=cfg.width, height=cfg.height, depth=cfg.use_depth,
+        max_steps=None, autoreset="next_step", seed=seed,
+    ) as group:  # fmt: skip
+        result = group.reset()
+        for _ in range(cfg.rollout_steps):
+            # Envs that ended on the last step restart on this one and ignore its action; their
+            # frame is still a state the policy reached, and the expert labels it.
+            expert = group.expert()
+            rgb.append(np.array(result.rgb))
+            if cfg.use_depth:
+                depth.append(np.array(result.depth))
+            action.append(expert)
+            here = [group.scenes[int(k)] for k in result.info["scene"]]
+            names.extend(here)
+            if goal_pose is not None:
+                poses = np.asarray(result.info["pose"], dtype=np.float64)
+                goal.append(
+                    np.stack([goal_action(np.stack([p, goal_pose[s]]))[0] for p, s in zip(poses, here, strict=True)])
+                )
+            result = group.step(policy(result, group))
+    return {
+        "rgb": np.concatenate(rgb),
+        "depth": np.concatenate(depth) if cfg.use_depth else None,
+        "action": np.concatenate(action).astype(np.float32),
+        "scene": names,
+        "goal": np.concatenate(goal) if goal_pose is not None else None,
+    }
+
+
+def train_dagger(
+    cfg: Config,
+    net: ActorCritic,
+    demos: DemoDataset,
+    client: Client,
+    scenes: list[str],
+    validate: Callable[[ActorCritic], float] | None = None,
+    log=None,
+) -> list[dict]:
+    """``cfg.dagger_rounds`` rounds of collect, aggregate and refit (``cfg.dagger_epochs`` epochs
+    over all the data, the BC settings of ``cfg``). Returns one row per round: ``round``,
+    ``states`` (added in all), ``expert_gap`` (mean |policy − expert| action difference in the
+    round's new states, before refitting), ``mse`` (of the refit) and ``val`` when validating."""
+    if cfg.dagger_rounds < 0 or cfg.dagger_epochs < 1:
+        raise ValueError(f"dagger_rounds={cfg.dagger_rounds}, dagger_epochs={cfg.dagger_epochs}: need ≥ 0 and ≥ 1")
+    use_goal = cfg.bc_goal_coef > 0
+    if use_goal and demos.goal_pose is None:
+        raise ValueError("DAgger with the goal head needs the scenes' goal poses (demonstrations from a server)")
+    data = demos
+    if not use_goal and demos.goal is not None:
+        data = copy.copy(demos)  # without the goal labels no loss reads (the states are shared)
+        data.goal = None
+    rows: list[dict] = []
+    best = (validate(net), copy.deepcopy(net.state_dict()), 0) if validate else None
+    if best and log:
+        log(f"[dagger] validation SR of the prior {best[0]:.2f}%")
+    for r in range(1, cfg.dagger_rounds + 1):
+        new = collect(client, net, cfg, scenes, cfg.seed * 1000 + r, demos.goal_pose if use_goal else None)
+        with torch.no_grad():
+            rgb = torch.as_tensor(new["rgb"])
+            dep = None if new["depth"] is None else torch.as_tensor(new["depth"]).unsqueeze(-1)
+            mean = torch.cat([net.act(rgb[i : i + 256], None if dep is None else dep[i : i + 256], True)[0]
+                              for i in range(0, len(rgb), 256)])  # fmt: skip
+        gap = float((mean - torch.as_tensor(new["action"])).abs().mean())
+        depth = None if new["depth"] is None else new["depth"][..., None]
+        data = data.with_states(new["rgb"], depth, new["action"], new["scene"], new["goal"] if use_goal else None)
+        hist = train_bc(
+            net, data, cfg.dagger_epochs, cfg.bc_lr, cfg.batch_size, None, mirror=cfg.bc_mirror, jitter=cfg.bc_jitter,
+            loss=cfg.bc_loss, goal_coef=cfg.bc_goal_coef, weight_decay=cfg.bc_weight_decay,
+        )  # fmt: skip
+        row = {"round": r, "states": len(data) - len(demos), "expert_gap": round(gap, 4), "mse": hist[-1]["mse"]}
+        if validate:
+            row["val"] = round(float(validate(net)), 2)
+            if row["val"] > best[0]:
+                best = (row["val"], copy.deepcopy(net.state_dict()), r)
+        rows.append(row)
+        if log:
+            log(
+                f"[dagger {r}/{cfg.dagger_rounds}] {row['states']} expert-labelled states, policy–expert gap "
+                f"{gap:.3f}, mse {row['mse']:.4f}" + (f", validation SR {row['val']:.2f}%" if validate else "")
+            )
+    if best:
+        net.load_state_dict(best[1])
+        if log:
+            log(f"[dagger] keeping round {best[2]} (validation SR {best[0]:.2f}%)")
+    net.eval()
+    return rows
