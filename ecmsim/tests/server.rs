@@ -372,3 +372,35 @@ fn sigterm_and_sigint_shut_down_cleanly() {
         assert!(!server.alive());
     }
 }
+
+#[test]
+fn auto_is_resolved_once_and_cpu_groups_get_their_own_renderers() {
+    use ecmsim::render::RendererKind;
+    use ecmsim::server::Catalog;
+    let load = || ecmsim::scene::SceneSet::load(common::scene_set()).expect("scene set");
+    let auto = Catalog::new(load(), RendererKind::Auto).expect("catalog");
+    assert_ne!(
+        auto.kind(),
+        RendererKind::Auto,
+        "auto is resolved at construction"
+    );
+    // Without a real GPU (lavapipe is refused by auto) it is the CPU backend, one renderer per
+    // group, so that groups render at the same time rather than in turn.
+    if auto.kind() == RendererKind::Cpu {
+        assert!(!auto.shares_renderers());
+        let (a, b) = (auto.renderer(16, 8).unwrap(), auto.renderer(16, 8).unwrap());
+        assert!(a.name().starts_with("cpu") && b.name().starts_with("cpu"));
+    } else {
+        assert!(auto.shares_renderers(), "GPU renderers are shared per size");
+    }
+    assert!(
+        !Catalog::new(load(), RendererKind::Cpu)
+            .unwrap()
+            .shares_renderers()
+    );
+    assert!(
+        Catalog::new(load(), RendererKind::Wgpu)
+            .unwrap()
+            .shares_renderers()
+    );
+}

@@ -169,6 +169,24 @@ pub fn create(kind: RendererKind, width: u32, height: u32) -> Result<Box<dyn Ren
     }
 }
 
+/// The concrete backend `kind` stands for on this machine, decided once: `Auto` is `Wgpu` when
+/// a real GPU adapter opens (the adapter `create(Wgpu, ..)` then opens too), else `Cpu`.
+pub fn resolve(kind: RendererKind) -> RendererKind {
+    match kind {
+        RendererKind::Auto => match GpuRenderer::new(8, 8, true) {
+            Ok(gpu) => {
+                tracing::info!("renderer auto: using {}", gpu.name());
+                RendererKind::Wgpu
+            }
+            Err(e) => {
+                tracing::info!("renderer auto: using cpu ({e})");
+                RendererKind::Cpu
+            }
+        },
+        other => other,
+    }
+}
+
 /// Validates views against the number of scenes; shared by the backends.
 pub(crate) fn check_views(views: &[View], scenes: usize, size: (u32, u32)) -> Result<(), RenderError> {
     for (i, v) in views.iter().enumerate() {

@@ -31,15 +31,18 @@ pub struct Catalog {
     pub scenes: Vec<HostedScene>,
     /// Split name → scene indices.
     pub splits: BTreeMap<String, Vec<usize>>,
+    /// Never `Auto`: resolved once at construction, so that CPU renderers are never shared.
     kind: RendererKind,
     /// wgpu renderers are shared per image size (scenes are uploaded once per size); CPU
-    /// renderers are cheap and made per group.
+    /// renderers are cheap and made per group, so groups render concurrently.
     shared: Mutex<Vec<((u32, u32), SharedHandle)>>,
 }
 
 impl Catalog {
-    /// Builds the catalog of a loaded set (the set's clouds move into shared ownership).
+    /// Builds the catalog of a loaded set (the set's clouds move into shared ownership); `Auto`
+    /// is resolved here, once, into the backend this machine has ([`render::resolve`]).
     pub fn new(set: SceneSet, kind: RendererKind) -> Result<Catalog, EpisodeError> {
+        let kind = render::resolve(kind);
         let cfg = EpisodeConfig::default();
         let mut splits: BTreeMap<String, Vec<usize>> = BTreeMap::new();
         for name in set.manifest.splits.keys() {
@@ -67,6 +70,16 @@ impl Catalog {
             kind,
             shared: Mutex::new(Vec::new()),
         })
+    }
+
+    /// The backend every renderer of this catalog uses (never `Auto`).
+    pub fn kind(&self) -> RendererKind {
+        self.kind
+    }
+
+    /// Whether groups of one image size share one renderer (GPU backends) or each has its own.
+    pub fn shares_renderers(&self) -> bool {
+        self.kind != RendererKind::Cpu
     }
 
     /// Scene indices for a request's `scenes` / `split` (absent both: all scenes).
@@ -117,7 +130,7 @@ impl Catalog {
             }
             Ok(r)
         };
-        if self.kind == RendererKind::Cpu {
+        if !self.shares_renderers() {
             return make();
         }
         let mut shared = self.shared.lock().expect("renderer list lock");
