@@ -21,9 +21,7 @@ from tensordict import TensorDict
 from torch.utils.data import Dataset
 
 from .client import Client
-
-ACTION_LIMITS = (1.5, np.deg2rad(3.0))
-"""The default action limits, mm and rad (DESIGN.md §2): the units of ``goal_action``."""
+from .motion import ACTION_LIMITS, motion_action
 
 
 def goal_action(poses: np.ndarray, limits: tuple[float, float] = ACTION_LIMITS) -> np.ndarray:
@@ -36,9 +34,7 @@ def goal_action(poses: np.ndarray, limits: tuple[float, float] = ACTION_LIMITS) 
     rot = Rotation.from_quat(poses[:, 3:7])  # scipy takes x, y, z, w, as TUM does
     goal_rot, goal_t = rot[-1], poses[-1, :3]
     t = rot.inv().apply(goal_t - poses[:, :3])
-    gamma, beta, alpha = (rot.inv() * goal_rot).as_euler("ZYX").T
-    angles = np.stack([alpha, beta, gamma], axis=1)
-    return np.concatenate([t / limits[0], angles / limits[1]], axis=1).astype(np.float32)
+    return motion_action(t, rot.inv() * goal_rot, limits).astype(np.float32)
 
 
 def _goal_labels(state_pose: np.ndarray, obs: np.ndarray, next_obs: np.ndarray, done: np.ndarray) -> np.ndarray:

@@ -24,6 +24,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
+from .motion import motion_action
+
 CHROMA_MAX = 16
 MIN_INSTRUMENT_PIXELS = 30
 TIP_SCALE_MM = 1.5
@@ -132,12 +134,6 @@ def estimate_goal(rgb: np.ndarray, depth: np.ndarray, k: dict) -> GoalEstimate:
     return GoalEstimate(camera_from_goal=t, tips=tips, shafts=shafts, normal=normal)
 
 
-def _normalized_action(t: np.ndarray, rotvec: np.ndarray, translation_mm: float, rotation_rad: float) -> np.ndarray:
-    """The 6-D action of a motion: translation and the Euler angles of ``R = Rz(γ)·Ry(β)·Rx(α)``."""
-    gamma, beta, alpha = Rotation.from_rotvec(rotvec).as_euler("ZYX")
-    return np.array([*(t / translation_mm), alpha / rotation_rad, beta / rotation_rad, gamma / rotation_rad])
-
-
 def servo_action(estimate: GoalEstimate | None, translation_mm: float = 1.5, rotation_deg: float = 3.0) -> np.ndarray:
     """The step towards the estimated goal: the whole motion scaled down until every component is
     within [-1, 1] (a straight step); without an estimate, back off along the optical axis."""
@@ -146,11 +142,11 @@ def servo_action(estimate: GoalEstimate | None, translation_mm: float = 1.5, rot
     rot = np.deg2rad(rotation_deg)
     t = estimate.camera_from_goal[:3, 3]
     rotvec = Rotation.from_matrix(estimate.camera_from_goal[:3, :3]).as_rotvec()
-    full = _normalized_action(t, rotvec, translation_mm, rot)
+    full = motion_action(t, Rotation.from_rotvec(rotvec), (translation_mm, rot))
     largest = np.abs(full).max()
     if largest <= 1.0:
         return np.clip(full, -1, 1)
-    return np.clip(_normalized_action(t / largest, rotvec / largest, translation_mm, rot), -1, 1)
+    return np.clip(motion_action(t / largest, Rotation.from_rotvec(rotvec / largest), (translation_mm, rot)), -1, 1)
 
 
 def servo_policy(client):

@@ -25,7 +25,7 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
-from ..demos import ACTION_LIMITS
+from ..motion import ACTION_LIMITS
 
 # Action components whose sign flips under the left–right mirror: x, β (about y), γ (about z).
 MIRROR_SIGNS = torch.tensor([-1.0, 1.0, 1.0, 1.0, -1.0, -1.0])
