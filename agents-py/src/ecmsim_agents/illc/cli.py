@@ -26,6 +26,7 @@ from .evaluate import (
     TABLE_HEADER,
     evaluate,
     expert_policy,
+    goal_head_policy,
     markdown_row,
     net_policy,
     random_policy_factory,
@@ -117,12 +118,18 @@ def apply_sets(cfg: Config, sets: list[str]) -> Config:
 
 
 def _eval_run(
-    client: Client, run: Path, split: str, episodes: int | None, name: str | None = None, file: str = "policy.pt"
+    client: Client,
+    run: Path,
+    split: str,
+    episodes: int | None,
+    name: str | None = None,
+    file: str = "policy.pt",
+    head: str = "action",
 ) -> dict:
     net, cfg = load_policy(run, file)
     result = evaluate(
         client,
-        net_policy(net),
+        goal_head_policy(net) if head == "goal" else net_policy(net),
         split=split,
         episodes=episodes or cfg.eval_episodes,
         num_envs=cfg.eval_envs,
@@ -130,7 +137,7 @@ def _eval_run(
         height=cfg.height,
         depth=cfg.use_depth,
     )
-    suffix = "" if file == "policy.pt" else "-" + file.removesuffix(".pt")
+    suffix = ("" if file == "policy.pt" else "-" + file.removesuffix(".pt")) + ("-goal-head" if head == "goal" else "")
     write_eval(result, run / f"eval-{split}{suffix}", name or cfg.algo)
     return result
 
@@ -174,6 +181,12 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--split", default="test")
     e.add_argument("--episodes", type=int, default=50)
     e.add_argument("--out", type=Path, help="folder for a baseline's eval.json/eval.md")
+    e.add_argument(
+        "--head",
+        choices=["action", "goal"],
+        default="action",
+        help="act with the policy (action) or step towards the goal head's prediction (goal: a probe)",
+    )
     _server_args(e)
     f = sub.add_parser("plots", help="learning curves, trajectories, frame strips, t-SNE, value frames of a run")
     f.add_argument("--run", required=True, type=Path)
@@ -233,11 +246,11 @@ def _run(args) -> int:
                 print(markdown_row(cfg.algo, r))
         elif args.command == "eval":
             if args.run:
-                r = _eval_run(client, args.run, args.split, args.episodes)
-                name = load_policy(args.run)[1].algo
+                r = _eval_run(client, args.run, args.split, args.episodes, head=args.head)
+                name = load_policy(args.run)[1].algo + (" (goal head)" if args.head == "goal" else "")
                 if (args.run / "prior.pt").exists():
                     # The BC prior of an ILLC run is the BC baseline: evaluated beside it.
-                    _eval_run(client, args.run, args.split, args.episodes, "BC (prior)", "prior.pt")
+                    _eval_run(client, args.run, args.split, args.episodes, "BC (prior)", "prior.pt", args.head)
             elif args.baseline:
                 r = _eval_baseline(client, args.baseline, preset(args.preset), args.split, args.episodes, args.out)
                 name = args.baseline

@@ -37,6 +37,25 @@ def net_policy(net: ActorCritic) -> Policy:
     return act
 
 
+def goal_head_policy(net: ActorCritic) -> Policy:
+    """The auxiliary goal head used as a servo instead of the action head: one straight step
+    towards the goal it predicts (the whole motion when every component is within the limits, else
+    the motion scaled down until its largest component is 1). A probe of how much of the task the
+    head has learned; the Euler angles are scaled linearly, which for 3° steps is the servo's
+    rotation-vector scaling to within a small fraction of a degree."""
+    if net.goal is None:
+        raise ValueError("the network has no goal head (train with bc_goal_coef > 0)")
+
+    def act(result, group) -> np.ndarray:
+        rgb = torch.as_tensor(np.array(result.rgb))
+        depth = torch.as_tensor(np.array(result.depth)).unsqueeze(-1) if net.use_depth else None
+        with torch.no_grad():
+            g = net.goal(net.features(rgb, depth))
+        return (g / g.abs().amax(1, keepdim=True).clamp(min=1.0)).numpy()
+
+    return act
+
+
 def expert_policy(result, group) -> np.ndarray:
     """The server's expert."""
     return group.expert()
