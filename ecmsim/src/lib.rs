@@ -18,6 +18,7 @@ pub mod picture;
 pub mod points;
 pub mod pose;
 pub mod render;
+pub mod rgbd;
 pub mod scene;
 pub mod server;
 pub mod stats;

@@ -1,0 +1,365 @@
+//! Reading and writing the folder layout (module docs of `rgbd`).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::png16;
+use crate::camera::{Intrinsics, IntrinsicsError};
+use crate::scene::SceneError;
+use crate::trajectory::Trajectory;
+
+/// TUM's depth scale: 5000 per metre.
+pub const TUM_DEPTH_UNITS_PER_MM: f64 = 5.0;
+
+/// Pairs an RGB and a depth frame at most this far apart in time (s) (associate.py's default).
+pub const MAX_ASSOCIATION_GAP_S: f64 = 0.02;
+
+/// Why a clip cannot be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum RgbdError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A line of a list file (`rgb.txt`, `depth.txt`, `associations.txt`) is malformed.
+    #[error("{path}:{line}: {message}")]
+    List {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// `intrinsics.toml` is missing, malformed or invalid.
+    #[error("{path}: {message}")]
+    Intrinsics {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// An image is not a PNG of the expected kind or size.
+    #[error("{path}: {message}")]
+    Image {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// No RGB frame pairs with any depth frame, or the clip is empty.
+    #[error("{dir}: {message}")]
+    Empty {
+        /// The clip folder.
+        dir: PathBuf,
+        /// What was found.
+        message: String,
+    },
+    /// The ground-truth trajectory is malformed.
+    #[error(transparent)]
+    Trajectory(#[from] SceneError),
+}
+
+impl RgbdError {
+    pub(crate) fn io(path: &Path, source: std::io::Error) -> RgbdError {
+        RgbdError::Io {
+            path: path.to_owned(),
+            source,
+        }
+    }
+}
+
+/// Contents of `intrinsics.toml`: the camera of the clip's images and the depth PNGs' scale.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RgbdIntrinsics {
+    /// PNG value of one millimetre of depth (TUM: 5, i.e. 5000 per metre).
+    pub depth_units_per_mm: f64,
+    /// Pinhole intrinsics of the images, at their size.
+    pub intrinsics: Intrinsics,
+}
+
+impl RgbdIntrinsics {
+    /// Reads and validates an `intrinsics.toml`.
+    pub fn read(path: &Path) -> Result<RgbdIntrinsics, RgbdError> {
+        let bad = |message: String| RgbdError::Intrinsics {
+            path: path.to_owned(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| RgbdError::io(path, e))?;
+        let k: RgbdIntrinsics = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        k.intrinsics
+            .validate()
+            .map_err(|e: IntrinsicsError| bad(e.to_string()))?;
+        if !(k.depth_units_per_mm.is_finite() && k.depth_units_per_mm > 0.0) {
+            return Err(bad(format!(
+                "depth_units_per_mm = {} must be positive (TUM's is 5: 5000 per metre)",
+                k.depth_units_per_mm
+            )));
+        }
+        Ok(k)
+    }
+
+    /// Writes it, with a comment saying how depth is read.
+    pub fn write(&self, path: &Path) -> Result<(), RgbdError> {
+        let body = toml::to_string(self).expect("intrinsics serialize");
+        let text = format!("# depth_mm = depth PNG value / depth_units_per_mm; 0 = no measurement\n{body}");
+        std::fs::write(path, text).map_err(|e| RgbdError::io(path, e))
+    }
+}
+
+/// One frame of a clip: its RGB and depth images (and mask), with their timestamps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClipFrame {
+    /// RGB timestamp (s).
+    pub rgb_time: f64,
+    /// RGB image.
+    pub rgb: PathBuf,
+    /// Depth timestamp (s).
+    pub depth_time: f64,
+    /// Depth image.
+    pub depth: PathBuf,
+    /// Mask image, if the clip has one for this frame.
+    pub mask: Option<PathBuf>,
+}
+
+/// An opened clip: its frames in time order, intrinsics and, if present, ground truth.
+#[derive(Debug, Clone)]
+pub struct RgbdClip {
+    /// The clip folder.
+    pub dir: PathBuf,
+    /// Camera and depth scale.
+    pub camera: RgbdIntrinsics,
+    /// Associated frames, by time.
+    pub frames: Vec<ClipFrame>,
+    /// `groundtruth.txt`, when the clip has one.
+    pub groundtruth: Option<Trajectory>,
+}
+
+/// The `(timestamp, relative path)` rows of a TUM list file.
+fn read_list(path: &Path, columns: usize) -> Result<Vec<Vec<String>>, RgbdError> {
+    let text = std::fs::read_to_string(path).map_err(|e| RgbdError::io(path, e))?;
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let fields: Vec<String> = line.split_whitespace().map(String::from).collect();
+        if fields.len() != columns {
+            return Err(RgbdError::List {
+                path: path.to_owned(),
+                line: i + 1,
+                message: format!("expected {columns} fields, found {}", fields.len()),
+            });
+        }
+        for t in fields.iter().step_by(2) {
+            if !t.parse::<f64>().is_ok_and(f64::is_finite) {
+                return Err(RgbdError::List {
+                    path: path.to_owned(),
+                    line: i + 1,
+                    message: format!("`{t}` is not a timestamp"),
+                });
+            }
+        }
+        rows.push(fields);
+    }
+    Ok(rows)
+}
+
+fn time(s: &str) -> f64 {
+    s.parse().expect("checked by read_list")
+}
+
+/// Pairs each depth frame with the nearest unused RGB frame within `MAX_ASSOCIATION_GAP_S`.
+fn associate(rgb: &[(f64, String)], depth: &[(f64, String)]) -> Vec<(usize, usize)> {
+    let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
+    for (d, (td, _)) in depth.iter().enumerate() {
+        for (r, (tr, _)) in rgb.iter().enumerate() {
+            let gap = (td - tr).abs();
+            if gap <= MAX_ASSOCIATION_GAP_S {
+                candidates.push((gap, r, d));
+            }
+        }
+    }
+    // Closest pairs first, each frame used once (associate.py's rule).
+    candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (mut used_r, mut used_d) = (vec![false; rgb.len()], vec![false; depth.len()]);
+    let mut pairs = Vec::new();
+    for (_, r, d) in candidates {
+        if !used_r[r] && !used_d[d] {
+            used_r[r] = true;
+            used_d[d] = true;
+            pairs.push((r, d));
+        }
+    }
+    pairs.sort_by(|a, b| depth[a.1].0.total_cmp(&depth[b.1].0));
+    pairs
+}
+
+impl RgbdClip {
+    /// Opens a clip folder; `intrinsics` overrides `DIR/intrinsics.toml`.
+    pub fn open(dir: &Path, intrinsics: Option<&Path>) -> Result<RgbdClip, RgbdError> {
+        let k_path = intrinsics.map_or_else(|| dir.join("intrinsics.toml"), Path::to_owned);
+        let camera = RgbdIntrinsics::read(&k_path)?;
+        let assoc = dir.join("associations.txt");
+        let pairs: Vec<(f64, String, f64, String)> = if assoc.exists() {
+            read_list(&assoc, 4)?
+                .into_iter()
+                .map(|f| (time(&f[0]), f[1].clone(), time(&f[2]), f[3].clone()))
+                .collect()
+        } else {
+            let as_pairs = |rows: Vec<Vec<String>>| -> Vec<(f64, String)> {
+                rows.into_iter().map(|f| (time(&f[0]), f[1].clone())).collect()
+            };
+            let rgb = as_pairs(read_list(&dir.join("rgb.txt"), 2)?);
+            let depth = as_pairs(read_list(&dir.join("depth.txt"), 2)?);
+            associate(&rgb, &depth)
+                .into_iter()
+                .map(|(r, d)| (rgb[r].0, rgb[r].1.clone(), depth[d].0, depth[d].1.clone()))
+                .collect()
+        };
+        if pairs.is_empty() {
+            return Err(RgbdError::Empty {
+                dir: dir.to_owned(),
+                message: format!(
+                    "no RGB frame within {:.0} ms of a depth frame (or no frames at all)",
+                    MAX_ASSOCIATION_GAP_S * 1e3
+                ),
+            });
+        }
+        let mask_dir = dir.join("mask");
+        let frames = pairs
+            .into_iter()
+            .map(|(rgb_time, rgb, depth_time, depth)| {
+                let rgb = dir.join(rgb);
+                let mask = rgb
+                    .file_name()
+                    .map(|name| mask_dir.join(name))
+                    .filter(|m| m.exists());
+                ClipFrame {
+                    rgb_time,
+                    rgb,
+                    depth_time,
+                    depth: dir.join(depth),
+                    mask,
+                }
+            })
+            .collect();
+        let gt = dir.join("groundtruth.txt");
+        let groundtruth = if gt.exists() {
+            Some(Trajectory::read_tum(&gt)?)
+        } else {
+            None
+        };
+        Ok(RgbdClip {
+            dir: dir.to_owned(),
+            camera,
+            frames,
+            groundtruth,
+        })
+    }
+
+    /// Frame `i`: RGB (u8, H×W×3), depth (mm, 0 = none) and the mask (`true` = ignore), all of
+    /// the intrinsics' size.
+    pub fn read_frame(&self, i: usize) -> Result<(Vec<u8>, Vec<f32>, Option<Vec<bool>>), RgbdError> {
+        let f = &self.frames[i];
+        let k = &self.camera.intrinsics;
+        let check = |path: &Path, w: u32, h: u32| {
+            if (w, h) == (k.width, k.height) {
+                Ok(())
+            } else {
+                Err(RgbdError::Image {
+                    path: path.to_owned(),
+                    message: format!("{w}x{h}, but intrinsics.toml says {}x{}", k.width, k.height),
+                })
+            }
+        };
+        let (w, h, rgb) = png16::read_rgb(&f.rgb)?;
+        check(&f.rgb, w, h)?;
+        let (w, h, raw) = png16::read_depth(&f.depth)?;
+        check(&f.depth, w, h)?;
+        let scale = 1.0 / self.camera.depth_units_per_mm;
+        let depth = raw.iter().map(|&v| (f64::from(v) * scale) as f32).collect();
+        let mask = match &f.mask {
+            Some(path) => {
+                let (w, h, m) = png16::read_mask(path)?;
+                check(path, w, h)?;
+                Some(m)
+            }
+            None => None,
+        };
+        Ok((rgb, depth, mask))
+    }
+}
+
+/// Writes a clip: frame `i` at `trajectory.timestamps[i]` with `rgb[i]` and `depth_mm[i]`
+/// (`intrinsics`' size), the trajectory as `groundtruth.txt`, and `intrinsics.toml`. Depth is
+/// rounded to `depth_units_per_mm`; depths beyond 16 bits are written as 0 (no measurement).
+pub fn write_clip(
+    dir: &Path,
+    camera: &RgbdIntrinsics,
+    trajectory: &Trajectory,
+    rgb: &[Vec<u8>],
+    depth_mm: &[Vec<f32>],
+) -> Result<(), RgbdError> {
+    let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+    for sub in ["rgb", "depth"] {
+        let p = dir.join(sub);
+        std::fs::create_dir_all(&p).map_err(|e| RgbdError::io(&p, e))?;
+    }
+    let mut rgb_list = String::from("# color images\n# timestamp filename\n");
+    let mut depth_list = String::from("# depth maps\n# timestamp filename\n");
+    for (i, &t) in trajectory.timestamps.iter().enumerate() {
+        let name = format!("{t:.6}.png");
+        let rgb_path = dir.join("rgb").join(&name);
+        crate::picture::write_rgb_png(&rgb_path, w, h, &rgb[i]).map_err(|e| RgbdError::io(&rgb_path, e))?;
+        let values: Vec<u16> = depth_mm[i]
+            .iter()
+            .map(|&d| {
+                let v = (f64::from(d) * camera.depth_units_per_mm).round();
+                if d > 0.0 && v <= f64::from(u16::MAX) {
+                    v as u16
+                } else {
+                    0
+                }
+            })
+            .collect();
+        let depth_path = dir.join("depth").join(&name);
+        png16::write_depth(&depth_path, w, h, &values).map_err(|e| RgbdError::io(&depth_path, e))?;
+        rgb_list.push_str(&format!("{t:.6} rgb/{name}\n"));
+        depth_list.push_str(&format!("{t:.6} depth/{name}\n"));
+    }
+    for (file, text) in [("rgb.txt", rgb_list), ("depth.txt", depth_list)] {
+        let p = dir.join(file);
+        std::fs::write(&p, text).map_err(|e| RgbdError::io(&p, e))?;
+    }
+    let gt = dir.join("groundtruth.txt");
+    trajectory.write_tum(&gt).map_err(|e| RgbdError::io(&gt, e))?;
+    camera.write(&dir.join("intrinsics.toml"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn association_takes_the_nearest_frame_once_within_20_ms() {
+        let rgb: Vec<(f64, String)> = [0.0, 0.033, 0.066, 0.5]
+            .iter()
+            .map(|&t| (t, String::new()))
+            .collect();
+        let depth: Vec<(f64, String)> = [0.001, 0.030, 0.040, 0.2]
+            .iter()
+            .map(|&t| (t, String::new()))
+            .collect();
+        // 0.030 and 0.040 both want rgb 0.033: the closer one (0.030) gets it; 0.040 has no other
+        // frame within 20 ms, and neither has 0.2.
+        assert_eq!(associate(&rgb, &depth), vec![(0, 0), (1, 1)]);
+    }
+}

@@ -1,0 +1,23 @@
+//! RGB-D clips in the TUM RGB-D layout: what depth-estimation and SLAM tools read and write, and
+//! what `ecmsim render --format tum-rgbd` writes and `ecmsim reconstruct` reads.
+//!
+//! ```text
+//! DIR/rgb/<t>.png        8-bit RGB (RGBA and grey are read too)
+//! DIR/depth/<t>.png      16-bit grey: depth_mm = value / depth_units_per_mm, 0 = no measurement
+//! DIR/rgb.txt            "timestamp rgb/<t>.png" per line, `#` comments (TUM's header)
+//! DIR/depth.txt          "timestamp depth/<t>.png"
+//! DIR/associations.txt   optional: "t_rgb rgb/… t_depth depth/…" (TUM's associate.py output)
+//! DIR/groundtruth.txt    optional: the camera path, TUM trajectory (world_from_camera, mm)
+//! DIR/intrinsics.toml    the `[intrinsics]` table of scene.toml and `depth_units_per_mm`
+//! DIR/mask/<t>.png       optional, per RGB frame (same file name): non-zero = ignore the pixel
+//! ```
+//!
+//! Without an associations file, each depth frame is paired with the RGB frame nearest in time,
+//! within 20 ms (associate.py's default), each RGB frame used once.
+
+pub mod layout;
+pub mod noise;
+mod png16;
+
+pub use layout::{ClipFrame, RgbdClip, RgbdError, RgbdIntrinsics, write_clip};
+pub use noise::DepthNoise;
