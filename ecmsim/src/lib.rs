@@ -17,6 +17,7 @@ pub mod net;
 pub mod picture;
 pub mod points;
 pub mod pose;
+pub mod reconstruct;
 pub mod render;
 pub mod rgbd;
 pub mod scene;

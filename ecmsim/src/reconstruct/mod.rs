@@ -1,0 +1,184 @@
+//! Scenes from RGB-D video, as the paper builds them: each frame's depth back-projected, its
+//! camera pose found by frame-to-model point-to-plane ICP (the first frame defines the world),
+//! and all frames fused into one static coloured cloud, whose poses are the expert trajectory.
+//!
+//! - `frame`: back-projection with validity masks, normals from the depth map;
+//! - `icp`: the alignment, coarse to fine, Huber-weighted, against a k-d tree of the model;
+//! - `fusion`: voxel averaging to a point budget, statistical outlier removal;
+//! - `eval`: ATE/RPE against ground truth, chamfer distance between clouds.
+
+pub mod eval;
+pub mod frame;
+pub mod fusion;
+pub mod icp;
+
+use nalgebra::{Point3, Vector3};
+
+use crate::pose::Pose;
+use crate::rgbd::{RgbdClip, RgbdError};
+use crate::trajectory::Trajectory;
+use frame::back_project;
+use fusion::{Fused, VoxelGrid, remove_outliers};
+use icp::{IcpConfig, Model, align};
+
+/// Settings of a reconstruction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReconstructConfig {
+    /// Depths outside `[near_mm, far_mm]` are not measurements.
+    pub near_mm: f64,
+    /// See `near_mm`.
+    pub far_mm: f64,
+    /// No normal across a depth step larger than this (mm): an occlusion edge.
+    pub edge_mm: f64,
+    /// The alignment.
+    pub icp: IcpConfig,
+    /// Voxel of the model frames are aligned to (mm).
+    pub model_voxel_mm: f64,
+    /// Voxel the fused cloud starts from, before it is coarsened to the budget (mm).
+    pub fusion_voxel_mm: f64,
+    /// Points in the scene at most (Table I's scenes have about 1.9e5).
+    pub point_budget: usize,
+    /// Neighbours of the outlier test.
+    pub outlier_neighbours: usize,
+    /// Standard deviations above the mean neighbour distance that make an outlier.
+    pub outlier_std: f64,
+}
+
+impl Default for ReconstructConfig {
+    fn default() -> Self {
+        ReconstructConfig {
+            near_mm: 1.0,
+            far_mm: 250.0,
+            edge_mm: 2.0,
+            icp: IcpConfig::default(),
+            model_voxel_mm: 0.5,
+            fusion_voxel_mm: 0.2,
+            point_budget: 190_000,
+            outlier_neighbours: 8,
+            outlier_std: 2.0,
+        }
+    }
+}
+
+/// How one frame went.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct FrameReport {
+    /// Frame index in the clip.
+    pub frame: usize,
+    /// Its (depth) timestamp (s).
+    pub time: f64,
+    /// Valid points of the frame.
+    pub points: usize,
+    /// RMS point-to-plane residual of the inliers at the finest level (mm; 0 for frame 0).
+    pub residual_mm: f64,
+    /// Inliers over the points tried at the finest level (1 for frame 0).
+    pub inlier_ratio: f64,
+    /// ICP iterations, all levels.
+    pub iterations: usize,
+}
+
+/// A reconstructed scene.
+#[derive(Debug, Clone)]
+pub struct Reconstruction {
+    /// The fused cloud (world = the first frame's camera; mm).
+    pub positions: Vec<[f32; 3]>,
+    /// Its colours.
+    pub colors: Vec<[u8; 3]>,
+    /// The camera path: one `world_from_camera` per frame, at the depth timestamps.
+    pub trajectory: Trajectory,
+    /// Per-frame reports.
+    pub frames: Vec<FrameReport>,
+    /// Voxel size the budget needed (mm).
+    pub voxel_mm: f64,
+    /// Points the outlier test removed.
+    pub outliers_removed: usize,
+}
+
+fn add_frame(grid: &mut VoxelGrid, pose: &Pose, f: &frame::FramePoints) {
+    for ((p, n), c) in f.positions.iter().zip(&f.normals).zip(&f.colors) {
+        grid.add((pose * Point3::from(*p)).coords, pose.rotation * n, *c);
+    }
+}
+
+fn model_of(grid: &VoxelGrid) -> Model {
+    let Fused {
+        positions, normals, ..
+    } = grid.means();
+    let (p, n): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = positions
+        .into_iter()
+        .zip(normals)
+        .filter(|(_, n)| *n != Vector3::zeros())
+        .unzip();
+    Model::new(p, n)
+}
+
+/// Reconstructs a clip; `progress` sees each frame's report as it is done.
+pub fn reconstruct(
+    clip: &RgbdClip,
+    cfg: &ReconstructConfig,
+    mut progress: impl FnMut(&FrameReport),
+) -> Result<Reconstruction, RgbdError> {
+    let k = clip.camera.intrinsics;
+    let mut model_grid = VoxelGrid::new(cfg.model_voxel_mm);
+    let mut fusion_grid = VoxelGrid::new(cfg.fusion_voxel_mm);
+    let mut poses: Vec<Pose> = Vec::with_capacity(clip.frames.len());
+    let mut reports = Vec::with_capacity(clip.frames.len());
+    for i in 0..clip.frames.len() {
+        let (rgb, depth, mask) = clip.read_frame(i)?;
+        let points = back_project(
+            &k,
+            &rgb,
+            &depth,
+            mask.as_deref(),
+            cfg.near_mm,
+            cfg.far_mm,
+            cfg.edge_mm,
+        );
+        let mut report = FrameReport {
+            frame: i,
+            time: clip.frames[i].depth_time,
+            points: points.len(),
+            residual_mm: 0.0,
+            inlier_ratio: 1.0,
+            iterations: 0,
+        };
+        let pose = if i == 0 {
+            Pose::identity()
+        } else {
+            // Constant velocity: the last motion again.
+            let last = poses[i - 1];
+            let guess = if i >= 2 {
+                last * (poses[i - 2].inverse() * last)
+            } else {
+                last
+            };
+            let r = align(&points, &model_of(&model_grid), guess, &cfg.icp);
+            report.residual_mm = r.residual_mm;
+            report.inlier_ratio = r.inlier_ratio;
+            report.iterations = r.iterations;
+            r.pose
+        };
+        add_frame(&mut model_grid, &pose, &points);
+        add_frame(&mut fusion_grid, &pose, &points);
+        poses.push(pose);
+        progress(&report);
+        reports.push(report);
+    }
+    let (mut cloud, voxel_mm) = fusion_grid.to_budget(cfg.point_budget);
+    let outliers_removed = remove_outliers(&mut cloud, cfg.outlier_neighbours, cfg.outlier_std);
+    Ok(Reconstruction {
+        positions: cloud
+            .positions
+            .iter()
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect(),
+        colors: cloud.colors,
+        trajectory: Trajectory {
+            timestamps: reports.iter().map(|r| r.time).collect(),
+            poses,
+        },
+        frames: reports,
+        voxel_mm,
+        outliers_removed,
+    })
+}

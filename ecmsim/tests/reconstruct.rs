@@ -1,0 +1,54 @@
+//! Reconstruction on rendered clips of generated scenes: the camera path (ATE against the
+//! generator's trajectory) and the cloud (chamfer distance to the generator's cloud).
+
+mod common;
+
+use ecmsim::reconstruct::eval::{chamfer, trajectory_error};
+use ecmsim::reconstruct::{ReconstructConfig, reconstruct};
+use ecmsim::render::CpuRenderer;
+use ecmsim::rgbd::{DepthNoise, RgbdClip, write_scene_clip};
+use ecmsim::scene::SceneSet;
+
+fn run(noise: Option<&DepthNoise>) -> (ecmsim::reconstruct::eval::TrajectoryError, (f64, f64), usize) {
+    let set = SceneSet::load(common::scene_set()).unwrap();
+    let scene = &set.scenes[0];
+    let dir = tempfile::tempdir().unwrap();
+    let mut renderer = CpuRenderer::new(320, 256);
+    let frames = write_scene_clip(scene, &mut renderer, noise, dir.path()).unwrap();
+    let clip = RgbdClip::open(dir.path(), None).unwrap();
+    assert_eq!(clip.frames.len(), frames);
+    let r = reconstruct(&clip, &ReconstructConfig::default(), |_| {}).unwrap();
+    // The reconstruction's world is the first camera's: compare in the generator's world.
+    let first = scene.trajectory.poses[0];
+    let truth_cloud: Vec<[f32; 3]> = (0..scene.cloud.len()).map(|i| scene.cloud.position(i)).collect();
+    let ours: Vec<[f32; 3]> = r
+        .positions
+        .iter()
+        .map(|p| {
+            let q = first * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            [q.x as f32, q.y as f32, q.z as f32]
+        })
+        .collect();
+    let e = trajectory_error(&r.trajectory.poses, &scene.trajectory.poses);
+    for f in &r.frames {
+        eprintln!(
+            "frame {} residual {:.3} inliers {:.3} it {}",
+            f.frame, f.residual_mm, f.inlier_ratio, f.iterations
+        );
+    }
+    (e, chamfer(&ours, &truth_cloud), r.positions.len())
+}
+
+#[test]
+fn clean_depth_gives_the_generators_path() {
+    let (e, (ours_to_truth, truth_to_ours), n) = run(None);
+    eprintln!("clean: {e:?}, chamfer {ours_to_truth:.3} / {truth_to_ours:.3} mm, {n} points");
+    assert!(e.ate_rmse_mm <= 0.5, "{e:?}");
+}
+
+#[test]
+fn noisy_depth_stays_within_2_mm() {
+    let (e, (ours_to_truth, truth_to_ours), n) = run(Some(&DepthNoise::default()));
+    eprintln!("noisy: {e:?}, chamfer {ours_to_truth:.3} / {truth_to_ours:.3} mm, {n} points");
+    assert!(e.ate_rmse_mm <= 2.0, "{e:?}");
+}
