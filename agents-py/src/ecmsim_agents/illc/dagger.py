@@ -105,9 +105,10 @@ def train_dagger(
         )  # fmt: skip
         row = {"round": r, "states": len(data) - len(demos), "expert_gap": round(gap, 4), "mse": hist[-1]["mse"]}
         if validate:
-            row["val"] = round(float(validate(net)), 2)
-            if row["val"] > best[0]:
-                best = (row["val"], copy.deepcopy(net.state_dict()), r)
+            val = float(validate(net))
+            row["val"] = round(val, 2)
+            if val > best[0]:
+                best = (val, copy.deepcopy(net.state_dict()), r)
         rows.append(row)
         if log:
             log(
