@@ -11,6 +11,7 @@ pub mod camera;
 pub mod client;
 pub mod demos;
 pub mod episode;
+pub mod evaluate;
 pub mod generate;
 pub mod metrics;
 pub mod net;
