@@ -68,6 +68,9 @@ enum Command {
     /// camera path: raw (red), smoothed (yellow), resampled waypoints (green) and SPTA-augmented
     /// paths (blue), like the paper's trajectory figure.
     PlotTrajectories(cli::plot_trajectories::PlotTrajectoriesArgs),
+    /// Build a scene from an RGB-D clip (TUM RGB-D layout, docs/rgbd.md): ICP odometry gives the
+    /// camera path, fusion the coloured cloud.
+    Reconstruct(cli::reconstruct::ReconstructArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -117,6 +120,7 @@ fn main() -> Result<()> {
         Command::PlotTrajectories(args) => cli::plot_trajectories::plot_trajectories(&args),
         Command::Expert(args) => cli::expert::expert(&args),
         Command::Demos(args) => cli::demos::demos(&args),
+        Command::Reconstruct(args) => cli::reconstruct::reconstruct(&args),
         Command::Bench { command } => match command {
             BenchCommand::Step(args) => cli::bench_step::bench_step(&args),
             BenchCommand::Episode(args) => cli::bench_episode::bench_episode(&args),

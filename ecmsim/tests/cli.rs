@@ -196,3 +196,82 @@ fn generate_stats_render_expert_bench() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+#[test]
+fn render_a_tum_rgbd_clip_and_reconstruct_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).to_str().unwrap().to_owned();
+    ok(&[
+        "scenes",
+        "generate",
+        "--count",
+        "1",
+        "--test",
+        "0",
+        "--seed",
+        "5",
+        "--out",
+        &p("set"),
+    ]);
+    let scene = format!("{}/scene-000", p("set"));
+    for (clip, extra) in [("clean", None), ("noisy", Some("--depth-noise"))] {
+        let mut args = vec![
+            "render",
+            "--scene",
+            &scene,
+            "--trajectory",
+            "--format",
+            "tum-rgbd",
+            "--width",
+            "320",
+            "--height",
+            "256",
+            "--renderer",
+            "cpu",
+            "--out",
+        ];
+        let out_dir = p(clip);
+        args.push(&out_dir);
+        args.extend(extra);
+        ok(&args);
+        for f in ["rgb.txt", "depth.txt", "groundtruth.txt", "intrinsics.toml"] {
+            assert!(dir.path().join(clip).join(f).exists(), "{clip}/{f}");
+        }
+        let rebuilt = p(&format!("{clip}-scene"));
+        let json: serde_json::Value = serde_json::from_str(&ok(&[
+            "reconstruct",
+            "--rgbd",
+            &out_dir,
+            "--out",
+            &rebuilt,
+            "--json",
+        ]))
+        .unwrap();
+        let ate = json["trajectory_error"]["ate_rmse_mm"].as_f64().unwrap();
+        let bound = if extra.is_some() { 2.0 } else { 0.5 };
+        assert!(ate <= bound, "{clip}: ATE {ate} mm");
+        // The result is a scene like any other.
+        let s = ecmsim::scene::Scene::load(Path::new(&rebuilt)).unwrap();
+        assert!(s.cloud.len() > 1000 && s.trajectory.len() == json["frames"].as_array().unwrap().len());
+        assert!(s.meta.provenance.source.starts_with("reconstructed from"));
+    }
+    // Bad input: one clear line, no panic.
+    let out = ecmsim(&["reconstruct", "--rgbd", &p("missing"), "--out", &p("x")]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("intrinsics.toml") && !err.contains("panicked"),
+        "{err}"
+    );
+    let out = ecmsim(&[
+        "render",
+        "--scene",
+        &scene,
+        "--frame",
+        "0",
+        "--format",
+        "tum-rgbd",
+        "--out",
+        &p("y"),
+    ]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("needs --trajectory"));
+}

@@ -57,7 +57,8 @@ fn a_written_clip_reads_back() {
     assert!((gt.poses[2].translation.vector.x - 2.0).abs() < 1e-9);
     for (i, f) in clip.frames.iter().enumerate() {
         assert!((f.rgb_time - traj.timestamps[i]).abs() < 1e-6 && f.rgb_time == f.depth_time);
-        let (r, d, m) = clip.read_frame(i).unwrap();
+        let images = clip.read_frame(i).unwrap();
+        let (r, d, m) = (images.rgb, images.depth_mm, images.mask);
         assert_eq!(r, rgb[i]);
         assert!(m.is_none());
         for (j, (&got, &want)) in d.iter().zip(&depth[i]).enumerate() {
@@ -74,7 +75,7 @@ fn a_written_clip_reads_back() {
     mask[3 * 17] = 255;
     ecmsim::picture::write_rgb_png(&dir.path().join("mask").join(name), 16, 12, &mask).unwrap();
     let clip = RgbdClip::open(dir.path(), None).unwrap();
-    let m = clip.read_frame(1).unwrap().2.expect("mask");
+    let m = clip.read_frame(1).unwrap().mask.expect("mask");
     assert_eq!(m.iter().filter(|&&x| x).count(), 1);
     assert!(m[17]);
 }

@@ -7,6 +7,7 @@ pub mod bench_step;
 pub mod demos;
 pub mod expert;
 pub mod plot_trajectories;
+pub mod reconstruct;
 pub mod render;
 pub mod router;
 pub mod scenes;

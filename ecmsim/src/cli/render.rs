@@ -8,6 +8,7 @@ use anyhow::{Context, Result, bail};
 use ecmsim::picture::{colorize_depth, contact_sheet, write_rgb_png};
 use ecmsim::pose::{Pose, pose_from_tum};
 use ecmsim::render::{RendererKind, RgbdBatch, View, create};
+use ecmsim::rgbd::{DepthNoise, write_scene_clip};
 use ecmsim::scene::Scene;
 
 /// Arguments of `ecmsim render`.
@@ -37,6 +38,27 @@ pub struct RenderArgs {
     /// Renderer backend.
     #[arg(long, value_enum, default_value_t = RendererKind::Auto)]
     pub renderer: RendererKind,
+    /// What `--trajectory` writes: PNG pictures, or the clip in the TUM RGB-D layout (16-bit
+    /// depth, rgb.txt, depth.txt, groundtruth.txt, intrinsics.toml; docs/rgbd.md), which
+    /// `ecmsim reconstruct` reads.
+    #[arg(long, value_enum, default_value_t = RenderFormat::Png)]
+    pub format: RenderFormat,
+    /// With `--format tum-rgbd`: add stereo-depth noise (depth² error, holes at grazing angles and
+    /// edges, dropout; docs/rgbd.md), seeded by --noise-seed.
+    #[arg(long)]
+    pub depth_noise: bool,
+    /// Seed of `--depth-noise`.
+    #[arg(long, default_value_t = 0)]
+    pub noise_seed: u64,
+}
+
+/// Output of `ecmsim render --trajectory`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RenderFormat {
+    /// RGB and colour-mapped depth PNGs, and a contact sheet.
+    Png,
+    /// The TUM RGB-D layout.
+    TumRgbd,
 }
 
 /// Parses `--pose`: 7 numbers "tx ty tz qx qy qz qw" (mm, a unit quaternion), separated by
@@ -60,6 +82,29 @@ fn parse_pose(s: &str) -> Result<Pose> {
 /// Renders the chosen views and writes the PNG files.
 pub fn render(args: &RenderArgs) -> Result<()> {
     let scene = Scene::load(&args.scene)?;
+    if args.format == RenderFormat::TumRgbd || args.depth_noise {
+        if !args.trajectory || args.format != RenderFormat::TumRgbd {
+            bail!("--format tum-rgbd needs --trajectory, and --depth-noise needs --format tum-rgbd");
+        }
+        let mut renderer = create(args.renderer, args.width, args.height)?;
+        let noise = args.depth_noise.then_some(DepthNoise {
+            seed: args.noise_seed,
+            ..DepthNoise::default()
+        });
+        let n = write_scene_clip(&scene, renderer.as_mut(), noise.as_ref(), &args.out)?;
+        eprintln!(
+            "wrote a {n}-frame TUM RGB-D clip ({}×{}{}) to {}",
+            args.width,
+            args.height,
+            if noise.is_some() {
+                ", stereo depth noise"
+            } else {
+                ""
+            },
+            args.out.display()
+        );
+        return Ok(());
+    }
     let poses: Vec<Pose> = if let Some(p) = &args.pose {
         vec![parse_pose(p)?]
     } else if let Some(k) = args.frame {

@@ -124,12 +124,12 @@ pub fn reconstruct(
     let mut poses: Vec<Pose> = Vec::with_capacity(clip.frames.len());
     let mut reports = Vec::with_capacity(clip.frames.len());
     for i in 0..clip.frames.len() {
-        let (rgb, depth, mask) = clip.read_frame(i)?;
+        let images = clip.read_frame(i)?;
         let points = back_project(
             &k,
-            &rgb,
-            &depth,
-            mask.as_deref(),
+            &images.rgb,
+            &images.depth_mm,
+            images.mask.as_deref(),
             cfg.near_mm,
             cfg.far_mm,
             cfg.edge_mm,

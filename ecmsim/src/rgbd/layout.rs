@@ -128,6 +128,17 @@ pub struct ClipFrame {
     pub mask: Option<PathBuf>,
 }
 
+/// The images of one frame, all of the intrinsics' size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameImages {
+    /// RGB, H×W×3.
+    pub rgb: Vec<u8>,
+    /// Depth (mm, 0 = none), H×W.
+    pub depth_mm: Vec<f32>,
+    /// `true` = ignore the pixel, when the frame has a mask.
+    pub mask: Option<Vec<bool>>,
+}
+
 /// An opened clip: its frames in time order, intrinsics and, if present, ground truth.
 #[derive(Debug, Clone)]
 pub struct RgbdClip {
@@ -265,9 +276,8 @@ impl RgbdClip {
         })
     }
 
-    /// Frame `i`: RGB (u8, H×W×3), depth (mm, 0 = none) and the mask (`true` = ignore), all of
-    /// the intrinsics' size.
-    pub fn read_frame(&self, i: usize) -> Result<(Vec<u8>, Vec<f32>, Option<Vec<bool>>), RgbdError> {
+    /// The images of frame `i`, checked against the intrinsics' size.
+    pub fn read_frame(&self, i: usize) -> Result<FrameImages, RgbdError> {
         let f = &self.frames[i];
         let k = &self.camera.intrinsics;
         let check = |path: &Path, w: u32, h: u32| {
@@ -294,7 +304,11 @@ impl RgbdClip {
             }
             None => None,
         };
-        Ok((rgb, depth, mask))
+        Ok(FrameImages {
+            rgb,
+            depth_mm: depth,
+            mask,
+        })
     }
 }
 

@@ -20,6 +20,8 @@ pub mod noise;
 mod png16;
 pub mod render;
 
-pub use layout::{ClipFrame, RgbdClip, RgbdError, RgbdIntrinsics, TUM_DEPTH_UNITS_PER_MM, write_clip};
+pub use layout::{
+    ClipFrame, FrameImages, RgbdClip, RgbdError, RgbdIntrinsics, TUM_DEPTH_UNITS_PER_MM, write_clip,
+};
 pub use noise::DepthNoise;
 pub use render::write_scene_clip;

@@ -1,0 +1,140 @@
+//! `ecmsim reconstruct`: a scene folder (points.ply, trajectory.txt, scene.toml) from an RGB-D
+//! clip in the TUM RGB-D layout (docs/rgbd.md), by ICP odometry and fusion (`ecmsim::reconstruct`).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use ecmsim::reconstruct::eval::trajectory_error;
+use ecmsim::reconstruct::{ReconstructConfig, reconstruct as run};
+use ecmsim::rgbd::RgbdClip;
+use ecmsim::scene::{PlyPoints, Provenance, Scene, SceneMeta};
+
+/// Arguments of `ecmsim reconstruct`.
+#[derive(clap::Args)]
+pub struct ReconstructArgs {
+    /// Clip folder in the TUM RGB-D layout (rgb/, depth/, rgb.txt, depth.txt or
+    /// associations.txt, intrinsics.toml; docs/rgbd.md).
+    #[arg(long)]
+    pub rgbd: PathBuf,
+    /// Scene folder to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// An intrinsics.toml to use instead of the clip's own.
+    #[arg(long)]
+    pub intrinsics: Option<PathBuf>,
+    /// Points in the scene at most (the fused voxels are coarsened until they fit).
+    #[arg(long, default_value_t = 190_000)]
+    pub points: usize,
+    /// Nearest depth that counts as a measurement (mm); also the scene's near plane.
+    #[arg(long, default_value_t = 1.0)]
+    pub near: f64,
+    /// Farthest depth that counts as a measurement (mm); also the scene's far plane.
+    #[arg(long, default_value_t = 250.0)]
+    pub far: f64,
+    /// Print the summary and per-frame reports as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Reconstructs the clip and writes the scene; prints a summary (and, when the clip has a
+/// groundtruth.txt, the trajectory error against it).
+pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
+    anyhow::ensure!(args.points > 0, "--points must be positive");
+    anyhow::ensure!(
+        args.near > 0.0 && args.far > args.near,
+        "--near {} and --far {} must satisfy 0 < near < far",
+        args.near,
+        args.far
+    );
+    let clip = RgbdClip::open(&args.rgbd, args.intrinsics.as_deref())?;
+    let cfg = ReconstructConfig {
+        near_mm: args.near,
+        far_mm: args.far,
+        point_budget: args.points,
+        ..ReconstructConfig::default()
+    };
+    let bar = indicatif::ProgressBar::new(clip.frames.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} frames, {elapsed} {msg}")?
+            .progress_chars("=> "),
+    );
+    bar.set_prefix("reconstructing");
+    let t = std::time::Instant::now();
+    let r = run(&clip, &cfg, |f| {
+        bar.set_message(format!(
+            "ICP residual {:.3} mm, inliers {:.0} %",
+            f.residual_mm,
+            100.0 * f.inlier_ratio
+        ));
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    let seconds = t.elapsed().as_secs_f64();
+    let span = r.trajectory.duration();
+    let meta = SceneMeta {
+        intrinsics: clip.camera.intrinsics,
+        near: args.near,
+        far: args.far,
+        frame_rate: if span > 0.0 {
+            (r.trajectory.len() - 1) as f64 / span
+        } else {
+            30.0
+        },
+        provenance: Provenance {
+            source: format!("reconstructed from {}", args.rgbd.display()),
+            generator: Some(format!("ecmsim {} reconstruct", env!("CARGO_PKG_VERSION"))),
+            seed: None,
+            notes: Some(format!(
+                "{} frames; point-to-plane ICP, frame to model; voxel {:.3} mm; {} outliers removed",
+                r.frames.len(),
+                r.voxel_mm,
+                r.outliers_removed
+            )),
+        },
+    };
+    let points = PlyPoints {
+        positions: r.positions.clone(),
+        colors: r.colors.clone(),
+    };
+    Scene::write(&args.out, &meta, &points, &r.trajectory)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    let tracked = &r.frames[1.min(r.frames.len())..];
+    let mut residuals: Vec<f64> = tracked.iter().map(|f| f.residual_mm).collect();
+    residuals.sort_by(f64::total_cmp);
+    let median = residuals.get(residuals.len() / 2).copied().unwrap_or(0.0);
+    let worst = residuals.last().copied().unwrap_or(0.0);
+    let min_inliers = tracked.iter().map(|f| f.inlier_ratio).fold(1.0, f64::min);
+    let error = clip
+        .groundtruth
+        .as_ref()
+        .filter(|gt| gt.len() == r.trajectory.len())
+        .map(|gt| trajectory_error(&r.trajectory.poses, &gt.poses));
+    eprintln!(
+        "reconstructed {} frames in {seconds:.1} s ({:.1} frames/s): ICP residual median {median:.3} mm, worst \
+         {worst:.3} mm, lowest inlier ratio {:.0} %; {} points kept (voxel {:.3} mm, {} outliers removed) in {}",
+        r.frames.len(),
+        r.frames.len() as f64 / seconds,
+        100.0 * min_inliers,
+        r.positions.len(),
+        r.voxel_mm,
+        r.outliers_removed,
+        args.out.display()
+    );
+    if let Some(e) = &error {
+        eprintln!(
+            "against groundtruth.txt: ATE RMSE {:.3} mm (max {:.3}), RPE {:.3} mm / {:.3}° per frame",
+            e.ate_rmse_mm, e.ate_max_mm, e.rpe_rmse_mm, e.rpe_rmse_deg
+        );
+    }
+    if args.json {
+        let summary = serde_json::json!({
+            "frames": r.frames,
+            "points": r.positions.len(),
+            "voxel_mm": r.voxel_mm,
+            "outliers_removed": r.outliers_removed,
+            "seconds": seconds,
+            "trajectory_error": error,
+        });
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    }
+    Ok(())
+}
