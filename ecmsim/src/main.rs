@@ -93,6 +93,9 @@ enum BenchCommand {
     /// Env step (actions, render, scoring) against the render alone, alternating the two so that
     /// both see the same machine state; prints medians and the overhead ratio.
     Episode(cli::bench_episode::BenchEpisodeArgs),
+    /// Reconstruction of every scene of a split from its rendered clip: ATE, RPE, chamfer
+    /// distances to the generator's cloud, frames per second.
+    Reconstruct(cli::bench_reconstruct::BenchReconstructArgs),
     /// Render throughput (frames/s) per batch size, on one scene and on mixed scenes.
     Render(cli::bench_render::BenchRenderArgs),
 }
@@ -125,6 +128,7 @@ fn main() -> Result<()> {
             BenchCommand::Step(args) => cli::bench_step::bench_step(&args),
             BenchCommand::Episode(args) => cli::bench_episode::bench_episode(&args),
             BenchCommand::Render(args) => cli::bench_render::bench_render(&args),
+            BenchCommand::Reconstruct(args) => cli::bench_reconstruct::bench_reconstruct(&args),
         },
     }
 }

@@ -2,6 +2,7 @@
 //! it; `main.rs` only parses and dispatches.
 
 pub mod bench_episode;
+pub mod bench_reconstruct;
 pub mod bench_render;
 pub mod bench_step;
 pub mod demos;

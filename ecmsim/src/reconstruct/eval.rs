@@ -88,6 +88,41 @@ pub fn chamfer(a: &[[f32; 3]], b: &[[f32; 3]]) -> (f64, f64) {
     (one_way(a, b), one_way(b, a))
 }
 
+/// The points of `cloud` (world, mm) that some frame saw: in front of its camera
+/// (`world_from_camera` in `poses`), inside its image, and within `tol_mm` of its depth map
+/// (`intrinsics`' size, mm, 0 = none) there. A reconstruction can only recover these, so the
+/// chamfer distance from the truth is taken over them.
+pub fn seen_points(
+    cloud: &[[f32; 3]],
+    poses: &[Pose],
+    depth: &[Vec<f32>],
+    k: &crate::camera::Intrinsics,
+    tol_mm: f64,
+) -> Vec<[f32; 3]> {
+    let (w, h) = (k.width as i64, k.height as i64);
+    let cameras: Vec<Pose> = poses.iter().map(Pose::inverse).collect();
+    cloud
+        .iter()
+        .filter(|p| {
+            let world = Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            cameras.iter().zip(depth).any(|(c, d)| {
+                let q = (c * world).coords;
+                if q.z <= 0.0 {
+                    return false;
+                }
+                let (u, v) = k.project(&q);
+                let (x, y) = (u.round() as i64, v.round() as i64);
+                if x < 0 || y < 0 || x >= w || y >= h {
+                    return false;
+                }
+                let z = f64::from(d[(y * w + x) as usize]);
+                z > 0.0 && (z - q.z).abs() <= tol_mm
+            })
+        })
+        .copied()
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

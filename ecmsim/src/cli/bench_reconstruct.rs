@@ -1,0 +1,163 @@
+//! `ecmsim bench reconstruct`: every scene of a split rendered as a TUM RGB-D clip (clean or
+//! with stereo noise), reconstructed, and compared with the generator: ATE and RPE against its
+//! trajectory, chamfer distances to its cloud, and frames per second of the reconstruction.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use ecmsim::reconstruct::eval::{TrajectoryError, chamfer, seen_points, trajectory_error};
+use ecmsim::reconstruct::{ReconstructConfig, reconstruct};
+use ecmsim::render::{CpuRenderer, Renderer, RgbdBatch, View};
+use ecmsim::rgbd::{DepthNoise, RgbdClip, write_scene_clip};
+use ecmsim::scene::SceneSet;
+
+/// Arguments of `ecmsim bench reconstruct`.
+#[derive(clap::Args)]
+pub struct BenchReconstructArgs {
+    /// Scene set folder.
+    #[arg(long)]
+    pub scenes: PathBuf,
+    /// Split whose scenes are rendered and reconstructed.
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// Clip width.
+    #[arg(long, default_value_t = 320)]
+    pub width: u32,
+    /// Clip height.
+    #[arg(long, default_value_t = 256)]
+    pub height: u32,
+    /// Add stereo-depth noise (docs/rgbd.md) to the clips.
+    #[arg(long)]
+    pub depth_noise: bool,
+    /// Print JSON instead of markdown.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(serde::Serialize)]
+struct Row {
+    scene: String,
+    frames: usize,
+    #[serde(flatten)]
+    error: TrajectoryError,
+    /// Mean distance from our points to the generator's cloud (mm).
+    chamfer_ours_to_truth_mm: f64,
+    /// Mean distance from the generator's points some frame saw to ours (mm).
+    chamfer_seen_truth_to_ours_mm: f64,
+    points: usize,
+    frames_per_s: f64,
+}
+
+/// Runs the benchmark and prints one row per scene and the medians.
+pub fn bench_reconstruct(args: &BenchReconstructArgs) -> Result<()> {
+    let set = SceneSet::load(&args.scenes)?;
+    let Some(ids) = set.split(&args.split) else {
+        bail!("no split '{}' in {}", args.split, args.scenes.display());
+    };
+    let noise = args.depth_noise.then(DepthNoise::default);
+    let mut rows = Vec::new();
+    for &i in &ids {
+        let scene = &set.scenes[i];
+        let dir = tempfile::tempdir()?;
+        write_scene_clip(
+            scene,
+            &mut CpuRenderer::new(args.width, args.height),
+            noise.as_ref(),
+            dir.path(),
+        )?;
+        let clip = RgbdClip::open(dir.path(), None)?;
+        let t = std::time::Instant::now();
+        let r = reconstruct(&clip, &ReconstructConfig::default(), |_| {})?;
+        let seconds = t.elapsed().as_secs_f64();
+        // The clean depth of every frame, for what the generator's cloud showed.
+        let k = scene.meta.intrinsics.scaled_to(args.width, args.height);
+        let mut renderer = CpuRenderer::new(args.width, args.height);
+        let slot = renderer.add_scene(std::sync::Arc::new(scene.cloud.clone()))?;
+        let views: Vec<View> = scene
+            .trajectory
+            .poses
+            .iter()
+            .map(|p| View {
+                scene: slot,
+                world_from_camera: *p,
+                intrinsics: k,
+                near: scene.meta.near as f32,
+                far: scene.meta.far as f32,
+            })
+            .collect();
+        let mut batch = RgbdBatch::default();
+        renderer.render(&views, &mut batch)?;
+        let depth: Vec<Vec<f32>> = (0..batch.frames).map(|f| batch.depth_frame(f).to_vec()).collect();
+        let truth: Vec<[f32; 3]> = (0..scene.cloud.len()).map(|j| scene.cloud.position(j)).collect();
+        let seen = seen_points(&truth, &scene.trajectory.poses, &depth, &k, 0.5);
+        // Ours is in the first camera's frame; the generator's world is the scene's.
+        let first = scene.trajectory.poses[0];
+        let ours: Vec<[f32; 3]> = r
+            .positions
+            .iter()
+            .map(|p| {
+                let q = first * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+                [q.x as f32, q.y as f32, q.z as f32]
+            })
+            .collect();
+        let (ours_to_truth, _) = chamfer(&ours, &truth);
+        let (seen_to_ours, _) = chamfer(&seen, &ours);
+        rows.push(Row {
+            scene: scene.name.clone(),
+            frames: r.frames.len(),
+            error: trajectory_error(&r.trajectory.poses, &scene.trajectory.poses),
+            chamfer_ours_to_truth_mm: ours_to_truth,
+            chamfer_seen_truth_to_ours_mm: seen_to_ours,
+            points: r.positions.len(),
+            frames_per_s: r.frames.len() as f64 / seconds,
+        });
+    }
+    let median = |f: &dyn Fn(&Row) -> f64| {
+        let mut v: Vec<f64> = rows.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    let max = |f: &dyn Fn(&Row) -> f64| rows.iter().map(f).fold(f64::NAN, f64::max);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+        return Ok(());
+    }
+    println!(
+        "{}×{}, {} depth, split {} ({} scenes)\n",
+        args.width,
+        args.height,
+        if noise.is_some() { "noisy" } else { "clean" },
+        args.split,
+        rows.len()
+    );
+    println!(
+        "| scene | frames | ATE RMSE (mm) | ATE max (mm) | RPE (mm / °) | chamfer ours→truth (mm) | chamfer seen truth→ours (mm) | points | frames/s |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for r in &rows {
+        println!(
+            "| {} | {} | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} | {:.3} | {} | {:.1} |",
+            r.scene,
+            r.frames,
+            r.error.ate_rmse_mm,
+            r.error.ate_max_mm,
+            r.error.rpe_rmse_mm,
+            r.error.rpe_rmse_deg,
+            r.chamfer_ours_to_truth_mm,
+            r.chamfer_seen_truth_to_ours_mm,
+            r.points,
+            r.frames_per_s
+        );
+    }
+    println!(
+        "| **median** (max) | | **{:.3}** ({:.3}) | | {:.3} / {:.3} | {:.3} | {:.3} | | **{:.1}** |",
+        median(&|r| r.error.ate_rmse_mm),
+        max(&|r| r.error.ate_rmse_mm),
+        median(&|r| r.error.rpe_rmse_mm),
+        median(&|r| r.error.rpe_rmse_deg),
+        median(&|r| r.chamfer_ours_to_truth_mm),
+        median(&|r| r.chamfer_seen_truth_to_ours_mm),
+        median(&|r| r.frames_per_s)
+    );
+    Ok(())
+}
