@@ -107,6 +107,14 @@ def test_interrupted_runs_resume(client, tmp_path):
     train(replace(cfg, iterations=3), client, tmp_path / "run")
     rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
     assert [int(x["iteration"]) for x in rows] == [1, 2, 3]
+    # Killed after BC, before the first adversarial iteration: the checkpoint holds the prior
+    # alone, and the run resumes from it.
+    early = tmp_path / "early"
+    train(replace(cfg, algo="bc"), client, early)
+    prior = torch.load(early / "prior.pt", weights_only=False)
+    torch.save({"phase": "adversarial", "net": prior["net"], "iteration": 0}, early / "checkpoint.pt")
+    train(cfg, client, early)
+    assert [int(x["iteration"]) for x in csv.DictReader(open(early / "log.csv"))] == [1]
 
 
 def test_cli_train_and_eval(server, tmp_path, capsys):

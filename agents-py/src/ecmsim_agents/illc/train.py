@@ -222,7 +222,8 @@ def adversarial(
     opt_pi = torch.optim.Adam(net.parameters(), lr=cfg.ppo_lr)
     opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
     start = 0
-    if ckpt:
+    # A checkpoint written between BC and the first iteration holds the prior only.
+    if ckpt and "disc" in ckpt:
         disc.load_state_dict(ckpt["disc"])
         opt_pi.load_state_dict(ckpt["opt_pi"])
         opt_d.load_state_dict(ckpt["opt_d"])
