@@ -3,7 +3,7 @@
 
 mod common;
 
-use ecmsim::reconstruct::eval::{chamfer, trajectory_error};
+use ecmsim::reconstruct::eval::{chamfer, trajectory_error, transformed};
 use ecmsim::reconstruct::{ReconstructConfig, reconstruct};
 use ecmsim::render::CpuRenderer;
 use ecmsim::rgbd::{DepthNoise, RgbdClip, write_scene_clip};
@@ -19,16 +19,8 @@ fn run(noise: Option<&DepthNoise>) -> (ecmsim::reconstruct::eval::TrajectoryErro
     assert_eq!(clip.frames.len(), frames);
     let r = reconstruct(&clip, &ReconstructConfig::default(), |_| {}).unwrap();
     // The reconstruction's world is the first camera's: compare in the generator's world.
-    let first = scene.trajectory.poses[0];
     let truth_cloud: Vec<[f32; 3]> = (0..scene.cloud.len()).map(|i| scene.cloud.position(i)).collect();
-    let ours: Vec<[f32; 3]> = r
-        .positions
-        .iter()
-        .map(|p| {
-            let q = first * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-            [q.x as f32, q.y as f32, q.z as f32]
-        })
-        .collect();
+    let ours = transformed(&r.positions, &scene.trajectory.poses[0]);
     let e = trajectory_error(&r.trajectory.poses, &scene.trajectory.poses);
     for f in &r.frames {
         eprintln!(

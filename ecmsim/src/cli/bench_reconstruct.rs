@@ -5,10 +5,10 @@
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use ecmsim::reconstruct::eval::{TrajectoryError, chamfer, seen_points, trajectory_error};
+use ecmsim::reconstruct::eval::{TrajectoryError, chamfer, seen_points, trajectory_error, transformed};
 use ecmsim::reconstruct::{ReconstructConfig, reconstruct};
-use ecmsim::render::{CpuRenderer, Renderer, RgbdBatch, View};
-use ecmsim::rgbd::{DepthNoise, RgbdClip, write_scene_clip};
+use ecmsim::render::{CpuRenderer, Renderer, RgbdBatch};
+use ecmsim::rgbd::{DepthNoise, RgbdClip, scene_views, write_scene_clip};
 use ecmsim::scene::SceneSet;
 
 /// Arguments of `ecmsim bench reconstruct`.
@@ -73,33 +73,14 @@ pub fn bench_reconstruct(args: &BenchReconstructArgs) -> Result<()> {
         let k = scene.meta.intrinsics.scaled_to(args.width, args.height);
         let mut renderer = CpuRenderer::new(args.width, args.height);
         let slot = renderer.add_scene(std::sync::Arc::new(scene.cloud.clone()))?;
-        let views: Vec<View> = scene
-            .trajectory
-            .poses
-            .iter()
-            .map(|p| View {
-                scene: slot,
-                world_from_camera: *p,
-                intrinsics: k,
-                near: scene.meta.near as f32,
-                far: scene.meta.far as f32,
-            })
-            .collect();
+        let views = scene_views(scene, slot, &scene.trajectory.poses, args.width, args.height);
         let mut batch = RgbdBatch::default();
         renderer.render(&views, &mut batch)?;
         let depth: Vec<Vec<f32>> = (0..batch.frames).map(|f| batch.depth_frame(f).to_vec()).collect();
         let truth: Vec<[f32; 3]> = (0..scene.cloud.len()).map(|j| scene.cloud.position(j)).collect();
         let seen = seen_points(&truth, &scene.trajectory.poses, &depth, &k, 0.5);
         // Ours is in the first camera's frame; the generator's world is the scene's.
-        let first = scene.trajectory.poses[0];
-        let ours: Vec<[f32; 3]> = r
-            .positions
-            .iter()
-            .map(|p| {
-                let q = first * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-                [q.x as f32, q.y as f32, q.z as f32]
-            })
-            .collect();
+        let ours = transformed(&r.positions, &scene.trajectory.poses[0]);
         let (ours_to_truth, _) = chamfer(&ours, &truth);
         let (seen_to_ours, _) = chamfer(&seen, &ours);
         rows.push(Row {

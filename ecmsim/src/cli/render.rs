@@ -7,8 +7,8 @@ use std::sync::Arc;
 use anyhow::{Context, Result, bail};
 use ecmsim::picture::{colorize_depth, contact_sheet, write_rgb_png};
 use ecmsim::pose::{Pose, pose_from_tum};
-use ecmsim::render::{RendererKind, RgbdBatch, View, create};
-use ecmsim::rgbd::{DepthNoise, write_scene_clip};
+use ecmsim::render::{RendererKind, RgbdBatch, create};
+use ecmsim::rgbd::{DepthNoise, scene_views, write_scene_clip};
 use ecmsim::scene::Scene;
 
 /// Arguments of `ecmsim render`.
@@ -121,17 +121,7 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     };
     let mut renderer = create(args.renderer, args.width, args.height)?;
     let slot = renderer.add_scene(Arc::new(scene.cloud.clone()))?;
-    let intrinsics = scene.meta.intrinsics.scaled_to(args.width, args.height);
-    let views: Vec<View> = poses
-        .iter()
-        .map(|p| View {
-            scene: slot,
-            world_from_camera: *p,
-            intrinsics,
-            near: scene.meta.near as f32,
-            far: scene.meta.far as f32,
-        })
-        .collect();
+    let views = scene_views(&scene, slot, &poses, args.width, args.height);
     let mut batch = RgbdBatch::default();
     renderer.render(&views, &mut batch)?;
     let (w, h) = (args.width, args.height);

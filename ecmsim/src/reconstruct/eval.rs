@@ -71,6 +71,18 @@ pub fn trajectory_error(estimate: &[Pose], truth: &[Pose]) -> TrajectoryError {
     }
 }
 
+/// `points` moved by `pose` (e.g. a reconstruction, whose world is its first camera, into the
+/// world of a ground truth whose first pose is `pose`).
+pub fn transformed(points: &[[f32; 3]], pose: &Pose) -> Vec<[f32; 3]> {
+    points
+        .iter()
+        .map(|p| {
+            let q = pose * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            [q.x as f32, q.y as f32, q.z as f32]
+        })
+        .collect()
+}
+
 /// Mean nearest-neighbour distances `(a → b, b → a)` (mm); the chamfer distance is their mean.
 pub fn chamfer(a: &[[f32; 3]], b: &[[f32; 3]]) -> (f64, f64) {
     let one_way = |from: &[[f32; 3]], to: &[[f32; 3]]| {

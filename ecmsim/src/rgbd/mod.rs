@@ -24,4 +24,4 @@ pub use layout::{
     ClipFrame, FrameImages, RgbdClip, RgbdError, RgbdIntrinsics, TUM_DEPTH_UNITS_PER_MM, write_clip,
 };
 pub use noise::DepthNoise;
-pub use render::write_scene_clip;
+pub use render::{scene_views, write_scene_clip};

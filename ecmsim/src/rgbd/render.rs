@@ -8,6 +8,28 @@ use super::{DepthNoise, RgbdError, RgbdIntrinsics, TUM_DEPTH_UNITS_PER_MM, write
 use crate::render::{RenderError, Renderer, RgbdBatch, View};
 use crate::scene::Scene;
 
+/// The views of `poses` in the scene at renderer slot `slot`, with the scene's camera scaled to
+/// `width`×`height` and its clipping planes.
+pub fn scene_views(
+    scene: &Scene,
+    slot: usize,
+    poses: &[crate::pose::Pose],
+    width: u32,
+    height: u32,
+) -> Vec<View> {
+    let intrinsics = scene.meta.intrinsics.scaled_to(width, height);
+    poses
+        .iter()
+        .map(|p| View {
+            scene: slot,
+            world_from_camera: *p,
+            intrinsics,
+            near: scene.meta.near as f32,
+            far: scene.meta.far as f32,
+        })
+        .collect()
+}
+
 /// Renders every pose of `scene`'s trajectory with `renderer` (its size), adds `noise` to the
 /// depth if given, and writes the clip to `dir` (ground truth: the trajectory as it is).
 /// Returns the number of frames.
@@ -26,18 +48,7 @@ pub fn write_scene_clip(
         .add_scene(Arc::new(scene.cloud.clone()))
         .map_err(render_err)?;
     let intrinsics = scene.meta.intrinsics.scaled_to(w, h);
-    let views: Vec<View> = scene
-        .trajectory
-        .poses
-        .iter()
-        .map(|p| View {
-            scene: slot,
-            world_from_camera: *p,
-            intrinsics,
-            near: scene.meta.near as f32,
-            far: scene.meta.far as f32,
-        })
-        .collect();
+    let views = scene_views(scene, slot, &scene.trajectory.poses, w, h);
     let (mut rgb, mut depth) = (Vec::with_capacity(views.len()), Vec::with_capacity(views.len()));
     let mut batch = RgbdBatch::default();
     // In batches: a long clip at full size does not have to fit in memory twice.
