@@ -3,9 +3,33 @@
 //! outlier removal.
 
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::Vector3;
+
+/// FxHash's multiply-rotate over the key's bytes: several times cheaper than the default SipHash
+/// for 12-byte voxel keys (which no adversary chooses), and the same on every run, so that
+/// `coarsened`'s sums are added in the same order each time (the default hasher is seeded per
+/// process).
+#[derive(Default)]
+struct VoxelHasher(u64);
+
+impl Hasher for VoxelHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        for chunk in bytes.chunks(8) {
+            let mut word = [0u8; 8];
+            word[..chunk.len()].copy_from_slice(chunk);
+            self.0 = (self.0.rotate_left(5) ^ u64::from_le_bytes(word)).wrapping_mul(0x517c_c1b7_2722_0a95);
+        }
+    }
+}
+
+type Cells = HashMap<[i32; 3], Cell, BuildHasherDefault<VoxelHasher>>;
 
 /// Sums of the points that fell in one voxel.
 #[derive(Debug, Clone, Copy, Default)]
@@ -31,7 +55,7 @@ impl Cell {
 #[derive(Debug, Clone)]
 pub struct VoxelGrid {
     voxel_mm: f64,
-    cells: HashMap<[i32; 3], Cell>,
+    cells: Cells,
 }
 
 fn key(p: &Vector3<f64>, voxel: f64) -> [i32; 3] {
@@ -58,7 +82,7 @@ impl VoxelGrid {
     pub fn new(voxel_mm: f64) -> VoxelGrid {
         VoxelGrid {
             voxel_mm,
-            cells: HashMap::new(),
+            cells: Cells::default(),
         }
     }
 
@@ -84,8 +108,8 @@ impl VoxelGrid {
     }
 
     /// The grid merged into voxels `factor` times as large.
-    fn coarsened(&self, factor: i32) -> HashMap<[i32; 3], Cell> {
-        let mut out: HashMap<[i32; 3], Cell> = HashMap::with_capacity(self.cells.len() / 2);
+    fn coarsened(&self, factor: i32) -> Cells {
+        let mut out = Cells::with_capacity_and_hasher(self.cells.len() / 2, Default::default());
         for (k, c) in &self.cells {
             out.entry(k.map(|v| v.div_euclid(factor))).or_default().add(c);
         }
@@ -113,7 +137,7 @@ impl VoxelGrid {
     }
 }
 
-fn means(cells: &HashMap<[i32; 3], Cell>) -> Fused {
+fn means(cells: &Cells) -> Fused {
     let mut keys: Vec<_> = cells.keys().copied().collect();
     keys.sort_unstable(); // a deterministic order (HashMap's is not)
     let mut out = Fused::default();
