@@ -254,6 +254,16 @@ fn render_a_tum_rgbd_clip_and_reconstruct_it() {
         let s = ecmsim::scene::Scene::load(Path::new(&rebuilt)).unwrap();
         assert!(s.cloud.len() > 1000 && s.trajectory.len() == json["frames"].as_array().unwrap().len());
         assert!(s.meta.provenance.source.starts_with("reconstructed from"));
+        // Run again, the same bytes: nothing depends on a per-process hash seed or on scheduling.
+        let again = p(&format!("{clip}-again"));
+        ok(&["reconstruct", "--rgbd", &out_dir, "--out", &again]);
+        for f in ["points.ply", "trajectory.txt"] {
+            assert_eq!(
+                std::fs::read(Path::new(&rebuilt).join(f)).unwrap(),
+                std::fs::read(Path::new(&again).join(f)).unwrap(),
+                "{clip}: {f} differs between two runs"
+            );
+        }
     }
     // Bad input: one clear line, no panic.
     let out = ecmsim(&["reconstruct", "--rgbd", &p("missing"), "--out", &p("x")]);
