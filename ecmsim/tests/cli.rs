@@ -265,6 +265,32 @@ fn render_a_tum_rgbd_clip_and_reconstruct_it() {
             );
         }
     }
+    // The round trip: a set of the reconstructed scene, in which the expert succeeds from the
+    // canonical evaluation starts as in the original.
+    let set2 = dir.path().join("rebuilt-set");
+    std::fs::create_dir_all(&set2).unwrap();
+    std::fs::rename(dir.path().join("clean-scene"), set2.join("rebuilt")).unwrap();
+    std::fs::write(
+        set2.join("manifest.toml"),
+        "format = 2\nscenes = [\"rebuilt\"]\n\n[splits]\ntest = [\"rebuilt\"]\n",
+    )
+    .unwrap();
+    let sr = |set: &str, split: &str| -> f64 {
+        let j: serde_json::Value = serde_json::from_str(&ok(&[
+            "expert",
+            "--scenes",
+            set,
+            "--split",
+            split,
+            "--episodes",
+            "20",
+            "--json",
+        ]))
+        .unwrap();
+        j["summary"]["success_rate"]["mean"].as_f64().unwrap()
+    };
+    assert_eq!(sr(set2.to_str().unwrap(), "test"), 100.0);
+    assert_eq!(sr(&p("set"), "all"), 100.0);
     // Bad input: one clear line, no panic.
     let out = ecmsim(&["reconstruct", "--rgbd", &p("missing"), "--out", &p("x")]);
     let err = String::from_utf8_lossy(&out.stderr);
