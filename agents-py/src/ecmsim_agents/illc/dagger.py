@@ -15,7 +15,6 @@ import copy
 from collections.abc import Callable
 
 import numpy as np
-import torch
 
 from ..client import Client
 from ..demos import DemoDataset, goal_action
@@ -30,9 +29,10 @@ def collect(
 ) -> dict:
     """``cfg.num_envs × cfg.rollout_steps`` states visited by the deterministic policy (episodes
     restart as they end), each with the expert's action there: ``rgb``, ``depth`` (or None),
-    ``action``, ``scene`` (names) and, with ``goal_pose``, ``goal``."""
+    ``action``, ``policy_action`` (what the policy did there), ``scene`` (names) and, with
+    ``goal_pose``, ``goal``."""
     policy = net_policy(net)
-    rgb, depth, action, names, goal = [], [], [], [], []
+    rgb, depth, action, acted, names, goal = [], [], [], [], [], []
     with client.env_group(
         cfg.num_envs, split=None, scenes=scenes, width=cfg.width, height=cfg.height, depth=cfg.use_depth,
         max_steps=None, autoreset="next_step", seed=seed,
@@ -53,11 +53,13 @@ def collect(
                 goal.append(
                     np.stack([goal_action(np.stack([p, goal_pose[s]]))[0] for p, s in zip(poses, here, strict=True)])
                 )
-            result = group.step(policy(result, group))
+            acted.append(policy(result, group))
+            result = group.step(acted[-1])
     return {
         "rgb": np.concatenate(rgb),
         "depth": np.concatenate(depth) if cfg.use_depth else None,
         "action": np.concatenate(action).astype(np.float32),
+        "policy_action": np.concatenate(acted),
         "scene": names,
         "goal": np.concatenate(goal) if goal_pose is not None else None,
     }
@@ -91,12 +93,7 @@ def train_dagger(
         log(f"[dagger] validation SR of the prior {best[0]:.2f}%")
     for r in range(1, cfg.dagger_rounds + 1):
         new = collect(client, net, cfg, scenes, cfg.seed * 1000 + r, demos.goal_pose if use_goal else None)
-        with torch.no_grad():
-            rgb = torch.as_tensor(new["rgb"])
-            dep = None if new["depth"] is None else torch.as_tensor(new["depth"]).unsqueeze(-1)
-            mean = torch.cat([net.act(rgb[i : i + 256], None if dep is None else dep[i : i + 256], True)[0]
-                              for i in range(0, len(rgb), 256)])  # fmt: skip
-        gap = float((mean - torch.as_tensor(new["action"])).abs().mean())
+        gap = float(np.abs(new["policy_action"] - new["action"]).mean())
         depth = None if new["depth"] is None else new["depth"][..., None]
         data = data.with_states(new["rgb"], depth, new["action"], new["scene"], new["goal"] if use_goal else None)
         hist = train_bc(
