@@ -174,15 +174,24 @@ pub fn remove_outliers(cloud: &mut Fused, k: usize, std_ratio: f64) -> usize {
     let mu = mean_d.iter().sum::<f64>() / mean_d.len() as f64;
     let sd = (mean_d.iter().map(|d| (d - mu).powi(2)).sum::<f64>() / mean_d.len() as f64).sqrt();
     let limit = mu + std_ratio * sd;
-    let keep: Vec<bool> = mean_d.iter().map(|&d| d <= limit).collect();
     let before = cloud.positions.len();
-    let mut i = 0;
-    cloud.positions.retain(|_| (keep[i], i += 1).0);
-    i = 0;
-    cloud.colors.retain(|_| (keep[i], i += 1).0);
-    i = 0;
-    cloud.normals.retain(|_| (keep[i], i += 1).0);
+    let kept = Fused {
+        positions: filter(&cloud.positions, &mean_d, limit),
+        colors: filter(&cloud.colors, &mean_d, limit),
+        normals: filter(&cloud.normals, &mean_d, limit),
+    };
+    *cloud = kept;
     before - cloud.positions.len()
+}
+
+/// The items whose mean neighbour distance is within `limit`.
+fn filter<T: Copy>(items: &[T], mean_d: &[f64], limit: f64) -> Vec<T> {
+    items
+        .iter()
+        .zip(mean_d)
+        .filter(|(_, d)| **d <= limit)
+        .map(|(x, _)| *x)
+        .collect()
 }
 
 #[cfg(test)]
