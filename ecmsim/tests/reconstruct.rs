@@ -44,3 +44,27 @@ fn noisy_depth_stays_within_2_mm() {
     eprintln!("noisy: {e:?}, chamfer {ours_to_truth:.3} / {truth_to_ours:.3} mm, {n} points");
     assert!(e.ate_rmse_mm <= 2.0, "{e:?}");
 }
+
+/// The parallel parts (ICP's chunked sums, the two pipeline lanes) give the same bytes on one
+/// thread as on four, and a model rebuilt only every third frame still tracks the path.
+#[test]
+fn the_result_does_not_depend_on_threads_and_a_stale_model_still_tracks() {
+    let set = SceneSet::load(common::scene_set()).unwrap();
+    let scene = &set.scenes[0];
+    let dir = tempfile::tempdir().unwrap();
+    write_scene_clip(scene, &mut CpuRenderer::new(160, 128), None, dir.path()).unwrap();
+    let clip = RgbdClip::open(dir.path(), None).unwrap();
+    let on = |threads: usize, cfg: &ReconstructConfig| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| reconstruct(&clip, cfg, |_| {}).unwrap())
+    };
+    let cfg = ReconstructConfig::default();
+    let (one, four) = (on(1, &cfg), on(4, &cfg));
+    assert_eq!(one.positions, four.positions);
+    assert_eq!(one.colors, four.colors);
+    assert_eq!(one.trajectory.poses, four.trajectory.poses);
+    let stale = on(2, &ReconstructConfig { model_every: 3, ..cfg });
+    let e = trajectory_error(&stale.trajectory.poses, &scene.trajectory.poses);
+    assert!(e.ate_rmse_mm <= 0.5, "{e:?}");
+    assert_ne!(stale.trajectory.poses, one.trajectory.poses, "model_every changed nothing");
+}

@@ -29,6 +29,9 @@ pub struct BenchReconstructArgs {
     /// Add stereo-depth noise (docs/rgbd.md) to the clips.
     #[arg(long)]
     pub depth_noise: bool,
+    /// Rebuild the model ICP aligns to every N frames (1: before every frame).
+    #[arg(long, default_value_t = ReconstructConfig::default().model_every)]
+    pub model_every: usize,
     /// Print JSON instead of markdown.
     #[arg(long)]
     pub json: bool,
@@ -54,6 +57,11 @@ pub fn bench_reconstruct(args: &BenchReconstructArgs) -> Result<()> {
     let Some(ids) = set.split(&args.split) else {
         bail!("no split '{}' in {}", args.split, args.scenes.display());
     };
+    anyhow::ensure!(args.model_every > 0, "--model-every must be positive");
+    let cfg = ReconstructConfig {
+        model_every: args.model_every,
+        ..ReconstructConfig::default()
+    };
     let noise = args.depth_noise.then(DepthNoise::default);
     let mut rows = Vec::new();
     for &i in &ids {
@@ -67,7 +75,7 @@ pub fn bench_reconstruct(args: &BenchReconstructArgs) -> Result<()> {
         )?;
         let clip = RgbdClip::open(dir.path(), None)?;
         let t = std::time::Instant::now();
-        let r = reconstruct(&clip, &ReconstructConfig::default(), |_| {})?;
+        let r = reconstruct(&clip, &cfg, |_| {})?;
         let seconds = t.elapsed().as_secs_f64();
         // The clean depth of every frame, for what the generator's cloud showed.
         let k = scene.meta.intrinsics.scaled_to(args.width, args.height);

@@ -31,6 +31,9 @@ pub struct ReconstructArgs {
     /// Farthest depth that counts as a measurement (mm); also the scene's far plane.
     #[arg(long, default_value_t = 250.0)]
     pub far: f64,
+    /// Rebuild the model ICP aligns to every N frames (1: before every frame).
+    #[arg(long, default_value_t = ReconstructConfig::default().model_every)]
+    pub model_every: usize,
     /// Print the summary and per-frame reports as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -40,6 +43,7 @@ pub struct ReconstructArgs {
 /// groundtruth.txt, the trajectory error against it).
 pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
     anyhow::ensure!(args.points > 0, "--points must be positive");
+    anyhow::ensure!(args.model_every > 0, "--model-every must be positive");
     anyhow::ensure!(
         args.near > 0.0 && args.far > args.near,
         "--near {} and --far {} must satisfy 0 < near < far",
@@ -51,6 +55,7 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
         near_mm: args.near,
         far_mm: args.far,
         point_budget: args.points,
+        model_every: args.model_every,
         ..ReconstructConfig::default()
     };
     let bar = indicatif::ProgressBar::new(clip.frames.len() as u64).with_style(

@@ -7,6 +7,7 @@
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use rayon::prelude::*;
 
 use super::frame::FramePoints;
 use crate::pose::Pose;
@@ -46,6 +47,35 @@ impl Model {
     }
 }
 
+/// Source points per parallel chunk of the normal equations.
+const CHUNK: usize = 2048;
+
+/// The sums of one ICP iteration: `Σ w·J·Jᵀ`, `−Σ w·J·r`, the inliers and `Σ r²`.
+#[derive(Default)]
+struct NormalEquations {
+    a: Matrix6<f64>,
+    b: Vector6<f64>,
+    inliers: usize,
+    sq: f64,
+}
+
+impl NormalEquations {
+    fn add(&mut self, jac: &Vector6<f64>, w: f64, r: f64) {
+        self.a += w * jac * jac.transpose();
+        self.b -= w * r * jac;
+        self.inliers += 1;
+        self.sq += r * r;
+    }
+
+    fn merge(mut self, other: NormalEquations) -> NormalEquations {
+        self.a += other.a;
+        self.b += other.b;
+        self.inliers += other.inliers;
+        self.sq += other.sq;
+        self
+    }
+}
+
 /// One level of the pyramid: which pixels, how far a correspondence may be, how many iterations.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IcpLevel {
@@ -53,7 +83,7 @@ pub struct IcpLevel {
     pub stride: u32,
     /// Largest correspondence distance (mm).
     pub max_distance_mm: f64,
-    /// Iterations at most (fewer once the update is below 1e-4 mm / 1e-6 rad).
+    /// Iterations at most (fewer once the update is below 1e-3 mm / 1e-5 rad).
     pub iterations: usize,
 }
 
@@ -125,32 +155,42 @@ pub fn align(frame: &FramePoints, model: &Model, guess: Pose, cfg: &IcpConfig) -
         let max_d2 = level.max_distance_mm * level.max_distance_mm;
         for _ in 0..level.iterations {
             let rot = pose.rotation;
-            let mut a = Matrix6::<f64>::zeros();
-            let mut b = Vector6::<f64>::zeros();
-            let (mut inliers, mut sq) = (0usize, 0.0);
-            for (p, np) in source.positions.iter().zip(&source.normals) {
-                let s = pose * nalgebra::Point3::from(*p);
-                let s = s.coords;
-                let (j, d2) = model.nearest(&s);
-                if d2 > max_d2 {
-                    continue;
-                }
-                let n = model.normals[j];
-                if n.dot(&(rot * np)) < cos_max {
-                    continue;
-                }
-                let r = n.dot(&(s - model.positions[j]));
-                let w = if r.abs() <= cfg.huber_mm {
-                    1.0
-                } else {
-                    cfg.huber_mm / r.abs()
-                };
-                let jac = Vector6::from_iterator(s.cross(&n).iter().chain(n.iter()).copied());
-                a += w * jac * jac.transpose();
-                b -= w * r * jac;
-                inliers += 1;
-                sq += r * r;
-            }
+            // Chunks of a fixed size are summed in parallel and their sums added in order, so
+            // the result does not depend on the number of threads or their scheduling.
+            let total = source
+                .positions
+                .par_chunks(CHUNK)
+                .zip(source.normals.par_chunks(CHUNK))
+                .map(|(ps, ns)| {
+                    let mut sums = NormalEquations::default();
+                    for (p, np) in ps.iter().zip(ns) {
+                        let s = (pose * nalgebra::Point3::from(*p)).coords;
+                        let (j, d2) = model.nearest(&s);
+                        if d2 > max_d2 {
+                            continue;
+                        }
+                        let n = model.normals[j];
+                        if n.dot(&(rot * np)) < cos_max {
+                            continue;
+                        }
+                        let r = n.dot(&(s - model.positions[j]));
+                        let w = if r.abs() <= cfg.huber_mm {
+                            1.0
+                        } else {
+                            cfg.huber_mm / r.abs()
+                        };
+                        sums.add(
+                            &Vector6::from_iterator(s.cross(&n).iter().chain(n.iter()).copied()),
+                            w,
+                            r,
+                        );
+                    }
+                    sums
+                })
+                .collect::<Vec<_>>()
+                .into_iter()
+                .fold(NormalEquations::default(), NormalEquations::merge);
+            let NormalEquations { a, b, inliers, sq } = total;
             report.iterations += 1;
             report.inlier_ratio = inliers as f64 / source.len() as f64;
             report.residual_mm = if inliers > 0 {
@@ -169,7 +209,7 @@ pub fn align(frame: &FramePoints, model: &Model, guess: Pose, cfg: &IcpConfig) -
             let t = Vector3::new(xi[3], xi[4], xi[5]);
             let step = Pose::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(omega));
             pose = step * pose;
-            if t.norm() < 1e-4 && omega.norm() < 1e-6 {
+            if t.norm() < 1e-3 && omega.norm() < 1e-5 {
                 break;
             }
         }

@@ -34,6 +34,9 @@ pub struct ReconstructConfig {
     pub icp: IcpConfig,
     /// Voxel of the model frames are aligned to (mm).
     pub model_voxel_mm: f64,
+    /// The model's k-d tree is rebuilt every this many frames (1: before every frame). The
+    /// frames in between align to a model a few frames old, which still overlaps them.
+    pub model_every: usize,
     /// Voxel the fused cloud starts from, before it is coarsened to the budget (mm).
     pub fusion_voxel_mm: f64,
     /// Points in the scene at most (Table I's scenes have about 1.9e5).
@@ -52,6 +55,7 @@ impl Default for ReconstructConfig {
             edge_mm: 2.0,
             icp: IcpConfig::default(),
             model_voxel_mm: 0.5,
+            model_every: 1,
             fusion_voxel_mm: 0.2,
             point_budget: 190_000,
             outlier_neighbours: 8,
@@ -119,13 +123,9 @@ pub fn reconstruct(
     mut progress: impl FnMut(&FrameReport),
 ) -> Result<Reconstruction, RgbdError> {
     let k = clip.camera.intrinsics;
-    let mut model_grid = VoxelGrid::new(cfg.model_voxel_mm);
-    let mut fusion_grid = VoxelGrid::new(cfg.fusion_voxel_mm);
-    let mut poses: Vec<Pose> = Vec::with_capacity(clip.frames.len());
-    let mut reports = Vec::with_capacity(clip.frames.len());
-    for i in 0..clip.frames.len() {
+    let load = |i: usize| -> Result<frame::FramePoints, RgbdError> {
         let images = clip.read_frame(i)?;
-        let points = back_project(
+        Ok(back_project(
             &k,
             &images.rgb,
             &images.depth_mm,
@@ -133,7 +133,50 @@ pub fn reconstruct(
             cfg.near_mm,
             cfg.far_mm,
             cfg.edge_mm,
+        ))
+    };
+    let n = clip.frames.len();
+    let mut model_grid = VoxelGrid::new(cfg.model_voxel_mm);
+    let mut fusion_grid = VoxelGrid::new(cfg.fusion_voxel_mm);
+    let mut model: Option<(Model, usize)> = None; // and the frame it was built before
+    let mut poses: Vec<Pose> = Vec::with_capacity(n);
+    let mut reports = Vec::with_capacity(n);
+    let mut next = (n > 0).then(|| load(0));
+    // A frame fused into the scene's grid while the next one is aligned: ICP needs only the model.
+    let mut pending: Option<(Pose, frame::FramePoints)> = None;
+    for i in 0..n {
+        let points = next.take().expect("frame i was loaded")?;
+        if i > 0
+            && model
+                .as_ref()
+                .is_none_or(|(_, at)| i - at >= cfg.model_every.max(1))
+        {
+            model = Some((model_of(&model_grid), i));
+        }
+        // Constant velocity: the last motion again.
+        let guess = match i {
+            0 => Pose::identity(),
+            1 => poses[0],
+            _ => poses[i - 1] * (poses[i - 2].inverse() * poses[i - 1]),
+        };
+        // Two lanes: this frame is aligned and added to the model; the last one is fused and
+        // the next one read and back-projected.
+        let (aligned, loaded) = rayon::join(
+            || {
+                let r = model.as_ref().map(|(m, _)| align(&points, m, guess, &cfg.icp));
+                let pose = r.map_or(Pose::identity(), |r| r.pose);
+                // The model's voxels are coarser than two pixels: every other pixel fills them.
+                add_frame(&mut model_grid, &pose, &points.every(2));
+                r
+            },
+            || {
+                if let Some((pose, last)) = pending.take() {
+                    add_frame(&mut fusion_grid, &pose, &last);
+                }
+                (i + 1 < n).then(|| load(i + 1))
+            },
         );
+        next = loaded;
         let mut report = FrameReport {
             frame: i,
             time: clip.frames[i].depth_time,
@@ -142,27 +185,22 @@ pub fn reconstruct(
             inlier_ratio: 1.0,
             iterations: 0,
         };
-        let pose = if i == 0 {
-            Pose::identity()
-        } else {
-            // Constant velocity: the last motion again.
-            let last = poses[i - 1];
-            let guess = if i >= 2 {
-                last * (poses[i - 2].inverse() * last)
-            } else {
-                last
-            };
-            let r = align(&points, &model_of(&model_grid), guess, &cfg.icp);
-            report.residual_mm = r.residual_mm;
-            report.inlier_ratio = r.inlier_ratio;
-            report.iterations = r.iterations;
-            r.pose
+        let pose = match aligned {
+            None => Pose::identity(),
+            Some(r) => {
+                report.residual_mm = r.residual_mm;
+                report.inlier_ratio = r.inlier_ratio;
+                report.iterations = r.iterations;
+                r.pose
+            }
         };
-        add_frame(&mut model_grid, &pose, &points);
-        add_frame(&mut fusion_grid, &pose, &points);
+        pending = Some((pose, points));
         poses.push(pose);
         progress(&report);
         reports.push(report);
+    }
+    if let Some((pose, last)) = pending {
+        add_frame(&mut fusion_grid, &pose, &last);
     }
     let (mut cloud, voxel_mm) = fusion_grid.to_budget(cfg.point_budget);
     let outliers_removed = remove_outliers(&mut cloud, cfg.outlier_neighbours, cfg.outlier_std);
