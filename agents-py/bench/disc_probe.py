@@ -95,7 +95,7 @@ def logits_of(disc, t: Transitions, chunk=512) -> np.ndarray:
     out = []
     for i in range(0, n, chunk):
         sl = slice(i, i + chunk)
-        part = lambda d: {k: None if v is None else v[sl] for k, v in d.items()}  # noqa: E731
+        part = lambda d, sl=sl: {k: None if v is None else v[sl] for k, v in d.items()}  # noqa: E731
         out.append(disc.logits(Transitions(part(t.obs), part(t.next_obs), t.terminated[sl], t.log_pi[sl],
                                            t.action[sl])))  # fmt: skip
     return torch.cat(out).numpy()

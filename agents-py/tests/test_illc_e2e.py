@@ -124,6 +124,13 @@ def test_cli_train_and_eval(server, tmp_path, capsys):
     assert main(["eval", "--run", str(tmp_path / "r"), "--episodes", "2", "--server", server.endpoint]) == 0
     out = capsys.readouterr().out
     assert "success_rate" in out and (tmp_path / "r" / "eval-test-prior" / "eval.json").exists()
+    # --out puts a run's evaluations elsewhere (another scene set's server, say), the run untouched.
+    before = sorted(p.name for p in (tmp_path / "r").iterdir())
+    other = tmp_path / "elsewhere"
+    assert main(["eval", "--run", str(tmp_path / "r"), "--episodes", "2", "--server", server.endpoint,
+                 "--out", str(other)]) == 0  # fmt: skip
+    assert (other / "eval-test" / "eval.json").exists() and (other / "eval-test-prior" / "eval.json").exists()
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == before
 
 
 def test_plots(server, tmp_path):

@@ -60,6 +60,11 @@ fn the_result_does_not_depend_on_threads_and_a_stale_model_still_tracks() {
     };
     let cfg = ReconstructConfig::default();
     let (one, four) = (on(1, &cfg), on(4, &cfg));
+    // Every rotation is a unit quaternion (a trajectory file with one that is not is rejected).
+    for p in &one.trajectory.poses {
+        let q = p.rotation.quaternion();
+        assert!((q.norm() - 1.0).abs() < 1e-12, "|q| = {}", q.norm());
+    }
     assert_eq!(one.positions, four.positions);
     assert_eq!(one.colors, four.colors);
     assert_eq!(one.trajectory.poses, four.trajectory.poses);

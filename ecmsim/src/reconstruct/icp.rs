@@ -209,6 +209,7 @@ pub fn align(frame: &FramePoints, model: &Model, guess: Pose, cfg: &IcpConfig) -
             let t = Vector3::new(xi[3], xi[4], xi[5]);
             let step = Pose::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(omega));
             pose = step * pose;
+            pose.rotation.renormalize();
             if t.norm() < 1e-3 && omega.norm() < 1e-5 {
                 break;
             }

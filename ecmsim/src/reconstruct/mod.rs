@@ -116,6 +116,21 @@ fn model_of(grid: &VoxelGrid) -> Model {
     Model::new(p, n)
 }
 
+/// The next pose if the camera keeps its last motion (identity for the first frame).
+///
+/// Renormalized: this composes three rotations per frame, one an inverse (which nalgebra takes as
+/// the conjugate), so an error in a quaternion's norm is cubed each frame; without it, a 36-frame
+/// clip's trajectory came out 0.5 % off unit, and loading it failed.
+fn constant_velocity(poses: &[Pose]) -> Pose {
+    let mut next = match poses {
+        [] => Pose::identity(),
+        [only] => *only,
+        [.., before, last] => last * (before.inverse() * last),
+    };
+    next.rotation.renormalize();
+    next
+}
+
 /// Reconstructs a clip; `progress` sees each frame's report as it is done.
 pub fn reconstruct(
     clip: &RgbdClip,
@@ -153,12 +168,7 @@ pub fn reconstruct(
         {
             model = Some((model_of(&model_grid), i));
         }
-        // Constant velocity: the last motion again.
-        let guess = match i {
-            0 => Pose::identity(),
-            1 => poses[0],
-            _ => poses[i - 1] * (poses[i - 2].inverse() * poses[i - 1]),
-        };
+        let guess = constant_velocity(&poses);
         // Two lanes: this frame is aligned and added to the model; the last one is fused and
         // the next one read and back-projected.
         let (aligned, loaded) = rayon::join(
@@ -219,4 +229,32 @@ pub fn reconstruct(
         voxel_mm,
         outliers_removed,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    #[test]
+    fn constant_velocity_keeps_rotations_unit() {
+        let mut poses = vec![
+            Pose::identity(),
+            Pose::from_parts(
+                Translation3::new(0.1, -0.2, 0.3),
+                UnitQuaternion::from_euler_angles(0.01, -0.02, 0.005),
+            ),
+        ];
+        for _ in 0..80 {
+            poses.push(constant_velocity(&poses));
+        }
+        for p in &poses {
+            let n = p.rotation.quaternion().norm();
+            assert!((n - 1.0).abs() < 1e-12, "|q| = {n}");
+        }
+        // And it is the constant motion: the last step equals the first.
+        let first = poses[0].inverse() * poses[1];
+        let last = poses[80].inverse() * poses[81];
+        assert!((first.translation.vector - last.translation.vector).norm() < 1e-9);
+    }
 }

@@ -125,6 +125,7 @@ def _eval_run(
     name: str | None = None,
     file: str = "policy.pt",
     head: str = "action",
+    out: Path | None = None,
 ) -> dict:
     net, cfg = load_policy(run, file)
     result = evaluate(
@@ -138,7 +139,7 @@ def _eval_run(
         depth=cfg.use_depth,
     )
     suffix = ("" if file == "policy.pt" else "-" + file.removesuffix(".pt")) + ("-goal-head" if head == "goal" else "")
-    write_eval(result, run / f"eval-{split}{suffix}", name or cfg.algo)
+    write_eval(result, (out or run) / f"eval-{split}{suffix}", name or cfg.algo)
     return result
 
 
@@ -180,7 +181,11 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--preset", choices=list(PRESETS), default="cpu", help="image size of a baseline")
     e.add_argument("--split", default="test")
     e.add_argument("--episodes", type=int, default=50)
-    e.add_argument("--out", type=Path, help="folder for a baseline's eval.json/eval.md")
+    e.add_argument(
+        "--out",
+        type=Path,
+        help="a baseline: the folder of its eval.json/eval.md; a run: where its eval-SPLIT folders go (default: RUN)",
+    )
     e.add_argument(
         "--head",
         choices=["action", "goal"],
@@ -246,11 +251,13 @@ def _run(args) -> int:
                 print(markdown_row(cfg.algo, r))
         elif args.command == "eval":
             if args.run:
-                r = _eval_run(client, args.run, args.split, args.episodes, head=args.head)
+                r = _eval_run(client, args.run, args.split, args.episodes, head=args.head, out=args.out)
                 name = load_policy(args.run)[1].algo + (" (goal head)" if args.head == "goal" else "")
                 if (args.run / "prior.pt").exists():
                     # The BC prior of an ILLC run is the BC baseline: evaluated beside it.
-                    _eval_run(client, args.run, args.split, args.episodes, "BC (prior)", "prior.pt", args.head)
+                    _eval_run(
+                        client, args.run, args.split, args.episodes, "BC (prior)", "prior.pt", args.head, args.out
+                    )
             elif args.baseline:
                 r = _eval_baseline(client, args.baseline, preset(args.preset), args.split, args.episodes, args.out)
                 name = args.baseline
