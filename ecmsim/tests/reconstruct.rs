@@ -55,7 +55,10 @@ fn the_result_does_not_depend_on_threads_and_a_stale_model_still_tracks() {
     write_scene_clip(scene, &mut CpuRenderer::new(160, 128), None, dir.path()).unwrap();
     let clip = RgbdClip::open(dir.path(), None).unwrap();
     let on = |threads: usize, cfg: &ReconstructConfig| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         pool.install(|| reconstruct(&clip, cfg, |_| {}).unwrap())
     };
     let cfg = ReconstructConfig::default();
@@ -68,8 +71,17 @@ fn the_result_does_not_depend_on_threads_and_a_stale_model_still_tracks() {
     assert_eq!(one.positions, four.positions);
     assert_eq!(one.colors, four.colors);
     assert_eq!(one.trajectory.poses, four.trajectory.poses);
-    let stale = on(2, &ReconstructConfig { model_every: 3, ..cfg });
+    let stale = on(
+        2,
+        &ReconstructConfig {
+            model_every: 3,
+            ..cfg
+        },
+    );
     let e = trajectory_error(&stale.trajectory.poses, &scene.trajectory.poses);
     assert!(e.ate_rmse_mm <= 0.5, "{e:?}");
-    assert_ne!(stale.trajectory.poses, one.trajectory.poses, "model_every changed nothing");
+    assert_ne!(
+        stale.trajectory.poses, one.trajectory.poses,
+        "model_every changed nothing"
+    );
 }
