@@ -5,7 +5,14 @@ import torch
 from torch.distributions import Normal, TransformedDistribution
 from torch.distributions.transforms import TanhTransform
 
-from ecmsim_agents.illc.adversarial import AIRL, GAIL, Transitions, discriminator_loss, gradient_penalty
+from ecmsim_agents.illc.adversarial import (
+    AIRL,
+    GAIL,
+    PriorFeatureAIRL,
+    Transitions,
+    discriminator_loss,
+    gradient_penalty,
+)
 from ecmsim_agents.illc.nets import ActorCritic
 from ecmsim_agents.illc.ppo import gae
 
@@ -42,6 +49,37 @@ def test_airl_logit_reward_and_terminal_masking():
     assert torch.allclose(reward, torch.log(d), atol=1e-5) and (reward <= 0).all()
     # A less likely action under π (lower log π) raises D and the reward: the entropy term.
     assert logits[2] > logits[0] + 1.9 and reward[2] > reward[0]
+
+
+def test_prior_feature_airl_trains_its_mlps_only_and_masks_terminals():
+    torch.manual_seed(0)
+    prior = ActorCritic(True, [4, 4, 4, 4, 4, 4], 8, size=(16, 16), pool="spatial", goal_head=True)
+    disc = PriorFeatureAIRL(prior, gamma=0.9)
+    s, s2 = obs(fill=10), obs(fill=200)
+    term = torch.tensor([0.0, 1.0, 0.0, 1.0])
+    batch = Transitions(s, s2, term, torch.zeros(4), torch.zeros(4, 6))
+    # Features: the encoder's 8 and the goal head's 6.
+    z, zn = disc.features(s), disc.features(s2)
+    assert z.shape == (4, 14)
+    logits = disc.logits(batch)
+    want = (disc.r_b(z) + 0.9 * (1 - term).unsqueeze(-1) * disc.h(zn) - disc.h(z)).squeeze(-1)
+    assert logits.shape == (4,) and torch.allclose(logits, want, atol=1e-6)
+    # It is a copy: the policy's later updates do not move it, and its own updates move only the MLPs.
+    frozen = {k: v.clone() for k, v in disc.prior.state_dict().items()}
+    with torch.no_grad():
+        prior.mu.weight.add_(1.0)
+    assert torch.equal(disc.prior.mu.weight, frozen["mu.weight"])
+    opt = torch.optim.Adam(disc.parameters(), lr=1e-2)
+    r_b0 = disc.r_b[0].weight.clone()
+    loss = discriminator_loss(disc.logits(batch), disc.logits(Transitions(s2, s, term, torch.zeros(4), batch.action)))
+    gp = gradient_penalty(disc, batch)
+    assert gp.item() > 0 and gp.requires_grad
+    opt.zero_grad()
+    (loss + gp).backward()
+    opt.step()
+    assert not torch.equal(disc.r_b[0].weight, r_b0)
+    assert all(torch.equal(v, frozen[k]) for k, v in disc.prior.state_dict().items())
+    assert (disc.reward(batch) <= 0).all()
 
 
 def test_discriminator_loss_signs():
@@ -233,3 +271,17 @@ def test_across_runs_is_the_spread_of_run_means(tmp_path, capsys):
         main(["summarize", f"X={tmp_path / 'missing'}"])
     with pytest.raises(SystemExit, match="expected NAME=EVAL"):
         main(["summarize", "no-name"])
+
+
+def test_reward_scale_stays_finite_when_d_is_constant():
+    from ecmsim_agents.illc.train import RunningStd
+
+    rs = RunningStd()
+    rs.update(torch.full((100,), -0.69))
+    # A constant log D: its std is ~0, so dividing by it would send every step to the clip.
+    assert rs.scale("std") < 1e-6
+    assert rs.scale("std_or_mean") == pytest.approx(0.69)
+    rs.update(torch.tensor([-3.0, 0.0] * 50))
+    assert rs.scale("std_or_mean") == pytest.approx(max(rs.std, abs(rs.mean)))
+    with pytest.raises(ValueError, match="reward_norm"):
+        rs.scale("median")

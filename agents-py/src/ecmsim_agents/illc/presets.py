@@ -95,6 +95,9 @@ class Config:
     """Value loss weight."""
     entropy_coef: float = 0.0
     """Entropy bonus (AIRL's reward already carries −log π)."""
+    reward_norm: str = "std"
+    """What ``log D`` is divided by: its running ``std``, or ``std_or_mean`` (max of its running std
+    and |mean|: a nearly constant D gives a time penalty of about 1 per step, not the clip)."""
     reward_clip: float = 5.0
     """Lower clip of the (scaled) adversarial reward; also the per-step cost after leaving the scene."""
     max_grad_norm: float = 0.5
@@ -106,6 +109,9 @@ class Config:
     (0 = always ``ppo_epochs``)."""
     disc_gp: float = 0.0
     """Weight of the discriminator's R1 gradient penalty at expert transitions (0 = none)."""
+    disc_input: str = "pixels"
+    """What AIRL's ``r_b`` and ``h`` read: ``pixels`` (the paper's small CNNs) or ``prior`` (MLPs on a
+    frozen copy of the BC prior's features and goal prediction; ``PriorFeatureAIRL``)."""
     disc_lr: float = 3e-4
     """Discriminator learning rate (paper: 3e-4)."""
     disc_steps: int = 16

@@ -21,7 +21,15 @@ from torchrl.collectors import Collector
 from ..client import Client
 from ..demos import DemoDataset
 from ..torchrl_env import ECMSimTorchEnv
-from .adversarial import AIRL, GAIL, expert_transitions, rollout_reward, rollout_transitions, update_discriminator
+from .adversarial import (
+    AIRL,
+    GAIL,
+    PriorFeatureAIRL,
+    expert_transitions,
+    rollout_reward,
+    rollout_transitions,
+    update_discriminator,
+)
 from .bc import bc_loss, train_bc
 from .dagger import train_dagger
 from .evaluate import evaluate, net_policy
@@ -49,6 +57,16 @@ class RunningStd:
     def std(self) -> float:
         """The standard deviation (1 before any data)."""
         return (self.m2 / self.n) ** 0.5 + 1e-8 if self.n > 1 else 1.0
+
+    def scale(self, norm: str) -> float:
+        """What rewards are divided by: ``std``, or ``std_or_mean`` = max(std, |mean|), which stays
+        finite when D is nearly constant (then ``log D`` / std sat at the clip on every step and
+        the clip hid whatever D learned later; docs/results.md, the β = 0 probe)."""
+        if norm == "std":
+            return self.std
+        if norm == "std_or_mean":
+            return max(self.std, abs(self.mean)) if self.n > 1 else 1.0
+        raise ValueError(f"reward_norm={norm!r}: expected 'std' or 'std_or_mean'")
 
 
 def save_atomic(obj, path: Path) -> None:
@@ -214,11 +232,15 @@ def adversarial(
     """
     airl = cfg.algo in ("illc", "ppo")
     size = (cfg.height, cfg.width)
-    disc = (
-        AIRL(cfg.use_depth, cfg.gamma, size, cfg.pool, cfg.airl_logpi_weight)
-        if airl
-        else GAIL(cfg.use_depth, size, cfg.pool)
-    )
+    if cfg.disc_input not in ("pixels", "prior"):
+        raise ValueError(f"disc_input={cfg.disc_input!r}: expected 'pixels' or 'prior'")
+    if not airl:
+        disc = GAIL(cfg.use_depth, size, cfg.pool)
+    elif cfg.disc_input == "prior":
+        # Frozen at the phase's start: the copy is the prior, whatever PPO does to the policy.
+        disc = PriorFeatureAIRL(net, cfg.gamma, logpi_weight=cfg.airl_logpi_weight)
+    else:
+        disc = AIRL(cfg.use_depth, cfg.gamma, size, cfg.pool, cfg.airl_logpi_weight)
     opt_pi = torch.optim.Adam(net.parameters(), lr=cfg.ppo_lr)
     opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
     start = 0
@@ -288,7 +310,7 @@ def adversarial(
             # log D ≤ 0, scaled by its running std (not centred: its sign is what makes reaching the
             # goal early worth it) and clipped below: it spans orders of magnitude as D sharpens.
             reward_scale.update(reward)
-            reward = (reward / reward_scale.std).clamp(min=-cfg.reward_clip)
+            reward = (reward / reward_scale.scale(cfg.reward_norm)).clamp(min=-cfg.reward_clip)
             # Absorbing terminals: success ends the (non-positive) rewards; leaving the scene costs
             # the worst reward for every step left to the limit, so it is never a way out.
             nxt = flat["next"]
