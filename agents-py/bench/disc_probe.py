@@ -21,41 +21,21 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 from torchrl.collectors import Collector
 
 from ecmsim_agents.client import Client
 from ecmsim_agents.demos import DemoDataset
-from ecmsim_agents.illc.adversarial import AIRL, Transitions, discriminator_loss, expert_transitions, gradient_penalty
-from ecmsim_agents.illc.nets import ActorCritic, obs_tensor
+from ecmsim_agents.illc.adversarial import (
+    AIRL,
+    PriorFeatureAIRL,
+    Transitions,
+    discriminator_loss,
+    expert_transitions,
+    gradient_penalty,
+)
 from ecmsim_agents.illc.ppo import collector_policy
 from ecmsim_agents.illc.train import load_policy, validation_split
 from ecmsim_agents.torchrl_env import ECMSimTorchEnv
-
-
-class PriorFeatureAIRL(nn.Module):
-    """AIRL's ``r_b`` and ``h`` as small MLPs over the *frozen* prior encoder's features and its goal
-    head's prediction: the representation BC trained to say where the goal is."""
-
-    def __init__(self, prior: ActorCritic, gamma: float, hidden: int = 64):
-        super().__init__()
-        self.prior = prior
-        for p in self.prior.parameters():
-            p.requires_grad_(False)
-        n = prior.encoder.mlp[-2].out_features + (6 if prior.goal is not None else 0)
-        self.r_b = nn.Sequential(nn.Linear(n, hidden), nn.ReLU(), nn.Linear(hidden, 1))
-        self.h = nn.Sequential(nn.Linear(n, hidden), nn.ReLU(), nn.Linear(hidden, 1))
-        self.gamma = gamma
-
-    def _z(self, o: dict) -> torch.Tensor:
-        with torch.no_grad():
-            z = self.prior.encoder(obs_tensor(o["rgb"], o["depth"], self.prior.use_depth, self.prior.use_rgb))
-            return torch.cat([z, self.prior.goal(z)], -1) if self.prior.goal is not None else z
-
-    def logits(self, t: Transitions) -> torch.Tensor:
-        z, zn = self._z(t.obs), self._z(t.next_obs)
-        keep = 1.0 - t.terminated.float().reshape(-1)
-        return (self.r_b(z) + self.gamma * keep.unsqueeze(-1) * self.h(zn) - self.h(z)).squeeze(-1)
 
 
 def rollouts(client, net, cfg, scenes, frames, seed):
