@@ -32,6 +32,7 @@ from ecmsim_agents.illc.adversarial import (
     discriminator_loss,
     expert_transitions,
     gradient_penalty,
+    rollout_transitions,
 )
 from ecmsim_agents.illc.ppo import collector_policy
 from ecmsim_agents.illc.train import load_policy, validation_split
@@ -49,12 +50,6 @@ def rollouts(client, net, cfg, scenes, frames, seed):
     col.shutdown()
     env.close()
     return torch.cat(out)
-
-
-def policy_transitions(p, d: bool) -> Transitions:
-    o = {"rgb": p["rgb"], "depth": p["depth"] if d else None}
-    no = {"rgb": p["next", "rgb"], "depth": p["next", "depth"] if d else None}
-    return Transitions(o, no, p["next", "terminated"].reshape(-1), p["sample_log_prob"], p["action"])
 
 
 def auc(pos: np.ndarray, neg: np.ndarray) -> float:
@@ -109,7 +104,7 @@ def main() -> None:
     print(f"data in {time.monotonic() - t0:.0f} s: " + ", ".join(
         f"{k} {len(e)} expert / {len(p)} policy" for k, (e, p) in groups.items()))  # fmt: skip
     expert_all = {k: expert_transitions(e.as_tensordict(), net, d) for k, (e, _) in groups.items()}
-    policy_all = {k: policy_transitions(p, d) for k, (_, p) in groups.items()}
+    policy_all = {k: rollout_transitions(p, d) for k, (_, p) in groups.items()}
     err = {k: -p["next", "position_error_mm"].reshape(-1).numpy() for k, (_, p) in groups.items()}
     fit_e, fit_p = groups["fit"]
     rb_e = fit_e.replay_buffer(batch_size=cfg.batch_size, seed=0)
@@ -128,7 +123,7 @@ def main() -> None:
         rows = []
         for step in range(1, args.steps + 1):
             e = expert_transitions(rb_e.sample(), net, d)
-            p = policy_transitions(fit_p[torch.randint(len(fit_p), (cfg.batch_size,))], d)
+            p = rollout_transitions(fit_p[torch.randint(len(fit_p), (cfg.batch_size,))], d)
             loss = discriminator_loss(disc.logits(e), disc.logits(p))
             if args.gp > 0 and kind == "small":
                 loss = loss + args.gp * gradient_penalty(disc, e)

@@ -65,7 +65,7 @@ class RunningStd:
         if norm == "std":
             return self.std
         if norm == "std_or_mean":
-            return max(self.std, abs(self.mean)) if self.n > 1 else 1.0
+            return max(self.std, abs(self.mean))  # 1 before any data, as std
         raise ValueError(f"reward_norm={norm!r}: expected 'std' or 'std_or_mean'")
 
 
