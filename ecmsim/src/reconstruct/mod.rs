@@ -120,7 +120,7 @@ fn model_of(grid: &VoxelGrid) -> Model {
 ///
 /// Renormalized: this composes three rotations per frame, one an inverse (which nalgebra takes as
 /// the conjugate), so an error in a quaternion's norm is cubed each frame; without it, a 36-frame
-/// clip's trajectory came out 0.5 % off unit, and loading it failed.
+/// clip's last rotation came out with norm 0.9986, and loading the trajectory failed.
 fn constant_velocity(poses: &[Pose]) -> Pose {
     let mut next = match poses {
         [] => Pose::identity(),
