@@ -49,6 +49,10 @@ def test_validation_holds_out_scenes_and_keeps_the_best(client, tmp_path):
     assert all(1 <= int(r["ppo_epochs_run"]) <= cfg.ppo_epochs for r in rows)
     bc = list(csv.DictReader(open(run / "bc_log.csv")))
     assert all("val" in r and float(r["goal"]) > 0 for r in bc)
+    # The last BC epoch is kept beside the validated one, loadable as a policy of its own.
+    last, last_cfg = load_policy(run, "prior_last.pt")
+    assert last_cfg.algo == "bc"
+    assert set(last.state_dict()) == set(load_policy(run, "prior.pt")[0].state_dict())
     best = torch.load(run / "best.pt", weights_only=False)
     net, _ = load_policy(run)
     # The kept policy is the best validated one (the prior, iteration 0, unless an iterate beat it).

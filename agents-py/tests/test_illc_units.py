@@ -206,9 +206,13 @@ def test_bc_keeps_the_best_validated_epoch():
         snapshots.append({k: v.clone() for k, v in m.state_dict().items()})
         return [0.1, 0.9, 0.5, 0.2][len(snapshots) - 1]  # epoch 2 is the best
 
-    hist = train_bc(net, ds, epochs=4, lr=1e-2, batch_size=8, validate=validate)
+    last: dict = {}
+    hist = train_bc(net, ds, epochs=4, lr=1e-2, batch_size=8, validate=validate, last_state=last)
     assert [h["val"] for h in hist] == [0.1, 0.9, 0.5, 0.2]
     assert all(torch.equal(v, snapshots[1][k]) for k, v in net.state_dict().items())
+    # The last epoch's weights come back beside the kept ones (bc_select=last without a rerun).
+    assert all(torch.equal(v, snapshots[3][k]) for k, v in last.items())
+    assert not all(torch.equal(v, snapshots[1][k]) for k, v in last.items())
 
 
 def test_bc_loss_terms_and_which_heads_they_train():

@@ -7,6 +7,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::Vector3;
+use rayon::prelude::*;
 
 /// FxHash's multiply-rotate over the key's bytes: several times cheaper than the default SipHash
 /// for 12-byte voxel keys (which no adversary chooses), and the same on every run, so that
@@ -163,8 +164,10 @@ pub fn remove_outliers(cloud: &mut Fused, k: usize, std_ratio: f64) -> usize {
     let coords: Vec<[f64; 3]> = cloud.positions.iter().map(|p| [p.x, p.y, p.z]).collect();
     let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&coords);
     let k1 = std::num::NonZeroUsize::new(k + 1).expect("k + 1 > 0");
+    // Each point's neighbours are found independently: in parallel, the same result on any
+    // number of threads.
     let mean_d: Vec<f64> = coords
-        .iter()
+        .par_iter()
         .map(|p| {
             let nn = tree.nearest_n::<SquaredEuclidean>(p, k1);
             // The first neighbour is the point itself.

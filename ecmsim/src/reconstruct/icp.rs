@@ -137,6 +137,15 @@ pub struct IcpReport {
     pub iterations: usize,
 }
 
+/// No correspondence for this source point (too far from the model).
+const NONE: u32 = u32::MAX;
+
+/// Correspondences are searched again once some source point may have moved by this much since
+/// the last search (mm): a tenth of the 0.5 mm model voxel, so a nearest neighbour rarely changes
+/// before it. In between, the pairs are kept and only the normal equations are summed again;
+/// point-to-plane residuals do not care where on the plane the pair lies.
+pub const REASSOCIATE_MM: f64 = 0.05;
+
 /// Aligns `frame` (camera-frame points) to `model`, starting from `guess` (`world_from_camera`).
 pub fn align(frame: &FramePoints, model: &Model, guess: Pose, cfg: &IcpConfig) -> IcpReport {
     let mut pose = guess;
@@ -153,27 +162,39 @@ pub fn align(frame: &FramePoints, model: &Model, guess: Pose, cfg: &IcpConfig) -
             continue;
         }
         let max_d2 = level.max_distance_mm * level.max_distance_mm;
+        // How far a source point can be from the camera: bounds the motion a rotation gives it.
+        let reach = source.positions.iter().map(|p| p.norm()).fold(0.0, f64::max);
+        let mut pairs = vec![NONE; source.len()];
+        let mut moved = f64::INFINITY; // since the last search
         for _ in 0..level.iterations {
             let rot = pose.rotation;
+            let search = moved > REASSOCIATE_MM;
             // Chunks of a fixed size are summed in parallel and their sums added in order, so
             // the result does not depend on the number of threads or their scheduling.
             let total = source
                 .positions
                 .par_chunks(CHUNK)
                 .zip(source.normals.par_chunks(CHUNK))
-                .map(|(ps, ns)| {
+                .zip(pairs.par_chunks_mut(CHUNK))
+                .map(|((ps, ns), js)| {
                     let mut sums = NormalEquations::default();
-                    for (p, np) in ps.iter().zip(ns) {
+                    for ((p, np), j) in ps.iter().zip(ns).zip(js) {
                         let s = (pose * nalgebra::Point3::from(*p)).coords;
-                        let (j, d2) = model.nearest(&s);
-                        if d2 > max_d2 {
+                        if search {
+                            let (k, d2) = model.nearest(&s);
+                            *j = if d2 > max_d2 { NONE } else { k as u32 };
+                        }
+                        if *j == NONE {
                             continue;
                         }
-                        let n = model.normals[j];
+                        let (q, n) = (model.positions[*j as usize], model.normals[*j as usize]);
+                        if !search && (s - q).norm_squared() > max_d2 {
+                            continue;
+                        }
                         if n.dot(&(rot * np)) < cos_max {
                             continue;
                         }
-                        let r = n.dot(&(s - model.positions[j]));
+                        let r = n.dot(&(s - q));
                         let w = if r.abs() <= cfg.huber_mm {
                             1.0
                         } else {
@@ -190,6 +211,9 @@ pub fn align(frame: &FramePoints, model: &Model, guess: Pose, cfg: &IcpConfig) -
                 .collect::<Vec<_>>()
                 .into_iter()
                 .fold(NormalEquations::default(), NormalEquations::merge);
+            if search {
+                moved = 0.0;
+            }
             let NormalEquations { a, b, inliers, sq } = total;
             report.iterations += 1;
             report.inlier_ratio = inliers as f64 / source.len() as f64;
@@ -210,6 +234,9 @@ pub fn align(frame: &FramePoints, model: &Model, guess: Pose, cfg: &IcpConfig) -
             let step = Pose::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(omega));
             pose = step * pose;
             pose.rotation.renormalize();
+            // The step moves a world point s by ω × s + t: at most |t| + |ω|·|s|, and |s| is
+            // at most the camera's distance from the origin plus the frame's reach.
+            moved += t.norm() + omega.norm() * (pose.translation.vector.norm() + reach);
             if t.norm() < 1e-3 && omega.norm() < 1e-5 {
                 break;
             }

@@ -153,7 +153,7 @@ pub fn reconstruct(
     let n = clip.frames.len();
     let mut model_grid = VoxelGrid::new(cfg.model_voxel_mm);
     let mut fusion_grid = VoxelGrid::new(cfg.fusion_voxel_mm);
-    let mut model: Option<(Model, usize)> = None; // and the frame it was built before
+    let mut model: Option<(Model, usize)> = None; // and the first frame it was built for
     let mut poses: Vec<Pose> = Vec::with_capacity(n);
     let mut reports = Vec::with_capacity(n);
     let mut next = (n > 0).then(|| load(0));
@@ -161,22 +161,21 @@ pub fn reconstruct(
     let mut pending: Option<(Pose, frame::FramePoints)> = None;
     for i in 0..n {
         let points = next.take().expect("frame i was loaded")?;
-        if i > 0
-            && model
-                .as_ref()
-                .is_none_or(|(_, at)| i - at >= cfg.model_every.max(1))
-        {
-            model = Some((model_of(&model_grid), i));
-        }
         let guess = constant_velocity(&poses);
-        // Two lanes: this frame is aligned and added to the model; the last one is fused and
-        // the next one read and back-projected.
+        // Two lanes: this frame is aligned, added to the model, and the model rebuilt for the
+        // next frame; the last frame is fused and the next one read and back-projected.
         let (aligned, loaded) = rayon::join(
             || {
                 let r = model.as_ref().map(|(m, _)| align(&points, m, guess, &cfg.icp));
                 let pose = r.map_or(Pose::identity(), |r| r.pose);
                 // The model's voxels are coarser than two pixels: every other pixel fills them.
                 add_frame(&mut model_grid, &pose, &points.every(2));
+                let stale = model
+                    .as_ref()
+                    .is_none_or(|(_, at)| i + 1 - at >= cfg.model_every.max(1));
+                if i + 1 < n && stale {
+                    model = Some((model_of(&model_grid), i + 1));
+                }
                 r
             },
             || {

@@ -92,6 +92,7 @@ def train_bc(
     goal_coef: float = 0.0,
     weight_decay: float = 0.0,
     roll_deg: float = 0.0,
+    last_state: dict | None = None,
 ) -> list[dict]:
     """Fits the policy head and encoder to the expert actions with ``loss`` (``mse`` or ``nll``).
 
@@ -102,6 +103,8 @@ def train_bc(
     rolled with it, and trains the goal head only. Returns one row per epoch: ``epoch``, ``nll``
     (of the expert actions under the tanh-Gaussian), ``mse`` (of the mean action) and ``goal`` (the
     auxiliary loss, 0 without it), averaged over the epoch, and ``val`` when validating.
+    ``last_state``, when given, receives the last epoch's weights (whichever epoch is kept), so that
+    the selection rule can be judged without a second run.
     """
     if loss not in ("mse", "nll"):
         raise ValueError(f"unknown BC loss {loss!r} (mse, nll)")
@@ -164,6 +167,8 @@ def train_bc(
         if log:
             log(msg)
     progress.close()
+    if last_state is not None:
+        last_state.update(copy.deepcopy(net.state_dict()))
     if best[1] is not None:
         net.load_state_dict(best[1])
         if log:

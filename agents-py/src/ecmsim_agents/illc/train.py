@@ -164,6 +164,7 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
     validate = (lambda n: validation_sr(client, n, cfg, val)) if val else None
     if phase == "bc":
         if cfg.algo in ("illc", "bc", "dagger"):
+            last: dict = {}
             hist = train_bc(
                 net,
                 demos,
@@ -178,6 +179,7 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
                 goal_coef=cfg.bc_goal_coef,
                 weight_decay=cfg.bc_weight_decay,
                 roll_deg=cfg.bc_roll_deg,
+                last_state=last,
             )
             with open(out / "bc_log.csv", "w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=list(hist[0]) if hist else ["epoch", "nll"])
@@ -185,6 +187,9 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
                 w.writerows(hist)
             # The prior alone is the BC baseline (same data, same epochs).
             save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": net.state_dict()}, out / "prior.pt")
+            if cfg.bc_select == "validation" and validate is not None:
+                # The last epoch beside the validated one: `bc_select=last` without a second run.
+                save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": last}, out / "prior_last.pt")
         phase = {"bc": "done", "dagger": "dagger"}.get(cfg.algo, "adversarial")
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
     if phase == "dagger":
