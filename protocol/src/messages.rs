@@ -6,9 +6,19 @@
 
 use std::collections::BTreeMap;
 
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::Tensor;
+
+/// A `?` field that is not an `Option` in Rust: absent or nil both mean its default
+/// (PROTOCOL.md §2), where serde alone would take nil for a value of the wrong type.
+fn nil_is_default<'de, D, T>(d: D) -> Result<T, D::Error>
+where
+    D: Deserializer<'de>,
+    T: Deserialize<'de> + Default,
+{
+    Ok(Option::<T>::deserialize(d)?.unwrap_or_default())
+}
 
 /// `info` request (an empty map or an empty payload).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -166,7 +176,7 @@ pub struct CreateGroup {
     /// Image height.
     pub height: Option<u32>,
     /// Depth encoding.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "nil_is_default")]
     pub depth: DepthEncoding,
     /// Steps before truncation (1..=1024).
     pub max_steps: Option<u32>,
@@ -175,10 +185,10 @@ pub struct CreateGroup {
     /// Success rotation threshold (degrees).
     pub success_deg: Option<f64>,
     /// Group seed: every start and scene choice derives from it.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "nil_is_default")]
     pub seed: u64,
     /// Autoreset mode.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "nil_is_default")]
     pub autoreset: Autoreset,
 }
 
@@ -383,6 +393,7 @@ pub struct DemosRequest {
     /// Image height when rendering.
     pub height: Option<u32>,
     /// Depth encoding when rendering.
+    #[serde(deserialize_with = "nil_is_default")]
     pub depth: DepthEncoding,
 }
 

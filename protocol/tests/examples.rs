@@ -357,6 +357,49 @@ fn examples_round_trip() {
 }
 
 #[test]
+fn nil_means_absent_for_every_optional_field() {
+    use rmpv::Value;
+    let map = |fields: &[(&str, Value)]| {
+        let v = Value::Map(fields.iter().map(|(k, v)| (Value::from(*k), v.clone())).collect());
+        let mut out = Vec::new();
+        rmpv::encode::write_value(&mut out, &v).unwrap();
+        out
+    };
+    let nil_fields = [
+        "scenes",
+        "split",
+        "width",
+        "height",
+        "depth",
+        "max_steps",
+        "success_mm",
+        "success_deg",
+        "seed",
+        "autoreset",
+    ];
+    let mut create = vec![("client_id", Value::from("py-1")), ("num_envs", Value::from(2))];
+    create.extend(nil_fields.iter().map(|k| (*k, Value::Nil)));
+    let c: CreateGroup = decode(&map(&create)).unwrap();
+    assert_eq!(
+        c,
+        CreateGroup {
+            client_id: "py-1".into(),
+            num_envs: 2,
+            ..CreateGroup::default()
+        }
+    );
+    let demos: DemosRequest = decode(&map(&[("rate", Value::from(1)), ("depth", Value::Nil)])).unwrap();
+    assert_eq!(demos.depth, DepthEncoding::default());
+    let reset: Reset = decode(&map(&[
+        ("group", Value::from(3)),
+        ("mask", Value::Nil),
+        ("seed", Value::Nil),
+    ]))
+    .unwrap();
+    assert_eq!((reset.mask, reset.seed), (None, None));
+}
+
+#[test]
 fn envelope_fields_ride_in_the_request_map() {
     let close = Close { group: 3 };
     let timed = encode(&WithEnvelope {
