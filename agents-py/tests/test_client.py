@@ -175,3 +175,42 @@ def test_protocol_md_ten_line_client_runs_as_written(server):
     assert len(r["reward"]["shape"]) == 1 and r["reward"]["shape"][0] == 4
     assert scope["obs"]["rgb"]["shape"][0] == 4
     scope["s"].close()
+
+
+def test_discover_lists_the_servers_behind_a_router(scene_set):
+    from ecmsim_agents import discover
+    from ecmsim_agents.server import find_ecmsim, free_port
+
+    router = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([str(find_ecmsim()), "router", "--listen", router], stderr=subprocess.DEVNULL)
+    try:
+        a = ServerProcess(scene_set, args=("--connect", router, "--namespace", "a", "--renderer", "cpu"))
+        b = ServerProcess(scene_set, args=("--connect", router, "--namespace", "b", "--renderer", "cpu"))
+        with a, b:
+            deadline = time.monotonic() + 30
+            while len(found := discover(router, timeout=2.0)) < 2:
+                assert time.monotonic() < deadline, found
+                time.sleep(0.2)
+            assert [s["namespace"] for s in found] == ["a", "b"]
+            assert found[0]["info"]["split_digests"] == found[1]["info"]["split_digests"]
+            total = found[0]["info"]["limits"]["max_envs_total"]
+            with Client(router, namespace="a") as c, c.create_group(4, split="train", width=16, height=16):
+                assert discover(router)[0]["free_envs"] == total - 4
+            b.stop()
+            deadline = time.monotonic() + 15
+            while [s["namespace"] for s in discover(router, timeout=2.0)] != ["a"]:
+                assert time.monotonic() < deadline
+                time.sleep(0.2)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def test_discover_an_unreachable_endpoint_is_a_clear_error():
+    from ecmsim_agents import discover
+    from ecmsim_agents.server import free_port
+
+    t = time.monotonic()
+    with pytest.raises(NoServerError, match="cannot reach"):
+        discover(f"tcp/127.0.0.1:{free_port()}")
+    assert time.monotonic() - t < 10

@@ -10,6 +10,7 @@ pub mod bench;
 pub mod camera;
 pub mod client;
 pub mod demos;
+pub mod discovery;
 pub mod episode;
 pub mod evaluate;
 pub mod generate;

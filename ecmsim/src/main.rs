@@ -51,6 +51,9 @@ enum Command {
     Serve(cli::serve::ServeArgs),
     /// A Zenoh router that servers and clients on other machines connect to (docker-compose.yml).
     Router(cli::router::RouterArgs),
+    /// List the live servers an endpoint knows of (a router, or a server): id, namespace,
+    /// renderer, splits with their digests, free capacity.
+    Servers(cli::servers::ServersArgs),
     /// Scene sets: generate the synthetic benchmark, print statistics.
     Scenes {
         #[command(subcommand)]
@@ -119,6 +122,7 @@ fn main() -> Result<()> {
         },
         Command::Serve(args) => cli::serve::serve(&args),
         Command::Router(args) => cli::router::router(&args),
+        Command::Servers(args) => cli::servers::servers(&args),
         Command::Render(args) => cli::render::render(&args),
         Command::PlotTrajectories(args) => cli::plot_trajectories::plot_trajectories(&args),
         Command::Expert(args) => cli::expert::expert(&args),

@@ -62,3 +62,55 @@ fn clients_reach_two_servers_through_one_router() {
     );
     drop(b);
 }
+
+#[test]
+fn servers_are_discovered_through_the_router_with_their_digests_and_capacity() {
+    let router = RouterProcess::start();
+    let a = ServerProcess::start(&["--connect", &router.endpoint, "--namespace", "a"]);
+    let b = ServerProcess::start(&["--connect", &router.endpoint, "--namespace", "b"]);
+    let session = ZenohArgs::connect_to(&router.endpoint)
+        .open(ecmsim::net::Mode::Client)
+        .expect("connect");
+    let find = || ecmsim::discovery::discover(&session, Duration::from_secs(3)).expect("discover");
+    assert!(eventually(Duration::from_secs(30), || find().len() == 2));
+    let found = find();
+    assert_eq!(
+        found.iter().map(|s| s.namespace.as_str()).collect::<Vec<_>>(),
+        ["a", "b"]
+    );
+    // The same scene set: the same digest for every split, on both.
+    assert_eq!(found[0].info.split_digests, found[1].info.split_digests);
+    assert!(found[0].info.split_digests.contains_key("train"));
+    let total = found[0].info.limits.max_envs_total;
+    assert_eq!(found[0].free_envs, total);
+
+    // Capacity follows the load.
+    let ca = a.client();
+    let g = ca
+        .create(&CreateGroup {
+            num_envs: 5,
+            split: Some("train".into()),
+            width: Some(16),
+            height: Some(16),
+            ..Default::default()
+        })
+        .unwrap()
+        .group;
+    assert_eq!(find()[0].free_envs, total - 5);
+    ca.close(g).unwrap();
+
+    // A server that goes is no longer listed.
+    drop(b);
+    assert!(eventually(Duration::from_secs(15), || find().len() == 1));
+    assert_eq!(find()[0].namespace, "a");
+
+    // The CLI prints the same list.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ecmsim"))
+        .args(["servers", "--connect", &router.endpoint, "--json"])
+        .output()
+        .expect("ecmsim servers");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let listed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(listed[0]["namespace"], "a");
+    assert_eq!(listed.as_array().unwrap().len(), 1);
+}

@@ -32,6 +32,23 @@ pub fn all_client_tokens(namespace: &str) -> String {
     format!("{ROOT}/{namespace}/client/*")
 }
 
+/// A server's liveliness token: `ecmsim/<namespace>/server/<server_id>`. It lives as long as the
+/// server serves; what the server offers is in its `info` (splits, their digests, capacity).
+pub fn server_token(namespace: &str, server_id: &str) -> String {
+    format!("{ROOT}/{namespace}/server/{server_id}")
+}
+
+/// Every server's token, in every namespace: `ecmsim/*/server/*` (`ecmsim servers`).
+pub const ALL_SERVER_TOKENS: &str = "ecmsim/*/server/*";
+
+/// `(namespace, server_id)` of a server token's key.
+pub fn parse_server_token(key: &str) -> Option<(&str, &str)> {
+    let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+    let (ns, rest) = rest.split_once('/')?;
+    let id = rest.strip_prefix("server/")?;
+    (valid_chunk(ns) && valid_chunk(id)).then_some((ns, id))
+}
+
 /// Checks that a namespace or client id is one non-empty key chunk of `[A-Za-z0-9_.-]`.
 pub fn valid_chunk(s: &str) -> bool {
     !s.is_empty()

@@ -41,6 +41,10 @@ pub struct Info {
     pub scenes: Vec<SceneInfo>,
     /// Split name → scene names.
     pub splits: BTreeMap<String, Vec<String>>,
+    /// Split name → digest of its scenes' contents (16 hex digits): two servers whose split of
+    /// one name has the same digest host the same scenes, so a pool may mix their envs.
+    #[serde(default)]
+    pub split_digests: BTreeMap<String, String>,
     /// Action space.
     pub action: ActionSpec,
     /// Observation space and defaults.

@@ -36,6 +36,7 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                     expert_steps: 9,
                 }],
                 splits: BTreeMap::from([("train".into(), vec!["scene-000".into()])]),
+                split_digests: BTreeMap::from([("train".into(), "8c1f0e6b2a9d4c37".into())]),
                 action: ActionSpec {
                     shape: vec![6],
                     low: -1.0,

@@ -65,3 +65,11 @@ def test_floats_of_either_width_and_actions_of_either_dtype(wire, split):
         r = wire.call("step", {"group": g["group"], "actions": tensor(np.zeros((2, 6), dtype))})
         assert array(r["reward"]).dtype == np.float32
     wire.call("close", {"group": g["group"]})
+
+
+def test_the_server_shows_a_token_and_digests_its_splits(wire, info, namespace):
+    keys = [str(r.ok.key_expr) for r in wire.session.liveliness().get(f"ecmsim/{namespace}/server/*") if r.ok]
+    assert f"ecmsim/{namespace}/server/{info['server_id']}" in keys
+    digests = info["split_digests"]
+    assert set(digests) >= set(info["splits"]) | {"all"}
+    assert all(len(d) == 16 and int(d, 16) >= 0 for d in digests.values())

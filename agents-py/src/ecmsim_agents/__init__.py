@@ -4,7 +4,7 @@ Importing the package registers the gymnasium id ``ECMSim-v0``. ``ECMSimTorchEnv
 imported on first use, so that the rest does not pay for importing torch.
 """
 
-from .client import Client, ECMSimError, Group, NoServerError, ServerError, StepResult, TransportError
+from .client import Client, ECMSimError, Group, NoServerError, ServerError, StepResult, TransportError, discover
 from .gym_env import ECMSimEnv, ECMSimVectorEnv, register_envs
 
 register_envs()
@@ -30,4 +30,5 @@ __all__ = [
     "ServerError",
     "StepResult",
     "TransportError",
+    "discover",
 ]

@@ -359,3 +359,48 @@ class Group:
                 except ServerError as e:
                     if e.code != "unknown_group":
                         raise
+
+
+def discover(
+    endpoints: Sequence[str] | str | None = None,
+    config_file: str | Path | None = None,
+    timeout: float = 3.0,
+) -> list[dict]:
+    """The live servers an endpoint (a router, or a server) knows of, as ``ecmsim servers`` lists
+    them: one dict per server with ``namespace``, ``server_id``, ``free_envs``
+    (``limits.max_envs_total − load.envs``) and its full ``info`` (splits, ``split_digests``,
+    renderer, limits), sorted by namespace and id.
+
+    A server is live while its liveliness token ``ecmsim/<namespace>/server/<server_id>`` is;
+    one whose ``info`` does not come back within ``timeout`` seconds is left out. Raises
+    :class:`NoServerError` when the endpoint cannot be reached.
+    """
+    try:
+        session = zenoh.open(zenoh_config(endpoints, config_file, shared_memory=False))
+    except zenoh.ZError as e:
+        raise NoServerError(f"cannot reach {endpoints or DEFAULT_ENDPOINT}: {e}") from e
+    try:
+        live: set[tuple[str, str]] = set()
+        for reply in session.liveliness().get("ecmsim/*/server/*", timeout=timeout):
+            if reply.ok is not None:
+                parts = str(reply.ok.key_expr).split("/")
+                if len(parts) == 4 and parts[2] == "server":
+                    live.add((parts[1], parts[3]))
+        found: dict[str, dict] = {}
+        for ns in sorted({ns for ns, _ in live}):
+            replies = session.get(f"ecmsim/{ns}/info", target=zenoh.QueryTarget.ALL, timeout=timeout)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    info = wire.decode(reply.ok.payload.to_bytes())
+                except wire.WireError:
+                    continue
+                sid = info.get("server_id")
+                if info.get("protocol_version") != PROTOCOL_VERSION or (ns, sid) not in live or sid in found:
+                    continue
+                free = max(0, info["limits"]["max_envs_total"] - info["load"]["envs"])
+                found[sid] = {"namespace": ns, "server_id": sid, "free_envs": free, "info": info}
+        return sorted(found.values(), key=lambda s: (s["namespace"], s["server_id"]))
+    finally:
+        session.close()

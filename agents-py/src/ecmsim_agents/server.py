@@ -48,6 +48,8 @@ class ServerProcess:
     ):
         self.port = port or free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        # The namespace it serves (`--namespace` among the args), which readiness is checked on.
+        self.namespace = args[args.index("--namespace") + 1] if "--namespace" in args[:-1] else "default"
         self._log = open(log, "w") if log else subprocess.DEVNULL
         cmd = [str(find_ecmsim()), "serve", "--scenes", str(scenes), "--listen", self.endpoint, *args]
         self.process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self._log)
@@ -60,7 +62,7 @@ class ServerProcess:
             if self.process.poll() is not None:
                 raise ECMSimError(f"ecmsim serve exited with {self.process.returncode}")
             try:
-                with Client(self.endpoint, timeout=2.0) as c:
+                with Client(self.endpoint, namespace=self.namespace, timeout=2.0) as c:
                     c.ping()
                     return
             except ECMSimError:

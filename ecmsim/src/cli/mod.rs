@@ -13,3 +13,4 @@ pub mod render;
 pub mod router;
 pub mod scenes;
 pub mod serve;
+pub mod servers;

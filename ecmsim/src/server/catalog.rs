@@ -23,6 +23,35 @@ pub struct HostedScene {
     pub task: Arc<Task>,
     /// The raw expert trajectory (for demonstrations).
     pub trajectory: Trajectory,
+    /// Digest of the name, the cloud (positions and colours) and the trajectory.
+    pub digest: u64,
+}
+
+/// FNV-1a over 32-bit words: a fingerprint of a scene's contents (not a defence against an
+/// adversary: it tells apart scene sets that were generated or reconstructed differently).
+fn fnv_words(mut h: u64, words: impl Iterator<Item = u32>) -> u64 {
+    for w in words {
+        h = (h ^ u64::from(w)).wrapping_mul(0x0000_0100_0000_01B3);
+    }
+    h
+}
+
+fn scene_digest(name: &str, cloud: &PointCloud, trajectory: &Trajectory) -> u64 {
+    let mut h = fnv_words(0xCBF2_9CE4_8422_2325, name.bytes().map(u32::from));
+    for axis in [cloud.xs(), cloud.ys(), cloud.zs()] {
+        h = fnv_words(h, axis.iter().map(|v| v.to_bits()));
+    }
+    h = fnv_words(h, cloud.colors().iter().copied());
+    let halves = |v: f64| {
+        let b = v.to_bits();
+        [b as u32, (b >> 32) as u32]
+    };
+    for (t, p) in trajectory.timestamps.iter().zip(&trajectory.poses) {
+        let (q, x) = (p.rotation.coords, p.translation.vector);
+        let row = [*t, x.x, x.y, x.z, q.x, q.y, q.z, q.w];
+        h = fnv_words(h, row.into_iter().flat_map(halves));
+    }
+    h
 }
 
 /// All scenes of a set, in manifest order (index = scene id), with their splits.
@@ -57,6 +86,7 @@ impl Catalog {
                 .map(|(n, _)| n.clone())
                 .unwrap_or_default();
             scenes.push(HostedScene {
+                digest: scene_digest(&s.name, &s.cloud, &s.trajectory),
                 name: s.name,
                 split,
                 cloud: Arc::new(s.cloud),
@@ -70,6 +100,15 @@ impl Catalog {
             kind,
             shared: Mutex::new(Vec::new()),
         })
+    }
+
+    /// The digest of a list of scenes (16 hex digits): their digests in order, folded.
+    pub fn digest_of(&self, ids: &[usize]) -> String {
+        let words = ids.iter().flat_map(|&i| {
+            let d = self.scenes[i].digest;
+            [d as u32, (d >> 32) as u32]
+        });
+        format!("{:016x}", fnv_words(0xCBF2_9CE4_8422_2325, words))
     }
 
     /// The backend every renderer of this catalog uses (never `Auto`).

@@ -155,6 +155,18 @@ pub fn info(server: &Server) -> Info {
                 )
             })
             .collect(),
+        split_digests: server
+            .catalog
+            .splits
+            .iter()
+            .map(|(k, ids)| (k.clone(), server.catalog.digest_of(ids)))
+            .chain([(
+                "all".to_owned(),
+                server
+                    .catalog
+                    .digest_of(&(0..server.catalog.scenes.len()).collect::<Vec<_>>()),
+            )])
+            .collect(),
         action: ActionSpec {
             shape: vec![6],
             low: -1.0,

@@ -203,6 +203,12 @@ impl Server {
             })
             .wait()
             .map_err(zerr)?;
+        // What `ecmsim servers` and pools find: this server, for as long as it serves.
+        let _token = session
+            .liveliness()
+            .declare_token(keys::server_token(&ns, &self.id))
+            .wait()
+            .map_err(zerr)?;
         let me = self.clone();
         let _clients = session
             .liveliness()

@@ -1,0 +1,67 @@
+//! `ecmsim servers`: the live servers an endpoint (a router, or a server) knows of, with what
+//! each offers.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use zenoh::Wait;
+
+use ecmsim::discovery::discover;
+use ecmsim::net::{Mode, ZenohArgs};
+
+/// Arguments of `ecmsim servers`.
+#[derive(Debug, clap::Args)]
+pub struct ServersArgs {
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+    /// How long to wait for tokens and for each namespace's `info` replies (s).
+    #[arg(long, default_value_t = 3.0)]
+    pub timeout_s: f64,
+    /// Print JSON (one object per server, with its full `info`) instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Lists the live servers.
+pub fn servers(args: &ServersArgs) -> Result<()> {
+    anyhow::ensure!(
+        args.timeout_s.is_finite() && args.timeout_s > 0.0,
+        "--timeout-s must be positive"
+    );
+    let session = args
+        .zenoh
+        .open(Mode::Client)
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("connecting to {}", args.zenoh.connect.join(", ")))?;
+    let found = discover(&session, Duration::from_secs_f64(args.timeout_s))?;
+    let _ = session.close().wait();
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&found)?);
+        return Ok(());
+    }
+    println!("| server | namespace | renderer | splits (scenes, digest) | free envs | groups |");
+    println!("|---|---|---|---|---|---|");
+    for s in &found {
+        let splits: Vec<String> = s
+            .info
+            .splits
+            .iter()
+            .map(|(name, scenes)| {
+                let digest = s.info.split_digests.get(name).map_or("-", String::as_str);
+                format!("{name} ({}, {digest})", scenes.len())
+            })
+            .collect();
+        println!(
+            "| {} | {} | {} | {} | {} of {} | {} |",
+            s.server_id,
+            s.namespace,
+            s.info.renderer,
+            splits.join(", "),
+            s.free_envs,
+            s.info.limits.max_envs_total,
+            s.info.load.groups
+        );
+    }
+    eprintln!("{} live server(s)", found.len());
+    Ok(())
+}
