@@ -194,6 +194,11 @@ pub struct CreateGroup {
     /// Autoreset mode.
     #[serde(default, deserialize_with = "nil_is_default")]
     pub autoreset: Autoreset,
+    /// Index of this group's first env in a vector env spread over several groups (or
+    /// servers): env `i` draws its episodes as env `env_offset + i` would, so the same seed gives
+    /// the same episodes however the envs are split into groups. Default 0.
+    #[serde(default, deserialize_with = "nil_is_default")]
+    pub env_offset: u64,
 }
 
 /// `create` reply.
@@ -221,6 +226,10 @@ pub struct GroupCreated {
     /// to turn depth into 3-D points. Empty from servers older than protocol 2's v2 benchmark.
     #[serde(default)]
     pub intrinsics: Vec<CameraIntrinsics>,
+    /// The `env_offset` the group's seeding uses. Echoed: a server that predates the field
+    /// leaves it out of the map, which a client that spreads envs over groups must refuse.
+    #[serde(default)]
+    pub env_offset: u64,
 }
 
 /// Pinhole intrinsics in pixels (OpenCV: pixel centres at integers; +x right, +y down).

@@ -95,6 +95,7 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                     success_deg: 5.0,
                 },
                 autoreset: Autoreset::NextStep,
+                env_offset: 0,
                 intrinsics: vec![CameraIntrinsics {
                     fx: 6.25,
                     fy: 7.8125,

@@ -204,3 +204,25 @@ def test_depth_encodings_agree(wire, split):
     assert np.max(np.abs(u - f)) <= scale / 2 + 1e-6, "uint16 is depth in units of depth_u16_scale_mm"
     for r in reps.values():
         assert np.array_equal(array(r[0]["obs"]["rgb"]), array(reps["float32"][0]["obs"]["rgb"]))
+
+
+def test_env_offset_splits_a_vector_env_over_groups_with_the_same_episodes(wire, split):
+    seed, n = 77, 5
+    whole = wire.create(num_envs=n, split=split, width=W, height=H, seed=seed)
+    assert whole["env_offset"] == 0
+    parts = [
+        wire.create(num_envs=2, split=split, width=W, height=H, seed=seed, env_offset=0),
+        wire.create(num_envs=3, split=split, width=W, height=H, seed=seed, env_offset=2),
+    ]
+    assert [p["env_offset"] for p in parts] == [0, 2]
+    r = wire.call("reset", {"group": whole["group"]})
+    pieces = [wire.call("reset", {"group": p["group"]}) for p in parts]
+    for field in ("pose", "scene"):
+        joined = np.concatenate([array(p["info"][field]) for p in pieces])
+        assert np.array_equal(joined, array(r["info"][field])), field
+    scenes = len(whole["scenes"])
+    assert array(pieces[1]["info"]["scene"]).tolist() == [
+        scene_index(episode_seed(seed, 2 + i, 0), scenes) for i in range(3)
+    ]
+    for g in (whole, *parts):
+        wire.call("close", {"group": g["group"]})

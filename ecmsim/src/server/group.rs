@@ -38,6 +38,8 @@ pub struct GroupSpec {
     pub seed: u64,
     /// Autoreset mode.
     pub autoreset: Autoreset,
+    /// Env `i` is seeded as env `env_offset + i` (a vector env spread over groups).
+    pub env_offset: u64,
 }
 
 /// One group's envs and reply buffers.
@@ -104,7 +106,10 @@ impl Group {
 
     /// The reset tuple of env `env`'s next episode: its seed and (drawn or given) task.
     fn next_episode(&mut self, env: usize, task: Option<usize>) -> (usize, u64, Option<usize>) {
-        let seed = mix(mix(self.seed, env as u64), self.episodes[env]);
+        let seed = mix(
+            mix(self.seed, self.spec.env_offset.wrapping_add(env as u64)),
+            self.episodes[env],
+        );
         self.episodes[env] += 1;
         let task = task.unwrap_or_else(|| (mix(seed, SCENE_SALT) % self.spec.scenes.len() as u64) as usize);
         (env, seed, Some(task))

@@ -288,6 +288,7 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
         episode,
         seed: req.seed,
         autoreset: req.autoreset,
+        env_offset: req.env_offset,
     };
     server.registry.reserve(spec.num_envs)?;
     let group = match super::group::Group::new(&server.catalog, spec.clone()) {
@@ -319,6 +320,7 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
         depth_u16_scale_mm: DEPTH_U16_SCALE_MM,
         episode: limits_of(&spec.episode),
         autoreset: spec.autoreset,
+        env_offset: spec.env_offset,
         intrinsics: spec
             .scenes
             .iter()
