@@ -216,7 +216,7 @@ class Client:
 
     def create_group(self, num_envs: int, **options: Any) -> "Group":
         """Creates an env group (options as in PROTOCOL.md ``create``: split, scenes, width,
-        height, depth, max_steps, success_mm, success_deg, seed, autoreset)."""
+        height, depth, max_steps, success_mm, success_deg, seed, autoreset, env_offset)."""
         message = {"client_id": self.id, "num_envs": int(num_envs)}
         message.update({k: v for k, v in options.items() if v is not None})
         return Group(self, self.call("create", message))
@@ -295,6 +295,8 @@ class Group:
         self.episode = dict(created["episode"])
         #: ``{fx, fy, cx, cy}`` (px, at the group's image size) per scene of ``scenes``.
         self.intrinsics = [dict(k) for k in created.get("intrinsics", [])]
+        #: Env ``i`` is seeded as env ``env_offset + i`` (-1: a server older than the field).
+        self.env_offset = int(created.get("env_offset", -1))
         self.closed = False
 
     def __enter__(self) -> "Group":

@@ -183,6 +183,9 @@ class ECMSimVectorEnv(VectorEnv):
         client: An existing :class:`Client` to share.
         config_file: Zenoh JSON5 config for an owned client.
         render_mode: ``"rgb_array"`` or None.
+        pool: Spread the envs over every live server behind ``endpoint`` (a router) that hosts
+            ``split`` (:class:`~ecmsim_agents.pool.GroupPool`): the same seed gives the same
+            episodes as one server would.
     """
 
     def __init__(
@@ -200,12 +203,24 @@ class ECMSimVectorEnv(VectorEnv):
         client: Client | None = None,
         config_file: str | None = None,
         render_mode: str | None = None,
+        pool: bool = False,
     ):
-        self.client, self._owns_client = _connect(client, endpoint, config_file)
         mode = AutoresetMode(autoreset_mode)
-        self.group = self.client.env_group(
-            num_envs, split, scenes, width, height, depth, max_steps, _AUTORESET[mode], seed
-        )
+        if pool:
+            if scenes or client:
+                raise ValueError("a pool draws from a split over its own sessions: no scenes, no client")
+            from .pool import GroupPool
+
+            self.client, self._owns_client = None, False
+            self.group = GroupPool(
+                endpoint, num_envs, split or "train", config_file, width=width, height=height,
+                depth="float32" if depth else "none", max_steps=max_steps, seed=seed, autoreset=_AUTORESET[mode],
+            )  # fmt: skip
+        else:
+            self.client, self._owns_client = _connect(client, endpoint, config_file)
+            self.group = self.client.env_group(
+                num_envs, split, scenes, width, height, depth, max_steps, _AUTORESET[mode], seed
+            )
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": mode, "render_modes": ["rgb_array"]}
         self.render_mode = render_mode

@@ -1,0 +1,185 @@
+"""N envs spread over the live servers behind one endpoint (a router): one group per server.
+
+The pool finds the servers with :func:`~ecmsim_agents.client.discover`, keeps those that host the
+wanted split, refuses to mix servers whose split has different contents (its digest), spreads the
+envs in proportion to each server's free capacity, and gives each group the index of its first
+env (``env_offset``), so that a seed gives the same episodes however the envs are spread. Steps go
+to all groups at once, from one thread per group, and the replies are joined in env order.
+:class:`GroupPool` has :class:`~ecmsim_agents.client.Group`'s interface, so the environments take
+either.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .client import Client, ECMSimError, Group, NoServerError, StepResult, discover
+
+
+class PoolError(ECMSimError):
+    """The servers behind the endpoint cannot make the pool asked for (digests, capacity)."""
+
+
+def allocate(num_envs: int, capacities: Sequence[int]) -> list[int]:
+    """Envs per server in proportion to ``capacities`` (largest remainder, ties to the first),
+    never above a server's capacity; raises :class:`PoolError` when they cannot hold
+    ``num_envs``."""
+    total = sum(capacities)
+    if num_envs > total:
+        raise PoolError(f"{num_envs} envs asked for; the servers can host {list(capacities)} (= {total})")
+    share = [num_envs * c / total for c in capacities]
+    out = [int(s) for s in share]
+    order = sorted(range(len(share)), key=lambda i: (-(share[i] - out[i]), i))
+    for i in order[: num_envs - sum(out)]:
+        out[i] += 1
+    return out
+
+
+class GroupPool:
+    """One env group on each live server that hosts ``split``, used as one group of ``num_envs``.
+
+    Args:
+        endpoint: A router (or a server) that the servers are connected to (None:
+            ``$ECMSIM_ENDPOINT`` or the default).
+        num_envs: N, over all servers.
+        split: The split every server must host with the same digest.
+        config_file: Zenoh JSON5 config (TLS, passwords) for every session.
+        timeout: Seconds before a call fails.
+        discover_timeout: Seconds to wait for the servers' tokens and ``info``.
+        **options: The rest of ``create`` (width, height, depth, max_steps, seed, autoreset, ...).
+
+    Attributes are those of :class:`Group`, plus ``groups`` (one per server, in env order),
+    ``servers`` (what :func:`discover` said of them) and ``sizes``.
+    """
+
+    def __init__(
+        self,
+        endpoint: str | Sequence[str] | None,
+        num_envs: int,
+        split: str = "train",
+        config_file: str | Path | None = None,
+        timeout: float = 30.0,
+        discover_timeout: float = 3.0,
+        **options: Any,
+    ):
+        found = discover(endpoint, config_file, discover_timeout)
+        hosting = [s for s in found if s["info"]["splits"].get(split)]
+        if not hosting:
+            seen = ", ".join(f"{s['namespace']}/{s['server_id']}" for s in found) or "none"
+            raise NoServerError(f"no live server behind {endpoint} hosts split {split!r} (servers: {seen})")
+        digests = {s["server_id"]: s["info"].get("split_digests", {}).get(split) for s in hosting}
+        if None in digests.values() or len(set(digests.values())) > 1:
+            named = ", ".join(f"{s['namespace']}/{s['server_id']}: {digests[s['server_id']]}" for s in hosting)
+            raise PoolError(f"the servers' split {split!r} differs (digests {named}); a pool needs the same scenes")
+        caps = [min(s["free_envs"], s["info"]["limits"]["max_envs_per_group"]) for s in hosting]
+        sizes = allocate(num_envs, caps)
+        self.servers = [s for s, n in zip(hosting, sizes, strict=True) if n > 0]
+        self.sizes = [n for n in sizes if n > 0]
+        self.groups: list[Group] = []
+        self._clients: list[Client] = []
+        try:
+            offset = 0
+            for s, n in zip(self.servers, self.sizes, strict=True):
+                c = Client(endpoint, namespace=s["namespace"], config_file=config_file, timeout=timeout)
+                self._clients.append(c)
+                g = c.create_group(n, split=split, env_offset=offset, **options)
+                if g.env_offset != offset:
+                    raise PoolError(f"server {s['server_id']} ignores env_offset (an older server): cannot pool it")
+                self.groups.append(g)
+                offset += n
+        except BaseException:
+            self.close()
+            raise
+        first = self.groups[0]
+        self.num_envs = num_envs
+        self.scenes = first.scenes
+        self.width, self.height, self.depth = first.width, first.height, first.depth
+        self.depth_scale_mm, self.autoreset = first.depth_scale_mm, first.autoreset
+        self.episode, self.intrinsics = first.episode, first.intrinsics
+        self._starts = np.cumsum([0, *self.sizes])
+        self._threads = ThreadPoolExecutor(max_workers=len(self.groups), thread_name_prefix="ecmsim-pool")
+
+    def __enter__(self) -> GroupPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _each(self, call) -> list:
+        """``call(k, group)`` for every group at once; the results in group order."""
+        futures = [self._threads.submit(call, k, g) for k, g in enumerate(self.groups)]
+        return [f.result() for f in futures]
+
+    def _part(self, k: int, rows):
+        return None if rows is None else rows[self._starts[k] : self._starts[k + 1]]
+
+    def reset(
+        self,
+        mask: Sequence[bool] | np.ndarray | None = None,
+        seed: int | None = None,
+        scenes: Sequence[str] | None = None,
+        episodes: Sequence[int] | None = None,
+    ) -> StepResult:
+        """:meth:`Group.reset` over the pool: ``mask`` has ``num_envs`` entries, ``scenes`` and
+        ``episodes`` one per reset env, in env order."""
+        m = np.ones(self.num_envs, bool) if mask is None else np.asarray(mask, bool).reshape(-1)
+        if len(m) != self.num_envs:
+            raise ValueError(f"mask has {len(m)} entries for {self.num_envs} envs")
+        # The per-env lists follow the reset envs: cut them where each group's reset envs end.
+        cuts = np.cumsum([0, *(int(m[self._starts[k] : self._starts[k + 1]].sum()) for k in range(len(self.groups)))])
+
+        def one(k, g):
+            sub = None if mask is None else m[self._starts[k] : self._starts[k + 1]]
+            names = None if scenes is None else list(scenes)[cuts[k] : cuts[k + 1]]
+            eps = None if episodes is None else list(episodes)[cuts[k] : cuts[k + 1]]
+            return g.reset(mask=sub, seed=seed, scenes=names, episodes=eps)
+
+        return self._join(self._each(one))
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Steps every env (``[num_envs, 6]``), every server at once."""
+        a = np.asarray(actions).reshape(self.num_envs, 6)
+        return self._join(self._each(lambda k, g: g.step(self._part(k, a))))
+
+    def expert(self) -> np.ndarray:
+        """The expert's actions for every env (float32 ``[num_envs, 6]``)."""
+        return np.concatenate(self._each(lambda k, g: g.expert()))
+
+    def close(self) -> None:
+        """Closes every group and session (idempotent)."""
+        for g in self.groups:
+            with contextlib.suppress(ECMSimError):
+                g.close()
+        for c in self._clients:
+            c.close()
+        self.groups, self._clients = [], []
+        if hasattr(self, "_threads"):
+            self._threads.shutdown(wait=False)
+
+    def _join(self, parts: list[StepResult]) -> StepResult:
+        """The groups' replies as one, in env order (final envs renumbered)."""
+        cat = np.concatenate
+        depth_finals = bool(parts) and parts[0].depth is not None
+        finals = [
+            (p.final_envs.astype(np.int64) + self._starts[k], p)
+            for k, p in enumerate(parts)
+            if p.final_envs is not None
+        ]
+        return StepResult(
+            rgb=cat([p.rgb for p in parts]),
+            depth=None if parts[0].depth is None else cat([p.depth for p in parts]),
+            reward=cat([p.reward for p in parts]),
+            terminated=cat([p.terminated for p in parts]),
+            truncated=cat([p.truncated for p in parts]),
+            info={k: cat([p.info[k] for p in parts]) for k in parts[0].info},
+            final_envs=cat([e for e, _ in finals]).astype(np.uint32) if finals else None,
+            final_rgb=cat([p.final_rgb for _, p in finals]) if finals else None,
+            final_depth=cat([p.final_depth for _, p in finals]) if finals and depth_finals else None,
+            timing={k: max(p.timing.get(k, 0.0) for p in parts) for k in ("render_ms", "total_ms")},
+        )

@@ -1,0 +1,104 @@
+"""GroupPool and the pooled vector env: two real servers behind a real router on loopback."""
+
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from ecmsim_agents import ECMSimVectorEnv, discover
+from ecmsim_agents.pool import GroupPool, PoolError, allocate
+from ecmsim_agents.server import ServerProcess, find_ecmsim, free_port
+
+
+@pytest.fixture(scope="module")
+def router():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([str(find_ecmsim()), "router", "--listen", ep], stderr=subprocess.DEVNULL)
+    yield ep
+    proc.terminate()
+    proc.wait(10)
+
+
+def wait_for(router, n, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while len(found := discover(router, timeout=2.0)) != n:
+        assert time.monotonic() < deadline, found
+        time.sleep(0.2)
+    return found
+
+
+@pytest.fixture(scope="module")
+def two_servers(scene_set, router):
+    args = ("--connect", router, "--renderer", "cpu", "--max-envs-total", "12")
+    with (
+        ServerProcess(scene_set, args=(*args, "--namespace", "p1")) as a,
+        ServerProcess(scene_set, args=(*args, "--namespace", "p2")) as b,
+    ):
+        wait_for(router, 2)
+        yield a, b
+
+
+def test_allocate_follows_capacity():
+    assert allocate(6, [4096, 4096]) == [3, 3]
+    assert allocate(7, [30, 10]) == [5, 2]
+    assert allocate(5, [1, 100]) == [0, 5]
+    assert sum(allocate(13, [7, 5, 3])) == 13
+    with pytest.raises(PoolError, match=r"10 envs asked for; the servers can host \[4, 5\]"):
+        allocate(10, [4, 5])
+
+
+def test_a_pool_meets_the_same_episodes_as_one_server(two_servers, router):
+    one, _ = two_servers
+    opts = dict(width=24, height=16, seed=5, autoreset="same_step", max_steps=3)
+    with GroupPool(router, 8, split="train", **opts) as pool:
+        assert pool.sizes == [4, 4] and [s["namespace"] for s in pool.servers] == ["p1", "p2"]
+        from ecmsim_agents import Client
+
+        with Client(one.endpoint, namespace="p1") as c, c.create_group(8, split="train", **opts) as g:
+            rng = np.random.default_rng(0)
+            for r, s in [(pool.reset(), g.reset())] + [
+                (pool.step(a), g.step(a)) for a in rng.uniform(-1, 1, (5, 8, 6)).astype(np.float32)
+            ]:
+                assert np.array_equal(r.info["pose"], s.info["pose"])
+                assert np.array_equal(r.rgb, s.rgb) and np.array_equal(r.reward, s.reward)
+                assert (r.final_envs is None) == (s.final_envs is None)
+                if r.final_envs is not None:
+                    assert np.array_equal(r.final_envs, s.final_envs) and np.array_equal(r.final_rgb, s.final_rgb)
+            assert np.array_equal(pool.expert(), g.expert())
+            # Partial resets with named scenes and evaluation episodes, split across the servers.
+            mask = np.array([True, False, False, True, True, False, True, False])
+            names = [pool.scenes[0]] * 4
+            r = pool.reset(mask=mask, scenes=names, episodes=[0, 1, 2, 3])
+            s = g.reset(mask=mask, scenes=names, episodes=[0, 1, 2, 3])
+            assert np.array_equal(r.info["pose"], s.info["pose"])
+
+
+def test_the_pooled_vector_env(two_servers, router):
+    env = ECMSimVectorEnv(6, endpoint=router, width=24, height=16, seed=3, pool=True)
+    try:
+        obs, _ = env.reset()
+        assert obs["rgb"].shape == (6, 16, 24, 3)
+        obs, reward, term, trunc, info = env.step(env.expert_actions())
+        assert reward.shape == (6,) and info["pose"].shape == (6, 7)
+    finally:
+        env.close()
+
+
+def test_bad_pools_are_clear_errors(two_servers, router, tmp_path):
+    with pytest.raises(PoolError, match=r"30 envs asked for; the servers can host \[12, 12\]"):
+        GroupPool(router, 30, split="train", width=16, height=16)
+    with pytest.raises(Exception, match="hosts split 'nope'"):
+        GroupPool(router, 2, split="nope")
+    # A server with other scenes under the same split name is refused, the digests named.
+    other = tmp_path / "other"
+    subprocess.run(
+        [str(find_ecmsim()), "scenes", "generate", "--count", "3", "--test", "1", "--seed", "99", "--out", str(other)],
+        check=True,
+        capture_output=True,
+    )
+    with ServerProcess(other, args=("--connect", router, "--namespace", "p3", "--renderer", "cpu")):
+        wait_for(router, 3)
+        with pytest.raises(PoolError, match="differs .digests .*p3/"):
+            GroupPool(router, 2, split="train")
+    wait_for(router, 2)
