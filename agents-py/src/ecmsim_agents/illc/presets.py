@@ -135,8 +135,9 @@ PRESETS: dict[str, Config] = {
     # Learning v2 (docs/results.md "What each lever did"): a position-aware encoder at 80×64
     # (spatial-softmax keypoints with their depth, CoordConv, two stride-2 layers), the auxiliary
     # goal head, mirror and colour augmentation and weight decay, 8 training scenes held out
-    # for validation (BC's epoch and the adversarial phase's iterate are chosen there), and an
-    # adversarial phase with a BC term, R1 on the discriminator and a target KL.
+    # for validation (the adversarial phase's iterate is chosen there; BC keeps its last epoch,
+    # which beat the validation-chosen one in 9 of 10 seed-and-split pairs: docs/results.md),
+    # and an adversarial phase with a BC term, R1 on the discriminator and a target KL.
     "cpu": Config(
         width=80,
         height=64,
@@ -154,6 +155,7 @@ PRESETS: dict[str, Config] = {
         val_scenes=8,
         val_episodes=20,
         val_every=10,
+        bc_select="last",
         num_envs=32,
         rollout_steps=32,
         iterations=40,
