@@ -102,3 +102,18 @@ def test_bad_pools_are_clear_errors(two_servers, router, tmp_path):
         with pytest.raises(PoolError, match="differs .digests .*p3/"):
             GroupPool(router, 2, split="train")
     wait_for(router, 2)
+
+
+def test_illc_train_over_a_router_rolls_out_on_every_server(two_servers, router, tmp_path):
+    # The CLI finds both servers and spreads the rollouts (held-out scenes: named scenes, not a split).
+    import os
+    import sys
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "ecmsim_agents.illc.cli", "train", "--algo", "illc", "--preset", "tiny",
+           "--server", router, "--out", str(out), "--set", "val_scenes=1", "--set", "val_episodes=1"]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "TQDM_DISABLE": "1"})
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "2 servers host the training scenes" in r.stderr
+    assert "rollouts over 2 servers: [2, 2] envs" in r.stderr
+    assert (out / "policy.pt").exists()

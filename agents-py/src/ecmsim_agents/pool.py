@@ -49,6 +49,8 @@ class GroupPool:
             ``$ECMSIM_ENDPOINT`` or the default).
         num_envs: N, over all servers.
         split: The split every server must host with the same digest.
+        scenes: Named scenes instead of a split: every server must hold them, and the same scene
+            set (its ``all`` digest).
         config_file: Zenoh JSON5 config (TLS, passwords) for every session.
         timeout: Seconds before a call fails.
         discover_timeout: Seconds to wait for the servers' tokens and ``info``.
@@ -62,33 +64,42 @@ class GroupPool:
         self,
         endpoint: str | Sequence[str] | None,
         num_envs: int,
-        split: str = "train",
+        split: str | None = "train",
         config_file: str | Path | None = None,
         timeout: float = 30.0,
         discover_timeout: float = 3.0,
+        scenes: Sequence[str] | None = None,
         **options: Any,
     ):
         found = discover(endpoint, config_file, discover_timeout)
-        hosting = [s for s in found if s["info"]["splits"].get(split)]
+        if scenes:
+            # Named scenes: every server must hold them all, and the same set (its `all` digest).
+            wanted, what, key = set(scenes), f"scenes {list(scenes)[:3]}…", "all"
+            hosting = [s for s in found if wanted <= {x["name"] for x in s["info"]["scenes"]}]
+        else:
+            what, key = f"split {split!r}", split
+            hosting = [s for s in found if s["info"]["splits"].get(split)]
         if not hosting:
             seen = ", ".join(f"{s['namespace']}/{s['server_id']}" for s in found) or "none"
-            raise NoServerError(f"no live server behind {endpoint} hosts split {split!r} (servers: {seen})")
-        digests = {s["server_id"]: s["info"].get("split_digests", {}).get(split) for s in hosting}
+            raise NoServerError(f"no live server behind {endpoint} hosts {what} (servers: {seen})")
+        digests = {s["server_id"]: s["info"].get("split_digests", {}).get(key) for s in hosting}
         if None in digests.values() or len(set(digests.values())) > 1:
             named = ", ".join(f"{s['namespace']}/{s['server_id']}: {digests[s['server_id']]}" for s in hosting)
-            raise PoolError(f"the servers' split {split!r} differs (digests {named}); a pool needs the same scenes")
+            raise PoolError(f"the servers' {what} differs (digests {named}); a pool needs the same scenes")
         caps = [min(s["free_envs"], s["info"]["limits"]["max_envs_per_group"]) for s in hosting]
         sizes = allocate(num_envs, caps)
         self.servers = [s for s, n in zip(hosting, sizes, strict=True) if n > 0]
         self.sizes = [n for n in sizes if n > 0]
         self.groups: list[Group] = []
         self._clients: list[Client] = []
+        self.closed = False
         try:
             offset = 0
             for s, n in zip(self.servers, self.sizes, strict=True):
                 c = Client(endpoint, namespace=s["namespace"], config_file=config_file, timeout=timeout)
                 self._clients.append(c)
-                g = c.create_group(n, split=split, env_offset=offset, **options)
+                where = {"scenes": list(scenes)} if scenes else {"split": split}
+                g = c.create_group(n, env_offset=offset, **where, **options)
                 if g.env_offset != offset:
                     raise PoolError(f"server {s['server_id']} ignores env_offset (an older server): cannot pool it")
                 self.groups.append(g)
@@ -153,6 +164,7 @@ class GroupPool:
 
     def close(self) -> None:
         """Closes every group and session (idempotent)."""
+        self.closed = True
         for g in self.groups:
             with contextlib.suppress(ECMSimError):
                 g.close()

@@ -35,6 +35,9 @@ class ECMSimTorchEnv(EnvBase):
         client: An existing :class:`Client` to share.
         config_file: Zenoh JSON5 config for an owned client.
         device: Torch device of the tensors.
+        group: An existing group to step instead of creating one, such as a
+            :class:`~ecmsim_agents.pool.GroupPool` over several servers; it must have
+            ``num_envs`` envs with autoreset ``disabled``, and the env closes it.
     """
 
     def __init__(
@@ -51,11 +54,19 @@ class ECMSimTorchEnv(EnvBase):
         client: Client | None = None,
         config_file: str | None = None,
         device: str | torch.device = "cpu",
+        group=None,
     ):
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
-        self._owns_client = client is None
-        self.client = client if client is not None else Client(endpoint, config_file=config_file)
-        self.group = self.client.env_group(num_envs, split, scenes, width, height, depth, max_steps, "disabled", seed)
+        if group is not None:
+            if group.num_envs != num_envs or group.autoreset != "disabled":
+                raise ValueError("the group must have num_envs envs with autoreset 'disabled'")
+            self._owns_client, self.client, self.group = False, None, group
+        else:
+            self._owns_client = client is None
+            self.client = client if client is not None else Client(endpoint, config_file=config_file)
+            self.group = self.client.env_group(
+                num_envs, split, scenes, width, height, depth, max_steps, "disabled", seed
+            )
         self._depth = depth
         self._pending_seed: int | None = None
         n = (num_envs,)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from ..client import Client, ECMSimError
+from ..client import Client, ECMSimError, discover
 from ..server import ServerProcess
 from ..servo import servo_policy
 from .evaluate import (
@@ -38,11 +38,24 @@ from .progress import log_line
 from .train import load_policy, train
 
 
+def _live_servers(endpoint: str) -> list[dict]:
+    """The servers behind ``endpoint`` (a router or a server), or none if it cannot be reached
+    (the call that follows then fails with its own clear error)."""
+    try:
+        return discover(endpoint, timeout=2.0)
+    except ECMSimError:
+        return []
+
+
 @contextlib.contextmanager
 def connect(args):
-    """A client of ``--server``, or of a server started here on ``--scenes``."""
+    """A client of ``--server`` (the ``default`` namespace, else the first live server behind
+    it), or of a server started here on ``--scenes``."""
     if args.server:
-        with Client(args.server, timeout=120.0) as c:
+        found = _live_servers(args.server)
+        names = [s["namespace"] for s in found]
+        namespace = "default" if "default" in names or not names else names[0]
+        with Client(args.server, namespace=namespace, timeout=120.0) as c:
             yield c
     elif args.scenes:
         with (
@@ -243,7 +256,12 @@ def _run(args) -> int:
     with connect(args) as client:
         if args.command == "train":
             cfg = _config(args)
-            train(cfg, client, args.out)
+            # Several servers with the training scenes behind --server: rollouts over all of them.
+            hosting = [s for s in _live_servers(args.server) if s["info"]["splits"].get("train")] if args.server else []
+            pool = args.server if len(hosting) > 1 else None
+            if pool:
+                log_line(f"{len(hosting)} servers host the training scenes: the rollouts use them all")
+            train(cfg, client, args.out, pool=pool)
             log_line(f"trained {cfg.algo} into {args.out}")
             if args.eval:
                 r = _eval_run(client, args.out, "test", cfg.eval_episodes)

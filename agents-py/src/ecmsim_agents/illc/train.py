@@ -20,6 +20,7 @@ from torchrl.collectors import Collector
 
 from ..client import Client
 from ..demos import DemoDataset
+from ..pool import GroupPool
 from ..torchrl_env import ECMSimTorchEnv
 from .adversarial import (
     AIRL,
@@ -140,8 +141,14 @@ def load_demos(client: Client, cfg: Config) -> DemoDataset:
     )
 
 
-def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
-    """Trains ``cfg.algo`` into the run folder ``out`` (resuming what is already there)."""
+def train(cfg: Config, client: Client, out: Path, log=log_line, pool: str | None = None) -> Path:
+    """Trains ``cfg.algo`` into the run folder ``out`` (resuming what is already there).
+
+    ``pool``: a router endpoint whose live servers all host the training scenes; the adversarial
+    phase's rollouts are then spread over them (:class:`~ecmsim_agents.pool.GroupPool`), with
+    the same episodes as on ``client``'s server alone. Demonstrations and validation stay on
+    ``client``.
+    """
     if cfg.bc_select not in ("validation", "last"):
         raise ValueError(f"bc_select={cfg.bc_select!r}: expected 'validation' or 'last'")
     out.mkdir(parents=True, exist_ok=True)
@@ -212,6 +219,7 @@ def train(cfg: Config, client: Client, out: Path, log=log_line) -> Path:
             log,
             fit if val else None,
             validate,
+            pool,
         )
     save_atomic({"config": cfg.to_dict(), "net": net.state_dict()}, out / "policy.pt")
     return out / "policy.pt"
@@ -227,6 +235,7 @@ def adversarial(
     log,
     scenes: list[str] | None = None,
     validate=None,
+    pool: str | None = None,
 ) -> None:
     """PPO against the AIRL (illc, ppo) or GAIL discriminator, rollouts from the training scenes
     (``scenes``: those not held out).
@@ -256,9 +265,16 @@ def adversarial(
         opt_d.load_state_dict(ckpt["opt_d"])
         start = ckpt["iteration"]
     n, t = cfg.num_envs, cfg.rollout_steps
+    group = None
+    if pool:
+        group = GroupPool(
+            pool, n, split=None if scenes else "train", scenes=scenes, width=cfg.width, height=cfg.height,
+            depth="float32" if cfg.use_depth else "none", seed=cfg.seed + start, autoreset="disabled",
+        )  # fmt: skip
+        log(f"[{cfg.algo}] rollouts over {len(group.groups)} servers: {group.sizes} envs")
     env = ECMSimTorchEnv(
         n, client=client, split=None if scenes else "train", scenes=scenes, width=cfg.width, height=cfg.height,
-        depth=cfg.use_depth, seed=cfg.seed + start,
+        depth=cfg.use_depth, seed=cfg.seed + start, group=group,
     )  # fmt: skip
     best_path = out / "best.pt"
     best_val = ckpt.get("best_val") if ckpt else None
