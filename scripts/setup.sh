@@ -3,8 +3,9 @@
 # quiet when everything is already there. Sourced by scripts/test.sh and scripts/run.sh.
 set -euo pipefail
 
-# openssl: the TLS test makes its certificates with it.
-apt_packages=(mesa-vulkan-drivers libvulkan1 pkg-config openssl)
+# openssl: the TLS test makes its certificates with it; docker-compose: the test command
+# validates docker-compose.yml with it (no engine needed).
+apt_packages=(mesa-vulkan-drivers libvulkan1 pkg-config openssl docker-compose)
 missing=()
 for p in "${apt_packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

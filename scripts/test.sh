@@ -10,6 +10,8 @@ echo "== cargo clippy -D warnings" >&2
 cargo clippy --release --workspace --all-targets -- -D warnings
 echo "== protocol crate dependencies" >&2
 scripts/check_protocol_deps.sh
+echo "== docker-compose.yml (validated without an engine)" >&2
+docker-compose -f docker-compose.yml config -q
 echo "== cargo test" >&2
 cargo test --release --workspace
 

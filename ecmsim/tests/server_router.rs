@@ -113,4 +113,20 @@ fn servers_are_discovered_through_the_router_with_their_digests_and_capacity() {
     let listed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(listed[0]["namespace"], "a");
     assert_eq!(listed.as_array().unwrap().len(), 1);
+    // `--min` makes it a readiness check (the compose file's health check asks a server's own
+    // endpoint): fewer servers is a failure that says so.
+    let servers = |endpoint: &str, min: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_ecmsim"))
+            .args(["servers", "--connect", endpoint, "--min", min])
+            .output()
+            .expect("ecmsim servers")
+    };
+    assert!(servers(&a.endpoint, "1").status.success());
+    let short = servers(&router.endpoint, "2");
+    assert!(!short.status.success());
+    assert!(
+        String::from_utf8_lossy(&short.stderr).contains("1 live server(s), fewer than --min 2"),
+        "{}",
+        String::from_utf8_lossy(&short.stderr)
+    );
 }

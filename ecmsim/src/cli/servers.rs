@@ -6,7 +6,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use zenoh::Wait;
 
-use ecmsim::discovery::discover;
+use ecmsim::discovery::{LiveServer, discover};
 use ecmsim::net::{Mode, ZenohArgs};
 
 /// Arguments of `ecmsim servers`.
@@ -20,6 +20,10 @@ pub struct ServersArgs {
     /// Print JSON (one object per server, with its full `info`) instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Fail (exit status 1) when fewer live servers are found: a readiness check for scripts
+    /// and container health checks.
+    #[arg(long, default_value_t = 0)]
+    pub min: usize,
 }
 
 /// Lists the live servers.
@@ -37,11 +41,23 @@ pub fn servers(args: &ServersArgs) -> Result<()> {
     let _ = session.close().wait();
     if args.json {
         println!("{}", serde_json::to_string_pretty(&found)?);
-        return Ok(());
+    } else {
+        print_table(&found);
+        eprintln!("{} live server(s)", found.len());
     }
+    anyhow::ensure!(
+        found.len() >= args.min,
+        "{} live server(s), fewer than --min {}",
+        found.len(),
+        args.min
+    );
+    Ok(())
+}
+
+fn print_table(found: &[LiveServer]) {
     println!("| server | namespace | renderer | splits (scenes, digest) | free envs | groups |");
     println!("|---|---|---|---|---|---|");
-    for s in &found {
+    for s in found {
         let splits: Vec<String> = s
             .info
             .splits
@@ -62,6 +78,4 @@ pub fn servers(args: &ServersArgs) -> Result<()> {
             s.info.load.groups
         );
     }
-    eprintln!("{} live server(s)", found.len());
-    Ok(())
 }
