@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from ecmsim_agents import ECMSimVectorEnv, discover
+from ecmsim_agents import ECMSimVectorEnv, NoServerError, ServerError, discover
 from ecmsim_agents.pool import GroupPool, PoolError, allocate
 from ecmsim_agents.server import ServerProcess, find_ecmsim, free_port
 
@@ -117,3 +117,59 @@ def test_illc_train_over_a_router_rolls_out_on_every_server(two_servers, router,
     assert "2 servers host the training scenes" in r.stderr
     assert "rollouts over 2 servers: [2, 2] envs" in r.stderr
     assert (out / "policy.pt").exists()
+
+
+@pytest.mark.parametrize("mode", ["next_step", "same_step", "disabled"])
+def test_failover_when_a_server_dies(scene_set, mode):
+    # A router and servers of its own: this test kills them.
+    router = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([str(find_ecmsim()), "router", "--listen", router], stderr=subprocess.DEVNULL)
+    args = ("--connect", router, "--renderer", "cpu", "--max-envs-total", "8")
+    keep = ServerProcess(scene_set, args=(*args, "--namespace", f"k-{mode}"))
+    doomed = ServerProcess(scene_set, args=(*args, "--namespace", f"d-{mode}"))
+    try:
+        deadline = time.monotonic() + 30
+        while {f"k-{mode}", f"d-{mode}"} - {s["namespace"] for s in discover(router, timeout=2.0)}:
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        pool = GroupPool(router, 4, split="train", width=16, height=16, seed=1, autoreset=mode, max_steps=64)
+        with pool:
+            assert pool.sizes == [2, 2]
+            gone = next(k for k, s in enumerate(pool.servers) if s["namespace"] == f"d-{mode}")
+            lost = np.zeros(4, bool)
+            lost[pool._starts[gone] : pool._starts[gone + 1]] = True
+            pool.reset()
+            zero = np.zeros((4, 6), np.float32)
+            assert not pool.step(zero).info["server_lost"].any()
+            doomed.stop()
+            r = pool.step(zero)  # the dead server's episodes end here
+            assert np.array_equal(r.info["server_lost"], lost) and np.array_equal(r.truncated, lost)
+            assert pool.lost_servers and pool.lost_servers[0].startswith(f"d-{mode}/")
+            if mode == "same_step":
+                assert np.array_equal(r.final_envs, np.flatnonzero(lost)) and r.info["reset"][lost].all()
+            elif mode == "next_step":
+                r = pool.step(zero)  # the boundary: new episodes on the surviving server
+                assert r.info["reset"][lost].all() and not r.info["server_lost"].any()
+            else:
+                with pytest.raises(ServerError, match="needs_reset"):
+                    pool.step(zero)
+                r = pool.reset(mask=lost)
+                assert r.info["reset"][lost].all()
+            assert all(s["namespace"] == f"k-{mode}" for s in pool.servers)
+            assert not pool.step(zero).info["server_lost"].any()
+            # The last server goes: the episodes end, then a clear error, no hang.
+            keep.stop()
+            t = time.monotonic()
+            if mode == "same_step":  # the ending step restarts at once: there is nowhere to go
+                with pytest.raises(NoServerError, match="no live server"):
+                    pool.step(zero)
+            else:
+                assert pool.step(zero).info["server_lost"].all()
+                with pytest.raises(NoServerError, match="no live server"):
+                    pool.step(zero) if mode == "next_step" else pool.reset()
+            assert time.monotonic() - t < 60
+    finally:
+        keep.stop()
+        doomed.stop()
+        proc.terminate()
+        proc.wait(10)

@@ -4,7 +4,9 @@ The pool finds the servers with :func:`~ecmsim_agents.client.discover`, keeps th
 wanted split, refuses to mix servers whose split has different contents (its digest), spreads the
 envs in proportion to each server's free capacity, and gives each group the index of its first
 env (``env_offset``), so that a seed gives the same episodes however the envs are spread. Steps go
-to all groups at once, from one thread per group, and the replies are joined in env order.
+to all groups at once, from one thread per group, and the replies are joined in env order. When
+a server goes away, its envs' episodes end as truncated (``info["server_lost"]``), and the envs
+move to the live server with the most room at their next reset boundary.
 :class:`GroupPool` has :class:`~ecmsim_agents.client.Group`'s interface, so the environments take
 either.
 """
@@ -19,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .client import Client, ECMSimError, Group, NoServerError, StepResult, discover
+from .client import Client, ECMSimError, Group, NoServerError, ServerError, StepResult, TransportError, discover
 
 
 class PoolError(ECMSimError):
@@ -90,19 +92,24 @@ class GroupPool:
         sizes = allocate(num_envs, caps)
         self.servers = [s for s, n in zip(hosting, sizes, strict=True) if n > 0]
         self.sizes = [n for n in sizes if n > 0]
-        self.groups: list[Group] = []
-        self._clients: list[Client] = []
+        self._endpoint, self._config_file, self._timeout = endpoint, config_file, timeout
+        self._discover_timeout, self._what, self._key = discover_timeout, what, key
+        self._digest = next(iter(digests.values()))
+        self._where = {"scenes": list(scenes)} if scenes else {"split": split}
+        self._options = options
+        self.groups: list[Group | None] = []
+        self._clients: list[Client | None] = []
+        self._last: list[StepResult | None] = []
+        #: Servers that went away during the run (namespace/server_id), in order.
+        self.lost_servers: list[str] = []
         self.closed = False
         try:
             offset = 0
             for s, n in zip(self.servers, self.sizes, strict=True):
-                c = Client(endpoint, namespace=s["namespace"], config_file=config_file, timeout=timeout)
+                c, g = self._open(s, n, offset)
                 self._clients.append(c)
-                where = {"scenes": list(scenes)} if scenes else {"split": split}
-                g = c.create_group(n, env_offset=offset, **where, **options)
-                if g.env_offset != offset:
-                    raise PoolError(f"server {s['server_id']} ignores env_offset (an older server): cannot pool it")
                 self.groups.append(g)
+                self._last.append(None)
                 offset += n
         except BaseException:
             self.close()
@@ -116,6 +123,60 @@ class GroupPool:
         self._starts = np.cumsum([0, *self.sizes])
         self._threads = ThreadPoolExecutor(max_workers=len(self.groups), thread_name_prefix="ecmsim-pool")
 
+    def _open(self, server: dict, n: int, offset: int) -> tuple[Client, Group]:
+        """A session and a group of ``n`` envs from ``offset`` on ``server``."""
+        c = Client(self._endpoint, namespace=server["namespace"], config_file=self._config_file, timeout=self._timeout)
+        try:
+            g = c.create_group(n, env_offset=offset, **self._where, **self._options)
+            if g.env_offset != offset:
+                raise PoolError(f"server {server['server_id']} ignores env_offset (an older server): cannot pool it")
+        except BaseException:
+            c.close()
+            raise
+        return c, g
+
+    def _replace(self, k: int) -> None:
+        """Recreates lost slot ``k``'s envs, with the same ``env_offset``, on the live server
+        with the most room; :class:`NoServerError` when none is left."""
+        n = self.sizes[k]
+        found = [
+            s
+            for s in discover(self._endpoint, self._config_file, self._discover_timeout)
+            if s["info"].get("split_digests", {}).get(self._key) == self._digest
+            and min(s["free_envs"], s["info"]["limits"]["max_envs_per_group"]) >= n
+        ]
+        if not found:
+            raise NoServerError(
+                f"no live server behind {self._endpoint} can take the {n} envs of {self.lost_servers[-1]} "
+                f"({self._what}, digest {self._digest}); lost so far: {', '.join(self.lost_servers)}"
+            )
+        best = max(found, key=lambda s: (s["free_envs"], s["server_id"]))
+        self._clients[k], self.groups[k] = self._open(best, n, int(self._starts[k]))
+        self.servers[k] = best
+
+    def _lose(self, k: int) -> None:
+        """Slot ``k``'s server went away: its session is dropped, its envs wait for a new home."""
+        s = self.servers[k]
+        self.lost_servers.append(f"{s['namespace']}/{s['server_id']}")
+        with contextlib.suppress(Exception):
+            self._clients[k].close()
+        self._clients[k], self.groups[k] = None, None
+
+    def _cut_short(self, k: int) -> StepResult:
+        """Slot ``k``'s reply when its server is gone mid-episode: the last frames, truncated,
+        reward 0, ``info["server_lost"]`` set."""
+        last = self._last[k]
+        if last is None:
+            raise NoServerError(f"{self.lost_servers[-1]} went away before the pool's first reset")
+        n = self.sizes[k]
+        info = {key: np.array(v) for key, v in last.info.items()}
+        info["server_lost"] = np.ones(n, bool)
+        return StepResult(
+            rgb=np.array(last.rgb), depth=None if last.depth is None else np.array(last.depth),
+            reward=np.zeros(n, np.float32), terminated=np.zeros(n, bool), truncated=np.ones(n, bool),
+            info=info, timing={},
+        )  # fmt: skip
+
     def __enter__(self) -> GroupPool:
         return self
 
@@ -123,9 +184,36 @@ class GroupPool:
         self.close()
 
     def _each(self, call) -> list:
-        """``call(k, group)`` for every group at once; the results in group order."""
-        futures = [self._threads.submit(call, k, g) for k, g in enumerate(self.groups)]
+        """``call(k, group)`` for every group at once; the results in group order, ``None`` for
+        a group whose server went away (a transport error, or a restarted server that no longer
+        knows the group)."""
+
+        def guarded(k, g):
+            try:
+                return call(k, g)
+            except (TransportError, NoServerError):
+                return None
+            except ServerError as e:
+                if e.code == "unknown_group":
+                    return None
+                raise
+
+        futures = [self._threads.submit(guarded, k, g) for k, g in enumerate(self.groups)]
         return [f.result() for f in futures]
+
+    def _flagged(self, parts: list[StepResult | None]) -> list[StepResult]:
+        """Parts with ``info["server_lost"]``; a missing part (its server gone) becomes the
+        truncation of its slot, and the slot waits for its next reset boundary."""
+        out = []
+        for k, p in enumerate(parts):
+            if p is None:
+                self._lose(k)
+                p = self._cut_short(k)
+            else:
+                p.info["server_lost"] = np.zeros(self.sizes[k], bool)
+                self._last[k] = p
+            out.append(p)
+        return out
 
     def _part(self, k: int, rows):
         return None if rows is None else rows[self._starts[k] : self._starts[k + 1]]
@@ -145,31 +233,81 @@ class GroupPool:
         # The per-env lists follow the reset envs: cut them where each group's reset envs end.
         cuts = np.cumsum([0, *(int(m[self._starts[k] : self._starts[k + 1]].sum()) for k in range(len(self.groups)))])
 
+        # A reset is the boundary at which a lost slot's envs move to another server.
+        for k, g in enumerate(self.groups):
+            if g is None:
+                self._replace(k)
+
         def one(k, g):
             sub = None if mask is None else m[self._starts[k] : self._starts[k + 1]]
             names = None if scenes is None else list(scenes)[cuts[k] : cuts[k + 1]]
             eps = None if episodes is None else list(episodes)[cuts[k] : cuts[k + 1]]
             return g.reset(mask=sub, seed=seed, scenes=names, episodes=eps)
 
-        return self._join(self._each(one))
+        return self._join(self._flagged(self._each(one)))
 
     def step(self, actions: np.ndarray) -> StepResult:
-        """Steps every env (``[num_envs, 6]``), every server at once."""
+        """Steps every env (``[num_envs, 6]``), every server at once.
+
+        Failover: when a server goes away, its envs' episodes end here as truncated, with
+        ``info["server_lost"]``. At their next reset boundary they are recreated on the live
+        server with the most room, keeping their ``env_offset``: with ``next_step`` autoreset at
+        the next step, with ``same_step`` at once, with ``disabled`` at the ``reset`` that masks
+        them (a step before that is ``needs_reset``, as for any ended env). When no server can take
+        them, :class:`NoServerError` says so.
+        """
         a = np.asarray(actions).reshape(self.num_envs, 6)
-        return self._join(self._each(lambda k, g: g.step(self._part(k, a))))
+        fresh: dict[int, StepResult] = {}
+        for k, g in enumerate(self.groups):
+            if g is not None:
+                continue
+            if self.autoreset == "disabled":
+                first, last = self._starts[k], self._starts[k + 1] - 1
+                raise ServerError("needs_reset", f"envs {first}..{last} ended when their server went away")
+            # next_step: the step after an end starts new episodes and ignores the actions.
+            self._replace(k)
+            fresh[k] = self.groups[k].reset()
+
+        def one(k, g):
+            return fresh[k] if k in fresh else g.step(self._part(k, a))
+
+        parts = self._flagged(self._each(one))
+        if self.autoreset == "same_step":
+            parts = [self._same_step_restart(k, p) if p.info["server_lost"].any() else p for k, p in enumerate(parts)]
+        return self._join(parts)
+
+    def _same_step_restart(self, k: int, cut: StepResult) -> StepResult:
+        """``same_step``: the step that ends the lost slot's episodes also starts new ones."""
+        self._replace(k)
+        new = self.groups[k].reset()
+        self._last[k] = new
+        n = self.sizes[k]
+        info = dict(cut.info)
+        info["reset"] = np.ones(n, bool)
+        return StepResult(
+            rgb=new.rgb, depth=new.depth, reward=cut.reward, terminated=cut.terminated, truncated=cut.truncated,
+            info=info, final_envs=np.arange(n, dtype=np.uint32), final_rgb=cut.rgb, final_depth=cut.depth,
+            timing=new.timing,
+        )  # fmt: skip
 
     def expert(self) -> np.ndarray:
-        """The expert's actions for every env (float32 ``[num_envs, 6]``)."""
-        return np.concatenate(self._each(lambda k, g: g.expert()))
+        """The expert's actions for every env (float32 ``[num_envs, 6]``); zeros for envs whose
+        server went away (their episodes have ended)."""
+        parts = self._each(lambda k, g: None if g is None else g.expert())
+        return np.concatenate(
+            [p if p is not None else np.zeros((n, 6), np.float32) for p, n in zip(parts, self.sizes, strict=True)]
+        )
 
     def close(self) -> None:
         """Closes every group and session (idempotent)."""
         self.closed = True
         for g in self.groups:
-            with contextlib.suppress(ECMSimError):
-                g.close()
+            if g is not None:
+                with contextlib.suppress(ECMSimError):
+                    g.close()
         for c in self._clients:
-            c.close()
+            if c is not None:
+                c.close()
         self.groups, self._clients = [], []
         if hasattr(self, "_threads"):
             self._threads.shutdown(wait=False)

@@ -309,10 +309,16 @@ def adversarial(
         bc, mse, *_ = bc_loss(net, e["rgb"], e["depth"] if d else None, e["action"], cfg.bc_loss, False)
         return cfg.bc_coef * bc, {"bc_mse": mse.item()}
 
+    lost_seen = 0
     try:
         for it, td in enumerate(collector, start=start):
             if it >= cfg.iterations or (cfg.max_minutes and time.monotonic() - t0 > 60 * cfg.max_minutes):
                 break
+            # A pool's server that went away: its episodes ended as truncated, its envs moved.
+            lost = getattr(group, "lost_servers", [])
+            if len(lost) > lost_seen:
+                log(f"[{cfg.algo}] iteration {it}: lost server(s) {', '.join(lost[lost_seen:])}; their envs moved")
+                lost_seen = len(lost)
             flat = td.reshape(-1)
             # Discriminator: expert transitions (label 1) against this rollout (label 0).
             disc_stats = update_discriminator(
