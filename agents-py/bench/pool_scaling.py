@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ecmsim_agents import Client, discover
+from ecmsim_agents import Client, NoServerError, discover
 from ecmsim_agents.pool import GroupPool
 from ecmsim_agents.server import find_ecmsim, free_port
 
@@ -33,7 +33,12 @@ def start(cmd: list[str], core: int | None) -> subprocess.Popen:
 
 def wait_servers(router: str, n: int, timeout: float = 60.0) -> None:
     deadline = time.monotonic() + timeout
-    while len(discover(router, timeout=1.0)) < n:
+    while True:
+        try:
+            if len(discover(router, timeout=1.0)) >= n:
+                return
+        except NoServerError:  # the router is not listening yet
+            pass
         if time.monotonic() > deadline:
             raise SystemExit(f"{n} servers did not join {router}")
         time.sleep(0.3)
