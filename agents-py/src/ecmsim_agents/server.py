@@ -53,7 +53,11 @@ class ServerProcess:
         self._log = open(log, "w") if log else subprocess.DEVNULL
         cmd = [str(find_ecmsim()), "serve", "--scenes", str(scenes), "--listen", self.endpoint, *args]
         self.process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self._log)
-        self.wait_ready()
+        try:
+            self.wait_ready()
+        except BaseException:
+            self.stop()  # a server that never answered is not left running
+            raise
 
     def wait_ready(self, timeout: float = 60.0) -> None:
         """Waits until the server answers ``ping``."""
