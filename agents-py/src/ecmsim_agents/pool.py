@@ -43,6 +43,11 @@ def allocate(num_envs: int, capacities: Sequence[int]) -> list[int]:
     return out
 
 
+def _room(server: dict) -> int:
+    """Envs one new group on ``server`` may have: its free envs, at most a group's limit."""
+    return min(server["free_envs"], server["info"]["limits"]["max_envs_per_group"])
+
+
 class GroupPool:
     """One env group on each live server that hosts ``split``, used as one group of ``num_envs``.
 
@@ -88,7 +93,7 @@ class GroupPool:
         if None in digests.values() or len(set(digests.values())) > 1:
             named = ", ".join(f"{s['namespace']}/{s['server_id']}: {digests[s['server_id']]}" for s in hosting)
             raise PoolError(f"the servers' {what} differs (digests {named}); a pool needs the same scenes")
-        caps = [min(s["free_envs"], s["info"]["limits"]["max_envs_per_group"]) for s in hosting]
+        caps = [_room(s) for s in hosting]
         sizes = allocate(num_envs, caps)
         self.servers = [s for s, n in zip(hosting, sizes, strict=True) if n > 0]
         self.sizes = [n for n in sizes if n > 0]
@@ -142,8 +147,7 @@ class GroupPool:
         found = [
             s
             for s in discover(self._endpoint, self._config_file, self._discover_timeout)
-            if s["info"].get("split_digests", {}).get(self._key) == self._digest
-            and min(s["free_envs"], s["info"]["limits"]["max_envs_per_group"]) >= n
+            if s["info"].get("split_digests", {}).get(self._key) == self._digest and _room(s) >= n
         ]
         if not found:
             raise NoServerError(

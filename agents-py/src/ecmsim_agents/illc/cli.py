@@ -48,11 +48,12 @@ def _live_servers(endpoint: str) -> list[dict]:
 
 
 @contextlib.contextmanager
-def connect(args):
+def connect(args, found: list[dict] | None = None):
     """A client of ``--server`` (the ``default`` namespace, else the first live server behind
-    it), or of a server started here on ``--scenes``."""
+    it; ``found``: those servers, when the caller has already looked), or of a server started
+    here on ``--scenes``."""
     if args.server:
-        found = _live_servers(args.server)
+        found = _live_servers(args.server) if found is None else found
         names = [s["namespace"] for s in found]
         namespace = "default" if "default" in names or not names else names[0]
         with Client(args.server, namespace=namespace, timeout=120.0) as c:
@@ -253,11 +254,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args) -> int:
     """Runs a command that needs a server."""
-    with connect(args) as client:
+    # Looked up once: the client's namespace and, for training, the pool both come from it.
+    found = _live_servers(args.server) if args.server else []
+    with connect(args, found) as client:
         if args.command == "train":
             cfg = _config(args)
             # Several servers with the training scenes behind --server: rollouts over all of them.
-            hosting = [s for s in _live_servers(args.server) if s["info"]["splits"].get("train")] if args.server else []
+            hosting = [s for s in found if s["info"]["splits"].get("train")]
             pool = args.server if len(hosting) > 1 else None
             if pool:
                 log_line(f"{len(hosting)} servers host the training scenes: the rollouts use them all")
