@@ -1,6 +1,7 @@
 """GroupPool and the pooled vector env: two real servers behind a real router on loopback."""
 
 import subprocess
+import threading
 import time
 
 import numpy as np
@@ -171,5 +172,130 @@ def test_failover_when_a_server_dies(scene_set, mode):
     finally:
         keep.stop()
         doomed.stop()
+        proc.terminate()
+        proc.wait(10)
+
+
+def _start_router(ep: str) -> subprocess.Popen:
+    return subprocess.Popen([str(find_ecmsim()), "router", "--listen", ep], stderr=subprocess.DEVNULL)
+
+
+def _wait_namespaces(router, names, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while set(names) - {s["namespace"] for s in discover(router, timeout=2.0)}:
+        assert time.monotonic() < deadline, f"{names} not all behind {router}"
+        time.sleep(0.2)
+
+
+def test_a_restarted_server_gets_its_envs_back(scene_set):
+    router = f"tcp/127.0.0.1:{free_port()}"
+    proc = _start_router(router)
+    args = ("--connect", router, "--renderer", "cpu", "--max-envs-total", "8")
+    keep = ServerProcess(scene_set, args=(*args, "--namespace", "rk"))
+    doomed = ServerProcess(scene_set, args=(*args, "--namespace", "rd"))
+    back = None
+    lines: list[str] = []
+    try:
+        _wait_namespaces(router, ["rk", "rd"])
+        opts = dict(width=16, height=16, seed=2, autoreset="next_step", max_steps=1024)
+        with GroupPool(router, 4, split="train", rebalance_every=0.2, log=lines.append, **opts) as pool:
+            gone = next(k for k, s in enumerate(pool.servers) if s["namespace"] == "rd")
+            slot = slice(pool._starts[gone], pool._starts[gone + 1])
+            pool.reset()
+            zero = np.zeros((4, 6), np.float32)
+            doomed.stop()
+            assert pool.step(zero).info["server_lost"][slot].all()
+            assert pool.step(zero).info["reset"][slot].all()  # doubled up on the survivor
+            assert [s["namespace"] for s in pool.servers] == ["rk", "rk"]
+            back = ServerProcess(scene_set, args=(*args, "--namespace", "rd"))
+            deadline = time.monotonic() + 30
+            while not pool.moves:
+                assert time.monotonic() < deadline, "the restarted server was never used again"
+                r = pool.step(zero)
+            # The move ends the slot's episodes as truncated, flagged; the others go on.
+            others = np.ones(4, bool)
+            others[slot] = False
+            assert r.info["moved"][slot].all() and r.truncated[slot].all()
+            assert not r.info["moved"][others].any() and not r.truncated[others].any()
+            r = pool.step(zero)  # next_step: new episodes, on the server that came back
+            assert r.info["reset"][slot].all() and not r.info["moved"].any()
+            assert sorted(s["namespace"] for s in pool.servers) == ["rd", "rk"]
+            assert any("moving envs" in line and "rk/" in line and "rd/" in line for line in lines), lines
+    finally:
+        for s in (keep, doomed, back):
+            if s is not None:
+                s.stop()
+        proc.terminate()
+        proc.wait(10)
+
+
+def test_a_lone_server_is_waited_for_within_the_grace(scene_set):
+    router = f"tcp/127.0.0.1:{free_port()}"
+    proc = _start_router(router)
+    args = ("--connect", router, "--renderer", "cpu", "--namespace", "lone")
+    first = ServerProcess(scene_set, args=args)
+    again = None
+    lines: list[str] = []
+    try:
+        _wait_namespaces(router, ["lone"])
+        opts = dict(width=16, height=16, seed=4, autoreset="disabled", max_steps=64)
+        with GroupPool(router, 2, split="train", grace=60, log=lines.append, **opts) as pool:
+            pool.reset()
+            old_id = pool.servers[0]["server_id"]
+            zero = np.zeros((2, 6), np.float32)
+            first.stop()
+            assert pool.step(zero).info["server_lost"].all()
+            # Restarted while the pool waits at the boundary: its scenes, a new server id.
+            started: list[ServerProcess] = []
+            restart = threading.Timer(1.5, lambda: started.append(ServerProcess(scene_set, args=args)))
+            restart.start()
+            r = pool.reset()
+            restart.join()
+            again = started[0]
+            assert r.info["reset"].all() and not r.info["server_lost"].any()
+            assert pool.servers[0]["namespace"] == "lone" and pool.servers[0]["server_id"] != old_id
+            assert not pool.step(zero).info["server_lost"].any()
+            assert any("waiting up to 60 s" in line for line in lines), lines
+            # Gone for good: the wait ends with a clear error after the grace.
+            pool._grace = 1.0
+            again.stop()
+            pool.step(zero)
+            t = time.monotonic()
+            with pytest.raises(NoServerError, match=r"within 1 s .*lost so far: lone/"):
+                pool.reset()
+            assert time.monotonic() - t < 20
+    finally:
+        for s in (first, again):
+            if s is not None:
+                s.stop()
+        proc.terminate()
+        proc.wait(10)
+
+
+def test_a_router_restart_is_survived(scene_set):
+    port = free_port()
+    router = f"tcp/127.0.0.1:{port}"
+    proc = _start_router(router)
+    args = ("--connect", router, "--renderer", "cpu")
+    a = ServerProcess(scene_set, args=(*args, "--namespace", "ra"))
+    b = ServerProcess(scene_set, args=(*args, "--namespace", "rb"))
+    try:
+        _wait_namespaces(router, ["ra", "rb"])
+        opts = dict(width=16, height=16, seed=6, autoreset="next_step", max_steps=1024)
+        with GroupPool(router, 4, split="train", grace=60, timeout=5.0, **opts) as pool:
+            pool.reset()
+            zero = np.zeros((4, 6), np.float32)
+            proc.terminate()
+            proc.wait(10)
+            r = pool.step(zero)
+            assert r.info["server_lost"].all() and r.truncated.all()
+            proc = _start_router(router)  # the same port: sessions and servers reconnect
+            r = pool.step(zero)  # waits for the servers behind the new router
+            assert r.info["reset"].all() and not r.info["server_lost"].any()
+            assert sorted(s["namespace"] for s in pool.servers) == ["ra", "rb"]
+            assert not pool.step(zero).info["server_lost"].any()
+    finally:
+        a.stop()
+        b.stop()
         proc.terminate()
         proc.wait(10)

@@ -278,8 +278,10 @@ class ECMSimVectorEnv(VectorEnv):
         valid = np.ones(self.num_envs, bool)
         for k in _INFO_KEYS:
             out[k], out["_" + k] = r.info[k], valid
-        if "server_lost" in r.info:  # a pool: the envs whose episode ended with their server
-            out["server_lost"], out["_server_lost"] = r.info["server_lost"], valid
+        # A pool: the envs whose episode ended with their server, or because they moved to another.
+        for k in ("server_lost", "moved"):
+            if k in r.info:
+                out[k], out["_" + k] = r.info[k], valid
         return out
 
 

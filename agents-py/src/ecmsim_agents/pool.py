@@ -6,7 +6,11 @@ envs in proportion to each server's free capacity, and gives each group the inde
 env (``env_offset``), so that a seed gives the same episodes however the envs are spread. Steps go
 to all groups at once, from one thread per group, and the replies are joined in env order. When
 a server goes away, its envs' episodes end as truncated (``info["server_lost"]``), and the envs
-move to the live server with the most room at their next reset boundary.
+move to the live server with the most room at their next reset boundary, waiting up to ``grace``
+seconds for one to appear (a restarted server, or the servers of a restarted router). Envs that had
+to double up on a server go back to a server that joins again: the pool looks for one every
+``rebalance_every`` seconds, in the background, and moves them at a step where none of their
+episodes is at a boundary, ending those episodes as truncated (``info["moved"]``).
 :class:`GroupPool` has :class:`~ecmsim_agents.client.Group`'s interface, so the environments take
 either.
 """
@@ -14,8 +18,9 @@ either.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +48,23 @@ def allocate(num_envs: int, capacities: Sequence[int]) -> list[int]:
     return out
 
 
+def patiently(call: Callable[[], Any], grace: float, log: Callable[[str], None], what: str) -> Any:
+    """``call()``, tried again for up to ``grace`` seconds while its server is gone (no answer, a
+    transport error, or a restarted server that no longer knows the group): a call that creates
+    what it uses, such as a validation run, goes on once a server is back."""
+    deadline = time.monotonic() + grace
+    while True:
+        try:
+            return call()
+        except (TransportError, NoServerError, ServerError) as e:
+            if isinstance(e, ServerError) and e.code != "unknown_group":
+                raise
+            if time.monotonic() >= deadline:
+                raise NoServerError(f"{what}: no server answered within {grace:.0f} s ({e})") from e
+            log(f"{what}: {e}; trying again for up to {deadline - time.monotonic():.0f} s")
+            time.sleep(min(2.0, max(0.0, deadline - time.monotonic())))
+
+
 def _room(server: dict) -> int:
     """Envs one new group on ``server`` may have: its free envs, at most a group's limit."""
     return min(server["free_envs"], server["info"]["limits"]["max_envs_per_group"])
@@ -61,10 +83,15 @@ class GroupPool:
         config_file: Zenoh JSON5 config (TLS, passwords) for every session.
         timeout: Seconds before a call fails.
         discover_timeout: Seconds to wait for the servers' tokens and ``info``.
+        grace: Seconds a lost server's envs wait for a live server that can take them before
+            :class:`NoServerError` (0: fail at once).
+        rebalance_every: Seconds between looks for servers that joined (again) while envs double
+            up on one server.
+        log: Called with one line when the pool waits for a server or moves envs.
         **options: The rest of ``create`` (width, height, depth, max_steps, seed, autoreset, ...).
 
     Attributes are those of :class:`Group`, plus ``groups`` (one per server, in env order),
-    ``servers`` (what :func:`discover` said of them) and ``sizes``.
+    ``servers`` (what :func:`discover` said of them), ``sizes``, ``lost_servers`` and ``moves``.
     """
 
     def __init__(
@@ -76,6 +103,9 @@ class GroupPool:
         timeout: float = 30.0,
         discover_timeout: float = 3.0,
         scenes: Sequence[str] | None = None,
+        grace: float = 0.0,
+        rebalance_every: float = 10.0,
+        log: Callable[[str], None] | None = None,
         **options: Any,
     ):
         found = discover(endpoint, config_file, discover_timeout)
@@ -102,11 +132,20 @@ class GroupPool:
         self._digest = next(iter(digests.values()))
         self._where = {"scenes": list(scenes)} if scenes else {"split": split}
         self._options = options
+        self._grace, self._log = grace, log or (lambda line: None)
+        self._rebalance_every = rebalance_every
+        self._next_probe = 0.0
+        self._probe: Future | None = None  # a discovery in the background, looking for a home
+        self._moving: tuple[int, dict] | None = None  # (slot, server) to move at a quiet step
+        self._prefer: dict[int, dict] = {}  # slot → the server it is moving to
+        self._rehomed: list[int] = []  # slots recreated after a loss, latest last: the first to move back
         self.groups: list[Group | None] = []
         self._clients: list[Client | None] = []
         self._last: list[StepResult | None] = []
         #: Servers that went away during the run (namespace/server_id), in order.
         self.lost_servers: list[str] = []
+        #: Envs moved back onto a server that joined again, one line each, in order.
+        self.moves: list[str] = []
         self.closed = False
         try:
             offset = 0
@@ -127,6 +166,7 @@ class GroupPool:
         self.episode, self.intrinsics = first.episode, first.intrinsics
         self._starts = np.cumsum([0, *self.sizes])
         self._threads = ThreadPoolExecutor(max_workers=len(self.groups), thread_name_prefix="ecmsim-pool")
+        self._prober = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ecmsim-pool-probe")
 
     def _open(self, server: dict, n: int, offset: int) -> tuple[Client, Group]:
         """A session and a group of ``n`` envs from ``offset`` on ``server``."""
@@ -140,23 +180,108 @@ class GroupPool:
             raise
         return c, g
 
+    def _fits(self, server: dict, n: int) -> bool:
+        return server["info"].get("split_digests", {}).get(self._key) == self._digest and _room(server) >= n
+
+    def _discover(self) -> list[dict]:
+        """The live servers, or none while the endpoint cannot be reached (a router restarting)."""
+        try:
+            return discover(self._endpoint, self._config_file, self._discover_timeout)
+        except NoServerError:
+            return []
+
     def _replace(self, k: int) -> None:
-        """Recreates lost slot ``k``'s envs, with the same ``env_offset``, on the live server
-        with the most room; :class:`NoServerError` when none is left."""
-        n = self.sizes[k]
-        found = [
-            s
-            for s in discover(self._endpoint, self._config_file, self._discover_timeout)
-            if s["info"].get("split_digests", {}).get(self._key) == self._digest and _room(s) >= n
-        ]
-        if not found:
-            raise NoServerError(
-                f"no live server behind {self._endpoint} can take the {n} envs of {self.lost_servers[-1]} "
-                f"({self._what}, digest {self._digest}); lost so far: {', '.join(self.lost_servers)}"
-            )
-        best = max(found, key=lambda s: (s["free_envs"], s["server_id"]))
-        self._clients[k], self.groups[k] = self._open(best, n, int(self._starts[k]))
-        self.servers[k] = best
+        """Recreates slot ``k``'s envs, with the same ``env_offset``, on the server it is moving
+        to, else on the live server with the most room, waiting up to ``grace`` seconds for one;
+        :class:`NoServerError` when none appears."""
+        n, first = self.sizes[k], int(self._starts[k])
+        envs = f"envs {first}..{first + n - 1}"
+        prefer = self._prefer.pop(k, None)
+        deadline = time.monotonic() + self._grace
+        waiting = False
+        while True:
+            found = [s for s in self._discover() if self._fits(s, n)]
+            found.sort(key=lambda s: (prefer is None or s["server_id"] != prefer["server_id"], -s["free_envs"]))
+            for best in found:
+                try:
+                    self._clients[k], self.groups[k] = self._open(best, n, first)
+                except (TransportError, NoServerError):
+                    continue  # gone again since it answered
+                except ServerError as e:
+                    if e.code != "limit_exceeded":  # full since it answered
+                        raise
+                    continue
+                self.servers[k] = best
+                self._rehomed = [j for j in self._rehomed if j != k] + [k]
+                if waiting:
+                    self._log(f"pool: {envs} on {best['namespace']}/{best['server_id']} after the wait")
+                return
+            if time.monotonic() >= deadline:
+                lost = ", ".join(self.lost_servers) or "none"
+                waited = f" within {self._grace:.0f} s" if self._grace else ""
+                raise NoServerError(
+                    f"no live server behind {self._endpoint} can take the {n} {envs}{waited} "
+                    f"({self._what}, digest {self._digest}); lost so far: {lost}"
+                )
+            if not waiting:
+                self._log(f"pool: no live server can take {envs}; waiting up to {self._grace:.0f} s for one")
+                waiting = True
+            time.sleep(min(1.0, max(0.0, deadline - time.monotonic())))
+
+    def _crowded(self) -> list[int]:
+        """Live slots whose server holds another of this pool's slots (after a failover)."""
+        ids = [None if g is None else self.servers[k]["server_id"] for k, g in enumerate(self.groups)]
+        return [k for k, i in enumerate(ids) if i is not None and ids.count(i) > 1]
+
+    def _look_for_homes(self) -> None:
+        """While slots double up: every ``rebalance_every`` seconds a discovery in the background;
+        a live server that holds none of the slots and has room for one becomes that slot's move."""
+        if self._moving is not None or self._rebalance_every <= 0:
+            return
+        if self._probe is None:
+            if self._crowded() and time.monotonic() >= self._next_probe:
+                self._probe = self._prober.submit(self._discover)
+            return
+        if not self._probe.done():
+            return
+        found, self._probe = self._probe.result(), None
+        self._next_probe = time.monotonic() + self._rebalance_every
+        crowded = self._crowded()
+        if not crowded:
+            return
+        k = next((j for j in reversed(self._rehomed) if j in crowded), crowded[-1])
+        used = {self.servers[j]["server_id"] for j, g in enumerate(self.groups) if g is not None}
+        homes = [s for s in found if s["server_id"] not in used and self._fits(s, self.sizes[k])]
+        if homes:
+            self._moving = (k, max(homes, key=lambda s: (s["free_envs"], s["server_id"])))
+
+    def _move(self, k: int, p: StepResult) -> StepResult:
+        """Slot ``k``'s step ``p`` ends its episodes (truncated, ``info["moved"]``); its group
+        closes and its envs open on the chosen server at their next reset boundary."""
+        _, home = self._moving
+        self._moving = None
+        old = self.servers[k]
+        first, n = int(self._starts[k]), self.sizes[k]
+        line = (
+            f"envs {first}..{first + n - 1}: {old['namespace']}/{old['server_id']} → "
+            f"{home['namespace']}/{home['server_id']}"
+        )
+        self.moves.append(line)
+        self._log(f"pool: moving {line}")
+        self._prefer[k] = home
+        with contextlib.suppress(ECMSimError):
+            self.groups[k].close()
+        with contextlib.suppress(Exception):
+            self._clients[k].close()
+        self._clients[k], self.groups[k] = None, None
+        info = {key: np.array(v) for key, v in p.info.items()}
+        info["moved"] = np.ones(n, bool)
+        out = StepResult(
+            rgb=p.rgb, depth=p.depth, reward=p.reward, terminated=p.terminated,
+            truncated=np.asarray(p.truncated) | ~np.asarray(p.terminated), info=info, timing=p.timing,
+        )  # fmt: skip
+        self._last[k] = out
+        return out
 
     def _lose(self, k: int) -> None:
         """Slot ``k``'s server went away: its session is dropped, its envs wait for a new home."""
@@ -175,6 +300,7 @@ class GroupPool:
         n = self.sizes[k]
         info = {key: np.array(v) for key, v in last.info.items()}
         info["server_lost"] = np.ones(n, bool)
+        info["moved"] = np.zeros(n, bool)
         return StepResult(
             rgb=np.array(last.rgb), depth=None if last.depth is None else np.array(last.depth),
             reward=np.zeros(n, np.float32), terminated=np.zeros(n, bool), truncated=np.ones(n, bool),
@@ -215,6 +341,7 @@ class GroupPool:
                 p = self._cut_short(k)
             else:
                 p.info["server_lost"] = np.zeros(self.sizes[k], bool)
+                p.info["moved"] = np.zeros(self.sizes[k], bool)
                 self._last[k] = p
             out.append(p)
         return out
@@ -258,9 +385,11 @@ class GroupPool:
         server with the most room, keeping their ``env_offset``: with ``next_step`` autoreset at
         the next step, with ``same_step`` at once, with ``disabled`` at the ``reset`` that masks
         them (a step before that is ``needs_reset``, as for any ended env). When no server can take
-        them, :class:`NoServerError` says so.
+        them within ``grace`` seconds, :class:`NoServerError` says so. A slot moving back onto a
+        server that joined again ends its episodes the same way, with ``info["moved"]``.
         """
         a = np.asarray(actions).reshape(self.num_envs, 6)
+        self._look_for_homes()
         fresh: dict[int, StepResult] = {}
         for k, g in enumerate(self.groups):
             if g is not None:
@@ -276,8 +405,19 @@ class GroupPool:
             return fresh[k] if k in fresh else g.step(self._part(k, a))
 
         parts = self._flagged(self._each(one))
+        if self._moving is not None:
+            k = self._moving[0]
+            p = parts[k]
+            # Quiet: no episode of the slot starts or ended on its own in this step.
+            if self.groups[k] is None or self._moving[1]["server_id"] == self.servers[k]["server_id"]:
+                self._moving = None
+            elif p.final_envs is None and not p.info["reset"].any() and not (p.terminated | p.truncated).any():
+                parts[k] = self._move(k, p)
         if self.autoreset == "same_step":
-            parts = [self._same_step_restart(k, p) if p.info["server_lost"].any() else p for k, p in enumerate(parts)]
+            parts = [
+                self._same_step_restart(k, p) if (p.info["server_lost"] | p.info["moved"]).any() else p
+                for k, p in enumerate(parts)
+            ]
         return self._join(parts)
 
     def _same_step_restart(self, k: int, cut: StepResult) -> StepResult:
@@ -315,6 +455,7 @@ class GroupPool:
         self.groups, self._clients = [], []
         if hasattr(self, "_threads"):
             self._threads.shutdown(wait=False)
+            self._prober.shutdown(wait=False, cancel_futures=True)
 
     def _join(self, parts: list[StepResult]) -> StepResult:
         """The groups' replies as one, in env order (final envs renumbered)."""

@@ -183,6 +183,14 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--preset", choices=list(PRESETS), default="cpu")
     t.add_argument("--out", required=True, type=Path)
     t.add_argument("--eval", action="store_true", help="evaluate on the test split afterwards")
+    t.add_argument(
+        "--grace",
+        type=float,
+        default=120.0,
+        metavar="SECONDS",
+        help="with --server: how long a run waits for a server that went away (restarted, or its "
+        "envs' new home) before it ends (default 120)",
+    )
     _server_args(t)
     _overrides(t)
     e = sub.add_parser("eval", help="evaluate a run (or a baseline) on a split")
@@ -259,12 +267,15 @@ def _run(args) -> int:
     with connect(args, found) as client:
         if args.command == "train":
             cfg = _config(args)
-            # Several servers with the training scenes behind --server: rollouts over all of them.
+            # Rollouts over every server behind --server that hosts the training scenes; with one,
+            # the pool is what lets a run wait for it to come back.
             hosting = [s for s in found if s["info"]["splits"].get("train")]
-            pool = args.server if len(hosting) > 1 else None
-            if pool:
+            pool = args.server if hosting else None
+            if len(hosting) > 1:
                 log_line(f"{len(hosting)} servers host the training scenes: the rollouts use them all")
-            train(cfg, client, args.out, pool=pool)
+            if pool:
+                log_line(f"a server that goes away is waited for up to {args.grace:.0f} s (--grace)")
+            train(cfg, client, args.out, pool=pool, grace=args.grace if pool else 0.0)
             log_line(f"trained {cfg.algo} into {args.out}")
             if args.eval:
                 r = _eval_run(client, args.out, "test", cfg.eval_episodes)

@@ -20,7 +20,7 @@ from torchrl.collectors import Collector
 
 from ..client import Client
 from ..demos import DemoDataset
-from ..pool import GroupPool
+from ..pool import GroupPool, patiently
 from ..torchrl_env import ECMSimTorchEnv
 from .adversarial import (
     AIRL,
@@ -141,13 +141,15 @@ def load_demos(client: Client, cfg: Config) -> DemoDataset:
     )
 
 
-def train(cfg: Config, client: Client, out: Path, log=log_line, pool: str | None = None) -> Path:
+def train(cfg: Config, client: Client, out: Path, log=log_line, pool: str | None = None, grace: float = 0.0) -> Path:
     """Trains ``cfg.algo`` into the run folder ``out`` (resuming what is already there).
 
-    ``pool``: a router endpoint whose live servers all host the training scenes; the adversarial
-    phase's rollouts are then spread over them (:class:`~ecmsim_agents.pool.GroupPool`), with
-    the same episodes as on ``client``'s server alone. Demonstrations and validation stay on
-    ``client``.
+    ``pool``: an endpoint (a router, or a server) whose live servers all host the training
+    scenes; the adversarial phase's rollouts are then spread over them
+    (:class:`~ecmsim_agents.pool.GroupPool`), with the same episodes as on ``client``'s server
+    alone. Demonstrations and validation stay on ``client``. ``grace``: seconds the run waits
+    for a server that went away (its envs' new home, or ``client``'s server for a validation)
+    before it fails; it then goes on from the same iteration.
     """
     if cfg.bc_select not in ("validation", "last"):
         raise ValueError(f"bc_select={cfg.bc_select!r}: expected 'validation' or 'last'")
@@ -168,7 +170,11 @@ def train(cfg: Config, client: Client, out: Path, log=log_line, pool: str | None
         demos = demos.subset(fit)
         log(f"validation: {len(val)} training scenes held out ({', '.join(val)})")
     log(f"{len(demos)} demonstration transitions from {len(demos.scenes)} scenes ({time.monotonic() - t0:.1f} s)")
-    validate = (lambda n: validation_sr(client, n, cfg, val)) if val else None
+    validate = None
+    if val:
+        validate = lambda n: patiently(  # noqa: E731
+            lambda: validation_sr(client, n, cfg, val), grace, log, "validation"
+        )
     if phase == "bc":
         if cfg.algo in ("illc", "bc", "dagger"):
             last: dict = {}
@@ -220,6 +226,7 @@ def train(cfg: Config, client: Client, out: Path, log=log_line, pool: str | None
             fit if val else None,
             validate,
             pool,
+            grace,
         )
     save_atomic({"config": cfg.to_dict(), "net": net.state_dict()}, out / "policy.pt")
     return out / "policy.pt"
@@ -236,6 +243,7 @@ def adversarial(
     scenes: list[str] | None = None,
     validate=None,
     pool: str | None = None,
+    grace: float = 0.0,
 ) -> None:
     """PPO against the AIRL (illc, ppo) or GAIL discriminator, rollouts from the training scenes
     (``scenes``: those not held out).
@@ -270,6 +278,7 @@ def adversarial(
         group = GroupPool(
             pool, n, split=None if scenes else "train", scenes=scenes, width=cfg.width, height=cfg.height,
             depth="float32" if cfg.use_depth else "none", seed=cfg.seed + start, autoreset="disabled",
+            grace=grace, log=log,
         )  # fmt: skip
         log(f"[{cfg.algo}] rollouts over {len(group.groups)} servers: {group.sizes} envs")
     env = ECMSimTorchEnv(
@@ -309,16 +318,20 @@ def adversarial(
         bc, mse, *_ = bc_loss(net, e["rgb"], e["depth"] if d else None, e["action"], cfg.bc_loss, False)
         return cfg.bc_coef * bc, {"bc_mse": mse.item()}
 
-    lost_seen = 0
+    lost_seen = moves_seen = 0
     try:
         for it, td in enumerate(collector, start=start):
             if it >= cfg.iterations or (cfg.max_minutes and time.monotonic() - t0 > 60 * cfg.max_minutes):
                 break
             # A pool's server that went away: its episodes ended as truncated, its envs moved.
-            lost = getattr(group, "lost_servers", [])
+            lost, moves = getattr(group, "lost_servers", []), getattr(group, "moves", [])
             if len(lost) > lost_seen:
                 log(f"[{cfg.algo}] iteration {it}: lost server(s) {', '.join(lost[lost_seen:])}; their envs moved")
                 lost_seen = len(lost)
+            if len(moves) > moves_seen:
+                back = "; ".join(moves[moves_seen:])
+                log(f"[{cfg.algo}] iteration {it}: envs back on a server that joined again: {back}")
+                moves_seen = len(moves)
             flat = td.reshape(-1)
             # Discriminator: expert transitions (label 1) against this rollout (label 0).
             disc_stats = update_discriminator(
