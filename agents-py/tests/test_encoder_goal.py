@@ -152,3 +152,23 @@ def test_roll_moves_image_and_goal_label_together():
     back = roll_goal(rolled, -theta)
     assert back[0].tolist() == pytest.approx(goal[0].tolist(), abs=1e-5)
     assert torch.allclose(roll_images(out, d, -theta)[0][0, 4, 7], rgb[0, 4, 7])
+
+
+@pytest.mark.parametrize("what", ["none", "conv", "encoder"])
+def test_freeze_keeps_the_prior_where_it_says(what):
+    from ecmsim_agents.illc.nets import freeze
+
+    net = ActorCritic(True, [8] * 6, 32, size=(32, 40), pool="spatial", strides=[2, 1, 1, 1, 1, 1])
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    opt = torch.optim.Adam(freeze(net, what), lr=1e-2)
+    rgb, depth = obs()
+    mu, _, v = net(rgb, depth)
+    (mu.square().sum() + v.square().sum()).backward()
+    opt.step()
+    moved = {k for k, t in net.state_dict().items() if not torch.equal(t, before[k])}
+    conv = {k for k in moved if k.startswith(("encoder.conv", "encoder.keypoints"))}
+    mlp = {k for k in moved if k.startswith("encoder.mlp")}
+    assert {k for k in moved if k.startswith("mu.")}  # the heads always learn
+    assert bool(conv) == (what == "none") and bool(mlp) == (what != "encoder")
+    with pytest.raises(ValueError, match="ppo_freeze"):
+        freeze(net, "all")

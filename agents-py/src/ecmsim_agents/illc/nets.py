@@ -161,6 +161,22 @@ class Encoder(nn.Module):
         return self.mlp(_pooled(h, x, self.pool, self.keypoints, self.depth_channel))
 
 
+FREEZE = ("none", "conv", "encoder")
+
+
+def freeze(net: "ActorCritic", what: str) -> list[nn.Parameter]:
+    """Stops gradients into part of ``net``'s encoder (``FREEZE``: ``none``, ``conv`` — the conv
+    stack and keypoint temperature — or ``encoder``, all of it); returns what still learns."""
+    if what not in FREEZE:
+        raise ValueError(f"ppo_freeze={what!r}: expected one of {', '.join(FREEZE)}")
+    frozen = {"none": [], "conv": [net.encoder.conv, net.encoder.keypoints], "encoder": [net.encoder]}[what]
+    for m in frozen:
+        if m is not None:
+            for p in m.parameters():
+                p.requires_grad_(False)
+    return [p for p in net.parameters() if p.requires_grad]
+
+
 class ActorCritic(nn.Module):
     """Policy and value over one shared encoder.
 

@@ -65,6 +65,9 @@ class Config:
     bc_coef: float = 0.0
     """Weight of a behaviour-cloning term (``bc_loss`` on an expert minibatch, mean action only)
     added to every PPO minibatch, to keep the prior through the adversarial phase (0 = the paper)."""
+    ppo_freeze: str = "none"
+    """What of the prior the adversarial phase leaves as it is: ``none``, ``conv`` (the conv stack
+    and keypoints: PPO moves the MLP and the heads) or ``encoder`` (only the heads move)."""
     spta_rate: int = 32
     """SPTA paths per training scene (0 = the expert's path only: "w/o SPTA")."""
     bc_epochs: int = 50

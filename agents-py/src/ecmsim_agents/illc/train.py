@@ -34,7 +34,7 @@ from .adversarial import (
 from .bc import bc_loss, train_bc
 from .dagger import train_dagger
 from .evaluate import evaluate, net_policy
-from .nets import ActorCritic
+from .nets import ActorCritic, freeze
 from .ppo import collector_policy, gae, ppo_update
 from .presets import Config
 from .progress import bar, log_line
@@ -263,7 +263,8 @@ def adversarial(
         disc = PriorFeatureAIRL(net, cfg.gamma, logpi_weight=cfg.airl_logpi_weight)
     else:
         disc = AIRL(cfg.use_depth, cfg.gamma, size, cfg.pool, cfg.airl_logpi_weight)
-    opt_pi = torch.optim.Adam(net.parameters(), lr=cfg.ppo_lr)
+    # Frozen parts keep the prior's features, which transfer to unseen scenes (docs/results.md).
+    opt_pi = torch.optim.Adam(freeze(net, cfg.ppo_freeze), lr=cfg.ppo_lr)
     opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
     start = 0
     # A checkpoint written between BC and the first iteration holds the prior only.
