@@ -35,6 +35,27 @@ def test_bc_term_during_ppo_is_logged(client, tmp_path):
     assert all(0 <= float(r["bc_mse"]) < 1 for r in rows[cfg.value_warmup :])
 
 
+def test_tensorboard_scalars_beside_the_csv_logs(client, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = replace(preset("tiny"), iterations=3, bc_epochs=2, ppo_freeze="conv")
+    train(cfg, client, tmp_path / "run", logger="tensorboard")
+    events = EventAccumulator(str(tmp_path / "run" / "tensorboard"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"bc/mse", "bc/nll", "adversarial/d_expert", "adversarial/d_policy", "adversarial/rollout_sr",
+            "adversarial/approx_kl", "adversarial/value_loss", "adversarial/iteration_s"} <= tags  # fmt: skip
+    assert [e.step for e in events.Scalars("bc/mse")] == [1, 2]
+    d_expert = events.Scalars("adversarial/d_expert")
+    assert [e.step for e in d_expert] == [1, 2, 3]
+    # The same numbers as the CSV log, which stays.
+    rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
+    assert [float(r["d_expert"]) for r in rows] == pytest.approx([e.value for e in d_expert])
+    assert all(e.value > 0 for e in events.Scalars("adversarial/iteration_s"))
+    with pytest.raises(ValueError, match="logger 'wandb'"):
+        train(cfg, client, tmp_path / "bad", logger="wandb")
+
+
 def test_validation_holds_out_scenes_and_keeps_the_best(client, tmp_path):
     # The position-aware encoder, the goal head, the adversarial levers and validation together.
     cfg = replace(

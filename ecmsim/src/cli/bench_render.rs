@@ -4,7 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use ecmsim::render::{RendererKind, create};
+use ecmsim::render::parity::{self, Parity};
+use ecmsim::render::{RendererKind, RgbdBatch, create};
 use ecmsim::scene::{Scene, SceneSet};
 
 /// Arguments of `ecmsim bench render`.
@@ -38,6 +39,11 @@ pub struct BenchRenderArgs {
     /// as JSON, so other implementations can be timed on exactly the same work.
     #[arg(long)]
     pub export_views: Option<PathBuf>,
+    /// Also render the mixed-scene views (up to 64) on the CPU backend and compare: coverage,
+    /// colour and depth within the bounds of `render::parity` (the CPU/wgpu parity check on a
+    /// machine where no test binary travels). Fails, after the report, when a bound breaks.
+    #[arg(long)]
+    pub check_parity: bool,
 }
 
 /// What `--json` prints.
@@ -51,6 +57,9 @@ struct BenchReport {
     one_scene: Vec<ecmsim::bench::BatchResult>,
     mixed_scenes: Vec<ecmsim::bench::BatchResult>,
     mixed_count: usize,
+    /// `--check-parity`: this renderer against the CPU backend on the mixed-scene views.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    parity: Option<Parity>,
 }
 
 /// Times the renderer at each batch size and prints the table (or JSON).
@@ -65,6 +74,7 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<()> {
         height,
         json,
         ref export_views,
+        check_parity,
     } = *args;
     let set = SceneSet::load(dir)?;
     let mut renderer = create(kind, width, height)?;
@@ -88,6 +98,17 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<()> {
         std::fs::write(path, serde_json::to_string(&doc)?)
             .with_context(|| format!("writing {}", path.display()))?;
     }
+    let parity = if check_parity {
+        let mut cpu = create(RendererKind::Cpu, width, height)?;
+        ecmsim::bench::add_scenes(cpu.as_mut(), &scenes)?;
+        let views = &many[..many.len().min(64)];
+        let (mut reference, mut other) = (RgbdBatch::default(), RgbdBatch::default());
+        cpu.render(views, &mut reference)?;
+        renderer.render(views, &mut other)?;
+        Some(parity::compare(&reference, &other))
+    } else {
+        None
+    };
     let report = BenchReport {
         renderer: renderer.name(),
         width,
@@ -97,6 +118,7 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<()> {
         one_scene: ecmsim::bench::time_batches(renderer.as_mut(), &one, batches, seconds)?,
         mixed_scenes: ecmsim::bench::time_batches(renderer.as_mut(), &many, batches, seconds)?,
         mixed_count: scenes.len(),
+        parity,
     };
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -118,6 +140,23 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<()> {
                     r.repeats
                 );
             }
+        }
+    }
+    if let Some(p) = &report.parity {
+        if !json {
+            println!(
+                "parity against the CPU backend: {} frames, {} shared pixels, {} colour mismatches, \
+                 worst coverage difference {} px, worst relative depth {:.1e}",
+                p.frames, p.shared, p.rgb_mismatch, p.worst_coverage_diff, p.worst_rel_depth
+            );
+        }
+        if !p.ok() {
+            let why = if p.failures.is_empty() {
+                "no pixel in common".to_owned()
+            } else {
+                p.failures.join("; ")
+            };
+            anyhow::bail!("{} is not in parity with the CPU backend: {why}", report.renderer);
         }
     }
     Ok(())

@@ -20,6 +20,7 @@
 
 pub mod cpu;
 pub mod gpu;
+pub mod parity;
 mod view;
 
 use std::sync::Arc;

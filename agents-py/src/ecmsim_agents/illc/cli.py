@@ -184,6 +184,12 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--out", required=True, type=Path)
     t.add_argument("--eval", action="store_true", help="evaluate on the test split afterwards")
     t.add_argument(
+        "--logger",
+        choices=["csv", "tensorboard"],
+        default="csv",
+        help="csv: the CSV logs (default); tensorboard: also TensorBoard scalars in OUT/tensorboard",
+    )
+    t.add_argument(
         "--grace",
         type=float,
         default=120.0,
@@ -275,7 +281,7 @@ def _run(args) -> int:
                 log_line(f"{len(hosting)} servers host the training scenes: the rollouts use them all")
             if pool:
                 log_line(f"a server that goes away is waited for up to {args.grace:.0f} s (--grace)")
-            train(cfg, client, args.out, pool=pool, grace=args.grace if pool else 0.0)
+            train(cfg, client, args.out, pool=pool, grace=args.grace if pool else 0.0, logger=args.logger)
             log_line(f"trained {cfg.algo} into {args.out}")
             if args.eval:
                 r = _eval_run(client, args.out, "test", cfg.eval_episodes)

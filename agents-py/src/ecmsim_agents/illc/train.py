@@ -38,6 +38,7 @@ from .nets import ActorCritic, freeze
 from .ppo import collector_policy, gae, ppo_update
 from .presets import Config
 from .progress import bar, log_line
+from .scalars import Scalars
 
 
 class RunningStd:
@@ -141,7 +142,15 @@ def load_demos(client: Client, cfg: Config) -> DemoDataset:
     )
 
 
-def train(cfg: Config, client: Client, out: Path, log=log_line, pool: str | None = None, grace: float = 0.0) -> Path:
+def train(
+    cfg: Config,
+    client: Client,
+    out: Path,
+    log=log_line,
+    pool: str | None = None,
+    grace: float = 0.0,
+    logger: str = "csv",
+) -> Path:
     """Trains ``cfg.algo`` into the run folder ``out`` (resuming what is already there).
 
     ``pool``: an endpoint (a router, or a server) whose live servers all host the training
@@ -149,8 +158,18 @@ def train(cfg: Config, client: Client, out: Path, log=log_line, pool: str | None
     (:class:`~ecmsim_agents.pool.GroupPool`), with the same episodes as on ``client``'s server
     alone. Demonstrations and validation stay on ``client``. ``grace``: seconds the run waits
     for a server that went away (its envs' new home, or ``client``'s server for a validation)
-    before it fails; it then goes on from the same iteration.
+    before it fails; it then goes on from the same iteration. ``logger``: ``csv`` (the CSV logs)
+    or ``tensorboard`` (also their scalars as event files in ``out/tensorboard``; illc/scalars.py).
     """
+    scalars = Scalars(logger, out)
+    try:
+        return _train(cfg, client, out, log, pool, grace, scalars)
+    finally:
+        scalars.close()
+
+
+def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace: float, scalars: Scalars) -> Path:
+    """:func:`train` with its scalar logger open."""
     if cfg.bc_select not in ("validation", "last"):
         raise ValueError(f"bc_select={cfg.bc_select!r}: expected 'validation' or 'last'")
     out.mkdir(parents=True, exist_ok=True)
@@ -198,6 +217,8 @@ def train(cfg: Config, client: Client, out: Path, log=log_line, pool: str | None
                 w = csv.DictWriter(f, fieldnames=list(hist[0]) if hist else ["epoch", "nll"])
                 w.writeheader()
                 w.writerows(hist)
+            for row in hist:
+                scalars.row("bc", row, int(row.get("epoch", 0)))
             # The prior alone is the BC baseline (same data, same epochs).
             save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": net.state_dict()}, out / "prior.pt")
             if cfg.bc_select == "validation" and validate is not None:
@@ -212,6 +233,8 @@ def train(cfg: Config, client: Client, out: Path, log=log_line, pool: str | None
             w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["round"])
             w.writeheader()
             w.writerows(rows)
+        for row in rows:
+            scalars.row("dagger", row, int(row.get("round", 0)))
         phase = "done"
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
     if phase == "adversarial":
@@ -227,6 +250,7 @@ def train(cfg: Config, client: Client, out: Path, log=log_line, pool: str | None
             validate,
             pool,
             grace,
+            scalars,
         )
     save_atomic({"config": cfg.to_dict(), "net": net.state_dict()}, out / "policy.pt")
     return out / "policy.pt"
@@ -244,6 +268,7 @@ def adversarial(
     validate=None,
     pool: str | None = None,
     grace: float = 0.0,
+    scalars: Scalars | None = None,
 ) -> None:
     """PPO against the AIRL (illc, ppo) or GAIL discriminator, rollouts from the training scenes
     (``scenes``: those not held out).
@@ -320,6 +345,7 @@ def adversarial(
         return cfg.bc_coef * bc, {"bc_mse": mse.item()}
 
     lost_seen = moves_seen = 0
+    t_iter = time.monotonic()
     try:
         for it, td in enumerate(collector, start=start):
             if it >= cfg.iterations or (cfg.max_minutes and time.monotonic() - t0 > 60 * cfg.max_minutes):
@@ -396,6 +422,10 @@ def adversarial(
                 net.train()
             writer.writerow(row)
             logf.flush()
+            if scalars is not None:
+                now = time.monotonic()
+                scalars.row("adversarial", {**row, "iteration_s": now - t_iter}, it + 1)
+                t_iter = now
             progress.set_postfix({"D(e)": f"{d_e:.2f}", "D(p)": f"{d_p:.2f}", "SR": f"{row['rollout_sr']:.0f}%"})
             progress.update()
             log(
