@@ -214,3 +214,47 @@ def test_discover_an_unreachable_endpoint_is_a_clear_error():
     with pytest.raises(NoServerError, match="cannot reach"):
         discover(f"tcp/127.0.0.1:{free_port()}")
     assert time.monotonic() - t < 10
+
+
+def test_split_phase_steps_and_the_ping_pong(server):
+    from ecmsim_agents.pipeline import PingPong
+
+    opts = dict(split="train", width=24, height=16, seed=9, autoreset="next_step", max_steps=8)
+    with Client(server.endpoint) as c:
+        with c.create_group(4, **opts) as g:
+            g.reset()
+            g.step_async(np.zeros((4, 6), np.float32))
+            with pytest.raises(ECMSimError, match="in flight"):
+                g.step_async(np.zeros((4, 6), np.float32))
+            with pytest.raises(ECMSimError, match="reset while a step is in flight"):
+                g.reset()
+            assert g.step_wait().rgb.shape == (4, 16, 24, 3)
+            with pytest.raises(ECMSimError, match="no step in flight"):
+                g.step_wait()
+        # Two halves in ping-pong meet the same episodes as the same halves in lock step.
+        script = np.random.default_rng(0).uniform(-1, 1, (2, 6, 2, 6)).astype(np.float32)  # half, step, env
+        poses = {}
+        for pipelined in (True, False):
+            with c.create_group(2, env_offset=0, **opts) as a, c.create_group(2, env_offset=2, **opts) as b:
+                seen: dict[int, list] = {0: [], 1: []}
+                if pipelined:
+                    calls: list[int] = []
+
+                    def policy(r, calls=calls):
+                        # The ping-pong asks for A's actions, then B's, in turn.
+                        calls.append(len(calls))
+                        return script[calls[-1] % 2, calls[-1] // 2]
+
+                    for h, r, _ in PingPong((a, b), policy).run(6):
+                        seen[h].append(r.info["pose"].copy())
+                    assert len(calls) == 12
+                else:
+                    a.reset()
+                    b.reset()
+                    for t in range(6):
+                        seen[0].append(a.step(script[0, t]).info["pose"].copy())
+                        seen[1].append(b.step(script[1, t]).info["pose"].copy())
+                poses[pipelined] = seen
+        for h in (0, 1):
+            assert len(poses[True][h]) == 6
+            assert all(np.array_equal(x, y) for x, y in zip(poses[True][h], poses[False][h], strict=True))

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from ecmsim_agents import ECMSimVectorEnv, NoServerError, ServerError, discover
+from ecmsim_agents import ECMSimError, ECMSimVectorEnv, NoServerError, ServerError, discover
 from ecmsim_agents.pool import GroupPool, PoolError, allocate
 from ecmsim_agents.server import ServerProcess, find_ecmsim, free_port
 
@@ -82,6 +82,12 @@ def test_the_pooled_vector_env(two_servers, router):
         assert obs["rgb"].shape == (6, 16, 24, 3)
         obs, reward, term, trunc, info = env.step(env.expert_actions())
         assert reward.shape == (6,) and info["pose"].shape == (6, 7)
+        # Split phase over the pool: the step runs while the caller goes on.
+        env.step_async(env.expert_actions())
+        obs, reward, term, trunc, info = env.step_wait()
+        assert obs["rgb"].shape == (6, 16, 24, 3) and info["server_lost"].shape == (6,)
+        with pytest.raises(ECMSimError, match="no step in flight"):
+            env.step_wait()
     finally:
         env.close()
 

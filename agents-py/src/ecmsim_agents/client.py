@@ -176,32 +176,30 @@ class Client:
 
     def call_raw(self, method: str, payload: bytes = b"") -> bytes:
         """Sends raw bytes to a method; returns the raw reply payload or raises."""
+        return self.send_raw(method, payload).wait_raw()
+
+    def send_raw(self, method: str, payload: bytes = b"") -> "Pending":
+        """Sends raw bytes to a method and returns at once; :meth:`Pending.wait_raw` reads the
+        reply. The server works on the request while the caller does something else."""
         if self._closed:
             raise ECMSimError("the client is closed")
         key = f"ecmsim/{self.namespace}/{method}"
         try:
             replies = self._session.get(key, payload=payload, timeout=self.timeout)
-            reply = next(iter(replies), None)
         except zenoh.ZError as e:
             raise TransportError(f"{method}: {e}") from e
-        if reply is None:
-            raise NoServerError(f"no server answered {key}")
-        if reply.ok is not None:
-            # One copy out of Zenoh: eclipse-zenoh 1.10's ZBytes/ZShm offer no buffer protocol.
-            return reply.ok.payload.to_bytes()
-        err = reply.err.payload.to_bytes()
-        try:
-            m = wire.decode(err)
-            raise ServerError(str(m["code"]), str(m["message"]))
-        except (wire.WireError, KeyError, TypeError):
-            raise TransportError(f"{method}: {err.decode('utf-8', 'replace')}") from None
+        return Pending(method, key, replies)
 
     def call(self, method: str, message: dict | None = None) -> Any:
         """Encodes ``message`` with this client's timeout as its ``timeout_ms`` (so the server
         drops the work once this call has given up), calls ``method`` and decodes the reply."""
+        return self.send(method, message).wait()
+
+    def send(self, method: str, message: dict | None = None) -> "Pending":
+        """:meth:`call` in two halves: the request goes now, :meth:`Pending.wait` decodes the reply."""
         message = dict(message or {})
         message.setdefault("timeout_ms", max(1, int(self.timeout * 1000)))
-        return wire.decode(self.call_raw(method, wire.encode(message)))
+        return self.send_raw(method, wire.encode(message))
 
     def info(self) -> dict:
         """The server's ``info`` (scenes, splits, specs, limits), with a version check."""
@@ -268,6 +266,35 @@ class Client:
         return out
 
 
+class Pending:
+    """A request on its way: the reply is read (and its error raised) by :meth:`wait`."""
+
+    def __init__(self, method: str, key: str, replies):
+        self._method, self._key, self._replies = method, key, replies
+
+    def wait_raw(self) -> bytes:
+        """Blocks for the reply; returns its raw payload or raises its error."""
+        try:
+            reply = next(iter(self._replies), None)
+        except zenoh.ZError as e:
+            raise TransportError(f"{self._method}: {e}") from e
+        if reply is None:
+            raise NoServerError(f"no server answered {self._key}")
+        if reply.ok is not None:
+            # One copy out of Zenoh: eclipse-zenoh 1.10's ZBytes/ZShm offer no buffer protocol.
+            return reply.ok.payload.to_bytes()
+        err = reply.err.payload.to_bytes()
+        try:
+            m = wire.decode(err)
+            raise ServerError(str(m["code"]), str(m["message"]))
+        except (wire.WireError, KeyError, TypeError):
+            raise TransportError(f"{self._method}: {err.decode('utf-8', 'replace')}") from None
+
+    def wait(self) -> Any:
+        """Blocks for the reply and decodes it."""
+        return wire.decode(self.wait_raw())
+
+
 class Group:
     """An env group on the server; a context manager that closes it.
 
@@ -298,6 +325,7 @@ class Group:
         #: Env ``i`` is seeded as env ``env_offset + i`` (-1: a server older than the field).
         self.env_offset = int(created.get("env_offset", -1))
         self.closed = False
+        self._pending: Pending | None = None
 
     def __enter__(self) -> "Group":
         return self
@@ -329,6 +357,7 @@ class Group:
                 under ``seed`` (PROTOCOL.md, "Evaluation episodes"), the start ``ecmsim expert``
                 uses too.
         """
+        self._idle("reset")
         message: dict[str, Any] = {"group": self.id}
         if mask is not None:
             message["mask"] = [bool(x) for x in np.asarray(mask).reshape(-1)]
@@ -342,13 +371,34 @@ class Group:
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Steps every env with one row of 6 actions in [-1, 1] (float32 or float64 ``[N, 6]``)."""
+        self.step_async(actions)
+        return self.step_wait()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Sends a step and returns at once: the server renders while the caller works (on
+        another group's observations, say). :meth:`step_wait` gets the result; one step may
+        be in flight per group."""
+        self._idle("step_async")
         a = np.asarray(actions)
         if a.dtype not in (np.float32, np.float64):
             a = a.astype(np.float32)
-        return StepResult.from_message(self.client.call("step", {"group": self.id, "actions": wire.from_array(a)}))
+        self._pending = self.client.send("step", {"group": self.id, "actions": wire.from_array(a)})
+
+    def step_wait(self) -> StepResult:
+        """The result of the step :meth:`step_async` sent."""
+        if self._pending is None:
+            raise ECMSimError(f"group {self.id}: no step in flight (call step_async first)")
+        pending, self._pending = self._pending, None
+        return StepResult.from_message(pending.wait())
+
+    def _idle(self, what: str) -> None:
+        # A second request beside a step in flight could be served before it.
+        if self._pending is not None:
+            raise ECMSimError(f"group {self.id}: {what} while a step is in flight (call step_wait first)")
 
     def expert(self) -> np.ndarray:
         """The expert policy's actions for the current poses (float32 ``[N, 6]``)."""
+        self._idle("expert")
         return wire.to_array(self.client.call("expert", {"group": self.id})["actions"])
 
     def close(self) -> None:

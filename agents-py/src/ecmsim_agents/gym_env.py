@@ -243,7 +243,17 @@ class ECMSimVectorEnv(VectorEnv):
 
     def step(self, actions):
         """Steps all envs with ``actions`` of shape ``(N, 6)``."""
-        r = self.group.step(np.asarray(actions, dtype=np.float32).reshape(self.num_envs, 6))
+        self.step_async(actions)
+        return self.step_wait()
+
+    def step_async(self, actions) -> None:
+        """Sends the step and returns at once (as gymnasium's ``AsyncVectorEnv``): the server
+        renders while the caller works, on another env's observations, say."""
+        self.group.step_async(np.asarray(actions, dtype=np.float32).reshape(self.num_envs, 6))
+
+    def step_wait(self):
+        """The result of :meth:`step_async`'s step, as :meth:`step` returns it."""
+        r = self.group.step_wait()
         self._last = r
         infos = self._infos(r)
         if r.final_envs is not None and len(r.final_envs):

@@ -167,6 +167,8 @@ class GroupPool:
         self._starts = np.cumsum([0, *self.sizes])
         self._threads = ThreadPoolExecutor(max_workers=len(self.groups), thread_name_prefix="ecmsim-pool")
         self._prober = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ecmsim-pool-probe")
+        self._stepper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ecmsim-pool-step")
+        self._inflight: Future | None = None
 
     def _open(self, server: dict, n: int, offset: int) -> tuple[Client, Group]:
         """A session and a group of ``n`` envs from ``offset`` on ``server``."""
@@ -420,6 +422,20 @@ class GroupPool:
             ]
         return self._join(parts)
 
+    def step_async(self, actions: np.ndarray) -> None:
+        """Starts :meth:`step` in the background and returns at once; :meth:`step_wait` gets
+        its result (failover included). One step may be in flight."""
+        if self._inflight is not None:
+            raise ECMSimError("the pool has a step in flight (call step_wait first)")
+        self._inflight = self._stepper.submit(self.step, np.array(actions, copy=True))
+
+    def step_wait(self) -> StepResult:
+        """The result of the step :meth:`step_async` started (its error, if it failed)."""
+        if self._inflight is None:
+            raise ECMSimError("the pool has no step in flight (call step_async first)")
+        inflight, self._inflight = self._inflight, None
+        return inflight.result()
+
     def _same_step_restart(self, k: int, cut: StepResult) -> StepResult:
         """``same_step``: the step that ends the lost slot's episodes also starts new ones."""
         self._replace(k)
@@ -456,6 +472,7 @@ class GroupPool:
         if hasattr(self, "_threads"):
             self._threads.shutdown(wait=False)
             self._prober.shutdown(wait=False, cancel_futures=True)
+            self._stepper.shutdown(wait=True)
 
     def _join(self, parts: list[StepResult]) -> StepResult:
         """The groups' replies as one, in env order (final envs renumbered)."""
