@@ -10,6 +10,7 @@ use ecmsim::picture::write_rgb_png;
 use ecmsim::pose::Pose;
 use ecmsim::render::{RendererKind, RgbdBatch, View, create};
 use ecmsim::scene::Scene;
+use ecmsim::trajectory::Trajectory;
 use nalgebra::Vector3;
 
 /// Arguments of `ecmsim plot-trajectories`.
@@ -27,6 +28,11 @@ pub struct PlotTrajectoriesArgs {
     /// Output PNG.
     #[arg(long)]
     pub out: PathBuf,
+    /// Also write the drawn paths as TUM files into this folder: `raw.txt`, `smoothed.txt`,
+    /// `resampled.txt` (the waypoints) and `spta-K.txt` (timestamps are indices where the path
+    /// has none), so that other tools (`illc view`) show exactly these paths.
+    #[arg(long)]
+    pub tum: Option<PathBuf>,
 }
 
 /// Draws the picture and writes it as a PNG.
@@ -103,6 +109,29 @@ pub fn plot_trajectories(args: &PlotTrajectoriesArgs) -> Result<()> {
         std::fs::create_dir_all(parent)?;
     }
     write_rgb_png(out, w, h, &rgb).with_context(|| format!("writing {}", out.display()))?;
+    if let Some(dir) = &args.tum {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let indexed = |poses: &[Pose]| Trajectory {
+            timestamps: (0..poses.len()).map(|i| i as f64).collect(),
+            poses: poses.to_vec(),
+        };
+        let mut files = vec![
+            ("raw.txt".to_owned(), scene.trajectory.clone()),
+            ("smoothed.txt".to_owned(), smoothed.clone()),
+            ("resampled.txt".to_owned(), indexed(&expert.waypoints)),
+        ];
+        for (k, a) in augmented.iter().enumerate() {
+            files.push((
+                format!("spta-{:02}.txt", k + 1),
+                indexed(&a.demonstration.waypoints),
+            ));
+        }
+        for (name, t) in &files {
+            let path = dir.join(name);
+            t.write_tum(&path)
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+    }
     eprintln!(
         "wrote {} (raw red, smoothed yellow, waypoints green, {} SPTA paths blue)",
         out.display(),

@@ -13,9 +13,11 @@ import argparse
 import contextlib
 import json
 import sys
+import time
 from dataclasses import fields, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ..client import Client, ECMSimError, discover
@@ -140,8 +142,16 @@ def _eval_run(
     file: str = "policy.pt",
     head: str = "action",
     out: Path | None = None,
+    record=None,
 ) -> dict:
     net, cfg = load_policy(run, file)
+
+    def values(r) -> np.ndarray:
+        rgb = torch.as_tensor(np.array(r.rgb))
+        depth = torch.as_tensor(np.array(r.depth)).unsqueeze(-1) if net.use_depth else None
+        with torch.no_grad():
+            return net(rgb, depth)[2].numpy()
+
     result = evaluate(
         client,
         goal_head_policy(net) if head == "goal" else net_policy(net),
@@ -151,13 +161,17 @@ def _eval_run(
         width=cfg.width,
         height=cfg.height,
         depth=cfg.use_depth,
+        record=record,
+        values=values,
     )
     suffix = ("" if file == "policy.pt" else "-" + file.removesuffix(".pt")) + ("-goal-head" if head == "goal" else "")
     write_eval(result, (out or run) / f"eval-{split}{suffix}", name or cfg.algo)
     return result
 
 
-def _eval_baseline(client: Client, which: str, cfg: Config, split: str, episodes: int, out: Path | None) -> dict:
+def _eval_baseline(
+    client: Client, which: str, cfg: Config, split: str, episodes: int, out: Path | None, record=None
+) -> dict:
     size = (cfg.width, cfg.height)
     if which == "expert":
         policy = expert_policy
@@ -167,8 +181,9 @@ def _eval_baseline(client: Client, which: str, cfg: Config, split: str, episodes
     else:
         policy = random_policy_factory(cfg.seed)
     result = evaluate(
-        client, policy, split=split, episodes=episodes, num_envs=cfg.eval_envs, width=size[0], height=size[1]
-    )
+        client, policy, split=split, episodes=episodes, num_envs=cfg.eval_envs, width=size[0], height=size[1],
+        record=record,
+    )  # fmt: skip
     if out:
         write_eval(result, out, which)
     return result
@@ -200,6 +215,13 @@ def main(argv: list[str] | None = None) -> int:
     _server_args(t)
     _overrides(t)
     e = sub.add_parser("eval", help="evaluate a run (or a baseline) on a split")
+    e.add_argument(
+        "--record",
+        type=Path,
+        metavar="FILE.rrd",
+        help="a rerun recording of the first episodes of each scene: camera, RGB-D, action, reward, errors, value",
+    )
+    e.add_argument("--record-episodes", type=int, default=2, help="episodes per scene in --record (default 2)")
     e.add_argument("--run", type=Path)
     e.add_argument(
         "--baseline",
@@ -243,10 +265,18 @@ def main(argv: list[str] | None = None) -> int:
         help="rows A and B paired by seed (their runs in the same order): A − B with a 95%% CI by a "
         "bootstrap over seeds, then scenes, and P(A > B) (rliable)",
     )
+    v = sub.add_parser("view", help="a scene in rerun: cloud, expert and SPTA paths, the goal camera and its RGB-D")
+    v.add_argument("--scene", required=True, type=Path)
+    v.add_argument("--save", type=Path, metavar="FILE.rrd", help="write a recording (open it with `rerun FILE.rrd`)")
+    v.add_argument("--web", action="store_true", help="serve rerun's bundled web viewer on 127.0.0.1:--port")
+    v.add_argument("--port", type=int, default=9090, help="web viewer port (gRPC on the next one; default 9090)")
+    v.add_argument("--rate", type=int, default=8, help="SPTA paths to show (default 8)")
     args = p.parse_args(argv)
     if args.command == "summarize":
         print(summarize_runs(args.rows, args.compare))
         return 0
+    if args.command == "view":
+        return _view(args)
     torch.set_num_threads(max(1, torch.get_num_threads()))
     try:
         return _run(args)
@@ -264,6 +294,43 @@ def main(argv: list[str] | None = None) -> int:
             hint = f"; `illc train` with the same arguments resumes from {args.out / 'checkpoint.pt'}"
         print(f"illc {args.command}: {e} (server: {where}){hint}", file=sys.stderr)
         return 1
+
+
+def _view(args) -> int:
+    """``illc view``: a scene's recording, saved or served; bad input is one line."""
+    from ..viewer import ViewerError, open_recording, record_scene
+
+    if bool(args.save) == bool(args.web):
+        print("illc view: give one of --save FILE.rrd or --web", file=sys.stderr)
+        return 2
+    try:
+        rec = open_recording(args.scene.name, args.save, args.port if args.web else None)
+        got = record_scene(rec, args.scene, rate=args.rate)
+        rec.flush()
+        if args.save:
+            rec.disconnect()
+    except ViewerError as e:
+        print(f"illc view: {e}", file=sys.stderr)
+        return 1
+    log_line(f"{args.scene}: {got['points']} points, {got['spta']} SPTA paths, the goal camera")
+    if args.save:
+        log_line(f"wrote {args.save} (rerun {args.save})")
+        return 0
+    log_line(f"web viewer on http://127.0.0.1:{args.port} (Ctrl-C ends it)")
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        return 0
+
+
+def _recorder(args):
+    """The rerun recorder ``illc eval --record`` asks for, or None."""
+    if not getattr(args, "record", None):
+        return None
+    from ..viewer import EpisodeRecorder, open_recording
+
+    return EpisodeRecorder(open_recording(args.record.stem, args.record, None), args.record_episodes)
 
 
 def _run(args) -> int:
@@ -288,8 +355,9 @@ def _run(args) -> int:
                 print(TABLE_HEADER)
                 print(markdown_row(cfg.algo, r))
         elif args.command == "eval":
+            record = _recorder(args)
             if args.run:
-                r = _eval_run(client, args.run, args.split, args.episodes, head=args.head, out=args.out)
+                r = _eval_run(client, args.run, args.split, args.episodes, head=args.head, out=args.out, record=record)
                 name = load_policy(args.run)[1].algo + (" (goal head)" if args.head == "goal" else "")
                 if (args.run / "prior.pt").exists():
                     # The BC prior of an ILLC run is the BC baseline: evaluated beside it.
@@ -297,10 +365,15 @@ def _run(args) -> int:
                         client, args.run, args.split, args.episodes, "BC (prior)", "prior.pt", args.head, args.out
                     )
             elif args.baseline:
-                r = _eval_baseline(client, args.baseline, preset(args.preset), args.split, args.episodes, args.out)
+                r = _eval_baseline(
+                    client, args.baseline, preset(args.preset), args.split, args.episodes, args.out, record
+                )
                 name = args.baseline
             else:
                 raise SystemExit("give --run RUN or --baseline expert|random|servo")
+            if record is not None:
+                record.close()
+                log_line(f"recorded {len(record.logged)} episodes into {args.record}")
             print(json.dumps(r["summary"], indent=2))
             print(TABLE_HEADER)
             print(markdown_row(name, r))

@@ -67,6 +67,19 @@ def random_policy_factory(seed: int) -> Policy:
     return lambda result, group: rng.uniform(-1, 1, (group.num_envs, 6)).astype(np.float32)
 
 
+def _state(r, group, i: int, values: np.ndarray | None) -> dict:
+    """What a recording keeps of env ``i``'s state in ``r`` (``values``: the critic's, per env)."""
+    return {
+        "pose": np.array(r.info["pose"][i]),
+        "rgb": np.array(r.rgb[i]),
+        "depth": None if r.depth is None else np.array(r.depth[i]),
+        "intrinsics": group.intrinsics[int(r.info["scene"][i])],
+        "position_error_mm": float(r.info["position_error_mm"][i]),
+        "rotation_error_deg": float(r.info["rotation_error_deg"][i]),
+        "value": None if values is None else float(values[i]),
+    }
+
+
 def evaluate(
     client: Client,
     policy: Policy,
@@ -80,10 +93,13 @@ def evaluate(
     trace: bool = False,
     scenes: list[str] | None = None,
     show: bool = True,
+    record=None,
+    values=None,
 ) -> dict:
     """Runs ``episodes`` episodes in every scene of ``split`` (or of ``scenes``, a list of names);
     returns per-scene and overall metrics (and, with ``trace``, every episode's poses). ``show``:
-    a progress bar."""
+    a progress bar. ``record``: an :class:`~ecmsim_agents.viewer.EpisodeRecorder` that logs some
+    episodes to rerun, with ``values(result)`` (the critic's value per env) when given."""
     names = list(scenes) if scenes else client.info()["splits"][split]
     jobs = [(s, k) for s in names for k in range(episodes)]
     outcomes: dict[tuple[str, int], Episode] = {}
@@ -110,13 +126,23 @@ def evaluate(
             start_pos = np.array(r.info["pose"][:, :3])
             poses = [[np.array(r.info["pose"][i])] for i in range(n)]
             active = np.ones(n, bool)
+            if record is not None:
+                v = None if values is None else values(r)
+                for i, (s, k) in enumerate(batch):
+                    if record.start(i, s, k):
+                        record.add(i, **_state(r, group, i, v))
             while active.any():
                 a = np.array(policy(r, group), dtype=np.float32)  # a writable copy
                 a[~active] = 0.0
                 r = group.step(a)
                 done = np.array(r.terminated | r.truncated)
+                v = None if record is None or values is None else values(r)
                 for i in np.flatnonzero(active):
                     poses[i].append(np.array(r.info["pose"][i]))
+                    if record is not None:
+                        record.add(i, action=a[i], reward=float(r.reward[i]), **_state(r, group, i, v))
+                        if done[i]:
+                            record.end(i, bool(r.info["success"][i]))
                     if done[i]:
                         active[i] = False
                         if i < len(batch):
