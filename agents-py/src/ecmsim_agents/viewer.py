@@ -129,6 +129,39 @@ def _scaled(k: dict, full: tuple[int, int], size: tuple[int, int]) -> dict:
     return {"fx": k["fx"] * sx, "fy": k["fy"] * sy, "cx": (k["cx"] + 0.5) * sx - 0.5, "cy": (k["cy"] + 0.5) * sy - 0.5}
 
 
+def _scene_blueprint(path: np.ndarray):
+    """The 3-D view from beside the expert path and a little above it, looking slightly down (as
+    `ecmsim plot-trajectories` draws it), beside the goal camera's RGB and depth."""
+    import rerun.blueprint as rrb
+
+    up = np.array([0.0, 0.0, 1.0])
+    start, end, centre = path[0], path[-1], path.mean(axis=0)
+    along = end - start
+    along = along / n if (n := np.linalg.norm(along)) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    side = np.cross(along, up)
+    side = side / n if (n := np.linalg.norm(side)) > 1e-6 else np.array([0.0, 1.0, 0.0])
+    reach = max(float(np.linalg.norm(end - start)), 4.0) * 2.2 + 6.0
+    eye = rrb.EyeControls3D(position=centre + side * reach + up * reach * 0.6,
+                            look_target=centre - up * reach * 0.3, eye_up=up)  # fmt: skip
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            # The goal's depth stays in its 2-D view (back-projected it would hide the cloud).
+            rrb.Spatial3DView(
+                origin="/world",
+                contents=["+ /world/**", "- /world/goal/image/depth"],
+                name="scene, paths, goal camera",
+                eye_controls=eye,
+            ),  # fmt: skip
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="/world/goal/image", contents="/world/goal/image/rgb", name="goal RGB"),
+                rrb.Spatial2DView(origin="/world/goal/image", contents="/world/goal/image/depth", name="goal depth"),
+            ),
+            column_shares=[2, 1],
+        ),
+        collapse_panels=True,
+    )
+
+
 def record_scene(rec, scene: Path, rate: int = 8, seed: int = 0, size: tuple[int, int] = (160, 128)) -> dict:
     """Logs a scene: cloud, paths (``world/paths/{raw,smoothed,resampled,spta/K}``), and the goal
     camera ``world/goal`` with its RGB and depth. Returns counts of what was logged."""
@@ -158,12 +191,12 @@ def record_scene(rec, scene: Path, rate: int = 8, seed: int = 0, size: tuple[int
         paths = {}
         for name, colour in colours.items():
             paths[name] = read_tum(t / "paths" / f"{name}.txt")
-            rec.log(f"world/paths/{name}", rr.LineStrips3D([paths[name][:, :3]], colors=[colour], radii=0.08),
+            rec.log(f"world/paths/{name}", rr.LineStrips3D([paths[name][:, :3]], colors=[colour], radii=0.12),
                     static=True)  # fmt: skip
         spta = sorted((t / "paths").glob("spta-*.txt"))
         for f in spta:
             rec.log(f"world/paths/spta/{f.stem[5:]}", rr.LineStrips3D([read_tum(f)[:, :3]], colors=[[70, 140, 255]],
-                                                                       radii=0.04), static=True)  # fmt: skip
+                                                                       radii=0.06), static=True)  # fmt: skip
         clip = t / "clip"
         units = tomllib.loads((clip / "intrinsics.toml").read_text())["depth_units_per_mm"]
         last_rgb = sorted((clip / "rgb").glob("*.png"))[-1]
@@ -171,6 +204,7 @@ def record_scene(rec, scene: Path, rate: int = 8, seed: int = 0, size: tuple[int
         goal_rgb = np.array(Image.open(last_rgb).convert("RGB"))
         goal_depth = np.array(Image.open(last_depth)).astype(np.float32) / units
     goal = paths["raw"][-1]
+    rec.send_blueprint(_scene_blueprint(paths["raw"][:, :3]))
     _camera(rec, "world/goal", goal, _scaled(k_full, full, size), size, color=[255, 255, 255])
     rec.log("world/goal/image/rgb", rr.Image(goal_rgb), static=True)
     rec.log("world/goal/image/depth", rr.DepthImage(goal_depth, meter=1.0), static=True)
