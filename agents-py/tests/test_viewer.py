@@ -96,3 +96,23 @@ def test_view_serves_the_bundled_web_viewer(scene_set):
     finally:
         p.terminate()
         p.wait(10)
+
+
+def test_an_illc_run_records_its_value_and_discriminator_reward(client, server, tmp_path):
+    from dataclasses import replace
+
+    from ecmsim_agents.illc.presets import preset
+    from ecmsim_agents.illc.train import train
+
+    run = tmp_path / "run"
+    train(replace(preset("tiny"), algo="illc"), client, run)
+    out = tmp_path / "illc.rrd"
+    argv = ["eval", "--run", str(run), "--split", "test", "--episodes", "1", "--server", server.endpoint,
+            "--record", str(out), "--record-episodes", "1"]  # fmt: skip
+    assert main(argv) == 0
+    rows = entities(out)
+    roots = sorted(k.removesuffix("/camera") for k in rows if k.endswith("/camera"))
+    assert len(roots) == 2  # one episode of each test scene
+    for root in roots:
+        steps = rows[root + "/action"]
+        assert rows[root + "/value"] == steps + 1 and rows[root + "/disc_reward"] == steps

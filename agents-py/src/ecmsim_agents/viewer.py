@@ -215,7 +215,8 @@ class EpisodeRecorder:
     """Buffers the steps of the recorded episodes and logs each one when it ends, under
     ``episodes/<scene>/<episode>-<success|failure>/`` (the outcome is part of the path), its
     steps on the ``step`` timeline: the camera frustum, RGB, depth, action, reward, Δp, Δr and
-    the value when the policy has one. ``per_scene``: episodes 0..per_scene-1 of each scene."""
+    the value and the discriminator's reward when the run has them. ``per_scene``: episodes
+    0..per_scene-1 of each scene."""
 
     def __init__(self, rec, per_scene: int = 2):
         self.rec, self.per_scene = rec, per_scene
@@ -234,7 +235,7 @@ class EpisodeRecorder:
         """One state of env ``env`` (ignored when its episode is not recorded): ``pose`` (TUM
         row), ``rgb``, ``depth`` (mm, or None), ``intrinsics`` ``{fx, fy, cx, cy}``, and the
         scalars that apply: ``action`` [6], ``reward``, ``position_error_mm``,
-        ``rotation_error_deg``, ``value``."""
+        ``rotation_error_deg``, ``value``, ``disc_reward``."""
         if env in self._open:
             self._open[env][2].append(step)
 
@@ -254,7 +255,7 @@ class EpisodeRecorder:
             self.rec.log(f"{root}/camera/image/rgb", rr.Image(s["rgb"]))
             if s.get("depth") is not None:
                 self.rec.log(f"{root}/camera/image/depth", rr.DepthImage(s["depth"], meter=1.0))
-            for name in ("reward", "position_error_mm", "rotation_error_deg", "value"):
+            for name in ("reward", "position_error_mm", "rotation_error_deg", "value", "disc_reward"):
                 if s.get(name) is not None:
                     self.rec.log(f"{root}/{name}", rr.Scalars(float(s[name])))
             if s.get("action") is not None:

@@ -23,6 +23,7 @@ import torch
 from ..client import Client, ECMSimError, discover
 from ..server import ServerProcess
 from ..servo import servo_policy
+from .adversarial import Transitions
 from .evaluate import (
     RUNS_HEADER,
     TABLE_HEADER,
@@ -37,7 +38,7 @@ from .evaluate import (
 )
 from .presets import PRESETS, Config, preset
 from .progress import log_line
-from .train import load_policy, train
+from .train import load_policy, make_discriminator, train
 
 
 def _live_servers(endpoint: str) -> list[dict]:
@@ -152,6 +153,7 @@ def _eval_run(
         with torch.no_grad():
             return net(rgb, depth)[2].numpy()
 
+    rewards = _disc_rewards(run, net, cfg) if record is not None else None
     result = evaluate(
         client,
         goal_head_policy(net) if head == "goal" else net_policy(net),
@@ -163,10 +165,36 @@ def _eval_run(
         depth=cfg.use_depth,
         record=record,
         values=values,
+        rewards=rewards,
     )
     suffix = ("" if file == "policy.pt" else "-" + file.removesuffix(".pt")) + ("-goal-head" if head == "goal" else "")
     write_eval(result, (out or run) / f"eval-{split}{suffix}", name or cfg.algo)
     return result
+
+
+def _disc_rewards(run: Path, net, cfg: Config):
+    """``rewards(before, actions, after)``: the discriminator's reward of each env's transition,
+    from the run's last checkpoint (None when it has no discriminator: BC, DAgger)."""
+    ckpt = run / "checkpoint.pt"
+    state = torch.load(ckpt, weights_only=False) if ckpt.exists() else {}
+    if "disc" not in state:
+        return None
+    disc = make_discriminator(cfg, net)
+    disc.load_state_dict(state["disc"])
+    disc.eval()
+
+    def obs(r) -> dict:
+        depth = torch.as_tensor(np.array(r.depth)).unsqueeze(-1) if cfg.use_depth else None
+        return {"rgb": torch.as_tensor(np.array(r.rgb)), "depth": depth}
+
+    def rewards(before, actions, after) -> np.ndarray:
+        s, s2, a = obs(before), obs(after), torch.as_tensor(actions)
+        with torch.no_grad():
+            log_pi = net.log_prob(s["rgb"], s["depth"], a)
+            t = Transitions(s, s2, torch.as_tensor(np.array(after.terminated)), log_pi, a)
+            return disc.reward(t).numpy()
+
+    return rewards
 
 
 def _eval_baseline(

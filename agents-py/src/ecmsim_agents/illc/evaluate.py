@@ -95,11 +95,13 @@ def evaluate(
     show: bool = True,
     record=None,
     values=None,
+    rewards=None,
 ) -> dict:
     """Runs ``episodes`` episodes in every scene of ``split`` (or of ``scenes``, a list of names);
     returns per-scene and overall metrics (and, with ``trace``, every episode's poses). ``show``:
     a progress bar. ``record``: an :class:`~ecmsim_agents.viewer.EpisodeRecorder` that logs some
-    episodes to rerun, with ``values(result)`` (the critic's value per env) when given."""
+    episodes to rerun, with ``values(result)`` (the critic's value per env) and
+    ``rewards(before, actions, after)`` (the discriminator's reward per env) when given."""
     names = list(scenes) if scenes else client.info()["splits"][split]
     jobs = [(s, k) for s in names for k in range(episodes)]
     outcomes: dict[tuple[str, int], Episode] = {}
@@ -134,13 +136,15 @@ def evaluate(
             while active.any():
                 a = np.array(policy(r, group), dtype=np.float32)  # a writable copy
                 a[~active] = 0.0
-                r = group.step(a)
+                before, r = r, group.step(a)
                 done = np.array(r.terminated | r.truncated)
                 v = None if record is None or values is None else values(r)
+                d = None if record is None or rewards is None else rewards(before, a, r)
                 for i in np.flatnonzero(active):
                     poses[i].append(np.array(r.info["pose"][i]))
                     if record is not None:
-                        record.add(i, action=a[i], reward=float(r.reward[i]), **_state(r, group, i, v))
+                        extra = {} if d is None else {"disc_reward": float(d[i])}
+                        record.add(i, action=a[i], reward=float(r.reward[i]), **extra, **_state(r, group, i, v))
                         if done[i]:
                             record.end(i, bool(r.info["success"][i]))
                     if done[i]:

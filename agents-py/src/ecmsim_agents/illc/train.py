@@ -256,6 +256,20 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
     return out / "policy.pt"
 
 
+def make_discriminator(cfg: Config, net: ActorCritic):
+    """The adversarial phase's discriminator of ``cfg``: AIRL (illc, ppo) on pixels or on the
+    prior's features (``disc_input``), or GAIL."""
+    size = (cfg.height, cfg.width)
+    if cfg.disc_input not in ("pixels", "prior"):
+        raise ValueError(f"disc_input={cfg.disc_input!r}: expected 'pixels' or 'prior'")
+    if cfg.algo not in ("illc", "ppo"):
+        return GAIL(cfg.use_depth, size, cfg.pool)
+    if cfg.disc_input == "prior":
+        # Frozen at the phase's start: the copy is the prior, whatever PPO does to the policy.
+        return PriorFeatureAIRL(net, cfg.gamma, logpi_weight=cfg.airl_logpi_weight)
+    return AIRL(cfg.use_depth, cfg.gamma, size, cfg.pool, cfg.airl_logpi_weight)
+
+
 def adversarial(
     cfg: Config,
     net: ActorCritic,
@@ -277,17 +291,7 @@ def adversarial(
     first update and every ``cfg.val_every`` iterations, and the best one (the prior unless an
     iterate beats it) is what the run keeps: the phase cannot end below its prior there.
     """
-    airl = cfg.algo in ("illc", "ppo")
-    size = (cfg.height, cfg.width)
-    if cfg.disc_input not in ("pixels", "prior"):
-        raise ValueError(f"disc_input={cfg.disc_input!r}: expected 'pixels' or 'prior'")
-    if not airl:
-        disc = GAIL(cfg.use_depth, size, cfg.pool)
-    elif cfg.disc_input == "prior":
-        # Frozen at the phase's start: the copy is the prior, whatever PPO does to the policy.
-        disc = PriorFeatureAIRL(net, cfg.gamma, logpi_weight=cfg.airl_logpi_weight)
-    else:
-        disc = AIRL(cfg.use_depth, cfg.gamma, size, cfg.pool, cfg.airl_logpi_weight)
+    disc = make_discriminator(cfg, net)
     # Frozen parts keep the prior's features, which transfer to unseen scenes (docs/results.md).
     opt_pi = torch.optim.Adam(freeze(net, cfg.ppo_freeze), lr=cfg.ppo_lr)
     opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
