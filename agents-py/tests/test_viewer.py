@@ -116,3 +116,11 @@ def test_an_illc_run_records_its_value_and_discriminator_reward(client, server, 
     for root in roots:
         steps = rows[root + "/action"]
         assert rows[root + "/value"] == steps + 1 and rows[root + "/disc_reward"] == steps
+
+
+def test_a_run_without_a_policy_is_one_line(tmp_path, capsys):
+    for argv in (["eval", "--run", str(tmp_path), "--record", str(tmp_path / "x.rrd"), "--server", "tcp/127.0.0.1:1"],
+                 ["plots", "--run", str(tmp_path), "--server", "tcp/127.0.0.1:1"]):  # fmt: skip
+        assert main(argv) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "holds no trained policy (no policy.pt)" in err[0], err

@@ -305,6 +305,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "view":
         return _view(args)
+    run = getattr(args, "run", None)
+    if args.command in ("eval", "plots") and run is not None and not (run / "policy.pt").is_file():
+        print(f"illc {args.command}: {run} holds no trained policy (no policy.pt): train it first with "
+              f"`illc train --out {run}`", file=sys.stderr)  # fmt: skip
+        return 1
     torch.set_num_threads(max(1, torch.get_num_threads()))
     try:
         return _run(args)
