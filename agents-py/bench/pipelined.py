@@ -15,18 +15,17 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import time
 from pathlib import Path
 
 import torch
 
-from ecmsim_agents import Client, NoServerError
+from ecmsim_agents import Client
 from ecmsim_agents.illc.evaluate import net_policy
 from ecmsim_agents.illc.presets import preset
 from ecmsim_agents.illc.train import make_net
 from ecmsim_agents.pipeline import PingPong
-from ecmsim_agents.server import find_ecmsim, free_port
+from ecmsim_agents.server import ServerProcess
 
 
 def main() -> None:
@@ -42,12 +41,6 @@ def main() -> None:
     if len(cores) < 2 or args.envs % 2:
         raise SystemExit("needs at least 2 cores and an even --envs")
     cfg = preset("cpu")
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    server = subprocess.Popen(
-        ["taskset", "-c", str(cores[1]), str(find_ecmsim()), "serve", "--scenes", str(args.scenes), "--listen", ep,
-         "--renderer", "cpu"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
     os.sched_setaffinity(0, {cores[0]})
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -56,19 +49,10 @@ def main() -> None:
     policy = lambda r: act(r, None)  # noqa: E731
     opts = dict(split="train", width=cfg.width, height=cfg.height, depth="float32", seed=1, autoreset="next_step")
     out: dict[str, list[float]] = {"lock step": [], "ping-pong": []}
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                with Client(ep, timeout=2.0) as c:
-                    c.info()
-                break
-            except NoServerError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.3)
+    # The server on its own core; the client (this process) on another.
+    with ServerProcess(args.scenes, args=("--renderer", "cpu"), prefix=("taskset", "-c", str(cores[1]))) as server:
         n, half = args.envs, args.envs // 2
-        with Client(ep) as c:
+        with Client(server.endpoint) as c:
             for _ in range(args.repeats):
                 with c.create_group(n, **opts) as g:
                     r = g.reset()
@@ -88,9 +72,6 @@ def main() -> None:
                     for _ in PingPong((a, b), policy).run(args.steps):
                         pass
                     out["ping-pong"].append(n * args.steps / (time.perf_counter() - t))
-    finally:
-        server.terminate()
-        server.wait(10)
     med = {k: statistics.median(v) for k, v in out.items()}
     report = {"envs": args.envs, "steps": args.steps, "runs": out, "median": med,
               "ratio": med["ping-pong"] / med["lock step"]}  # fmt: skip

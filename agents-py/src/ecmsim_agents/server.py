@@ -41,17 +41,23 @@ class ServerProcess:
         port: Loopback port (default: a free one).
         args: Extra ``ecmsim serve`` arguments.
         log: File for the server's log (default: discarded).
+        prefix: A command the server runs under, e.g. ``("taskset", "-c", "1")`` to pin it.
     """
 
     def __init__(
-        self, scenes: str | Path, port: int | None = None, args: tuple[str, ...] = (), log: Path | None = None
+        self,
+        scenes: str | Path,
+        port: int | None = None,
+        args: tuple[str, ...] = (),
+        log: Path | None = None,
+        prefix: tuple[str, ...] = (),
     ):
         self.port = port or free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         # The namespace it serves (`--namespace` among the args), which readiness is checked on.
         self.namespace = args[args.index("--namespace") + 1] if "--namespace" in args[:-1] else "default"
         self._log = open(log, "w") if log else subprocess.DEVNULL
-        cmd = [str(find_ecmsim()), "serve", "--scenes", str(scenes), "--listen", self.endpoint, *args]
+        cmd = [*prefix, str(find_ecmsim()), "serve", "--scenes", str(scenes), "--listen", self.endpoint, *args]
         self.process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self._log)
         try:
             self.wait_ready()
