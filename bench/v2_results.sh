@@ -11,7 +11,7 @@
 # V2_ROOT: the folder of runs and baselines (out/v2); V2_ALGOS: what to train per seed ("illc
 # gail"); V2_JOBS: seeds trained at once (1; training is bounded by iterations, not wall time,
 # unless a run hits the preset's max_minutes, so sharing the cores changes times, not results);
-# V2_TRAIN_ARGS: extra `illc train` arguments (e.g. "--set bc_coef=10"); V2_EPISODES_LARGE:
+# V2_ALGOS may hold `bc` (BC alone, runs `bc-sS`, summarized as "BC"). V2_TRAIN_ARGS: extra `illc train` arguments (e.g. "--set bc_coef=10"); V2_EPISODES_LARGE:
 # evaluation episodes per `test-large` scene (50). With V2_JOBS > 1 set OMP_NUM_THREADS=1: two
 # jobs of two torch threads each on two cores ran 3.4 times slower than one.
 # The summary pairs ILLC with its prior by seed (`--compare`: 95 % CI over seeds, then scenes).
@@ -30,7 +30,7 @@ grep -q '^format = 2$' "$bench/manifest.toml" 2>/dev/null \
 root=${V2_ROOT:-$out/v2}
 mkdir -p "$root"
 endpoint="tcp/127.0.0.1:${ECMSIM_PORT:-7452}"
-start_server "$bench" "$endpoint" "$root/serve.log" --renderer auto
+start_server "$bench" "$endpoint" "$root/serve-${ECMSIM_PORT:-7452}.log" --renderer auto
 splits=(test test-large)
 for split in "${splits[@]}"; do
   for baseline in expert random servo; do
@@ -68,12 +68,16 @@ done
 for split in "${splits[@]}"; do
   echo "### $split"
   join() { local IFS=,; echo "$*"; }
-  illc_runs=() prior_runs=() gail_runs=()
-  for d in "$root"/illc-s*/; do illc_runs+=("${d}eval-$split"); prior_runs+=("${d}eval-$split-prior"); done
+  illc_runs=() prior_runs=() gail_runs=() bc_runs=()
+  for d in "$root"/illc-s*/; do [ -d "$d" ] && illc_runs+=("${d}eval-$split") prior_runs+=("${d}eval-$split-prior"); done
   for d in "$root"/gail-s*/; do [ -d "$d" ] && gail_runs+=("${d}eval-$split"); done
-  gail_row=()
-  [ ${#gail_runs[@]} -gt 0 ] && gail_row=("GAIL=$(join "${gail_runs[@]}")")
+  for d in "$root"/bc-s*/; do [ -d "$d" ] && bc_runs+=("${d}eval-$split"); done
+  rows=()
+  [ ${#bc_runs[@]} -gt 0 ] && rows+=("BC=$(join "${bc_runs[@]}")")
+  [ ${#prior_runs[@]} -gt 0 ] && rows+=("BC (the ILLC prior)=$(join "${prior_runs[@]}")")
+  [ ${#gail_runs[@]} -gt 0 ] && rows+=("GAIL=$(join "${gail_runs[@]}")")
+  compare=()
+  [ ${#illc_runs[@]} -gt 0 ] && rows+=("ILLC=$(join "${illc_runs[@]}")") compare=(--compare "ILLC:BC (the ILLC prior)")
   "$illc" summarize "Expert=$root/expert-$split" "Random=$root/random-$split" \
-    "Image-only servo=$root/servo-$split" "BC (the ILLC prior)=$(join "${prior_runs[@]}")" \
-    "${gail_row[@]}" "ILLC=$(join "${illc_runs[@]}")" --compare "ILLC:BC (the ILLC prior)"
+    "Image-only servo=$root/servo-$split" "${rows[@]}" "${compare[@]}"
 done

@@ -12,7 +12,7 @@ from ecmsim_agents.demos import _goal_labels, goal_action
 from ecmsim_agents.illc.adversarial import AIRL, Transitions
 from ecmsim_agents.illc.augment import mirror_action
 from ecmsim_agents.illc.bc import bc_loss, goal_loss
-from ecmsim_agents.illc.nets import ActorCritic, SpatialSoftmax, coord_channels
+from ecmsim_agents.illc.nets import ActorCritic, SpatialSoftmax, coord_channels, fovea_views, freeze
 
 
 def obs(b=3, h=32, w=40):
@@ -40,6 +40,51 @@ def test_encoder_shapes(pool):
     assert depth_only.encoder.conv[0].in_channels == 1 and depth_only(rgb, depth)[0].shape == (3, 6)
     # The discriminators' small nets pool the same way.
     assert AIRL(True, 0.9, size=(32, 40), pool=pool).f(Transitions(o, o, torch.zeros(3), None, None)).shape == (3,)
+
+
+def test_fovea_views_by_hand():
+    # Pixel (r, c) holds 100·r + c: the full view is each 2×2 block's mean, the centre view the
+    # middle half at full resolution.
+    h, w = 8, 12
+    x = (100 * torch.arange(h).view(h, 1) + torch.arange(w).view(1, w)).float().expand(2, 3, h, w)
+    full, centre = fovea_views(x)
+    assert full.shape == centre.shape == (2, 3, 4, 6)
+    assert full[0, 0, 0, 0].item() == pytest.approx((0 + 1 + 100 + 101) / 4)
+    assert full[1, 2, 3, 5].item() == pytest.approx((610 + 611 + 710 + 711) / 4)
+    assert centre[0, 0, 0, 0].item() == 203 and centre[0, 0, 3, 5].item() == 508
+    with pytest.raises(ValueError, match="divisible by 4"):
+        fovea_views(torch.zeros(1, 3, 6, 12))
+
+
+def test_foveated_encoder():
+    net = ActorCritic(True, [8, 8, 16, 16, 16, 16], 32, size=(64, 80), pool="spatial", coord_conv=True,
+                      strides=[2, 1, 2, 1, 1, 1], goal_head=True, fovea=True)  # fmt: skip
+    rgb, depth = obs(h=64, w=80)
+    mu, log_std, v = net(rgb, depth)
+    assert mu.shape == (3, 6) and v.shape == (3,)
+    # Two views, each with its keypoints (x, y, depth) and means of 16 channels.
+    assert net.encoder.mlp[0].in_features == 2 * 4 * 16
+    # Each view has a stack of its own: a pixel outside the centre reaches only the full view's.
+    seen: list = []
+
+    def hook(m, i, o):
+        seen.append((m, o.detach().clone()))
+
+    h_full = net.encoder.conv[0].register_forward_hook(hook)
+    h_centre = net.encoder.fovea_conv[0].register_forward_hook(hook)
+    net(rgb, depth)
+    corner = rgb.clone()
+    corner[:, 0, 0] = 255 - corner[:, 0, 0]
+    net(corner, depth)
+    h_full.remove(), h_centre.remove()
+    (_, f0), (_, c0), (_, f1), (_, c1) = seen
+    assert not torch.equal(f0, f1) and torch.equal(c0, c1)
+    # Freezing the conv stacks freezes both views'.
+    learning = {id(p) for p in freeze(net, "conv")}
+    assert all(id(p) not in learning for p in net.encoder.fovea_conv.parameters())
+    assert all(id(p) in learning for p in net.encoder.mlp.parameters())
+    with pytest.raises(ValueError, match="divisible by 4"):
+        ActorCritic(True, [8] * 6, 32, size=(30, 40), fovea=True)
 
 
 def test_strides_must_match_layers():

@@ -122,13 +122,26 @@ def _pooled(
     return torch.cat([kp, h.mean(dim=(2, 3))], dim=-1)
 
 
+def fovea_views(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two views of a foveated input ``[B, C, H, W]``: the whole image average-pooled to half
+    its size, and its centre half (``H/2 × W/2`` from ``H/4, W/4``) at full resolution. Both are
+    ``[B, C, H/2, W/2]``; the centre, where the instrument tips sit at the goal, is seen at twice
+    the pixel density for the cost of one more half-size image."""
+    _, _, h, w = x.shape
+    if h % 4 or w % 4:
+        raise ValueError(f"a foveated input needs a size divisible by 4, got {w}×{h}")
+    return nn.functional.avg_pool2d(x, 2), x[:, :, h // 4 : h // 4 + h // 2, w // 4 : w // 4 + w // 2]
+
+
 class Encoder(nn.Module):
     """The shared 6-layer CNN (paper Fig. 2b), its feature map pooled, then an MLP.
 
     ``pool``: ``flatten`` (the map as it is: every image position has its own weights), ``mean``
     (global average: position-blind) or ``spatial`` (``SpatialSoftmax`` keypoints with their depth,
     and the channel means). ``coord_conv`` adds pixel-coordinate input channels; ``strides`` sets
-    each layer's stride (default 2, 1, 2, 1, 2, 1).
+    each layer's stride (default 2, 1, 2, 1, 2, 1). ``fovea``: the input is split by
+    ``fovea_views`` and each view has a conv stack (and keypoints) of its own; their pooled
+    features are concatenated before the MLP.
     """
 
     def __init__(
@@ -141,6 +154,7 @@ class Encoder(nn.Module):
         coord_conv: bool = False,
         strides: list[int] | None = None,
         depth_channel: int | None = 3,
+        fovea: bool = False,
     ):
         super().__init__()
         assert len(channels) == 6, "the paper's encoder has 6 conv layers"
@@ -149,16 +163,32 @@ class Encoder(nn.Module):
             raise ValueError(f"unknown pooling {pool!r} ({', '.join(POOLS)})")
         self.pool = pool
         self.coord_conv = coord_conv
+        self.fovea = fovea
+        if fovea and (size[0] % 4 or size[1] % 4):
+            raise ValueError(f"a foveated input needs a size divisible by 4, got {size[1]}×{size[0]}")
+        view = (size[0] // 2, size[1] // 2) if fovea else size
         c0 = in_ch + (2 if coord_conv else 0)
         self.conv = _conv_stack(c0, channels, strides)
         self.keypoints = SpatialSoftmax() if pool == "spatial" else None
-        n = _pooled_size(self.conv, c0, size, pool)
+        n = _pooled_size(self.conv, c0, view, pool)
+        # The centre view's own stack: its features are at twice the scale of the full view's.
+        self.fovea_conv = _conv_stack(c0, channels, strides) if fovea else None
+        self.fovea_keypoints = SpatialSoftmax() if fovea and pool == "spatial" else None
+        n *= 2 if fovea else 1
         self.mlp = nn.Sequential(nn.Linear(n, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+
+    def _view(self, x: torch.Tensor, conv: nn.Module, keypoints: SpatialSoftmax | None) -> torch.Tensor:
+        h = conv(coord_channels(x) if self.coord_conv else x)
+        return _pooled(h, x, self.pool, keypoints, self.depth_channel)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Features of a ``[B, C, H, W]`` input (depth, if any, is channel ``depth_channel``)."""
-        h = self.conv(coord_channels(x) if self.coord_conv else x)
-        return self.mlp(_pooled(h, x, self.pool, self.keypoints, self.depth_channel))
+        if not self.fovea:
+            return self.mlp(self._view(x, self.conv, self.keypoints))
+        full, centre = fovea_views(x)
+        z_full = self._view(full, self.conv, self.keypoints)
+        z_centre = self._view(centre, self.fovea_conv, self.fovea_keypoints)
+        return self.mlp(torch.cat([z_full, z_centre], -1))
 
 
 FREEZE = ("none", "conv", "encoder")
@@ -169,7 +199,12 @@ def freeze(net: "ActorCritic", what: str) -> list[nn.Parameter]:
     stack and keypoint temperature — or ``encoder``, all of it); returns what still learns."""
     if what not in FREEZE:
         raise ValueError(f"ppo_freeze={what!r}: expected one of {', '.join(FREEZE)}")
-    frozen = {"none": [], "conv": [net.encoder.conv, net.encoder.keypoints], "encoder": [net.encoder]}[what]
+    enc = net.encoder
+    frozen = {
+        "none": [],
+        "conv": [enc.conv, enc.keypoints, enc.fovea_conv, enc.fovea_keypoints],
+        "encoder": [enc],
+    }[what]
     for m in frozen:
         if m is not None:
             for p in m.parameters():
@@ -196,6 +231,7 @@ class ActorCritic(nn.Module):
         strides: list[int] | None = None,
         goal_head: bool = False,
         use_rgb: bool = True,
+        fovea: bool = False,
     ):
         super().__init__()
         self.use_depth = use_depth
@@ -207,7 +243,7 @@ class ActorCritic(nn.Module):
         # overwrote it (rollout SR 46 % → 0 % in 3 value-only iterations when they flowed).
         self.detach_value = detach_value
         self.encoder = Encoder(
-            in_ch, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool, coord_conv, strides, depth_channel
+            in_ch, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool, coord_conv, strides, depth_channel, fovea
         )
         self.mu = nn.Linear(hidden, 6)
         self.log_std = nn.Linear(hidden, 6)

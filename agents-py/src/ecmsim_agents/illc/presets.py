@@ -24,6 +24,11 @@ class Config:
     """RGB-D input (False: the "w/o depth" ablation)."""
     use_rgb: bool = True
     """The policy sees RGB (False: depth alone, which shows no tissue texture to memorize)."""
+    fovea: bool = False
+    """Foveated input: rendered at ``width × height``, the encoder sees the whole view at half that
+    size and its centre half at full resolution, each through a conv stack of its own
+    (``nets.fovea_views``): the resolution where the goal's instruments are, at twice the cost
+    of the half-size input rather than four times."""
     channels: list[int] = field(default_factory=lambda: [32, 32, 64, 64, 128, 128])
     """Channels of the 6 conv layers of the shared encoder."""
     hidden: int = 256

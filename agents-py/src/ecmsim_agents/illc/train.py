@@ -90,6 +90,7 @@ def make_net(cfg: Config) -> ActorCritic:
         strides=list(cfg.strides) or None,
         goal_head=cfg.bc_goal_coef > 0,
         use_rgb=cfg.use_rgb,
+        fovea=cfg.fovea,
     )
 
 
