@@ -391,9 +391,11 @@ def _run(args) -> int:
             record = _recorder(args)
             if args.run:
                 r = _eval_run(client, args.run, args.split, args.episodes, head=args.head, out=args.out, record=record)
-                name = load_policy(args.run)[1].algo + (" (goal head)" if args.head == "goal" else "")
-                if (args.run / "prior.pt").exists():
-                    # The BC prior of an ILLC run is the BC baseline: evaluated beside it.
+                algo = load_policy(args.run)[1].algo
+                name = algo + (" (goal head)" if args.head == "goal" else "")
+                # The BC prior of an ILLC run is the BC baseline: evaluated beside it (a BC run's
+                # prior is its policy).
+                if (args.run / "prior.pt").exists() and algo != "bc":
                     _eval_run(
                         client, args.run, args.split, args.episodes, "BC (prior)", "prior.pt", args.head, args.out
                     )
