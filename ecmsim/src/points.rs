@@ -39,6 +39,21 @@ pub struct PointCloud {
     /// Packed colour `r | g << 8 | b << 16` (alpha byte unused).
     rgb: Vec<u32>,
     chunks: Vec<Aabb>,
+    /// The surface each chunk's points sample ([`Surface::of`]), for the level of detail
+    /// (`render::lod`).
+    surfaces: Vec<Surface>,
+}
+
+/// The patch of surface a chunk's points sample: its area and normal, from the spread of the
+/// points (a chunk of Morton order is a compact cell, so its points are one patch of surface, or
+/// two nearly parallel ones, and the direction they spread least in is its normal).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Surface {
+    /// `12 √(λ₁ λ₂)` for the two largest eigenvalues of the points' covariance: the area of a
+    /// uniformly sampled rectangle with those variances (mm²).
+    pub area: f32,
+    /// Unit eigenvector of the smallest eigenvalue (zero for fewer than 3 points).
+    pub normal: [f32; 3],
 }
 
 /// Packs an RGB triple the way [`PointCloud::colors`] stores it.
@@ -66,6 +81,7 @@ impl PointCloud {
             z: Vec::with_capacity(n),
             rgb: Vec::with_capacity(n),
             chunks: Vec::with_capacity(n.div_ceil(CHUNK)),
+            surfaces: Vec::with_capacity(n.div_ceil(CHUNK)),
         };
         for &i in &order {
             let p = positions[i as usize];
@@ -76,6 +92,9 @@ impl PointCloud {
         }
         cloud.chunks = (0..n.div_ceil(CHUNK))
             .map(|c| cloud.bounds_of(c * CHUNK..((c + 1) * CHUNK).min(n)))
+            .collect();
+        cloud.surfaces = (0..n.div_ceil(CHUNK))
+            .map(|c| cloud.surface_of(c * CHUNK..((c + 1) * CHUNK).min(n)))
             .collect();
         cloud
     }
@@ -92,6 +111,32 @@ impl PointCloud {
             }
         }
         b
+    }
+
+    /// The [`Surface`] the points of `range` sample.
+    fn surface_of(&self, range: std::ops::Range<usize>) -> Surface {
+        let n = range.len() as f64;
+        if n < 3.0 {
+            return Surface::default();
+        }
+        let mut mean = nalgebra::Vector3::<f64>::zeros();
+        for i in range.clone() {
+            mean += nalgebra::Vector3::new(self.x[i] as f64, self.y[i] as f64, self.z[i] as f64) / n;
+        }
+        let mut cov = nalgebra::Matrix3::<f64>::zeros();
+        for i in range {
+            let d = nalgebra::Vector3::new(self.x[i] as f64, self.y[i] as f64, self.z[i] as f64) - mean;
+            cov += d * d.transpose() / n;
+        }
+        let eig = cov.symmetric_eigen();
+        let mut order = [0usize, 1, 2];
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let l = |k: usize| eig.eigenvalues[order[k]].max(0.0);
+        let normal = eig.eigenvectors.column(order[2]);
+        Surface {
+            area: (12.0 * (l(0) * l(1)).sqrt()) as f32,
+            normal: [normal[0] as f32, normal[1] as f32, normal[2] as f32],
+        }
     }
 
     /// Number of points.
@@ -125,6 +170,11 @@ impl PointCloud {
         &self.chunks
     }
 
+    /// The surface each chunk's points sample, for the level of detail.
+    pub fn chunk_surfaces(&self) -> &[Surface] {
+        &self.surfaces
+    }
+
     /// Position of point `i` (storage order).
     pub fn position(&self, i: usize) -> [f32; 3] {
         [self.x[i], self.y[i], self.z[i]]
@@ -146,7 +196,7 @@ impl PointCloud {
 
     /// Bytes held in memory for the points (excluding the small chunk table).
     pub fn resident_bytes(&self) -> usize {
-        self.len() * 16 + self.chunks.len() * std::mem::size_of::<Aabb>()
+        self.len() * 16 + self.chunks.len() * (std::mem::size_of::<Aabb>() + std::mem::size_of::<Surface>())
     }
 }
 
@@ -226,5 +276,29 @@ mod tests {
     fn spread_bits_interleaves() {
         assert_eq!(spread_bits(0b11), 0b1001);
         assert_eq!(spread_bits(0x3ff).count_ones(), 10);
+    }
+
+    #[test]
+    fn surface_of_a_tilted_square() {
+        // A 10 mm × 10 mm square sampled on a 32 × 16 grid (one chunk), tilted 30° about x.
+        let (c, sn) = (30f32.to_radians().cos(), 30f32.to_radians().sin());
+        let pos: Vec<[f32; 3]> = (0..CHUNK)
+            .map(|i| {
+                let (u, v) = ((i % 32) as f32 / 31.0 * 10.0, (i / 32) as f32 / 15.0 * 10.0);
+                [u, v * c, v * sn]
+            })
+            .collect();
+        let cloud = PointCloud::new(&pos, &vec![[0; 3]; CHUNK]);
+        let s = cloud.chunk_surfaces()[0];
+        // A grid's variance is a little above L²/12 (its ends are sampled): area within 15 %.
+        assert!((s.area - 100.0).abs() < 15.0, "{s:?}");
+        let n = s.normal;
+        let dot = (n[1] * -sn + n[2] * c).abs();
+        assert!(dot > 0.999, "{s:?}");
+        // Fewer than 3 points have no surface.
+        assert_eq!(
+            PointCloud::new(&pos[..2], &[[0; 3]; 2]).chunk_surfaces()[0],
+            Surface::default()
+        );
     }
 }

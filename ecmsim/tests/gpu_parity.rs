@@ -9,7 +9,7 @@ use ecmsim::camera::Intrinsics;
 use ecmsim::points::PointCloud;
 use ecmsim::pose::look_at;
 use ecmsim::render::gpu::GpuOptions;
-use ecmsim::render::{CpuRenderer, GpuRenderer, RenderError, Renderer, RgbdBatch, View, ViewParams};
+use ecmsim::render::{CpuRenderer, Detail, GpuRenderer, RenderError, Renderer, RgbdBatch, View, ViewParams};
 use nalgebra::Vector3;
 
 const SHADER: &str = include_str!("../src/render/splat.wgsl");
@@ -181,9 +181,14 @@ fn views(scene: usize, count: usize, k: Intrinsics, salt: u64) -> Vec<View> {
 /// `Some(renderer)`, `None` when skipping is allowed, or a panic naming what went wrong.
 /// With `int64`, the adapter's 64-bit atomics are used where it has them.
 fn gpu(width: u32, height: u32, int64: bool) -> Option<GpuRenderer> {
+    gpu_at(width, height, int64, Detail::Exact)
+}
+
+fn gpu_at(width: u32, height: u32, int64: bool, detail: Detail) -> Option<GpuRenderer> {
     let options = GpuOptions {
         real_gpu_only: false,
         int64_atomics: int64,
+        detail,
     };
     match GpuRenderer::with_options(width, height, options) {
         Ok(r) => {
@@ -282,8 +287,12 @@ fn render_both(cpu: &mut CpuRenderer, gpu: &mut GpuRenderer, views: &[View], wha
 }
 
 fn both(width: u32, height: u32, int64: bool) -> Option<(CpuRenderer, GpuRenderer)> {
-    let mut gpu = gpu(width, height, int64)?;
-    let mut cpu = CpuRenderer::new(width, height);
+    both_at(width, height, int64, Detail::Exact)
+}
+
+fn both_at(width: u32, height: u32, int64: bool, detail: Detail) -> Option<(CpuRenderer, GpuRenderer)> {
+    let mut gpu = gpu_at(width, height, int64, detail)?;
+    let mut cpu = CpuRenderer::with_detail(width, height, detail);
     for (slot, s) in scenes().into_iter().enumerate() {
         assert_eq!(cpu.add_scene(s.clone()).unwrap(), slot);
         assert_eq!(gpu.add_scene(s).unwrap(), slot);
@@ -370,6 +379,27 @@ fn matches_cpu(int64: bool) {
     let mut empty = RgbdBatch::default();
     gpu.render(&[], &mut empty).unwrap();
     assert_eq!(empty.frames, 0);
+}
+
+#[test]
+fn gpu_matches_cpu_at_lod() {
+    // Both backends thin each chunk by the same strides (`render::lod`), so they draw the same
+    // points and stay in parity; mixed scenes check the per-view stride offsets.
+    for int64 in [false, true] {
+        let Some((mut cpu, mut gpu)) = both_at(160, 128, int64, Detail::Lod) else {
+            return;
+        };
+        assert!(gpu.name().contains("lod"), "{}", gpu.name());
+        let k = intrinsics(160, 128);
+        let mut mixed = Vec::new();
+        for (a, (b, c)) in views(2, 5, k, 8)
+            .into_iter()
+            .zip(views(0, 5, k, 9).into_iter().zip(views(1, 5, k, 10)))
+        {
+            mixed.extend([a, b, c]);
+        }
+        render_both(&mut cpu, &mut gpu, &mixed, "lod mixed");
+    }
 }
 
 #[test]

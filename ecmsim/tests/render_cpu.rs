@@ -8,7 +8,9 @@ use ecmsim::generate::{CLOSEST_WORKING_DISTANCE_MM, GenerateConfig, generate_sce
 use ecmsim::points::PointCloud;
 use ecmsim::pose::{Pose, look_at};
 use ecmsim::render::cpu::{filled_key, key_depth, resolve, splat, zbuf_len};
-use ecmsim::render::{CpuRenderer, EMPTY_KEY, RenderError, Renderer, RgbdBatch, View, ViewParams};
+use ecmsim::render::{
+    CpuRenderer, Detail, EMPTY_KEY, RenderError, Renderer, RgbdBatch, View, ViewParams, parity,
+};
 use nalgebra::Vector3;
 
 const W: u32 = 160;
@@ -308,4 +310,57 @@ fn the_expert_view_is_covered() {
         let empty = b.depth.iter().filter(|&&d| d == 0.0).count();
         assert!(empty * 200 <= b.depth.len(), "scene {s}: {empty} empty pixels");
     }
+}
+
+fn render_at(clouds: &[PointCloud], views: &[View], detail: Detail) -> RgbdBatch {
+    let mut r = CpuRenderer::with_detail(W, H, detail);
+    for c in clouds {
+        r.add_scene(Arc::new(c.clone())).unwrap();
+    }
+    let mut out = RgbdBatch::default();
+    r.render(views, &mut out).unwrap();
+    out
+}
+
+#[test]
+fn lod_stays_within_its_bounds_of_the_exact_render() {
+    // Generated scenes, instruments included, from the start, the middle and the end of the
+    // expert path at 160×128: median depth error, valid-pixel agreement and PSNR within
+    // `render::parity`'s LOD bounds, and fewer points drawn than exact.
+    let mut views = Vec::new();
+    let mut clouds = Vec::new();
+    for s in 0..4 {
+        let (cloud, g) = scene(s);
+        let poses = &g.trajectory.poses;
+        for pose in [poses[0], poses[poses.len() / 2], *g.trajectory.endpoint()] {
+            views.push(View {
+                scene: s,
+                world_from_camera: pose,
+                intrinsics: g.meta.intrinsics.scaled_to(W, H),
+                near: 1.0,
+                far: 250.0,
+            });
+        }
+        clouds.push(cloud);
+    }
+    let exact = render_at(&clouds, &views, Detail::Exact);
+    let lod = render_at(&clouds, &views, Detail::Lod);
+    let q = parity::quality(&exact, &lod);
+    eprintln!("lod against exact: {q:?}");
+    assert!(q.ok(), "{q:?}");
+    assert!(q.psnr_db.is_finite(), "LOD drew every point: {q:?}");
+}
+
+#[test]
+fn lod_on_degenerate_clouds_is_the_exact_render() {
+    // All points in one spot: every chunk is one pixel, thinned to the cap, and the point the
+    // exact render shows (the lowest index at the nearest depth) is the first of its chunk,
+    // which every stride keeps. A single point is drawn as it is.
+    let same = PointCloud::new(&vec![[1.0, 2.0, 50.0]; 3000], &vec![[7, 8, 9]; 3000]);
+    let one = PointCloud::new(&[[-3.0, 1.0, 40.0]], &[[1, 2, 3]]);
+    let clouds = [same, one];
+    let views = [view(0, Pose::identity()), view(1, Pose::identity())];
+    let exact = render_at(&clouds, &views, Detail::Exact);
+    assert_eq!(render_at(&clouds, &views, Detail::Lod), exact);
+    assert!(exact.depth_frame(0).contains(&50.0) && exact.depth_frame(1).contains(&40.0));
 }

@@ -404,3 +404,16 @@ fn auto_is_resolved_once_and_cpu_groups_get_their_own_renderers() {
             .shares_renderers()
     );
 }
+
+#[test]
+fn the_catalog_renders_at_its_level_of_detail() {
+    use ecmsim::render::{Detail, RendererKind};
+    use ecmsim::server::Catalog;
+    let load = || ecmsim::scene::SceneSet::load(common::scene_set()).expect("scene set");
+    let exact = Catalog::new(load(), RendererKind::Cpu).unwrap();
+    assert!(!exact.renderer(16, 8).unwrap().name().contains("lod"));
+    let lod = Catalog::new(load(), RendererKind::Cpu)
+        .unwrap()
+        .with_detail(Detail::Lod);
+    assert!(lod.renderer(16, 8).unwrap().name().contains("lod"));
+}

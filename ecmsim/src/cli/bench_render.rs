@@ -1,11 +1,12 @@
 //! `ecmsim bench render`: render throughput (frames/s) per batch size, on one scene and on
-//! mixed scenes.
+//! mixed scenes, at each level of detail asked for (with the approximate renders' quality
+//! against the exact one).
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use ecmsim::render::parity::{self, Parity};
-use ecmsim::render::{RendererKind, RgbdBatch, create};
+use ecmsim::render::parity::{self, Parity, Quality};
+use ecmsim::render::{Detail, Renderer, RendererKind, RgbdBatch, View, create_with_detail};
 use ecmsim::scene::{Scene, SceneSet};
 
 /// Arguments of `ecmsim bench render`.
@@ -20,6 +21,10 @@ pub struct BenchRenderArgs {
     /// Renderer backend.
     #[arg(long, value_enum, default_value_t = RendererKind::Cpu)]
     pub renderer: RendererKind,
+    /// Levels of detail to time, comma separated (`exact,lod`: both in one run, the LOD
+    /// renders' quality measured against the exact ones on the mixed-scene views).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "exact")]
+    pub detail: Vec<Detail>,
     /// Scenes in the mixed-scene batches.
     #[arg(long, default_value_t = 8)]
     pub mixed: usize,
@@ -39,14 +44,34 @@ pub struct BenchRenderArgs {
     /// as JSON, so other implementations can be timed on exactly the same work.
     #[arg(long)]
     pub export_views: Option<PathBuf>,
-    /// Also render the mixed-scene views (up to 64) on the CPU backend and compare: coverage,
-    /// colour and depth within the bounds of `render::parity` (the CPU/wgpu parity check on a
-    /// machine where no test binary travels). Fails, after the report, when a bound breaks.
+    /// Also render the mixed-scene views (up to 64) on the CPU backend at the same detail and
+    /// compare: coverage, colour and depth within the bounds of `render::parity` (the CPU/wgpu
+    /// parity check on a machine where no test binary travels). Fails, after the report, when a
+    /// bound breaks.
     #[arg(long)]
     pub check_parity: bool,
 }
 
-/// What `--json` prints.
+/// One level of detail's timings.
+#[derive(serde::Serialize)]
+struct DetailRun {
+    detail: Detail,
+    renderer: String,
+    one_scene: Vec<ecmsim::bench::BatchResult>,
+    mixed_scenes: Vec<ecmsim::bench::BatchResult>,
+    /// Points drawn per mixed-scene frame, on average, and the same as a fraction of the points
+    /// inside the frustum (what the exact render draws).
+    points_drawn: f64,
+    drawn_fraction: f64,
+    /// Against the exact render of the same mixed-scene views (when `exact` was timed too).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    quality: Option<Quality>,
+    /// `--check-parity`: this renderer against the CPU backend at the same detail.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    parity: Option<Parity>,
+}
+
+/// What `--json` prints; the top-level timings are the first detail's.
 #[derive(serde::Serialize)]
 struct BenchReport {
     renderer: String,
@@ -57,9 +82,43 @@ struct BenchReport {
     one_scene: Vec<ecmsim::bench::BatchResult>,
     mixed_scenes: Vec<ecmsim::bench::BatchResult>,
     mixed_count: usize,
-    /// `--check-parity`: this renderer against the CPU backend on the mixed-scene views.
     #[serde(skip_serializing_if = "Option::is_none")]
     parity: Option<Parity>,
+    details: Vec<DetailRun>,
+}
+
+/// Mean points a frame draws at `detail`, and at `exact` (the chunks inside the frustum).
+fn drawn_points(scenes: &[&Scene], views: &[View], detail: Detail) -> (f64, f64) {
+    let (mut drawn, mut visible) = (0usize, 0usize);
+    let mut strides = Vec::new();
+    for v in views {
+        let cloud = &scenes[v.scene].cloud;
+        let p = ecmsim::render::ViewParams::new(v);
+        ecmsim::render::lod::strides(
+            &p,
+            cloud.chunks(),
+            cloud.chunk_surfaces(),
+            cloud.len(),
+            detail,
+            &mut strides,
+        );
+        for (c, &s) in strides.iter().enumerate() {
+            let n = (cloud.len() - c * ecmsim::points::CHUNK).min(ecmsim::points::CHUNK);
+            if s != ecmsim::render::lod::CULLED {
+                drawn += n.div_ceil(s as usize);
+                visible += n;
+            }
+        }
+    }
+    let k = views.len().max(1) as f64;
+    (drawn as f64 / k, visible as f64 / k)
+}
+
+/// Up to 64 of the views, rendered.
+fn render_views(renderer: &mut dyn Renderer, views: &[View]) -> Result<RgbdBatch> {
+    let mut out = RgbdBatch::default();
+    renderer.render(&views[..views.len().min(64)], &mut out)?;
+    Ok(out)
 }
 
 /// Times the renderer at each batch size and prints the table (or JSON).
@@ -68,6 +127,7 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<()> {
         scenes: ref dir,
         batch: ref batches,
         renderer: kind,
+        detail: ref details,
         mixed,
         seconds,
         width,
@@ -77,10 +137,10 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<()> {
         check_parity,
     } = *args;
     let set = SceneSet::load(dir)?;
-    let mut renderer = create(kind, width, height)?;
     let scenes: Vec<&Scene> = set.scenes.iter().take(mixed.max(1)).collect();
-    let slots = ecmsim::bench::add_scenes(renderer.as_mut(), &scenes)?;
     let max_batch = batches.iter().copied().max().unwrap_or(1);
+    // Slots are the scenes' positions for every renderer (added in the same order).
+    let slots: Vec<usize> = (0..scenes.len()).collect();
     let one = ecmsim::bench::sample_views(&scenes[..1], &slots[..1], max_batch, width, height, 1);
     let many = ecmsim::bench::sample_views(&scenes, &slots, max_batch, width, height, 2);
     if let Some(path) = export_views {
@@ -98,66 +158,124 @@ pub fn bench_render(args: &BenchRenderArgs) -> Result<()> {
         std::fs::write(path, serde_json::to_string(&doc)?)
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    let parity = if check_parity {
-        let mut cpu = create(RendererKind::Cpu, width, height)?;
-        ecmsim::bench::add_scenes(cpu.as_mut(), &scenes)?;
-        let views = &many[..many.len().min(64)];
-        let (mut reference, mut other) = (RgbdBatch::default(), RgbdBatch::default());
-        cpu.render(views, &mut reference)?;
-        renderer.render(views, &mut other)?;
-        Some(parity::compare(&reference, &other))
-    } else {
-        None
-    };
+    let mut exact_render = None;
+    let mut runs = Vec::new();
+    // Exact first, so the LOD runs can be measured against it.
+    let mut order = details.clone();
+    order.sort_by_key(|d| *d != Detail::Exact);
+    order.dedup();
+    for &detail in &order {
+        let mut renderer = create_with_detail(kind, width, height, detail)?;
+        ecmsim::bench::add_scenes(renderer.as_mut(), &scenes)?;
+        let rendered = render_views(renderer.as_mut(), &many)?;
+        let quality = match (&exact_render, detail) {
+            (Some(exact), Detail::Lod) => Some(parity::quality(exact, &rendered)),
+            _ => None,
+        };
+        let parity = if check_parity {
+            let mut cpu = create_with_detail(RendererKind::Cpu, width, height, detail)?;
+            ecmsim::bench::add_scenes(cpu.as_mut(), &scenes)?;
+            Some(parity::compare(&render_views(cpu.as_mut(), &many)?, &rendered))
+        } else {
+            None
+        };
+        if detail == Detail::Exact {
+            exact_render = Some(rendered);
+        }
+        let (drawn, visible) = drawn_points(&scenes, &many, detail);
+        runs.push(DetailRun {
+            detail,
+            renderer: renderer.name(),
+            one_scene: ecmsim::bench::time_batches(renderer.as_mut(), &one, batches, seconds)?,
+            mixed_scenes: ecmsim::bench::time_batches(renderer.as_mut(), &many, batches, seconds)?,
+            points_drawn: drawn,
+            drawn_fraction: drawn / visible.max(1.0),
+            quality,
+            parity,
+        });
+    }
+    let first = &runs[0];
     let report = BenchReport {
-        renderer: renderer.name(),
+        renderer: first.renderer.clone(),
         width,
         height,
         threads: rayon::current_num_threads(),
         points_per_scene: scenes.iter().map(|s| s.cloud.len() as f64).sum::<f64>() / scenes.len() as f64,
-        one_scene: ecmsim::bench::time_batches(renderer.as_mut(), &one, batches, seconds)?,
-        mixed_scenes: ecmsim::bench::time_batches(renderer.as_mut(), &many, batches, seconds)?,
+        one_scene: first.one_scene.clone(),
+        mixed_scenes: first.mixed_scenes.clone(),
         mixed_count: scenes.len(),
-        parity,
+        parity: first.parity.clone(),
+        details: runs,
     };
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         println!(
-            "renderer: {} ({}x{}, {:.0} points/scene)",
-            report.renderer, width, height, report.points_per_scene
+            "{}x{}, {:.0} points/scene, {} threads",
+            width, height, report.points_per_scene, report.threads
         );
-        for (name, rows) in [
-            ("one scene", &report.one_scene),
-            ("mixed scenes", &report.mixed_scenes),
-        ] {
-            for r in rows {
+        for run in &report.details {
+            println!(
+                "renderer: {} (detail {}; {:.0} points drawn a frame, {:.1} % of those in the frustum)",
+                run.renderer,
+                run.detail,
+                run.points_drawn,
+                100.0 * run.drawn_fraction
+            );
+            for (name, rows) in [("one scene", &run.one_scene), ("mixed scenes", &run.mixed_scenes)] {
+                for r in rows {
+                    println!(
+                        "{name:>12}  batch {:>5}: {:>9.1} frames/s  ({:.2} ms/call, {} repeats)",
+                        r.batch,
+                        r.median_fps,
+                        r.median_s * 1e3,
+                        r.repeats
+                    );
+                }
+            }
+            if let Some(q) = &run.quality {
                 println!(
-                    "{name:>12}  batch {:>5}: {:>9.1} frames/s  ({:.2} ms/call, {} repeats)",
-                    r.batch,
-                    r.median_fps,
-                    r.median_s * 1e3,
-                    r.repeats
+                    "  against exact ({} frames): median depth error {:.3} mm (p99 {:.3}), valid-pixel \
+                     agreement {:.4}, RGB PSNR {:.2} dB",
+                    q.frames, q.median_abs_depth_mm, q.p99_abs_depth_mm, q.valid_agreement, q.psnr_db
+                );
+            }
+            if let Some(p) = &run.parity {
+                println!(
+                    "  parity against the CPU backend: {} frames, {} shared pixels, {} colour mismatches, \
+                     worst coverage difference {} px, worst relative depth {:.1e}",
+                    p.frames, p.shared, p.rgb_mismatch, p.worst_coverage_diff, p.worst_rel_depth
                 );
             }
         }
     }
-    if let Some(p) = &report.parity {
-        if !json {
-            println!(
-                "parity against the CPU backend: {} frames, {} shared pixels, {} colour mismatches, \
-                 worst coverage difference {} px, worst relative depth {:.1e}",
-                p.frames, p.shared, p.rgb_mismatch, p.worst_coverage_diff, p.worst_rel_depth
-            );
-        }
-        if !p.ok() {
+    let mut broken = Vec::new();
+    for run in &report.details {
+        if let Some(p) = &run.parity
+            && !p.ok()
+        {
             let why = if p.failures.is_empty() {
                 "no pixel in common".to_owned()
             } else {
                 p.failures.join("; ")
             };
-            anyhow::bail!("{} is not in parity with the CPU backend: {why}", report.renderer);
+            broken.push(format!(
+                "{} is not in parity with the CPU backend: {why}",
+                run.renderer
+            ));
         }
+        if let Some(q) = &run.quality
+            && !q.ok()
+        {
+            broken.push(format!(
+                "{} against exact: {}",
+                run.renderer,
+                q.failures.join("; ")
+            ));
+        }
+    }
+    if !broken.is_empty() {
+        anyhow::bail!("{}", broken.join("\n"));
     }
     Ok(())
 }

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use ecmsim::net::{Mode, ZenohArgs};
-use ecmsim::render::RendererKind;
+use ecmsim::render::{Detail, RendererKind};
 use ecmsim::server::{Server, ServerConfig};
 use zenoh::Wait;
 
@@ -23,6 +23,10 @@ pub struct ServeArgs {
     /// Renderer backend.
     #[arg(long, value_enum, default_value_t = RendererKind::Auto)]
     pub renderer: RendererKind,
+    /// Level of detail: `exact` (every point) or `lod` (each chunk of points thinned to its
+    /// pixel footprint; docs/benchmarks.md, "Level of detail").
+    #[arg(long, value_enum, default_value_t = Detail::Exact)]
+    pub detail: Detail,
     /// Key namespace: the server answers `ecmsim/<namespace>/<method>`.
     #[arg(long, default_value = protocol::keys::DEFAULT_NAMESPACE)]
     pub namespace: String,
@@ -52,6 +56,7 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
     let config = ServerConfig {
         scenes: args.scenes.clone(),
         renderer: args.renderer,
+        detail: args.detail,
         namespace: args.namespace.clone(),
         workers: args.workers,
         max_envs_per_group: args.max_envs_per_group,

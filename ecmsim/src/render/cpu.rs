@@ -5,6 +5,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
+use super::lod::{self, CULLED, Detail};
 use super::{
     EMPTY_KEY, FILL_RATIO, GUARD, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views, zbuf_size,
 };
@@ -15,15 +16,22 @@ use crate::points::{CHUNK, PointCloud, unpack_rgb};
 pub struct CpuRenderer {
     width: u32,
     height: u32,
+    detail: Detail,
     scenes: Vec<Arc<PointCloud>>,
 }
 
 impl CpuRenderer {
-    /// A renderer for `width`×`height` images.
+    /// A renderer for `width`×`height` images that draws every point ([`Detail::Exact`]).
     pub fn new(width: u32, height: u32) -> Self {
+        Self::with_detail(width, height, Detail::Exact)
+    }
+
+    /// A renderer for `width`×`height` images at the given level of detail (`render::lod`).
+    pub fn with_detail(width: u32, height: u32, detail: Detail) -> Self {
         Self {
             width,
             height,
+            detail,
             scenes: Vec::new(),
         }
     }
@@ -31,7 +39,8 @@ impl CpuRenderer {
 
 impl Renderer for CpuRenderer {
     fn name(&self) -> String {
-        format!("cpu ({} threads)", rayon::current_num_threads())
+        let lod = if self.detail == Detail::Lod { ", lod" } else { "" };
+        format!("cpu ({} threads{lod})", rayon::current_num_threads())
     }
 
     fn size(&self) -> (u32, u32) {
@@ -54,11 +63,19 @@ impl Renderer for CpuRenderer {
             .zip(out.rgb.par_chunks_mut(px * 3))
             .zip(out.depth.par_chunks_mut(px))
             .for_each_init(
-                || vec![EMPTY_KEY; zbuf_len],
-                |zbuf, ((view, rgb), depth)| {
+                || (vec![EMPTY_KEY; zbuf_len], Vec::new()),
+                |(zbuf, strides), ((view, rgb), depth)| {
                     let cloud = &self.scenes[view.scene];
                     let params = ViewParams::new(view);
-                    splat(cloud, &params, zbuf);
+                    lod::strides(
+                        &params,
+                        cloud.chunks(),
+                        cloud.chunk_surfaces(),
+                        cloud.len(),
+                        self.detail,
+                        strides,
+                    );
+                    splat_strided(cloud, &params, strides, zbuf);
                     resolve(cloud, zbuf, w, h, rgb, depth);
                 },
             );
@@ -81,37 +98,57 @@ pub fn zbuf_len(width: u32, height: u32) -> usize {
 /// Splats every visible point of `cloud` into `zbuf` (cleared first, [`zbuf_len`] long, row
 /// stride `p.width`), keeping the smallest key.
 pub fn splat(cloud: &PointCloud, p: &ViewParams, zbuf: &mut [u64]) {
+    let mut strides = Vec::new();
+    lod::strides(
+        p,
+        cloud.chunks(),
+        cloud.chunk_surfaces(),
+        cloud.len(),
+        Detail::Exact,
+        &mut strides,
+    );
+    splat_strided(cloud, p, &strides, zbuf)
+}
+
+/// [`splat`] with each chunk's stride given (`render::lod`: [`CULLED`], 1 for every point, `s`
+/// for every `s`-th).
+pub fn splat_strided(cloud: &PointCloud, p: &ViewParams, strides: &[u32], zbuf: &mut [u64]) {
+    assert_eq!(strides.len(), cloud.chunks().len(), "one stride per chunk");
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above. Only the vector width changes, not
         // the arithmetic (no FMA contraction), so the result is bit-identical.
         #[allow(unsafe_code)]
         unsafe {
-            return splat_avx2(cloud, p, zbuf);
+            return splat_avx2(cloud, p, strides, zbuf);
         }
     }
-    splat_portable(cloud, p, zbuf)
+    splat_portable(cloud, p, strides, zbuf)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn splat_avx2(cloud: &PointCloud, p: &ViewParams, zbuf: &mut [u64]) {
-    splat_portable(cloud, p, zbuf)
+fn splat_avx2(cloud: &PointCloud, p: &ViewParams, strides: &[u32], zbuf: &mut [u64]) {
+    splat_portable(cloud, p, strides, zbuf)
 }
 
 #[inline(always)]
-fn splat_portable(cloud: &PointCloud, p: &ViewParams, zbuf: &mut [u64]) {
+fn splat_portable(cloud: &PointCloud, p: &ViewParams, strides: &[u32], zbuf: &mut [u64]) {
     zbuf.fill(EMPTY_KEY);
     let trash = (zbuf.len() - 1) as u32;
     let (xs, ys, zs) = (cloud.xs(), cloud.ys(), cloud.zs());
     let mut pixel = [0u32; BLOCK];
     let mut depth = [0u32; BLOCK];
-    for (c, bounds) in cloud.chunks().iter().enumerate() {
-        if !p.may_see(bounds) {
+    for (c, &stride) in strides.iter().enumerate() {
+        if stride == CULLED {
             continue;
         }
         let start = c * CHUNK;
         let end = (start + CHUNK).min(xs.len());
+        if stride > 1 {
+            splat_thinned(cloud, p, start..end, stride as usize, trash, zbuf);
+            continue;
+        }
         for block in (start..end).step_by(BLOCK) {
             let n = (end - block).min(BLOCK);
             if n == BLOCK {
@@ -142,6 +179,51 @@ fn splat_portable(cloud: &PointCloud, p: &ViewParams, zbuf: &mut [u64]) {
         }
     }
     zbuf[trash as usize] = EMPTY_KEY;
+}
+
+/// Splats every `stride`-th point of `range` (a thinned chunk): gathered into one padded block,
+/// projected as [`splat`] projects, scattered with the points' own indices.
+#[inline(always)]
+fn splat_thinned(
+    cloud: &PointCloud,
+    p: &ViewParams,
+    range: std::ops::Range<usize>,
+    stride: usize,
+    trash: u32,
+    zbuf: &mut [u64],
+) {
+    let (xs, ys, zs) = (cloud.xs(), cloud.ys(), cloud.zs());
+    let mut pixel = [0u32; BLOCK];
+    let mut depth = [0u32; BLOCK];
+    let mut index = [0u32; BLOCK];
+    let mut block = [[f32::NAN; BLOCK]; 3];
+    let mut n = 0;
+    let mut flush = |block: &mut [[f32; BLOCK]; 3], index: &[u32; BLOCK], n: usize| {
+        let [x, y, z] = &*block;
+        project_block(p, trash, [x, y, z], &mut pixel, &mut depth);
+        for k in 0..n {
+            let key = (depth[k] as u64) << 32 | index[k] as u64;
+            let slot = &mut zbuf[pixel[k] as usize];
+            *slot = (*slot).min(key);
+        }
+    };
+    for i in range.step_by(stride) {
+        block[0][n] = xs[i];
+        block[1][n] = ys[i];
+        block[2][n] = zs[i];
+        index[n] = i as u32;
+        n += 1;
+        if n == BLOCK {
+            flush(&mut block, &index, n);
+            n = 0;
+        }
+    }
+    if n > 0 {
+        for b in block.iter_mut() {
+            b[n..].fill(f32::NAN);
+        }
+        flush(&mut block, &index, n);
+    }
 }
 
 /// Projects a block of points: pixel index (or `trash` when outside the frustum) and depth bits.

@@ -5,7 +5,9 @@
 //! grouped by scene so that each group is one dispatch with that scene's bind group. Per chunk the
 //! CPU only writes the view constants, records the dispatches (clear; depth splat and index
 //! splat, or one 64-bit key splat where the adapter has 64-bit atomics; resolve) and a copy, and
-//! reads back 8 bytes a pixel.
+//! reads back 8 bytes a pixel. At [`Detail::Lod`] it also writes each view's chunk strides
+//! (`render::lod`, the CPU backend's), which the splat passes read to skip the points a frame
+//! does not need.
 
 use std::fmt;
 use std::sync::{Arc, Mutex, mpsc};
@@ -13,8 +15,9 @@ use std::sync::{Arc, Mutex, mpsc};
 use rayon::prelude::*;
 use wgpu::util::DeviceExt;
 
+use super::lod::{self, Detail};
 use super::{FILL_RATIO, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views};
-use crate::points::{PointCloud, unpack_rgb};
+use crate::points::{Aabb, CHUNK, PointCloud, unpack_rgb};
 
 const SHADER: &str = include_str!("splat.wgsl");
 
@@ -53,6 +56,8 @@ pub struct GpuOptions {
     /// Splat whole 64-bit keys in one pass where the adapter has 64-bit atomic min; otherwise,
     /// or when false, use two 32-bit passes. Both give the same images.
     pub int64_atomics: bool,
+    /// Every point, or each chunk thinned to its footprint (`render::lod`).
+    pub detail: Detail,
 }
 
 impl Default for GpuOptions {
@@ -60,6 +65,7 @@ impl Default for GpuOptions {
         Self {
             real_gpu_only: false,
             int64_atomics: true,
+            detail: Detail::Exact,
         }
     }
 }
@@ -70,7 +76,9 @@ impl Default for GpuOptions {
 struct GpuView {
     params: ViewParams,
     frame: u32,
-    pad: [u32; 3],
+    /// First of this view's chunk strides in the strides buffer (LOD only).
+    stride_base: u32,
+    pad: [u32; 2],
 }
 
 /// The run of views sharing one scene, bound with a dynamic offset per dispatch.
@@ -86,6 +94,9 @@ struct GpuBatch {
 /// A scene resident on the device.
 struct Scene {
     points: u32,
+    /// The cloud's chunk bounds, for the per-view strides.
+    chunks: Vec<Aabb>,
+    surfaces: Vec<crate::points::Surface>,
     bind_group: wgpu::BindGroup,
 }
 
@@ -93,7 +104,10 @@ struct Scene {
 struct FrameBuffers {
     frames: usize,
     groups: usize,
+    /// Capacity of `strides`, in u32.
+    stride_words: usize,
     views: wgpu::Buffer,
+    strides: wgpu::Buffer,
     batches: wgpu::Buffer,
     output: wgpu::Buffer,
     staging: wgpu::Buffer,
@@ -114,6 +128,7 @@ pub struct GpuRenderer {
     /// One pass with 64-bit keys, or depth then index with 32-bit ones.
     splat: Vec<wgpu::ComputePipeline>,
     packed_keys: bool,
+    detail: Detail,
     resolve: wgpu::ComputePipeline,
     scenes: Vec<Scene>,
     buffers: Option<FrameBuffers>,
@@ -189,11 +204,22 @@ impl GpuRenderer {
     /// variables) and builds the pipelines for `width`×`height` images. With `real_gpu_only`,
     /// software adapters such as lavapipe are refused with [`RenderError::NoAdapter`].
     pub fn new(width: u32, height: u32, real_gpu_only: bool) -> Result<Self, RenderError> {
+        Self::with_detail(width, height, real_gpu_only, Detail::Exact)
+    }
+
+    /// [`GpuRenderer::new`] at a level of detail.
+    pub fn with_detail(
+        width: u32,
+        height: u32,
+        real_gpu_only: bool,
+        detail: Detail,
+    ) -> Result<Self, RenderError> {
         Self::with_options(
             width,
             height,
             GpuOptions {
                 real_gpu_only,
+                detail,
                 ..GpuOptions::default()
             },
         )
@@ -291,6 +317,7 @@ impl GpuRenderer {
                     storage_entry(2, false),
                     storage_entry(3, false),
                     storage_entry(4, false),
+                    storage_entry(5, true),
                 ],
             });
             let scene_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -319,6 +346,8 @@ impl GpuRenderer {
                 ("guard", super::GUARD as f64),
                 ("fill_ratio", FILL_RATIO as f64),
                 ("packed_keys", if packed_keys { 1.0 } else { 0.0 }),
+                ("lod", if options.detail == Detail::Lod { 1.0 } else { 0.0 }),
+                ("chunk_points", CHUNK as f64),
             ];
             let pipeline = |layout: &wgpu::PipelineLayout, entry: &str| {
                 device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
@@ -355,7 +384,16 @@ impl GpuRenderer {
         Ok(Self {
             width,
             height,
-            name: format!("wgpu ({}, {:?})", info.name, info.backend),
+            name: format!(
+                "wgpu ({}, {:?}{})",
+                info.name,
+                info.backend,
+                if options.detail == Detail::Lod {
+                    ", lod"
+                } else {
+                    ""
+                }
+            ),
             device,
             queue,
             frame_layout,
@@ -363,6 +401,7 @@ impl GpuRenderer {
             clear,
             splat,
             packed_keys,
+            detail: options.detail,
             resolve,
             scenes: Vec::new(),
             buffers: None,
@@ -391,17 +430,24 @@ impl GpuRenderer {
         }
     }
 
-    /// Makes sure the per-chunk buffers hold `frames` frames and `groups` scene runs.
-    fn ensure_buffers(&mut self, frames: usize, groups: usize) {
+    /// Makes sure the per-chunk buffers hold `frames` frames, `groups` scene runs and
+    /// `stride_words` chunk strides.
+    fn ensure_buffers(&mut self, frames: usize, groups: usize, stride_words: usize) {
         if let Some(b) = &self.buffers
             && b.frames >= frames
             && b.groups >= groups
+            && b.stride_words >= stride_words
         {
             return;
         }
-        let (old_frames, old_groups) = self.buffers.as_ref().map_or((0, 0), |b| (b.frames, b.groups));
-        let frames = frames.max(old_frames);
-        let groups = groups.max(old_groups);
+        let old = self
+            .buffers
+            .as_ref()
+            .map_or((0, 0, 0), |b| (b.frames, b.groups, b.stride_words));
+        let frames = frames.max(old.0);
+        let groups = groups.max(old.1);
+        // At least one word: a binding cannot be empty (exact renders read none).
+        let stride_words = stride_words.max(old.2).max(1);
         let px_bytes = self.width as u64 * self.height as u64 * PIXEL_BYTES * frames as u64;
         let (zw, zh) = super::zbuf_size(self.width, self.height);
         let zbuf_bytes = zw as u64 * zh as u64 * PIXEL_BYTES * frames as u64;
@@ -417,6 +463,11 @@ impl GpuRenderer {
         let views = buffer(
             "ecmsim views",
             (frames * std::mem::size_of::<GpuView>()) as u64,
+            U::STORAGE | U::COPY_DST,
+        );
+        let strides = buffer(
+            "ecmsim chunk strides",
+            (stride_words * 4) as u64,
             U::STORAGE | U::COPY_DST,
         );
         let batches = buffer(
@@ -462,12 +513,18 @@ impl GpuRenderer {
                     binding: 4,
                     resource: index.as_entire_binding(),
                 },
+                wgpu::BindGroupEntry {
+                    binding: 5,
+                    resource: strides.as_entire_binding(),
+                },
             ],
         });
         self.buffers = Some(FrameBuffers {
             frames,
             groups,
+            stride_words,
             views,
+            strides,
             batches,
             output,
             staging,
@@ -480,14 +537,45 @@ impl GpuRenderer {
         // Sorted by scene so each scene's views are one contiguous run and one dispatch.
         let mut order: Vec<usize> = (0..views.len()).collect();
         order.sort_by_key(|&i| views[i].scene);
+        let mut stride_base = 0usize;
         let gpu_views: Vec<GpuView> = order
             .iter()
-            .map(|&i| GpuView {
-                params: ViewParams::new(&views[i]),
-                frame: i as u32,
-                pad: [0; 3],
+            .map(|&i| {
+                let base = stride_base;
+                if self.detail == Detail::Lod {
+                    stride_base += self.scenes[views[i].scene].chunks.len();
+                }
+                GpuView {
+                    params: ViewParams::new(&views[i]),
+                    frame: i as u32,
+                    stride_base: base as u32,
+                    pad: [0; 2],
+                }
             })
             .collect();
+        // The CPU backend's strides, view by view (a few hundred chunks each).
+        let strides: Vec<u32> = if self.detail == Detail::Lod {
+            let per_view: Vec<Vec<u32>> = gpu_views
+                .par_iter()
+                .zip(order.par_iter())
+                .map(|(g, &i)| {
+                    let scene = &self.scenes[views[i].scene];
+                    let mut out = Vec::new();
+                    lod::strides(
+                        &g.params,
+                        &scene.chunks,
+                        &scene.surfaces,
+                        scene.points as usize,
+                        Detail::Lod,
+                        &mut out,
+                    );
+                    out
+                })
+                .collect();
+            per_view.concat()
+        } else {
+            Vec::new()
+        };
         let mut runs: Vec<(usize, GpuBatch)> = Vec::new();
         for (k, &i) in order.iter().enumerate() {
             let scene = views[i].scene;
@@ -504,13 +592,17 @@ impl GpuRenderer {
                 )),
             }
         }
-        self.ensure_buffers(views.len(), runs.len());
+        self.ensure_buffers(views.len(), runs.len(), strides.len());
         let Some(buf) = &self.buffers else {
             return Err(RenderError::Gpu("frame buffers missing".into()));
         };
 
         self.queue
             .write_buffer(&buf.views, 0, bytemuck::cast_slice(&gpu_views));
+        if !strides.is_empty() {
+            self.queue
+                .write_buffer(&buf.strides, 0, bytemuck::cast_slice(&strides));
+        }
         let mut batch_bytes = vec![0u8; runs.len() * self.batch_stride as usize];
         for (k, (_, b)) in runs.iter().enumerate() {
             let at = k * self.batch_stride as usize;
@@ -655,6 +747,8 @@ impl Renderer for GpuRenderer {
             });
             Ok(Scene {
                 points: n as u32,
+                chunks: cloud.chunks().to_vec(),
+                surfaces: cloud.chunk_surfaces().to_vec(),
                 bind_group,
             })
         })?;

@@ -20,6 +20,7 @@
 
 pub mod cpu;
 pub mod gpu;
+pub mod lod;
 pub mod parity;
 mod view;
 
@@ -28,6 +29,7 @@ use std::sync::Arc;
 pub use cpu::CpuRenderer;
 pub use gpu::GpuOptions;
 pub use gpu::GpuRenderer;
+pub use lod::Detail;
 pub use view::{View, ViewParams};
 
 use crate::points::PointCloud;
@@ -149,22 +151,32 @@ pub trait Renderer: Send {
     fn render(&mut self, views: &[View], out: &mut RgbdBatch) -> Result<(), RenderError>;
 }
 
-/// Creates a renderer of the given kind for `width`×`height` images.
+/// Creates a renderer of the given kind for `width`×`height` images that draws every point.
 ///
 /// `Auto` takes a wgpu adapter only if it is a real GPU (not a CPU/software adapter), and logs
 /// its choice.
 pub fn create(kind: RendererKind, width: u32, height: u32) -> Result<Box<dyn Renderer>, RenderError> {
+    create_with_detail(kind, width, height, Detail::Exact)
+}
+
+/// [`create`] at a level of detail (`render::lod`).
+pub fn create_with_detail(
+    kind: RendererKind,
+    width: u32,
+    height: u32,
+    detail: Detail,
+) -> Result<Box<dyn Renderer>, RenderError> {
     match kind {
-        RendererKind::Cpu => Ok(Box::new(CpuRenderer::new(width, height))),
-        RendererKind::Wgpu => Ok(Box::new(GpuRenderer::new(width, height, false)?)),
-        RendererKind::Auto => match GpuRenderer::new(width, height, true) {
+        RendererKind::Cpu => Ok(Box::new(CpuRenderer::with_detail(width, height, detail))),
+        RendererKind::Wgpu => Ok(Box::new(GpuRenderer::with_detail(width, height, false, detail)?)),
+        RendererKind::Auto => match GpuRenderer::with_detail(width, height, true, detail) {
             Ok(gpu) => {
                 tracing::info!("renderer auto: using {}", gpu.name());
                 Ok(Box::new(gpu))
             }
             Err(e) => {
                 tracing::info!("renderer auto: using cpu ({e})");
-                Ok(Box::new(CpuRenderer::new(width, height)))
+                Ok(Box::new(CpuRenderer::with_detail(width, height, detail)))
             }
         },
     }

@@ -1,5 +1,6 @@
 //! Parity of two renders of the same views: the bounds the CPU and wgpu backends are held to
-//! (`tests/gpu_parity.rs` on lavapipe, `ecmsim bench render --check-parity` on a real GPU).
+//! (`tests/gpu_parity.rs` on lavapipe, `ecmsim bench render --check-parity` on a real GPU), and
+//! the looser ones a level-of-detail render is held to against the exact one ([`quality`]).
 
 use serde::Serialize;
 
@@ -93,6 +94,102 @@ pub fn compare(reference: &RgbdBatch, other: &RgbdBatch) -> Parity {
     p
 }
 
+/// A level-of-detail render's median absolute depth error at pixels both renders cover (mm)…
+pub const LOD_MAX_MEDIAN_DEPTH_MM: f64 = 0.2;
+/// …the fraction of pixels that are covered in both or empty in both…
+pub const LOD_MIN_VALID_AGREEMENT: f64 = 0.995;
+/// …and its RGB PSNR against the exact render (dB), over every pixel of every frame.
+pub const LOD_MIN_PSNR_DB: f64 = 35.0;
+
+/// How close an approximate render (level of detail) is to the exact one.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct Quality {
+    /// Frames compared.
+    pub frames: usize,
+    /// Median |depth − exact depth| over the pixels both cover (mm).
+    pub median_abs_depth_mm: f64,
+    /// 99th percentile of the same (mm).
+    pub p99_abs_depth_mm: f64,
+    /// Fraction of pixels covered in both or in neither.
+    pub valid_agreement: f64,
+    /// RGB peak signal-to-noise ratio (dB; infinite for identical images).
+    pub psnr_db: f64,
+    /// Each bound broken (empty: within all of them).
+    pub failures: Vec<String>,
+}
+
+impl Quality {
+    /// Whether every bound holds.
+    pub fn ok(&self) -> bool {
+        self.failures.is_empty()
+    }
+}
+
+/// Compares an approximate render with the `exact` one of the same views, against the `LOD_*`
+/// bounds.
+pub fn quality(exact: &RgbdBatch, other: &RgbdBatch) -> Quality {
+    let mut q = Quality {
+        frames: exact.frames,
+        ..Default::default()
+    };
+    let shape = |b: &RgbdBatch| (b.width, b.height, b.frames);
+    if shape(exact) != shape(other) {
+        q.failures.push(format!(
+            "shapes differ: {:?} and {:?}",
+            shape(exact),
+            shape(other)
+        ));
+        return q;
+    }
+    let mut errors: Vec<f32> = exact
+        .depth
+        .iter()
+        .zip(&other.depth)
+        .filter(|(a, b)| **a > 0.0 && **b > 0.0)
+        .map(|(a, b)| (a - b).abs())
+        .collect();
+    let agree = exact
+        .depth
+        .iter()
+        .zip(&other.depth)
+        .filter(|(a, b)| (**a > 0.0) == (**b > 0.0))
+        .count();
+    q.valid_agreement = agree as f64 / exact.depth.len().max(1) as f64;
+    errors.sort_by(f32::total_cmp);
+    let at = |f: f64| errors.get(((errors.len() as f64 * f) as usize).min(errors.len().saturating_sub(1)));
+    q.median_abs_depth_mm = at(0.5).map_or(0.0, |&e| e as f64);
+    q.p99_abs_depth_mm = at(0.99).map_or(0.0, |&e| e as f64);
+    let sse: f64 = exact
+        .rgb
+        .iter()
+        .zip(&other.rgb)
+        .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
+        .sum();
+    let mse = sse / exact.rgb.len().max(1) as f64;
+    q.psnr_db = if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (255.0f64 * 255.0 / mse).log10()
+    };
+    if q.median_abs_depth_mm > LOD_MAX_MEDIAN_DEPTH_MM {
+        q.failures.push(format!(
+            "median depth error {:.3} mm > {LOD_MAX_MEDIAN_DEPTH_MM} mm",
+            q.median_abs_depth_mm
+        ));
+    }
+    if q.valid_agreement < LOD_MIN_VALID_AGREEMENT {
+        q.failures.push(format!(
+            "valid-pixel agreement {:.4} < {LOD_MIN_VALID_AGREEMENT}",
+            q.valid_agreement
+        ));
+    }
+    if q.psnr_db < LOD_MIN_PSNR_DB {
+        q.failures
+            .push(format!("RGB PSNR {:.2} dB < {LOD_MIN_PSNR_DB} dB", q.psnr_db));
+    }
+    q
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -103,6 +200,25 @@ mod tests {
         b.depth.copy_from_slice(depth);
         b.rgb.copy_from_slice(rgb.concat().as_slice());
         b
+    }
+
+    #[test]
+    fn quality_by_hand() {
+        // Four pixels: one depth off by 0.5 mm, one covered only in the other render, one colour
+        // channel off by 51 (= 255 / 5): MSE = 51² / 12, PSNR = 10 log10(12 · 25) = 24.77 dB.
+        let exact = batch(&[50.0, 60.0, 0.0, 70.0], &[[10; 3], [20; 3], [0; 3], [30; 3]]);
+        let other = batch(
+            &[50.0, 60.5, 40.0, 70.0],
+            &[[10; 3], [20; 3], [0; 3], [81, 30, 30]],
+        );
+        let q = quality(&exact, &other);
+        assert_eq!(q.valid_agreement, 0.75);
+        // Errors over the 3 shared pixels: 0, 0, 0.5 → median 0, p99 0.5.
+        assert_eq!((q.median_abs_depth_mm, q.p99_abs_depth_mm), (0.0, 0.5));
+        assert!((q.psnr_db - 10.0 * 300f64.log10()).abs() < 1e-9, "{q:?}");
+        assert_eq!(q.failures.len(), 2, "{q:?}");
+        let same = quality(&exact, &exact.clone());
+        assert!(same.ok() && same.psnr_db.is_infinite() && same.valid_agreement == 1.0);
     }
 
     #[test]

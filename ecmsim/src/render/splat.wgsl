@@ -23,6 +23,10 @@ override guard: u32;
 override fill_ratio: f32;
 // Keys are one u64 per pixel in binding 2 (low word index, high word depth), binding 4 unused.
 override packed_keys: bool = false;
+// Level of detail (`render/lod.rs`): each view's chunks carry a stride in binding 5, and a point
+// is drawn only when its place in its chunk is a multiple of it (0: the chunk is culled).
+override lod: bool = false;
+override chunk_points: u32 = 512u;
 
 const EMPTY: u32 = 0xffffffffu;
 const SPLAT_GROUP: u32 = 256u;
@@ -43,7 +47,8 @@ struct View {
     // Slot of this view's image in the z-buffer and `outputs` (views are sorted by scene, slots are
     // not).
     frame: u32,
-    pad0: u32,
+    // First of this view's chunk strides in `strides` (LOD only).
+    stride_base: u32,
     pad1: u32,
     pad2: u32,
 }
@@ -70,7 +75,18 @@ struct Point {
 @group(0) @binding(4) var<storage, read_write> index_atomic: array<atomic<u32>>;
 @group(0) @binding(4) var<storage, read_write> index_plain: array<u32>;
 
+@group(0) @binding(5) var<storage, read> strides: array<u32>;
+
 @group(1) @binding(0) var<storage, read> points: array<Point>;
+
+// Whether point i is drawn in `view` (always without LOD).
+fn drawn(view: View, i: u32) -> bool {
+    if !lod {
+        return true;
+    }
+    let s = strides[view.stride_base + i / chunk_points];
+    return s != 0u && (i % chunk_points) % s == 0u;
+}
 
 // (pixel, depth bits) of a point, or pixel EMPTY when it is clipped. Same expressions, same
 // evaluation order as `cpu::splat`.
@@ -129,6 +145,9 @@ fn splat_depth(
     let base = frame_base(gid.y);
     let stride = groups.x * SPLAT_GROUP;
     for (var i = gid.x; i < batch.point_count; i += stride) {
+        if !drawn(view, i) {
+            continue;
+        }
         let hit = project(view.proj, points[i].pos);
         if hit.x != EMPTY {
             let k = base + hit.x;
@@ -149,6 +168,9 @@ fn splat_index(
     let base = frame_base(gid.y);
     let stride = groups.x * SPLAT_GROUP;
     for (var i = gid.x; i < batch.point_count; i += stride) {
+        if !drawn(view, i) {
+            continue;
+        }
         let hit = project(view.proj, points[i].pos);
         if hit.x != EMPTY {
             let k = base + hit.x;
@@ -234,6 +256,9 @@ fn splat_key(
     let base = frame_base(gid.y);
     let stride = groups.x * SPLAT_GROUP;
     for (var i = gid.x; i < batch.point_count; i += stride) {
+        if !drawn(view, i) {
+            continue;
+        }
         let hit = project(view.proj, points[i].pos);
         if hit.x != EMPTY {
             atomicMin(&key_atomic[base + hit.x], (u64(hit.y) << 32u) | u64(i));

@@ -7,7 +7,7 @@ use protocol::{ErrorCode, ErrorReply};
 
 use crate::episode::{EpisodeConfig, EpisodeError, Task};
 use crate::points::PointCloud;
-use crate::render::{self, RenderError, Renderer, RendererKind, RgbdBatch, View};
+use crate::render::{self, Detail, RenderError, Renderer, RendererKind, RgbdBatch, View};
 use crate::scene::SceneSet;
 use crate::trajectory::Trajectory;
 
@@ -62,6 +62,8 @@ pub struct Catalog {
     pub splits: BTreeMap<String, Vec<usize>>,
     /// Never `Auto`: resolved once at construction, so that CPU renderers are never shared.
     kind: RendererKind,
+    /// The level of detail every renderer draws at.
+    detail: Detail,
     /// wgpu renderers are shared per image size (scenes are uploaded once per size); CPU
     /// renderers are cheap and made per group, so groups render concurrently.
     shared: Mutex<Vec<((u32, u32), SharedHandle)>>,
@@ -98,8 +100,15 @@ impl Catalog {
             scenes,
             splits,
             kind,
+            detail: Detail::Exact,
             shared: Mutex::new(Vec::new()),
         })
+    }
+
+    /// The same catalog with renderers that draw at `detail` (`render::lod`; exact by default).
+    pub fn with_detail(mut self, detail: Detail) -> Catalog {
+        self.detail = detail;
+        self
     }
 
     /// The digest of a list of scenes (16 hex digits): their digests in order, folded.
@@ -163,7 +172,7 @@ impl Catalog {
     /// A renderer of the given size with every scene added (slot = scene index).
     pub fn renderer(&self, width: u32, height: u32) -> Result<Box<dyn Renderer>, RenderError> {
         let make = || -> Result<Box<dyn Renderer>, RenderError> {
-            let mut r = render::create(self.kind, width, height)?;
+            let mut r = render::create_with_detail(self.kind, width, height, self.detail)?;
             for s in &self.scenes {
                 r.add_scene(s.cloud.clone())?;
             }

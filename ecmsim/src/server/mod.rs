@@ -27,7 +27,7 @@ pub use catalog::Catalog;
 pub use group::mix;
 pub use handlers::{Encoder, VecEncoder, handle};
 
-use crate::render::RendererKind;
+use crate::render::{Detail, RendererKind};
 use crate::scene::SceneSet;
 use registry::Registry;
 
@@ -38,6 +38,8 @@ pub struct ServerConfig {
     pub scenes: PathBuf,
     /// Renderer backend.
     pub renderer: RendererKind,
+    /// Level of detail of every render (`render::lod`).
+    pub detail: Detail,
     /// Key namespace: `ecmsim/<namespace>/<method>`.
     pub namespace: String,
     /// Worker threads taking requests.
@@ -79,6 +81,7 @@ impl Default for ServerConfig {
         Self {
             scenes: PathBuf::new(),
             renderer: RendererKind::Auto,
+            detail: Detail::Exact,
             namespace: keys::DEFAULT_NAMESPACE.into(),
             workers: 8,
             max_envs_per_group: 1024,
@@ -135,7 +138,7 @@ impl Server {
             )));
         }
         let set = SceneSet::load(&config.scenes)?;
-        let catalog = Catalog::new(set, config.renderer)?;
+        let catalog = Catalog::new(set, config.renderer)?.with_detail(config.detail);
         let renderer_name = catalog
             .renderer(config.default_width, config.default_height)
             .map_err(|e| ServerError::Config(format!("renderer: {e}")))?
