@@ -3,7 +3,7 @@
 #     run(command="bash bench/gpu_check.sh", carry=[".gpu"], timeout_s=540)
 # Nothing is built or fetched there. Stage 1: the loaders unpacked, CPU/wgpu parity on the real
 # adapter (`bench render --check-parity`, which fails the script when a bound breaks), wgpu
-# throughput at large batches beside the CPU backend. Stage 2, when the wheels came along: a
+# throughput at large batches beside the CPU backend, each exact and with level of detail. Stage 2, when the wheels came along: a
 # short paper-preset (160x128) training run and its evaluation, to show the preset runs there.
 # Results (at most 8 files, the device's limit) go to $OUT, or out/gpu_check elsewhere. Here, on
 # lavapipe: GPU_CHECK_BATCHES=16 GPU_CHECK_PYTHON=.venv/bin/python bash bench/gpu_check.sh
@@ -25,8 +25,9 @@ mkdir -p -m 700 "$XDG_RUNTIME_DIR"
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1 || true
 "$bin" scenes generate --count 8 --test 2 --seed 0 --out "$work/scenes" > /dev/null
 "$bin" bench render --scenes "$work/scenes" --renderer wgpu --batch "${GPU_CHECK_BATCHES:-64,256,1024,4096}" \
-  --seconds 3 --json --check-parity > "$out/wgpu.json"
-"$bin" bench render --scenes "$work/scenes" --renderer cpu --batch 64 --seconds 3 --json > "$out/cpu.json"
+  --detail exact,lod --seconds 3 --json --check-parity > "$out/wgpu.json"
+"$bin" bench render --scenes "$work/scenes" --renderer cpu --batch 64 --detail exact,lod --seconds 3 --json \
+  > "$out/cpu.json"
 cat "$out/gpu.txt" "$out/wgpu.json" "$out/cpu.json"
 py=${GPU_CHECK_PYTHON:-python3}
 if [ -d .gpu/whl ]; then
