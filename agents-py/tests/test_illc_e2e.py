@@ -26,6 +26,19 @@ def test_every_algorithm_trains_and_evaluates(client, tmp_path, algo):
         assert [int(x["iteration"]) for x in rows] == [1, 2]
 
 
+def test_a_foveated_run_trains_and_evaluates(client, tmp_path):
+    # Rendered at 32×32: the encoder sees the whole view at 16×16 and its centre 16×16, through a
+    # conv stack each, in BC, the adversarial phase (spatial keypoints, as the cpu preset) and
+    # evaluation.
+    cfg = replace(preset("tiny"), width=32, height=32, fovea=True, pool="spatial", bc_goal_coef=1.0)
+    train(cfg, client, tmp_path / "fovea")
+    net, saved = load_policy(tmp_path / "fovea")
+    assert saved.fovea and net.encoder.fovea_conv is not None
+    r = evaluate(client, net_policy(net), split="test", episodes=2, num_envs=4, width=32, height=32)
+    assert all(m["episodes"] == 2 for m in r["per_scene"].values())
+    assert [int(x["iteration"]) for x in csv.DictReader(open(tmp_path / "fovea" / "log.csv"))] == [1, 2]
+
+
 def test_bc_term_during_ppo_is_logged(client, tmp_path):
     cfg = replace(preset("tiny"), bc_coef=1.0, iterations=3)
     train(cfg, client, tmp_path / "run")
