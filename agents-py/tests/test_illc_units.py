@@ -278,7 +278,7 @@ def test_across_runs_is_the_spread_of_run_means(tmp_path, capsys):
 
 
 def test_reward_scale_stays_finite_when_d_is_constant():
-    from ecmsim_agents.illc.train import RunningStd
+    from ecmsim_agents.illc.adversarial import RunningStd
 
     rs = RunningStd()
     rs.update(torch.full((100,), -0.69))

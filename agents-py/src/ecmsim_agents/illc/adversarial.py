@@ -23,7 +23,8 @@ GAIL (Ho & Ermon 2016): ``D(s, a) = σ(d(s, a))``, expert 1, policy 0.
 
 Both take a ``Transitions`` batch and read what they use (AIRL: states, next states, terminals and
 log π; GAIL: states and actions). ``update_discriminator`` is one iteration's training of either,
-with an optional gradient penalty; ``rollout_reward`` is the policy's reward of a rollout.
+with an optional gradient penalty; ``rollout_reward`` is the policy's reward ``log D`` of a
+rollout, and ``shaped_rewards`` that reward as PPO takes it (scaled, clipped, absorbing terminals).
 """
 
 from __future__ import annotations
@@ -163,6 +164,62 @@ def rollout_reward(disc: nn.Module, t: Transitions, chunk: int = 1024) -> torch.
             )  # fmt: skip
         )
     return torch.cat(out)
+
+
+class RunningStd:
+    """Running standard deviation of every reward seen (Welford, merged per batch)."""
+
+    def __init__(self):
+        self.n, self.mean, self.m2 = 0, 0.0, 0.0
+
+    def update(self, x: torch.Tensor) -> None:
+        """Adds a batch."""
+        k, mu, var = x.numel(), float(x.mean()), float(x.var(unbiased=False))
+        delta, total = mu - self.mean, self.n + k
+        self.mean += delta * k / total
+        self.m2 += var * k + delta**2 * self.n * k / total
+        self.n = total
+
+    @property
+    def std(self) -> float:
+        """The standard deviation (1 before any data)."""
+        return (self.m2 / self.n) ** 0.5 + 1e-8 if self.n > 1 else 1.0
+
+    def scale(self, norm: str) -> float:
+        """What rewards are divided by: ``std``, or ``std_or_mean`` = max(std, |mean|), which stays
+        finite when D is nearly constant (then ``log D`` / std sat at the clip on every step and
+        the clip hid whatever D learned later; docs/results.md, the β = 0 probe)."""
+        if norm == "std":
+            return self.std
+        if norm == "std_or_mean":
+            return max(self.std, abs(self.mean))  # 1 before any data, as std
+        raise ValueError(f"reward_norm={norm!r}: expected 'std' or 'std_or_mean'")
+
+
+def shaped_rewards(
+    disc: nn.Module,
+    flat: TensorDict,
+    use_depth: bool,
+    scale: RunningStd,
+    norm: str,
+    clip: float,
+    max_steps: int,
+) -> torch.Tensor:
+    """The policy's reward of every transition of a flattened rollout, as PPO sees it.
+
+    ``log D`` ≤ 0 under the updated discriminator, divided by its running scale (``norm``; not
+    centred: its sign is what makes reaching the goal early worth it) and clipped at ``-clip``
+    (it spans orders of magnitude as D sharpens). Absorbing terminals: success ends the
+    (non-positive) rewards; leaving the scene costs ``clip`` for every step left to
+    ``max_steps``, so it is never a way out. ``scale`` is updated with this rollout first.
+    """
+    reward = rollout_reward(disc, rollout_transitions(flat, use_depth))
+    scale.update(reward)
+    reward = (reward / scale.scale(norm)).clamp(min=-clip)
+    nxt = flat["next"]
+    failed = nxt["terminated"].reshape(-1) & ~nxt["success"].reshape(-1)
+    left = (max_steps - nxt["episode_steps"].reshape(-1)).clamp(min=0)
+    return reward - clip * failed.float() * left.float()
 
 
 class AIRL(nn.Module):

@@ -62,6 +62,32 @@ def gae(
     return adv.squeeze(-1), target.squeeze(-1)
 
 
+@torch.no_grad()
+def set_advantages(
+    net: ActorCritic,
+    flat: TensorDict,
+    reward: torch.Tensor,
+    shape: tuple[int, int],
+    gamma: float,
+    lmbda: float,
+    use_depth: bool,
+) -> None:
+    """Writes ``advantage`` and ``value_target`` into a flattened ``[N·T]`` rollout of ``shape``
+    ``(N, T)`` with its ``reward``, bootstrapping from ``net``'s value of each next state."""
+    n, t = shape
+    next_value = net(flat["next", "rgb"], flat["next", "depth"] if use_depth else None)[2]
+    adv, target = gae(
+        reward.view(n, t),
+        flat["state_value"].view(n, t),
+        next_value.view(n, t),
+        flat["next", "done"].view(n, t),
+        flat["next", "terminated"].view(n, t),
+        gamma,
+        lmbda,
+    )
+    flat["advantage"], flat["value_target"] = adv.reshape(-1), target.reshape(-1)
+
+
 def ppo_loss(net: ActorCritic, batch: TensorDict, cfg, use_depth: bool, value_only: bool = False):
     """The clipped surrogate + value loss (+ entropy bonus) of one minibatch; returns (loss, stats)."""
     mu, log_std, v = net(batch["rgb"], batch["depth"] if use_depth else None)

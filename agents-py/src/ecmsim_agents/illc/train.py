@@ -26,49 +26,20 @@ from .adversarial import (
     AIRL,
     GAIL,
     PriorFeatureAIRL,
+    RunningStd,
     expert_transitions,
-    rollout_reward,
     rollout_transitions,
+    shaped_rewards,
     update_discriminator,
 )
 from .bc import bc_loss, train_bc
 from .dagger import train_dagger
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic, freeze
-from .ppo import collector_policy, gae, ppo_update
+from .ppo import collector_policy, ppo_update, set_advantages
 from .presets import Config
 from .progress import bar, log_line
 from .scalars import Scalars
-
-
-class RunningStd:
-    """Running standard deviation of every reward seen (Welford, merged per batch)."""
-
-    def __init__(self):
-        self.n, self.mean, self.m2 = 0, 0.0, 0.0
-
-    def update(self, x: torch.Tensor) -> None:
-        """Adds a batch."""
-        k, mu, var = x.numel(), float(x.mean()), float(x.var(unbiased=False))
-        delta, total = mu - self.mean, self.n + k
-        self.mean += delta * k / total
-        self.m2 += var * k + delta**2 * self.n * k / total
-        self.n = total
-
-    @property
-    def std(self) -> float:
-        """The standard deviation (1 before any data)."""
-        return (self.m2 / self.n) ** 0.5 + 1e-8 if self.n > 1 else 1.0
-
-    def scale(self, norm: str) -> float:
-        """What rewards are divided by: ``std``, or ``std_or_mean`` = max(std, |mean|), which stays
-        finite when D is nearly constant (then ``log D`` / std sat at the clip on every step and
-        the clip hid whatever D learned later; docs/results.md, the β = 0 probe)."""
-        if norm == "std":
-            return self.std
-        if norm == "std_or_mean":
-            return max(self.std, abs(self.mean))  # 1 before any data, as std
-        raise ValueError(f"reward_norm={norm!r}: expected 'std' or 'std_or_mean'")
 
 
 def save_atomic(obj, path: Path) -> None:
@@ -375,30 +346,11 @@ def adversarial(
                 cfg.disc_gp,
             )
             d_e, d_p = disc_stats["d_expert"], disc_stats["d_policy"]
-            # Rewards of the whole rollout under the updated discriminator, values, GAE.
-            reward = rollout_reward(disc, rollout_transitions(flat, d))
-            with torch.no_grad():
-                next_value = net(flat["next", "rgb"], flat["next", "depth"] if d else None)[2]
-            # log D ≤ 0, scaled by its running std (not centred: its sign is what makes reaching the
-            # goal early worth it) and clipped below: it spans orders of magnitude as D sharpens.
-            reward_scale.update(reward)
-            reward = (reward / reward_scale.scale(cfg.reward_norm)).clamp(min=-cfg.reward_clip)
-            # Absorbing terminals: success ends the (non-positive) rewards; leaving the scene costs
-            # the worst reward for every step left to the limit, so it is never a way out.
-            nxt = flat["next"]
-            failed = nxt["terminated"].reshape(-1) & ~nxt["success"].reshape(-1)
-            left = (env.group.episode["max_steps"] - nxt["episode_steps"].reshape(-1)).clamp(min=0)
-            reward = reward - cfg.reward_clip * failed.float() * left.float()
-            adv, target = gae(
-                reward.view(n, t),
-                flat["state_value"].view(n, t),
-                next_value.view(n, t),
-                flat["next", "done"].view(n, t),
-                flat["next", "terminated"].view(n, t),
-                cfg.gamma,
-                cfg.lmbda,
+            # The rollout's rewards under the updated discriminator, then its advantages.
+            reward = shaped_rewards(
+                disc, flat, d, reward_scale, cfg.reward_norm, cfg.reward_clip, env.group.episode["max_steps"]
             )
-            flat["advantage"], flat["value_target"] = adv.reshape(-1), target.reshape(-1)
+            set_advantages(net, flat, reward, (n, t), cfg.gamma, cfg.lmbda, d)
             ppo_stats = ppo_update(
                 net, opt_pi, flat, cfg, d, value_only=it < cfg.value_warmup,
                 extra_loss=bc_term if cfg.bc_coef > 0 else None,
