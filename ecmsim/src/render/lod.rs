@@ -111,19 +111,12 @@ pub fn chunk_stride(
     let (mut u0, mut u1, mut v0, mut v1) =
         (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     for c in bounds.corners() {
-        let e = |r: usize| {
-            let row = p.rows[r];
-            row[0] as f64 * c[0] as f64
-                + row[1] as f64 * c[1] as f64
-                + row[2] as f64 * c[2] as f64
-                + row[3] as f64
-        };
-        let w = e(2);
+        let [uh, vh, w] = p.project_f64(c);
         if w < p.near as f64 {
             // Behind or across the near plane: the rectangle is unbounded.
             return 1;
         }
-        let (u, v) = (e(0) / w, e(1) / w);
+        let (u, v) = (uh / w, vh / w);
         u0 = u0.min(u);
         u1 = u1.max(u);
         v0 = v0.min(v);

@@ -83,19 +83,23 @@ impl ViewParams {
         }
     }
 
+    /// The three projection rows at a point, in f64: `(w(u+½+g), w(v+½+g), w)`.
+    pub fn project_f64(&self, c: [f32; 3]) -> [f64; 3] {
+        std::array::from_fn(|r| {
+            let row = self.rows[r];
+            row[0] as f64 * c[0] as f64
+                + row[1] as f64 * c[1] as f64
+                + row[2] as f64 * c[2] as f64
+                + row[3] as f64
+        })
+    }
+
     /// Conservative frustum test: false only when the box is certainly outside the view
     /// (all eight corners beyond one of the six planes, by a margin that covers f32 rounding).
     pub fn may_see(&self, b: &Aabb) -> bool {
         let mut outside = [true; 6];
         for c in b.corners() {
-            let e = |r: usize| {
-                let row = self.rows[r];
-                row[0] as f64 * c[0] as f64
-                    + row[1] as f64 * c[1] as f64
-                    + row[2] as f64 * c[2] as f64
-                    + row[3] as f64
-            };
-            let (uh, vh, w) = (e(0), e(1), e(2));
+            let [uh, vh, w] = self.project_f64(c);
             let margin = 1e-3 * (1.0 + w.abs());
             let tests = [
                 w < self.near as f64 - margin,
