@@ -174,7 +174,11 @@ impl Catalog {
         let make = || -> Result<Box<dyn Renderer>, RenderError> {
             let mut r = render::create_with_detail(self.kind, width, height, self.detail)?;
             for s in &self.scenes {
-                r.add_scene(s.cloud.clone())?;
+                // A scene the device cannot hold is named, at load rather than mid-episode.
+                r.add_scene(s.cloud.clone()).map_err(|e| match e {
+                    RenderError::Gpu(m) => RenderError::Gpu(format!("scene {}: {m}", s.name)),
+                    other => other,
+                })?;
             }
             Ok(r)
         };
