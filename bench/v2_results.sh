@@ -12,7 +12,9 @@
 # gail"); V2_JOBS: seeds trained at once (1; training is bounded by iterations, not wall time,
 # unless a run hits the preset's max_minutes, so sharing the cores changes times, not results);
 # V2_ALGOS may hold `bc` (BC alone, runs `bc-sS`, summarized as "BC"). V2_TRAIN_ARGS: extra `illc train` arguments (e.g. "--set bc_coef=10"); V2_EPISODES_LARGE:
-# evaluation episodes per `test-large` scene (50). With V2_JOBS > 1 set OMP_NUM_THREADS=1: two
+# evaluation episodes per `test-large` scene (50); V2_WEIGHTS: which of each run's weights to
+# evaluate ("policy.pt"; e.g. "prior_ema.pt prior_swa.pt", the BC weight averages, summarized as
+# "BC (prior_ema)" and so on). With V2_JOBS > 1 set OMP_NUM_THREADS=1: two
 # jobs of two torch threads each on two cores ran 3.4 times slower than one.
 # The summary pairs ILLC with its prior by seed (`--compare`: 95 % CI over seeds, then scenes).
 set -euo pipefail
@@ -44,10 +46,14 @@ train_and_eval() {
   [ -f "$run/policy.pt" ] || "$illc" train --algo "$algo" --preset cpu --seed "$s" --server "$endpoint" \
     --out "$run" ${V2_TRAIN_ARGS:-} 2> "$run.log"
   for split in "${splits[@]}"; do
-    local episodes=50
+    local episodes=50 w suffix
     [ "$split" = test-large ] && episodes=${V2_EPISODES_LARGE:-50}
-    [ -f "$run/eval-$split/eval.json" ] || "$illc" eval --run "$run" --split "$split" --episodes "$episodes" \
-      --server "$endpoint" > /dev/null 2>> "$run.log"
+    for w in ${V2_WEIGHTS:-policy.pt}; do
+      suffix=""
+      [ "$w" = policy.pt ] || suffix="-${w%.pt}"
+      [ -f "$run/eval-$split$suffix/eval.json" ] || "$illc" eval --run "$run" --split "$split" \
+        --episodes "$episodes" --weights "$w" --server "$endpoint" > /dev/null 2>> "$run.log"
+    done
   done
 }
 # Only the training jobs are waited for (a bare `wait` would wait for the server too).
@@ -71,9 +77,15 @@ for split in "${splits[@]}"; do
   illc_runs=() prior_runs=() gail_runs=() bc_runs=()
   for d in "$root"/illc-s*/; do [ -d "$d" ] && illc_runs+=("${d}eval-$split") prior_runs+=("${d}eval-$split-prior"); done
   for d in "$root"/gail-s*/; do [ -d "$d" ] && gail_runs+=("${d}eval-$split"); done
-  for d in "$root"/bc-s*/; do [ -d "$d" ] && bc_runs+=("${d}eval-$split"); done
+  for d in "$root"/bc-s*/; do [ -d "${d}eval-$split" ] && bc_runs+=("${d}eval-$split"); done
   rows=()
   [ ${#bc_runs[@]} -gt 0 ] && rows+=("BC=$(join "${bc_runs[@]}")")
+  for w in ${V2_WEIGHTS:-}; do
+    [ "$w" = policy.pt ] && continue
+    avg_runs=()
+    for d in "$root"/bc-s*/; do [ -d "${d}eval-$split-${w%.pt}" ] && avg_runs+=("${d}eval-$split-${w%.pt}"); done
+    [ ${#avg_runs[@]} -gt 0 ] && rows+=("BC (${w%.pt})=$(join "${avg_runs[@]}")")
+  done
   [ ${#prior_runs[@]} -gt 0 ] && rows+=("BC (the ILLC prior)=$(join "${prior_runs[@]}")")
   [ ${#gail_runs[@]} -gt 0 ] && rows+=("GAIL=$(join "${gail_runs[@]}")")
   compare=()

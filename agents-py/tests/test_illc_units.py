@@ -215,6 +215,76 @@ def test_bc_keeps_the_best_validated_epoch():
     assert not all(torch.equal(v, snapshots[1][k]) for k, v in last.items())
 
 
+def _tiny_demos(n: int = 32):
+    from ecmsim_agents.demos import DemoDataset
+
+    z = torch.zeros(n)
+    rgb = torch.randint(0, 255, (n, 16, 16, 3), dtype=torch.uint8)
+    return DemoDataset(rgb, torch.full((n, 16, 16), 50.0), torch.arange(n), torch.arange(n),
+                       torch.rand(n, 6) * 2 - 1, z, z, z, z, ["s"])  # fmt: skip
+
+
+def test_weight_averages_by_hand():
+    from ecmsim_agents.illc.bc import WeightAverages
+
+    net = torch.nn.Linear(1, 1, bias=False)
+    with torch.no_grad():
+        net.weight.fill_(0.0)
+    avg = WeightAverages(net, decay=0.9, epochs=3, swa_epochs=2)
+    for step, w in enumerate([1.0, 2.0, 4.0, 8.0], start=1):
+        with torch.no_grad():
+            net.weight.fill_(w)
+        avg.step(net)
+        if step % 2 == 0:
+            avg.epoch_end(net, step // 2)
+    # Decay min(0.9, (1+t)/(10+t)): 2/11, 3/12, 4/13, 5/14 for t = 1..4.
+    ema = 0.0
+    for t, w in enumerate([1.0, 2.0, 4.0, 8.0], start=1):
+        keep = min(0.9, (1 + t) / (10 + t))
+        ema = keep * ema + (1 - keep) * w
+    assert avg.state("ema")["weight"].item() == pytest.approx(ema, rel=1e-6)
+    # SWA over the last 2 of 3 epochs: epoch 1 (w = 2) is before it, epoch 2 (w = 8) is in it.
+    assert avg.state("swa")["weight"].item() == pytest.approx(8.0)
+    with torch.no_grad():
+        net.weight.fill_(4.0)
+    avg.epoch_end(net, 3)
+    assert avg.state("swa")["weight"].item() == pytest.approx(6.0)
+    with pytest.raises(ValueError, match="unknown weight average"):
+        avg.state("mean")
+    with pytest.raises(ValueError, match="decay"):
+        WeightAverages(net, decay=1.0, epochs=3, swa_epochs=2)
+
+
+def test_bc_averages_leave_the_trajectory_alone_and_can_be_kept():
+    from ecmsim_agents.illc.bc import train_bc
+
+    ds = _tiny_demos()
+
+    def run(**kw):
+        torch.manual_seed(0)
+        net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
+        torch.manual_seed(1)
+        last: dict = {}
+        hist = train_bc(net, ds, epochs=3, lr=1e-2, batch_size=8, last_state=last, **kw)
+        return net, hist, last
+
+    plain, hist, last = run()
+    averages: dict = {}
+    tracked, hist_t, last_t = run(averages=averages)
+    # Tracking the averages changes nothing about the run.
+    assert hist == hist_t
+    assert all(torch.equal(v, last[k]) for k, v in last_t.items())
+    assert set(averages) == {"ema", "swa"}
+    assert not all(torch.equal(v, last[k]) for k, v in averages["ema"].items())
+    # Keeping one: the net ends on it, and the last epoch is still reported.
+    kept, hist_k, last_k = run(average="swa", swa_epochs=2, averages=(both := {}))
+    assert hist_k == hist
+    assert all(torch.equal(v, both["swa"][k]) for k, v in kept.state_dict().items())
+    assert all(torch.equal(v, last[k]) for k, v in last_k.items())
+    with pytest.raises(ValueError, match="weight average"):
+        train_bc(plain, ds, epochs=1, lr=1e-2, batch_size=8, average="polyak")
+
+
 def test_bc_loss_terms_and_which_heads_they_train():
     from ecmsim_agents.illc.bc import bc_loss
 

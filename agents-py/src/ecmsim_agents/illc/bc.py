@@ -1,5 +1,6 @@
 """The prior policy: behaviour cloning on the (SPTA-augmented) demonstrations, with Adam,
-label-preserving augmentation (``augment``) and, optionally, the epoch chosen by a validation score.
+label-preserving augmentation (``augment``) and, optionally, the epoch chosen by a validation score
+or an average of the weights over the run (``WeightAverages``: EMA, or SWA over the last epochs).
 
 Two losses (docs/decisions.md):
 
@@ -78,6 +79,73 @@ def bc_loss(
     return BCLoss((mse + nll if fit_std else mse) + goal_coef * aux, mse, nll, aux)
 
 
+class WeightAverages:
+    """Averages of a net's weights along a BC run, tracked beside it.
+
+    They never feed back into training, so a run that tracks them follows the same trajectory as
+    one that does not:
+
+    * ``ema``: an exponential moving average updated after every optimizer step, with decay
+      ``min(decay, (1 + t) / (10 + t))`` at step ``t`` so that the random initialization is
+      forgotten within the first few hundred steps;
+    * ``swa``: the uniform mean of the weights at the ends of the last ``swa_epochs`` epochs
+      (stochastic weight averaging at the run's own learning rate). The nets have no batch-norm,
+      so the average needs no recomputed statistics.
+
+    Integer buffers are copied, not averaged.
+    """
+
+    def __init__(self, net: torch.nn.Module, decay: float, epochs: int, swa_epochs: int):
+        if not 0.0 <= decay < 1.0:
+            raise ValueError(f"EMA decay {decay} outside [0, 1)")
+        if swa_epochs < 1:
+            raise ValueError(f"swa_epochs={swa_epochs}: expected ≥ 1")
+        self.decay, self.steps = decay, 0
+        self.swa_from = max(1, epochs - swa_epochs + 1)
+        self.ema = {k: v.detach().clone() for k, v in net.state_dict().items()}
+        self.swa: dict[str, torch.Tensor] | None = None
+        self.swa_count = 0
+
+    @torch.no_grad()
+    def step(self, net: torch.nn.Module) -> None:
+        """After an optimizer step: moves the EMA towards the current weights."""
+        self.steps += 1
+        keep = min(self.decay, (1 + self.steps) / (10 + self.steps))
+        for k, v in net.state_dict().items():
+            if v.is_floating_point():
+                self.ema[k].lerp_(v, 1.0 - keep)
+            else:
+                self.ema[k].copy_(v)
+
+    @torch.no_grad()
+    def epoch_end(self, net: torch.nn.Module, epoch: int) -> None:
+        """At the end of epoch ``epoch`` (1-based): adds the weights to the SWA mean once the last
+        ``swa_epochs`` epochs have begun."""
+        if epoch < self.swa_from:
+            return
+        state = net.state_dict()
+        if self.swa is None:
+            self.swa = {k: v.detach().clone() for k, v in state.items()}
+            self.swa_count = 1
+            return
+        self.swa_count += 1
+        for k, v in state.items():
+            if v.is_floating_point():
+                self.swa[k] += (v - self.swa[k]) / self.swa_count
+            else:
+                self.swa[k].copy_(v)
+
+    def state(self, which: str) -> dict[str, torch.Tensor]:
+        """A copy of the ``ema`` or ``swa`` weights (SWA before its first epoch: the EMA's)."""
+        if which not in ("ema", "swa"):
+            raise ValueError(f"unknown weight average {which!r} (ema, swa)")
+        chosen = self.swa if which == "swa" and self.swa is not None else self.ema
+        return copy.deepcopy(chosen)
+
+
+AVERAGES = ("none", "ema", "swa")
+
+
 def train_bc(
     net: ActorCritic,
     demos: DemoDataset,
@@ -93,6 +161,10 @@ def train_bc(
     weight_decay: float = 0.0,
     roll_deg: float = 0.0,
     last_state: dict | None = None,
+    average: str = "none",
+    ema_decay: float = 0.999,
+    swa_epochs: int = 5,
+    averages: dict | None = None,
 ) -> list[dict]:
     """Fits the policy head and encoder to the expert actions with ``loss`` (``mse`` or ``nll``).
 
@@ -105,9 +177,16 @@ def train_bc(
     auxiliary loss, 0 without it), averaged over the epoch, and ``val`` when validating.
     ``last_state``, when given, receives the last epoch's weights (whichever epoch is kept), so that
     the selection rule can be judged without a second run.
+
+    ``average`` (``none``, ``ema`` or ``swa``; ``WeightAverages`` with ``ema_decay`` and
+    ``swa_epochs``): the net keeps that average of its weights instead of an epoch's (the
+    validation score is then only logged). ``averages``, when given, receives both averages as
+    ``{"ema": state, "swa": state}`` whichever is kept, for the same reason as ``last_state``.
     """
     if loss not in ("mse", "nll"):
         raise ValueError(f"unknown BC loss {loss!r} (mse, nll)")
+    if average not in AVERAGES:
+        raise ValueError(f"unknown BC weight average {average!r} ({', '.join(AVERAGES)})")
     if epochs <= 0:
         return []
     use_goal = goal_coef > 0
@@ -123,6 +202,7 @@ def train_bc(
     loader = torch.utils.data.DataLoader(demos, batch_size=batch_size, shuffle=True, drop_last=len(demos) > batch_size)
     history: list[dict] = []
     best = (float("-inf"), None)
+    tracked = WeightAverages(net, ema_decay, epochs, swa_epochs) if average != "none" or averages is not None else None
     progress = bar(epochs * len(loader), "bc", "batch")
     for epoch in range(epochs):
         net.train()
@@ -149,10 +229,14 @@ def train_bc(
             # so that they do not scale down the mean's.
             torch.nn.utils.clip_grad_norm_(clipped, 1.0)
             opt.step()
+            if tracked is not None:
+                tracked.step(net)
             sums["nll"] += nll.item() * len(action)
             sums["mse"] += mse.item() * len(action)
             n += len(action)
             progress.update()
+        if tracked is not None:
+            tracked.epoch_end(net, epoch + 1)
         row = {"epoch": epoch + 1, **{k: v / max(n, 1) for k, v in sums.items()}}
         msg = f"bc epoch {epoch + 1}/{epochs}: mse {row['mse']:.4f}, nll {row['nll']:.3f}"
         if use_goal:
@@ -161,7 +245,7 @@ def train_bc(
             net.eval()
             row["val"] = float(validate(net))
             msg += f", validation {row['val']:.2f}"
-            if row["val"] > best[0]:
+            if row["val"] > best[0] and average == "none":
                 best = (row["val"], copy.deepcopy(net.state_dict()))
         history.append(row)
         if log:
@@ -169,7 +253,13 @@ def train_bc(
     progress.close()
     if last_state is not None:
         last_state.update(copy.deepcopy(net.state_dict()))
-    if best[1] is not None:
+    if averages is not None and tracked is not None:
+        averages.update({"ema": tracked.state("ema"), "swa": tracked.state("swa")})
+    if tracked is not None and average != "none":
+        net.load_state_dict(tracked.state(average))
+        if log:
+            log(f"bc: kept the {average.upper()} of the weights")
+    elif best[1] is not None:
         net.load_state_dict(best[1])
         if log:
             log(f"bc: kept epoch {max(history, key=lambda r: r['val'])['epoch']} (validation {best[0]:.2f})")

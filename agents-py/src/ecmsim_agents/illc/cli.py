@@ -252,6 +252,13 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--record-episodes", type=int, default=2, help="episodes per scene in --record (default 2)")
     e.add_argument("--run", type=Path)
     e.add_argument(
+        "--weights",
+        default="policy.pt",
+        metavar="FILE",
+        help="which of the run's weights to evaluate (default policy.pt; e.g. prior.pt, prior_ema.pt, "
+        "prior_swa.pt, prior_last.pt); results go to eval-SPLIT-NAME",
+    )
+    e.add_argument(
         "--baseline",
         choices=["expert", "random", "servo"],
         help="servo: the image-only visual servo (RGB-D and intrinsics only), at 160x128",
@@ -306,6 +313,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "view":
         return _view(args)
     run = getattr(args, "run", None)
+    weights = getattr(args, "weights", "policy.pt")
+    if args.command == "eval" and run is not None and weights != "policy.pt" and not (run / weights).is_file():
+        print(f"illc eval: {run} holds no {weights}", file=sys.stderr)
+        return 1
     if args.command in ("eval", "plots") and run is not None and not (run / "policy.pt").is_file():
         print(f"illc {args.command}: {run} holds no trained policy (no policy.pt): train it first with "
               f"`illc train --out {run}`", file=sys.stderr)  # fmt: skip
@@ -390,12 +401,15 @@ def _run(args) -> int:
         elif args.command == "eval":
             record = _recorder(args)
             if args.run:
-                r = _eval_run(client, args.run, args.split, args.episodes, head=args.head, out=args.out, record=record)
-                algo = load_policy(args.run)[1].algo
+                r = _eval_run(
+                    client, args.run, args.split, args.episodes, file=args.weights, head=args.head, out=args.out,
+                    record=record,
+                )  # fmt: skip
+                algo = load_policy(args.run, args.weights)[1].algo
                 name = algo + (" (goal head)" if args.head == "goal" else "")
                 # The BC prior of an ILLC run is the BC baseline: evaluated beside it (a BC run's
                 # prior is its policy).
-                if (args.run / "prior.pt").exists() and algo != "bc":
+                if (args.run / "prior.pt").exists() and algo != "bc" and args.weights == "policy.pt":
                     _eval_run(
                         client, args.run, args.split, args.episodes, "BC (prior)", "prior.pt", args.head, args.out
                     )

@@ -59,6 +59,16 @@ class Config:
     """Which BC epoch the prior keeps: ``validation`` (the best on the held-out scenes, when there
     are any) or ``last``. Validation over 8 scenes × 20 episodes is noisy enough to pick a worse
     epoch (docs/results.md, "Learning v2"); the held-out scenes still guard the adversarial phase."""
+    bc_average: str = "none"
+    """Weights the prior keeps instead of an epoch's: ``none``, ``ema`` (an exponential moving
+    average over the optimizer steps) or ``swa`` (the mean of the last ``bc_swa_epochs`` epochs'
+    ends); see ``bc.WeightAverages``. Every BC run also writes both as ``prior_ema.pt`` and
+    ``prior_swa.pt``, so that the choice can be judged without a second run."""
+    bc_ema_decay: float = 0.999
+    """Decay of the EMA per optimizer step (0.999: a horizon of about 1000 steps, 3 epochs of the
+    cpu preset)."""
+    bc_swa_epochs: int = 5
+    """Epochs whose final weights SWA averages (the last ones)."""
     val_every: int = 10
     """Adversarial iterations between validations."""
     bc_mirror: bool = False

@@ -32,7 +32,7 @@ from .adversarial import (
     shaped_rewards,
     update_discriminator,
 )
-from .bc import bc_loss, train_bc
+from .bc import AVERAGES, bc_loss, train_bc
 from .dagger import train_dagger
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic, freeze
@@ -144,6 +144,8 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
     """:func:`train` with its scalar logger open."""
     if cfg.bc_select not in ("validation", "last"):
         raise ValueError(f"bc_select={cfg.bc_select!r}: expected 'validation' or 'last'")
+    if cfg.bc_average not in AVERAGES:
+        raise ValueError(f"bc_average={cfg.bc_average!r}: expected one of {', '.join(AVERAGES)}")
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     torch.manual_seed(cfg.seed)
@@ -169,6 +171,7 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
     if phase == "bc":
         if cfg.algo in ("illc", "bc", "dagger"):
             last: dict = {}
+            averages: dict = {}
             hist = train_bc(
                 net,
                 demos,
@@ -184,6 +187,10 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
                 weight_decay=cfg.bc_weight_decay,
                 roll_deg=cfg.bc_roll_deg,
                 last_state=last,
+                average=cfg.bc_average,
+                ema_decay=cfg.bc_ema_decay,
+                swa_epochs=cfg.bc_swa_epochs,
+                averages=averages,
             )
             with open(out / "bc_log.csv", "w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=list(hist[0]) if hist else ["epoch", "nll"])
@@ -196,6 +203,9 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
             if cfg.bc_select == "validation" and validate is not None:
                 # The last epoch beside the validated one: `bc_select=last` without a second run.
                 save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": last}, out / "prior_last.pt")
+            # The weight averages beside the kept weights: `bc_average` judged without a second run.
+            for which, state in averages.items():
+                save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": state}, out / f"prior_{which}.pt")
         phase = {"bc": "done", "dagger": "dagger"}.get(cfg.algo, "adversarial")
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
     if phase == "dagger":
