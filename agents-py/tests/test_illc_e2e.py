@@ -169,6 +169,16 @@ def test_cli_train_and_eval(server, tmp_path, capsys):
                  "--out", str(other)]) == 0  # fmt: skip
     assert (other / "eval-test" / "eval.json").exists() and (other / "eval-test-prior" / "eval.json").exists()
     assert sorted(p.name for p in (tmp_path / "r").iterdir()) == before
+    # The BC weight averages are written beside the prior, and --weights evaluates one of them
+    # (alone: the prior's evaluation is for policy.pt).
+    for which in ("ema", "swa"):
+        net, cfg = load_policy(tmp_path / "r", f"prior_{which}.pt")
+        assert cfg.algo == "bc" and set(net.state_dict()) == set(load_policy(tmp_path / "r")[0].state_dict())
+    assert main(["eval", "--run", str(tmp_path / "r"), "--episodes", "2", "--server", server.endpoint,
+                 "--weights", "prior_ema.pt", "--out", str(tmp_path / "avg")]) == 0  # fmt: skip
+    assert sorted(p.name for p in (tmp_path / "avg").iterdir()) == ["eval-test-prior_ema"]
+    assert main(["eval", "--run", str(tmp_path / "r"), "--weights", "nope.pt", "--server", server.endpoint]) == 1
+    assert "holds no nope.pt" in capsys.readouterr().err
 
 
 def test_plots(server, tmp_path):
