@@ -90,12 +90,12 @@ impl PointCloud {
             cloud.z.push(p[2]);
             cloud.rgb.push(pack_rgb(colors[i as usize]));
         }
-        cloud.chunks = (0..n.div_ceil(CHUNK))
-            .map(|c| cloud.bounds_of(c * CHUNK..((c + 1) * CHUNK).min(n)))
+        let chunks = 0..n.div_ceil(CHUNK);
+        cloud.chunks = chunks
+            .clone()
+            .map(|c| cloud.bounds_of(cloud.chunk_range(c)))
             .collect();
-        cloud.surfaces = (0..n.div_ceil(CHUNK))
-            .map(|c| cloud.surface_of(c * CHUNK..((c + 1) * CHUNK).min(n)))
-            .collect();
+        cloud.surfaces = chunks.map(|c| cloud.surface_of(cloud.chunk_range(c))).collect();
         cloud
     }
 
@@ -168,6 +168,12 @@ impl PointCloud {
     /// Bounding boxes of consecutive runs of [`CHUNK`] points.
     pub fn chunks(&self) -> &[Aabb] {
         &self.chunks
+    }
+
+    /// Storage indices of chunk `c`'s points (the last chunk may be short).
+    pub fn chunk_range(&self, c: usize) -> std::ops::Range<usize> {
+        let start = (c * CHUNK).min(self.len());
+        start..(start + CHUNK).min(self.len())
     }
 
     /// The surface each chunk's points sample, for the level of detail.

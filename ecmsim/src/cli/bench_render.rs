@@ -103,16 +103,9 @@ fn drawn_points(scenes: &[&Scene], views: &[View], detail: Detail) -> (f64, f64)
     for v in views {
         let cloud = &scenes[v.scene].cloud;
         let p = ecmsim::render::ViewParams::new(v);
-        ecmsim::render::lod::strides(
-            &p,
-            cloud.chunks(),
-            cloud.chunk_surfaces(),
-            cloud.len(),
-            detail,
-            &mut strides,
-        );
+        ecmsim::render::lod::strides(&p, cloud, detail, &mut strides);
         for (c, &s) in strides.iter().enumerate() {
-            let n = (cloud.len() - c * ecmsim::points::CHUNK).min(ecmsim::points::CHUNK);
+            let n = cloud.chunk_range(c).len();
             if s != ecmsim::render::lod::CULLED {
                 drawn += n.div_ceil(s as usize);
                 visible += n;

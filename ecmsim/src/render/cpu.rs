@@ -9,7 +9,7 @@ use super::lod::{self, CULLED, Detail};
 use super::{
     EMPTY_KEY, FILL_RATIO, GUARD, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views, zbuf_size,
 };
-use crate::points::{CHUNK, PointCloud, unpack_rgb};
+use crate::points::{PointCloud, unpack_rgb};
 
 /// Renders on the CPU with rayon (the fast path on machines without a GPU).
 #[derive(Debug)]
@@ -67,14 +67,7 @@ impl Renderer for CpuRenderer {
                 |(zbuf, strides), ((view, rgb), depth)| {
                     let cloud = &self.scenes[view.scene];
                     let params = ViewParams::new(view);
-                    lod::strides(
-                        &params,
-                        cloud.chunks(),
-                        cloud.chunk_surfaces(),
-                        cloud.len(),
-                        self.detail,
-                        strides,
-                    );
+                    lod::strides(&params, cloud, self.detail, strides);
                     splat_strided(cloud, &params, strides, zbuf);
                     resolve(cloud, zbuf, w, h, rgb, depth);
                 },
@@ -99,14 +92,7 @@ pub fn zbuf_len(width: u32, height: u32) -> usize {
 /// stride `p.width`), keeping the smallest key.
 pub fn splat(cloud: &PointCloud, p: &ViewParams, zbuf: &mut [u64]) {
     let mut strides = Vec::new();
-    lod::strides(
-        p,
-        cloud.chunks(),
-        cloud.chunk_surfaces(),
-        cloud.len(),
-        Detail::Exact,
-        &mut strides,
-    );
+    lod::strides(p, cloud, Detail::Exact, &mut strides);
     splat_strided(cloud, p, &strides, zbuf)
 }
 
@@ -143,8 +129,8 @@ fn splat_portable(cloud: &PointCloud, p: &ViewParams, strides: &[u32], zbuf: &mu
         if stride == CULLED {
             continue;
         }
-        let start = c * CHUNK;
-        let end = (start + CHUNK).min(xs.len());
+        let chunk = cloud.chunk_range(c);
+        let (start, end) = (chunk.start, chunk.end);
         if stride > 1 {
             splat_thinned(cloud, p, start..end, stride as usize, trash, zbuf);
             continue;

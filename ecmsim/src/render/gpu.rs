@@ -17,7 +17,7 @@ use wgpu::util::DeviceExt;
 
 use super::lod::{self, Detail};
 use super::{FILL_RATIO, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views};
-use crate::points::{Aabb, CHUNK, PointCloud, unpack_rgb};
+use crate::points::{CHUNK, PointCloud, unpack_rgb};
 
 const SHADER: &str = include_str!("splat.wgsl");
 
@@ -93,10 +93,8 @@ struct GpuBatch {
 
 /// A scene resident on the device.
 struct Scene {
-    points: u32,
-    /// The cloud's chunk bounds, for the per-view strides.
-    chunks: Vec<Aabb>,
-    surfaces: Vec<crate::points::Surface>,
+    /// The host copy, shared with the catalog: its chunks give the per-view strides.
+    cloud: Arc<PointCloud>,
     bind_group: wgpu::BindGroup,
 }
 
@@ -543,7 +541,7 @@ impl GpuRenderer {
             .map(|&i| {
                 let base = stride_base;
                 if self.detail == Detail::Lod {
-                    stride_base += self.scenes[views[i].scene].chunks.len();
+                    stride_base += self.scenes[views[i].scene].cloud.chunks().len();
                 }
                 GpuView {
                     params: ViewParams::new(&views[i]),
@@ -561,14 +559,7 @@ impl GpuRenderer {
                 .map(|(g, &i)| {
                     let scene = &self.scenes[views[i].scene];
                     let mut out = Vec::new();
-                    lod::strides(
-                        &g.params,
-                        &scene.chunks,
-                        &scene.surfaces,
-                        scene.points as usize,
-                        Detail::Lod,
-                        &mut out,
-                    );
+                    lod::strides(&g.params, &scene.cloud, Detail::Lod, &mut out);
                     out
                 })
                 .collect();
@@ -586,7 +577,7 @@ impl GpuRenderer {
                     GpuBatch {
                         view_base: k as u32,
                         view_count: 1,
-                        point_count: self.scenes[scene].points,
+                        point_count: self.scenes[scene].cloud.len() as u32,
                         pad: 0,
                     },
                 )),
@@ -746,9 +737,7 @@ impl Renderer for GpuRenderer {
                 }],
             });
             Ok(Scene {
-                points: n as u32,
-                chunks: cloud.chunks().to_vec(),
-                surfaces: cloud.chunk_surfaces().to_vec(),
+                cloud: cloud.clone(),
                 bind_group,
             })
         })?;

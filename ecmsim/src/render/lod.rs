@@ -18,7 +18,7 @@
 //! their parity; a drawn point keeps its index, so ties resolve as in the exact render.
 
 use super::ViewParams;
-use crate::points::{Aabb, CHUNK, Surface};
+use crate::points::{Aabb, CHUNK, PointCloud, Surface};
 
 /// How much of a cloud a frame draws.
 #[derive(
@@ -143,9 +143,20 @@ pub fn chunk_stride(
     stride
 }
 
-/// Strides of every chunk of a cloud (`chunks` bounds, `surfaces`, `points` in all) in one view
-/// (see [`chunk_stride`]).
-pub fn strides(
+/// Strides of every chunk of `cloud` in one view (see [`chunk_stride`]), into `out`.
+pub fn strides(p: &ViewParams, cloud: &PointCloud, detail: Detail, out: &mut Vec<u32>) {
+    strides_of(
+        p,
+        cloud.chunks(),
+        cloud.chunk_surfaces(),
+        cloud.len(),
+        detail,
+        out,
+    )
+}
+
+/// [`strides`] from a cloud's parts: `chunks` bounds, `surfaces`, `points` in all.
+fn strides_of(
     p: &ViewParams,
     chunks: &[Aabb],
     surfaces: &[Surface],
@@ -285,7 +296,7 @@ mod tests {
         let mut out = Vec::new();
         // One pixel each (area 0): 512 points thin to the cap; the second chunk's 2 points keep
         // both (2 / 2 = 1 < 1.5).
-        strides(&p, &chunks, &[facing(0.0); 2], CHUNK + 2, Detail::Lod, &mut out);
+        strides_of(&p, &chunks, &[facing(0.0); 2], CHUNK + 2, Detail::Lod, &mut out);
         assert_eq!(out, vec![MAX_STRIDE, 1]);
     }
 }
