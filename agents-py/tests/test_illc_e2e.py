@@ -155,6 +155,30 @@ def test_interrupted_runs_resume(client, tmp_path):
     assert [int(x["iteration"]) for x in csv.DictReader(open(early / "log.csv"))] == [1]
 
 
+def test_a_run_starts_from_another_runs_prior(client, tmp_path):
+    cfg = replace(preset("tiny"), iterations=1)
+    bc = train(replace(cfg, algo="bc"), client, tmp_path / "bc").parent
+    prior = torch.load(bc / "prior.pt", weights_only=False)
+    # GAIL from the same prior: no BC here, the prior is the run's own prior.pt.
+    run = tmp_path / "gail"
+    train(replace(cfg, algo="gail", prior=str(bc / "prior.pt")), client, run)
+    assert not (run / "bc_log.csv").exists() and len(list(csv.DictReader(open(run / "log.csv")))) == 1
+    mine = torch.load(run / "prior.pt", weights_only=False)
+    assert mine["config"] == prior["config"]
+    assert all(torch.equal(v, prior["net"][k]) for k, v in mine["net"].items())
+    # A prior of another shape, or of other held-out scenes, is refused before anything runs.
+    with pytest.raises(ValueError, match=r"does not fit this run: its width=\d+ \(this run: 24\)"):
+        train(replace(cfg, prior=str(bc / "prior.pt"), width=24), client, tmp_path / "w")
+    with pytest.raises(ValueError, match="seed=0 \\(this run: 5\\)"):
+        train(replace(cfg, prior=str(bc / "prior.pt"), seed=5, val_scenes=1), client, tmp_path / "s")
+    with pytest.raises(ValueError, match="with algo=bc"):
+        train(replace(cfg, algo="bc", prior=str(bc / "prior.pt")), client, tmp_path / "b")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a saved prior"):
+        train(replace(cfg, prior=str(tmp_path / "junk.pt")), client, tmp_path / "j")
+    assert not (tmp_path / "w" / "checkpoint.pt").exists()
+
+
 def test_cli_train_and_eval(server, tmp_path, capsys):
     assert main(["train", "--preset", "tiny", "--server", server.endpoint, "--out", str(tmp_path / "r"), "--eval"]) == 0
     assert "| illc |" in capsys.readouterr().out

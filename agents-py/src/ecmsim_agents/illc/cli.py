@@ -106,6 +106,8 @@ def _config(args) -> Config:
     )
     if getattr(args, "algo", None):
         cfg = replace(cfg, algo=args.algo)
+    if getattr(args, "prior", None):
+        cfg = replace(cfg, prior=str(args.prior))
     if args.no_depth:
         cfg = replace(cfg, use_depth=False)
     return apply_sets(cfg, args.set)
@@ -226,6 +228,13 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--preset", choices=list(PRESETS), default="cpu")
     t.add_argument("--out", required=True, type=Path)
     t.add_argument("--eval", action="store_true", help="evaluate on the test split afterwards")
+    t.add_argument(
+        "--prior",
+        type=Path,
+        metavar="PRIOR.pt",
+        help="start from this BC prior (a run's prior.pt) instead of training one: the adversarial phase "
+        "alone (illc, gail, ppo) or DAgger's rounds",
+    )
     t.add_argument(
         "--logger",
         choices=["csv", "tensorboard"],

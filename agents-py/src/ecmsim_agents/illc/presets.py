@@ -83,6 +83,12 @@ class Config:
     ppo_freeze: str = "none"
     """What of the prior the adversarial phase leaves as it is: ``none``, ``conv`` (the conv stack
     and keypoints: PPO moves the MLP and the heads) or ``encoder`` (only the heads move)."""
+    prior: str = ""
+    """A BC prior to start from (a run's ``prior.pt``) instead of training one: the BC phase is
+    skipped, and the file is this run's ``prior.pt``. Its network settings must be this run's, and
+    with validation scenes so must its seed and ``val_scenes`` (the scenes it never saw). Lets
+    every adversarial-phase variant, GAIL included, start from the same prior at the cost of the
+    adversarial phase alone ("" = train the prior as ``algo`` says)."""
     spta_rate: int = 32
     """SPTA paths per training scene (0 = the expert's path only: "w/o SPTA")."""
     bc_epochs: int = 50

@@ -75,6 +75,43 @@ def load_policy(run: Path, file: str = "policy.pt") -> tuple[ActorCritic, Config
     return net, cfg
 
 
+# What a prior must share with the run that starts from it: the network's shape, and the
+# held-out scenes (the validation guard needs scenes the prior never trained on).
+PRIOR_NET_FIELDS = ("width", "height", "use_depth", "use_rgb", "fovea", "channels", "hidden", "pool", "coord_conv",
+                    "strides")  # fmt: skip
+PRIOR_SPLIT_FIELDS = ("seed", "val_scenes")
+
+
+def load_prior(cfg: Config) -> dict:
+    """The ``{"config", "net"}`` of ``cfg.prior``, checked against ``cfg`` (``PRIOR_NET_FIELDS``,
+    the goal head, and with validation scenes ``PRIOR_SPLIT_FIELDS``); a ValueError names what
+    differs."""
+    path = Path(cfg.prior)
+    if cfg.algo == "bc":
+        raise ValueError(f"prior={cfg.prior!r} with algo=bc: a BC run trains its prior; there is nothing left to train")
+    if not path.is_file():
+        raise ValueError(f"prior {path}: no such file (a run's prior.pt)")
+    try:
+        blob = torch.load(path, weights_only=False)
+        theirs = Config(**blob["config"])
+        state = blob["net"]
+    except Exception as e:
+        raise ValueError(f"prior {path}: not a saved prior ({type(e).__name__}: {e})") from e
+    names = list(PRIOR_NET_FIELDS) + (list(PRIOR_SPLIT_FIELDS) if cfg.val_scenes > 0 else [])
+    differ = [
+        f"{f}={getattr(theirs, f)!r} (this run: {getattr(cfg, f)!r})"
+        for f in names
+        if getattr(theirs, f) != getattr(cfg, f)
+    ]
+    if (theirs.bc_goal_coef > 0) != (cfg.bc_goal_coef > 0):
+        differ.append(
+            f"goal head {'with' if theirs.bc_goal_coef > 0 else 'without'} (bc_goal_coef={theirs.bc_goal_coef})"
+        )
+    if differ:
+        raise ValueError(f"prior {path} does not fit this run: its " + ", ".join(differ))
+    return {"config": theirs.to_dict(), "net": state}
+
+
 def validation_split(train_scenes: list[str], cfg: Config) -> tuple[list[str], list[str]]:
     """``(fit, validation)``: ``cfg.val_scenes`` training scenes drawn by ``cfg.seed`` are held out
     (never trained on, by BC or the adversarial phase), the rest is trained on."""
@@ -156,6 +193,8 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         net.load_state_dict(ckpt["net"])
         log(f"resuming {out} at phase {ckpt['phase']}, iteration {ckpt.get('iteration', 0)}")
     phase = ckpt["phase"] if ckpt else "bc"
+    # Checked before the demonstrations are rendered, so that a wrong prior fails at once.
+    prior = load_prior(cfg) if cfg.prior and phase == "bc" else None
     t0 = time.monotonic()
     demos = load_demos(client, cfg)
     fit, val = validation_split(demos.scenes, cfg)
@@ -169,7 +208,11 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
             lambda: validation_sr(client, n, cfg, val), grace, log, "validation"
         )
     if phase == "bc":
-        if cfg.algo in ("illc", "bc", "dagger"):
+        if prior is not None:
+            net.load_state_dict(prior["net"])
+            save_atomic(prior, out / "prior.pt")
+            log(f"prior: {cfg.prior} (BC not trained here)")
+        elif cfg.algo in ("illc", "bc", "dagger"):
             last: dict = {}
             averages: dict = {}
             hist = train_bc(
