@@ -14,7 +14,9 @@
 # V2_ALGOS may hold `bc` (BC alone, runs `bc-sS`, summarized as "BC"). V2_TRAIN_ARGS: extra `illc train` arguments (e.g. "--set bc_coef=10"); V2_EPISODES_LARGE:
 # evaluation episodes per `test-large` scene (50); V2_WEIGHTS: which of each run's weights to
 # evaluate ("policy.pt"; e.g. "prior_ema.pt prior_swa.pt", the BC weight averages, summarized as
-# "BC (prior_ema)" and so on). With V2_JOBS > 1 set OMP_NUM_THREADS=1: two
+# "BC (prior_ema)" and so on); V2_PRIOR: start every run from an existing BC prior, `{seed}` standing
+# for the seed (e.g. "out/v2-avg/bc-s{seed}/prior.pt": `illc train --prior`, the adversarial phase
+# alone, and no evaluation of the prior; GAIL is then paired with the BC row by seed). With V2_JOBS > 1 set OMP_NUM_THREADS=1: two
 # jobs of two torch threads each on two cores ran 3.4 times slower than one.
 # The summary pairs ILLC with its prior by seed (`--compare`: 95 % CI over seeds, then scenes).
 set -euo pipefail
@@ -41,10 +43,11 @@ for split in "${splits[@]}"; do
   done
 done
 train_and_eval() {
-  local algo=$1 s=$2 run="$root/$1-s$2"
+  local algo=$1 s=$2 run="$root/$1-s$2" prior=()
+  [ -n "${V2_PRIOR:-}" ] && prior=(--prior "${V2_PRIOR//\{seed\}/$s}" --no-prior)
   # shellcheck disable=SC2086
   [ -f "$run/policy.pt" ] || "$illc" train --algo "$algo" --preset cpu --seed "$s" --server "$endpoint" \
-    --out "$run" ${V2_TRAIN_ARGS:-} 2> "$run.log"
+    --out "$run" "${prior[@]:0:2}" ${V2_TRAIN_ARGS:-} 2> "$run.log"
   for split in "${splits[@]}"; do
     local episodes=50 w suffix
     [ "$split" = test-large ] && episodes=${V2_EPISODES_LARGE:-50}
@@ -52,7 +55,7 @@ train_and_eval() {
       suffix=""
       [ "$w" = policy.pt ] || suffix="-${w%.pt}"
       [ -f "$run/eval-$split$suffix/eval.json" ] || "$illc" eval --run "$run" --split "$split" \
-        --episodes "$episodes" --weights "$w" --server "$endpoint" > /dev/null 2>> "$run.log"
+        --episodes "$episodes" --weights "$w" --server "$endpoint" "${prior[@]:2}" > /dev/null 2>> "$run.log"
     done
   done
 }
@@ -90,6 +93,7 @@ for split in "${splits[@]}"; do
   [ ${#gail_runs[@]} -gt 0 ] && rows+=("GAIL=$(join "${gail_runs[@]}")")
   compare=()
   [ ${#illc_runs[@]} -gt 0 ] && rows+=("ILLC=$(join "${illc_runs[@]}")") compare=(--compare "ILLC:BC (the ILLC prior)")
+  [ -n "${V2_PRIOR:-}" ] && [ ${#gail_runs[@]} -gt 0 ] && [ ${#bc_runs[@]} -gt 0 ] && compare+=(--compare "GAIL:BC")
   "$illc" summarize "Expert=$root/expert-$split" "Random=$root/random-$split" \
     "Image-only servo=$root/servo-$split" "${rows[@]}" "${compare[@]}"
 done

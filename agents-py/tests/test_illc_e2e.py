@@ -201,6 +201,9 @@ def test_cli_train_and_eval(server, tmp_path, capsys):
     assert main(["eval", "--run", str(tmp_path / "r"), "--episodes", "2", "--server", server.endpoint,
                  "--weights", "prior_ema.pt", "--out", str(tmp_path / "avg")]) == 0  # fmt: skip
     assert sorted(p.name for p in (tmp_path / "avg").iterdir()) == ["eval-test-prior_ema"]
+    assert main(["eval", "--run", str(tmp_path / "r"), "--episodes", "2", "--server", server.endpoint,
+                 "--no-prior", "--out", str(tmp_path / "alone")]) == 0  # fmt: skip
+    assert sorted(p.name for p in (tmp_path / "alone").iterdir()) == ["eval-test"]
     assert main(["eval", "--run", str(tmp_path / "r"), "--weights", "nope.pt", "--server", server.endpoint]) == 1
     assert "holds no nope.pt" in capsys.readouterr().err
 

@@ -261,6 +261,11 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--record-episodes", type=int, default=2, help="episodes per scene in --record (default 2)")
     e.add_argument("--run", type=Path)
     e.add_argument(
+        "--no-prior",
+        action="store_true",
+        help="do not evaluate the run's BC prior beside it (for instance when it came from another run)",
+    )
+    e.add_argument(
         "--weights",
         default="policy.pt",
         metavar="FILE",
@@ -418,7 +423,8 @@ def _run(args) -> int:
                 name = algo + (" (goal head)" if args.head == "goal" else "")
                 # The BC prior of an ILLC run is the BC baseline: evaluated beside it (a BC run's
                 # prior is its policy).
-                if (args.run / "prior.pt").exists() and algo != "bc" and args.weights == "policy.pt":
+                beside = args.weights == "policy.pt" and not args.no_prior
+                if (args.run / "prior.pt").exists() and algo != "bc" and beside:
                     _eval_run(
                         client, args.run, args.split, args.episodes, "BC (prior)", "prior.pt", args.head, args.out
                     )
