@@ -9,7 +9,7 @@ from ecmsim_agents.demos import DemoDataset, goal_action
 from ecmsim_agents.illc.cli import main
 from ecmsim_agents.illc.evaluate import evaluate, expert_policy, net_policy, random_policy_factory
 from ecmsim_agents.illc.presets import preset
-from ecmsim_agents.illc.train import load_policy, train
+from ecmsim_agents.illc.train import load_policy, train, validation_split
 
 
 @pytest.mark.parametrize("algo", ["illc", "bc", "gail", "ppo", "dagger"])
@@ -177,6 +177,21 @@ def test_a_run_starts_from_another_runs_prior(client, tmp_path):
     with pytest.raises(ValueError, match="not a saved prior"):
         train(replace(cfg, prior=str(tmp_path / "junk.pt")), client, tmp_path / "j")
     assert not (tmp_path / "w" / "checkpoint.pt").exists()
+
+
+def test_init_seed_moves_the_initialization_not_the_data(client, tmp_path):
+    cfg = replace(preset("tiny"), algo="bc", seed=3, val_scenes=1, val_episodes=1)
+
+    def prior(**kw):
+        run = train(replace(cfg, **kw), client, tmp_path / f"run{len(list(tmp_path.iterdir()))}").parent
+        return torch.load(run / "prior.pt", weights_only=False)["net"]
+
+    same, default, other = prior(init_seed=3), prior(), prior(init_seed=4)
+    assert all(torch.equal(v, default[k]) for k, v in same.items())
+    assert not all(torch.equal(v, default[k]) for k, v in other.items())
+    # The held-out scenes follow `seed` alone.
+    scenes = [f"s{i}" for i in range(10)]
+    assert validation_split(scenes, replace(cfg, init_seed=4)) == validation_split(scenes, cfg)
 
 
 def test_cli_train_and_eval(server, tmp_path, capsys):

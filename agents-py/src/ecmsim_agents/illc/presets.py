@@ -83,6 +83,11 @@ class Config:
     ppo_freeze: str = "none"
     """What of the prior the adversarial phase leaves as it is: ``none``, ``conv`` (the conv stack
     and keypoints: PPO moves the MLP and the heads) or ``encoder`` (only the heads move)."""
+    init_seed: int = -1
+    """Seed of torch's generator at the start of a run: the network's initialization, BC's
+    minibatch order and augmentation (−1: ``seed``). The data — held-out scenes, SPTA paths, the
+    environments — always follow ``seed``, so that the two sources of seed-to-seed spread can be
+    told apart."""
     prior: str = ""
     """A BC prior to start from (a run's ``prior.pt``) instead of training one: the BC phase is
     skipped, and the file is this run's ``prior.pt``. Its network settings must be this run's, and

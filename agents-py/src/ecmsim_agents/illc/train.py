@@ -185,7 +185,7 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         raise ValueError(f"bc_average={cfg.bc_average!r}: expected one of {', '.join(AVERAGES)}")
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
-    torch.manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed if cfg.init_seed < 0 else cfg.init_seed)
     net = make_net(cfg)
     ckpt_path = out / "checkpoint.pt"
     ckpt = torch.load(ckpt_path, weights_only=False) if ckpt_path.exists() else None
