@@ -192,6 +192,9 @@ def test_init_seed_moves_the_initialization_not_the_data(client, tmp_path):
     # The held-out scenes follow `seed` alone.
     scenes = [f"s{i}" for i in range(10)]
     assert validation_split(scenes, replace(cfg, init_seed=4)) == validation_split(scenes, cfg)
+    # ... unless val_seed draws them.
+    assert validation_split(scenes, replace(cfg, val_seed=3)) == validation_split(scenes, cfg)
+    assert validation_split(scenes, replace(cfg, val_seed=4)) == validation_split(scenes, replace(cfg, seed=4))
 
 
 def test_cli_train_and_eval(server, tmp_path, capsys):

@@ -85,9 +85,12 @@ class Config:
     and keypoints: PPO moves the MLP and the heads) or ``encoder`` (only the heads move)."""
     init_seed: int = -1
     """Seed of torch's generator at the start of a run: the network's initialization, BC's
-    minibatch order and augmentation (−1: ``seed``). The data — held-out scenes, SPTA paths, the
-    environments — always follow ``seed``, so that the two sources of seed-to-seed spread can be
-    told apart."""
+    minibatch order and augmentation (−1: ``seed``). The data — SPTA paths, the environments, and
+    the held-out scenes unless ``val_seed`` says otherwise — follow ``seed``, so that the sources of
+    seed-to-seed spread can be told apart."""
+    val_seed: int = -1
+    """Seed of the draw of the held-out validation scenes (−1: ``seed``), to tell the held-out
+    scenes' share of the seed-to-seed spread from the SPTA paths'."""
     prior: str = ""
     """A BC prior to start from (a run's ``prior.pt``) instead of training one: the BC phase is
     skipped, and the file is this run's ``prior.pt``. Its network settings must be this run's, and

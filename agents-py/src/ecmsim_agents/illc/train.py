@@ -79,7 +79,7 @@ def load_policy(run: Path, file: str = "policy.pt") -> tuple[ActorCritic, Config
 # held-out scenes (the validation guard needs scenes the prior never trained on).
 PRIOR_NET_FIELDS = ("width", "height", "use_depth", "use_rgb", "fovea", "channels", "hidden", "pool", "coord_conv",
                     "strides")  # fmt: skip
-PRIOR_SPLIT_FIELDS = ("seed", "val_scenes")
+PRIOR_SPLIT_FIELDS = ("seed", "val_seed", "val_scenes")
 
 
 def load_prior(cfg: Config) -> dict:
@@ -113,13 +113,14 @@ def load_prior(cfg: Config) -> dict:
 
 
 def validation_split(train_scenes: list[str], cfg: Config) -> tuple[list[str], list[str]]:
-    """``(fit, validation)``: ``cfg.val_scenes`` training scenes drawn by ``cfg.seed`` are held out
-    (never trained on, by BC or the adversarial phase), the rest is trained on."""
+    """``(fit, validation)``: ``cfg.val_scenes`` training scenes drawn by ``cfg.seed`` (or
+    ``cfg.val_seed``) are held out (never trained on, by BC or the adversarial phase), the rest is
+    trained on."""
     if cfg.val_scenes <= 0:
         return list(train_scenes), []
     if cfg.val_scenes >= len(train_scenes):
         raise ValueError(f"val_scenes={cfg.val_scenes} leaves none of the {len(train_scenes)} training scenes")
-    order = np.random.default_rng(cfg.seed).permutation(len(train_scenes))
+    order = np.random.default_rng(cfg.seed if cfg.val_seed < 0 else cfg.val_seed).permutation(len(train_scenes))
     held = set(order[: cfg.val_scenes].tolist())
     return (
         [s for i, s in enumerate(train_scenes) if i not in held],
