@@ -157,6 +157,16 @@ class Config:
     eval_envs: int = 64
     """Envs used for evaluation."""
 
+    @property
+    def torch_seed(self) -> int:
+        """The seed of torch's generator: ``init_seed``, or ``seed`` when it is −1."""
+        return self.seed if self.init_seed < 0 else self.init_seed
+
+    @property
+    def held_out_seed(self) -> int:
+        """The seed of the held-out scenes' draw: ``val_seed``, or ``seed`` when it is −1."""
+        return self.seed if self.val_seed < 0 else self.val_seed
+
     def to_dict(self) -> dict:
         """As a plain dict (saved in the run folder)."""
         return asdict(self)

@@ -120,7 +120,7 @@ def validation_split(train_scenes: list[str], cfg: Config) -> tuple[list[str], l
         return list(train_scenes), []
     if cfg.val_scenes >= len(train_scenes):
         raise ValueError(f"val_scenes={cfg.val_scenes} leaves none of the {len(train_scenes)} training scenes")
-    order = np.random.default_rng(cfg.seed if cfg.val_seed < 0 else cfg.val_seed).permutation(len(train_scenes))
+    order = np.random.default_rng(cfg.held_out_seed).permutation(len(train_scenes))
     held = set(order[: cfg.val_scenes].tolist())
     return (
         [s for i, s in enumerate(train_scenes) if i not in held],
@@ -186,7 +186,7 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         raise ValueError(f"bc_average={cfg.bc_average!r}: expected one of {', '.join(AVERAGES)}")
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
-    torch.manual_seed(cfg.seed if cfg.init_seed < 0 else cfg.init_seed)
+    torch.manual_seed(cfg.torch_seed)
     net = make_net(cfg)
     ckpt_path = out / "checkpoint.pt"
     ckpt = torch.load(ckpt_path, weights_only=False) if ckpt_path.exists() else None
