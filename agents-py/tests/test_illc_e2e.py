@@ -108,6 +108,26 @@ def test_dagger_adds_expert_labelled_states_each_round(client, tmp_path):
     assert (run / "prior.pt").exists() and load_policy(run)[1].algo == "dagger"
 
 
+def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client, tmp_path):
+    # No validation, so the last round is kept (with it, a tie keeps the prior).
+    cfg = replace(preset("tiny"), closed_loop_rounds=2, val_scenes=0)
+    run = tmp_path / "run"
+    train(cfg, client, run)
+    rows = list(csv.DictReader(open(run / "closed_loop_log.csv")))
+    per_round = cfg.num_envs * cfg.rollout_steps
+    assert [int(r["states"]) for r in rows] == [per_round, 2 * per_round]
+    # prior.pt stays the BC prior (the BC baseline); closed_loop.pt is what the phase started from.
+    prior, prior_cfg = load_policy(run, "prior.pt")
+    refined, refined_cfg = load_policy(run, "closed_loop.pt")
+    assert (prior_cfg.algo, refined_cfg.algo) == ("bc", "dagger")
+    assert any(not torch.equal(v, refined.state_dict()[k]) for k, v in prior.state_dict().items())
+    assert [int(r["iteration"]) for r in csv.DictReader(open(run / "log.csv"))] == [1, 2]
+    assert load_policy(run)[1].algo == "illc"
+    # A finished run resumes to nothing more: no phase runs twice.
+    train(cfg, client, run)
+    assert len(list(csv.DictReader(open(run / "closed_loop_log.csv")))) == 2
+
+
 def test_dagger_goal_labels_match_the_demonstrations(client):
     """The goal a DAgger state is labelled with (``demos.goal_pose``: the expert path's last pose)
     reproduces the expert demonstration's own goal labels, and those of the SPTA paths, which end

@@ -1,6 +1,11 @@
-"""DAgger (Ross, Gordon & Bagnell 2011) with the served expert: an upper bound on what behaviour
-cloning reaches with the same training scenes, not part of ILLC (it queries the expert in states
-the demonstrations never visit, which a surgeon's recordings cannot).
+"""DAgger (Ross, Gordon & Bagnell 2011) with the served expert, which is closed-loop SPTA.
+
+The server's expert (``episode::expert_action``) plans the SPTA path from the current pose to the
+demonstration's waypoints and takes its first step: the same rule that makes SPTA's augmented
+demonstrations from random starts, applied at the states the policy visits instead. Its labels
+are a function of the recorded trajectory and the simulator's pose, nothing a recording lacks
+(docs/decisions.md, "Closed-loop SPTA"). ``--algo dagger`` runs it alone;
+``closed_loop_rounds`` runs it between ILLC's prior and its adversarial phase.
 
 Each round rolls out the current deterministic policy on the training scenes (β = 0: the prior
 already stands for DAgger's expert-only first round), labels every visited state with the
@@ -73,13 +78,15 @@ def train_dagger(
     scenes: list[str],
     validate: Callable[[ActorCritic], float] | None = None,
     log=None,
+    rounds: int | None = None,
 ) -> list[dict]:
-    """``cfg.dagger_rounds`` rounds of collect, aggregate and refit (``cfg.dagger_epochs`` epochs
+    """``rounds`` (default ``cfg.dagger_rounds``) rounds of collect, aggregate and refit (``cfg.dagger_epochs`` epochs
     over all the data, the BC settings of ``cfg``). Returns one row per round: ``round``,
     ``states`` (added in all), ``expert_gap`` (mean |policy − expert| action difference in the
     round's new states, before refitting), ``mse`` (of the refit) and ``val`` when validating."""
-    if cfg.dagger_rounds < 0 or cfg.dagger_epochs < 1:
-        raise ValueError(f"dagger_rounds={cfg.dagger_rounds}, dagger_epochs={cfg.dagger_epochs}: need ≥ 0 and ≥ 1")
+    rounds = cfg.dagger_rounds if rounds is None else rounds
+    if rounds < 0 or cfg.dagger_epochs < 1:
+        raise ValueError(f"{rounds} DAgger rounds, dagger_epochs={cfg.dagger_epochs}: need ≥ 0 and ≥ 1")
     use_goal = cfg.bc_goal_coef > 0
     if use_goal and demos.goal_pose is None:
         raise ValueError("DAgger with the goal head needs the scenes' goal poses (demonstrations from a server)")
@@ -91,7 +98,7 @@ def train_dagger(
     best = (validate(net), copy.deepcopy(net.state_dict()), 0) if validate else None
     if best and log:
         log(f"[dagger] validation SR of the prior {best[0]:.2f}%")
-    for r in range(1, cfg.dagger_rounds + 1):
+    for r in range(1, rounds + 1):
         new = collect(client, net, cfg, scenes, cfg.seed * 1000 + r, demos.goal_pose if use_goal else None)
         gap = float(np.abs(new["policy_action"] - new["action"]).mean())
         depth = None if new["depth"] is None else new["depth"][..., None]
@@ -109,7 +116,7 @@ def train_dagger(
         rows.append(row)
         if log:
             log(
-                f"[dagger {r}/{cfg.dagger_rounds}] {row['states']} expert-labelled states, policy–expert gap "
+                f"[dagger {r}/{rounds}] {row['states']} expert-labelled states, policy–expert gap "
                 f"{gap:.3f}, mse {row['mse']:.4f}" + (f", validation SR {row['val']:.2f}%" if validate else "")
             )
     if best:

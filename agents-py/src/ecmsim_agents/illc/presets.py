@@ -12,8 +12,8 @@ class Config:
 
     algo: str = "illc"
     """illc (BC prior + PPO/AIRL), bc, gail (PPO + GAIL reward), ppo (PPO/AIRL without the prior),
-    dagger (the BC prior refit on states its rollouts visit, labelled by the served expert: an
-    upper bound for BC, not part of ILLC; illc/dagger.py)."""
+    dagger (the BC prior refit on states its rollouts visit, labelled by the served expert, which
+    is SPTA planned from those states: closed-loop SPTA; illc/dagger.py)."""
     seed: int = 0
     """Seeds torch, the server groups and the demonstrations."""
     width: int = 160
@@ -152,6 +152,11 @@ class Config:
     """DAgger: rounds of collect (``num_envs × rollout_steps`` states), aggregate, refit."""
     dagger_epochs: int = 1
     """DAgger: epochs over all the data per round."""
+    closed_loop_rounds: int = 0
+    """illc, gail, ppo: DAgger rounds (``dagger_epochs`` each) between the prior and the
+    adversarial phase, whose labels are SPTA paths planned from the policy's own states
+    (closed-loop SPTA; docs/decisions.md). The run keeps the refined prior as
+    ``closed_loop.pt``; ``prior.pt`` stays the BC prior. 0 = none, the paper's ILLC."""
     eval_episodes: int = 50
     """Evaluation episodes per test scene."""
     eval_envs: int = 64

@@ -112,6 +112,14 @@ def load_prior(cfg: Config) -> dict:
     return {"config": theirs.to_dict(), "net": state}
 
 
+def write_rows(path: Path, rows: list[dict], *empty: str) -> None:
+    """``rows`` as a CSV file (the header ``empty`` when there are none)."""
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else list(empty))
+        w.writeheader()
+        w.writerows(rows)
+
+
 def validation_split(train_scenes: list[str], cfg: Config) -> tuple[list[str], list[str]]:
     """``(fit, validation)``: ``cfg.val_scenes`` training scenes drawn by ``cfg.seed`` (or
     ``cfg.val_seed``) are held out (never trained on, by BC or the adversarial phase), the rest is
@@ -236,10 +244,7 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
                 swa_epochs=cfg.bc_swa_epochs,
                 averages=averages,
             )
-            with open(out / "bc_log.csv", "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=list(hist[0]) if hist else ["epoch", "nll"])
-                w.writeheader()
-                w.writerows(hist)
+            write_rows(out / "bc_log.csv", hist, "epoch", "nll")
             for row in hist:
                 scalars.row("bc", row, int(row.get("epoch", 0)))
             # The prior alone is the BC baseline (same data, same epochs).
@@ -251,14 +256,22 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
             for which, state in averages.items():
                 save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": state}, out / f"prior_{which}.pt")
         phase = {"bc": "done", "dagger": "dagger"}.get(cfg.algo, "adversarial")
+        if phase == "adversarial" and cfg.closed_loop_rounds > 0:
+            phase = "closed_loop"
+        save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
+    if phase == "closed_loop":
+        # Not resumable mid-phase either: an interrupted one starts again from the prior.
+        rows = train_dagger(cfg, net, demos, client, fit, validate, log, rounds=cfg.closed_loop_rounds)
+        write_rows(out / "closed_loop_log.csv", rows, "round")
+        for row in rows:
+            scalars.row("closed_loop", row, int(row.get("round", 0)))
+        save_atomic({"config": replace(cfg, algo="dagger").to_dict(), "net": net.state_dict()}, out / "closed_loop.pt")
+        phase = "adversarial"
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
     if phase == "dagger":
         # Not resumable mid-phase: an interrupted DAgger phase starts again from the prior.
         rows = train_dagger(cfg, net, demos, client, fit, validate, log)
-        with open(out / "dagger_log.csv", "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["round"])
-            w.writeheader()
-            w.writerows(rows)
+        write_rows(out / "dagger_log.csv", rows, "round")
         for row in rows:
             scalars.row("dagger", row, int(row.get("round", 0)))
         phase = "done"
