@@ -12,15 +12,7 @@
 # cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/setup.sh
-source scripts/setup_python.sh
-source scripts/server.sh
-cargo build --release -p ecmsim
-illc="$ECMSIM_VENV/bin/illc"
-out=${ECMSIM_OUT:-out}
-bench="$out/benchmark"
-grep -q '^format = 2$' "$bench/manifest.toml" 2>/dev/null \
-  || target/release/ecmsim scenes generate --count 195 --test 15 --test-large 100 --seed 0 --out "$bench"
+source scripts/bench_prelude.sh
 root=${SPREAD_ROOT:-$out/v2-split}
 mkdir -p "$root"
 port=${ECMSIM_PORT:-7466}

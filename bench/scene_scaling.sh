@@ -9,16 +9,9 @@
 #   SCALING_ARGS="--set bc_loss=nll" bash bench/scene_scaling.sh 80   # extra `illc train` arguments
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/setup.sh
-source scripts/setup_python.sh
-source scripts/server.sh
-cargo build --release -p ecmsim
-bin=target/release/ecmsim
-out=${ECMSIM_OUT:-out}
+source scripts/bench_prelude.sh
 seed=${ECMSIM_SEED:-0}
 port=${ECMSIM_PORT:-7451}
-bench="$out/benchmark"
-grep -q "^format = 2$" "$bench/manifest.toml" 2>/dev/null || "$bin" scenes generate --count 195 --test 15 --test-large 100 --seed 0 --out "$bench"
 for n in "${@:-320}"; do
   root="$out/scaling/n$n"
   mkdir -p "$root/scenes"

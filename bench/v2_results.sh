@@ -11,7 +11,8 @@
 # V2_ROOT: the folder of runs and baselines (out/v2); V2_ALGOS: what to train per seed ("illc
 # gail"); V2_JOBS: seeds trained at once (1; training is bounded by iterations, not wall time,
 # unless a run hits the preset's max_minutes, so sharing the cores changes times, not results);
-# V2_ALGOS may hold `bc` (BC alone, runs `bc-sS`, summarized as "BC"). V2_TRAIN_ARGS: extra `illc train` arguments (e.g. "--set bc_coef=10"); V2_EPISODES_LARGE:
+# V2_ALGOS may hold `bc` (BC alone, runs `bc-sS`, summarized as "BC") and `dagger` (closed-loop
+# SPTA from the prior, "DAgger (closed-loop SPTA)"). V2_TRAIN_ARGS: extra `illc train` arguments (e.g. "--set bc_coef=10"); V2_EPISODES_LARGE:
 # evaluation episodes per `test-large` scene (50); V2_WEIGHTS: which of each run's weights to
 # evaluate ("policy.pt"; e.g. "prior_ema.pt prior_swa.pt", the BC weight averages, summarized as
 # "BC (prior_ema)" and so on); V2_PRIOR: start every run from an existing BC prior, `{seed}` standing
@@ -21,16 +22,7 @@
 # The summary pairs ILLC with its prior by seed (`--compare`: 95 % CI over seeds, then scenes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/setup.sh
-source scripts/setup_python.sh
-source scripts/server.sh
-cargo build --release -p ecmsim
-bin=target/release/ecmsim
-illc="$ECMSIM_VENV/bin/illc"
-out=${ECMSIM_OUT:-out}
-bench="$out/benchmark"
-grep -q '^format = 2$' "$bench/manifest.toml" 2>/dev/null \
-  || "$bin" scenes generate --count 195 --test 15 --test-large 100 --seed 0 --out "$bench"
+source scripts/bench_prelude.sh
 root=${V2_ROOT:-$out/v2}
 mkdir -p "$root"
 endpoint="tcp/127.0.0.1:${ECMSIM_PORT:-7452}"
@@ -77,23 +69,36 @@ done
 for split in "${splits[@]}"; do
   echo "### $split"
   join() { local IFS=,; echo "$*"; }
-  illc_runs=() prior_runs=() gail_runs=() bc_runs=()
-  for d in "$root"/illc-s*/; do [ -d "$d" ] && illc_runs+=("${d}eval-$split") prior_runs+=("${d}eval-$split-prior"); done
-  for d in "$root"/gail-s*/; do [ -d "$d" ] && gail_runs+=("${d}eval-$split"); done
-  for d in "$root"/bc-s*/; do [ -d "${d}eval-$split" ] && bc_runs+=("${d}eval-$split"); done
-  rows=()
-  [ ${#bc_runs[@]} -gt 0 ] && rows+=("BC=$(join "${bc_runs[@]}")")
-  for w in ${V2_WEIGHTS:-}; do
-    [ "$w" = policy.pt ] && continue
-    avg_runs=()
-    for d in "$root"/bc-s*/; do [ -d "${d}eval-$split-${w%.pt}" ] && avg_runs+=("${d}eval-$split-${w%.pt}"); done
-    [ ${#avg_runs[@]} -gt 0 ] && rows+=("BC (${w%.pt})=$(join "${avg_runs[@]}")")
-  done
-  [ ${#prior_runs[@]} -gt 0 ] && rows+=("BC (the ILLC prior)=$(join "${prior_runs[@]}")")
-  [ ${#gail_runs[@]} -gt 0 ] && rows+=("GAIL=$(join "${gail_runs[@]}")")
-  compare=()
-  [ ${#illc_runs[@]} -gt 0 ] && rows+=("ILLC=$(join "${illc_runs[@]}")") compare=(--compare "ILLC:BC (the ILLC prior)")
-  [ -n "${V2_PRIOR:-}" ] && [ ${#gail_runs[@]} -gt 0 ] && [ ${#bc_runs[@]} -gt 0 ] && compare+=(--compare "GAIL:BC")
+  # `row NAME ALGO SUFFIX`: a row NAME of the runs ALGO-s* that have an evaluation
+  # eval-SPLIT-SUFFIX (runs without one, such as priors given by V2_PRIOR, are left out).
+  rows=() compare=()
+  declare -A have=()
+  row() {
+    local d found=()
+    for d in "$root/$2"-s*/; do [ -d "${d}eval-$split$3" ] && found+=("${d}eval-$split$3"); done
+    [ ${#found[@]} -gt 0 ] && rows+=("$1=$(join "${found[@]}")") && have[$1]=1
+    return 0
+  }
+  # Each algorithm's kept weights, then the other weights of V2_WEIGHTS it was evaluated with.
+  algo_rows() {
+    local w
+    row "$2" "$1" ""
+    for w in ${V2_WEIGHTS:-}; do [ "$w" = policy.pt ] || row "$2 (${w%.pt})" "$1" "-${w%.pt}"; done
+  }
+  algo_rows bc BC
+  row "BC (the ILLC prior)" illc -prior
+  algo_rows gail GAIL
+  algo_rows dagger "DAgger (closed-loop SPTA)"
+  algo_rows illc ILLC
+  # Paired by seed against the prior: the run's own, or with V2_PRIOR the BC runs beside them.
+  base=BC
+  [ -n "${have["BC (the ILLC prior)"]:-}" ] && base="BC (the ILLC prior)"
+  if [ -n "${have[$base]:-}" ]; then
+    for name in ILLC "ILLC (closed_loop)" GAIL "DAgger (closed-loop SPTA)"; do
+      [ -n "${have[$name]:-}" ] && compare+=(--compare "$name:$base")
+    done
+  fi
   "$illc" summarize "Expert=$root/expert-$split" "Random=$root/random-$split" \
     "Image-only servo=$root/servo-$split" "${rows[@]}" "${compare[@]}"
+  unset have
 done

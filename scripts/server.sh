@@ -2,7 +2,7 @@
 # `start_server SCENES ENDPOINT LOG [ARGS...]`: starts `ecmsim serve` on SCENES in the background,
 # listening on ENDPOINT, its log in LOG, and waits until it answers `info` (up to 60 s; on failure
 # prints the log's tail and exits). Sets SERVER_PID; `stop_server` ends it and is also run on exit.
-# Sourced by scripts/run.sh and bench/scene_scaling.sh after setup_python.sh (it needs .venv).
+# Sourced by scripts/run.sh and scripts/bench_prelude.sh after setup_python.sh (it needs .venv).
 
 start_server() {
   local scenes=$1 endpoint=$2 log=$3
