@@ -128,6 +128,19 @@ def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client
     assert len(list(csv.DictReader(open(run / "closed_loop_log.csv")))) == 2
 
 
+def test_closed_loop_rounds_are_the_dagger_runs_rounds(client, tmp_path):
+    # From the same prior, ILLC's closed-loop phase and `--algo dagger` refine it to the same
+    # weights: a DAgger run's policy stands for the phase (docs/results.md, session 13).
+    base = replace(preset("tiny"), val_scenes=0)
+    train(replace(base, algo="bc"), client, tmp_path / "bc")
+    prior = str(tmp_path / "bc" / "prior.pt")
+    train(replace(base, algo="dagger", dagger_rounds=2, prior=prior), client, tmp_path / "dagger")
+    train(replace(base, closed_loop_rounds=2, prior=prior, iterations=1), client, tmp_path / "illc")
+    dagger, _ = load_policy(tmp_path / "dagger")
+    refined, _ = load_policy(tmp_path / "illc", "closed_loop.pt")
+    assert all(torch.equal(v, refined.state_dict()[k]) for k, v in dagger.state_dict().items())
+
+
 def test_dagger_goal_labels_match_the_demonstrations(client):
     """The goal a DAgger state is labelled with (``demos.goal_pose``: the expert path's last pose)
     reproduces the expert demonstration's own goal labels, and those of the SPTA paths, which end
