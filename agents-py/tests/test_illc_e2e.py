@@ -108,7 +108,7 @@ def test_dagger_adds_expert_labelled_states_each_round(client, tmp_path):
     assert (run / "prior.pt").exists() and load_policy(run)[1].algo == "dagger"
 
 
-def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client, tmp_path):
+def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client, server, tmp_path):
     # No validation, so the last round is kept (with it, a tie keeps the prior).
     cfg = replace(preset("tiny"), closed_loop_rounds=2, val_scenes=0)
     run = tmp_path / "run"
@@ -126,6 +126,19 @@ def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client
     # A finished run resumes to nothing more: no phase runs twice.
     train(cfg, client, run)
     assert len(list(csv.DictReader(open(run / "closed_loop_log.csv")))) == 2
+    # `illc eval --run` evaluates the BC prior and the closed-loop prior beside the policy.
+    assert (
+        main(["eval", "--run", str(run), "--episodes", "1", "--server", server.endpoint, "--out", str(tmp_path / "e")])
+        == 0
+    )
+    assert sorted(p.name for p in (tmp_path / "e").iterdir()) == [
+        "eval-test",
+        "eval-test-closed_loop",
+        "eval-test-prior",
+    ]
+    # From scratch, GAIL stays the baseline it is: no prior, no closed-loop rounds.
+    train(replace(cfg, algo="gail"), client, tmp_path / "gail")
+    assert not (tmp_path / "gail" / "closed_loop.pt").exists()
 
 
 def test_closed_loop_rounds_are_the_dagger_runs_rounds(client, tmp_path):

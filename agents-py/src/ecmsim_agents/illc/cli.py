@@ -263,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument(
         "--no-prior",
         action="store_true",
-        help="do not evaluate the run's BC prior beside it (for instance when it came from another run)",
+        help="do not evaluate the run's BC prior (nor its closed-loop prior, closed_loop.pt) beside it (for "
+        "instance when it came from another run)",
     )
     e.add_argument(
         "--weights",
@@ -422,12 +423,11 @@ def _run(args) -> int:
                 algo = load_policy(args.run, args.weights)[1].algo
                 name = algo + (" (goal head)" if args.head == "goal" else "")
                 # The BC prior of an ILLC run is the BC baseline: evaluated beside it (a BC run's
-                # prior is its policy).
+                # prior is its policy), and so is the prior its closed-loop rounds refined.
                 beside = args.weights == "policy.pt" and not args.no_prior
-                if (args.run / "prior.pt").exists() and algo != "bc" and beside:
-                    _eval_run(
-                        client, args.run, args.split, args.episodes, "BC (prior)", "prior.pt", args.head, args.out
-                    )
+                for file, label in (("prior.pt", "BC (prior)"), ("closed_loop.pt", "closed-loop SPTA")):
+                    if (args.run / file).exists() and algo != "bc" and beside:
+                        _eval_run(client, args.run, args.split, args.episodes, label, file, args.head, args.out)
             elif args.baseline:
                 r = _eval_baseline(
                     client, args.baseline, preset(args.preset), args.split, args.episodes, args.out, record

@@ -153,8 +153,8 @@ class Config:
     dagger_epochs: int = 1
     """DAgger: epochs over all the data per round."""
     closed_loop_rounds: int = 0
-    """illc, gail, ppo: DAgger rounds (``dagger_epochs`` each) between the prior and the
-    adversarial phase, whose labels are SPTA paths planned from the policy's own states
+    """illc (and gail, ppo from a given ``prior``): DAgger rounds (``dagger_epochs`` each) between
+    the prior and the adversarial phase, whose labels are SPTA paths planned from the policy's own states
     (closed-loop SPTA; docs/decisions.md). The run keeps the refined prior as
     ``closed_loop.pt``; ``prior.pt`` stays the BC prior. 0 = none, the paper's ILLC."""
     eval_episodes: int = 50
@@ -203,6 +203,7 @@ PRESETS: dict[str, Config] = {
         val_episodes=20,
         val_every=10,
         bc_select="last",
+        closed_loop_rounds=8,
         num_envs=32,
         rollout_steps=32,
         iterations=40,

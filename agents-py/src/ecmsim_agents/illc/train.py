@@ -256,7 +256,9 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
             for which, state in averages.items():
                 save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": state}, out / f"prior_{which}.pt")
         phase = {"bc": "done", "dagger": "dagger"}.get(cfg.algo, "adversarial")
-        if phase == "adversarial" and cfg.closed_loop_rounds > 0:
+        # Closed-loop rounds refine a prior: ILLC's, or one given to GAIL or PPO (from scratch
+        # they stay the baselines they are).
+        if phase == "adversarial" and cfg.closed_loop_rounds > 0 and (cfg.algo == "illc" or cfg.prior):
             phase = "closed_loop"
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
     if phase == "closed_loop":
