@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The main job (README): build, generate the synthetic benchmark v2 (195 scenes: 80 train, the
 # paper-shaped 15 test and 100 test-large), print its Table I, start the server, train ILLC with
-# the cpu preset (BC prior, then PPO against AIRL), evaluate it, its BC prior, the expert, random
-# and the image-only servo on both unseen test splits, and print the results tables. About 20-30
-# minutes on a 2-core machine.
+# the cpu preset (BC prior, closed-loop SPTA rounds, then PPO against AIRL), evaluate it, its BC
+# prior, its closed-loop prior, the expert, random and the image-only servo on both unseen test
+# splits, and print the results tables. About 50 minutes on a 2-core machine (estimated from its parts).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
@@ -52,7 +52,9 @@ for split in ("test", "test-large"):
     print(f"\n### {split}\n")
     rows = [("Expert", runs / f"expert-{split}"), ("Random", runs / f"random-{split}"),
             ("Image-only servo", runs / f"servo-{split}"),
-            ("BC (the prior)", run / f"eval-{split}-prior"), ("ILLC", run / f"eval-{split}")]
+            ("BC (the prior)", run / f"eval-{split}-prior"),
+            ("Closed-loop SPTA (before the adversarial phase)", run / f"eval-{split}-closed_loop"),
+            ("ILLC", run / f"eval-{split}")]
     print(TABLE_HEADER)
     for name, path in rows:
         if (path / "eval.json").exists():
