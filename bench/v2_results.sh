@@ -66,27 +66,29 @@ for s in ${V2_SEEDS:-0 1 2}; do
   done
 done
 [ "${#pids[@]}" -eq 0 ] || wait "${pids[@]}"
+join() { local IFS=,; echo "$*"; }
+# `row NAME ALGO SUFFIX`: a row NAME of the runs ALGO-s* that have an evaluation
+# eval-SPLIT-SUFFIX (runs without one, such as priors given by V2_PRIOR, are left out).
+row() {
+  local d found=()
+  for d in "$root/$2"-s*/; do [ -d "${d}eval-$split$3" ] && found+=("${d}eval-$split$3"); done
+  [ ${#found[@]} -gt 0 ] && rows+=("$1=$(join "${found[@]}")") && have[$1]=1
+  return 0
+}
+# Each algorithm's kept weights, then the other weights of V2_WEIGHTS it was evaluated with.
+algo_rows() {
+  local w
+  row "$2" "$1" ""
+  for w in ${V2_WEIGHTS:-}; do [ "$w" = policy.pt ] || row "$2 (${w%.pt})" "$1" "-${w%.pt}"; done
+}
 for split in "${splits[@]}"; do
   echo "### $split"
-  join() { local IFS=,; echo "$*"; }
-  # `row NAME ALGO SUFFIX`: a row NAME of the runs ALGO-s* that have an evaluation
-  # eval-SPLIT-SUFFIX (runs without one, such as priors given by V2_PRIOR, are left out).
   rows=() compare=()
   declare -A have=()
-  row() {
-    local d found=()
-    for d in "$root/$2"-s*/; do [ -d "${d}eval-$split$3" ] && found+=("${d}eval-$split$3"); done
-    [ ${#found[@]} -gt 0 ] && rows+=("$1=$(join "${found[@]}")") && have[$1]=1
-    return 0
-  }
-  # Each algorithm's kept weights, then the other weights of V2_WEIGHTS it was evaluated with.
-  algo_rows() {
-    local w
-    row "$2" "$1" ""
-    for w in ${V2_WEIGHTS:-}; do [ "$w" = policy.pt ] || row "$2 (${w%.pt})" "$1" "-${w%.pt}"; done
-  }
   algo_rows bc BC
+  # What `illc eval --run` evaluates beside an ILLC run: its BC prior and its closed-loop prior.
   row "BC (the ILLC prior)" illc -prior
+  row "Closed-loop SPTA (the ILLC run's)" illc -closed_loop
   algo_rows gail GAIL
   algo_rows dagger "DAgger (closed-loop SPTA)"
   algo_rows illc ILLC
@@ -94,7 +96,7 @@ for split in "${splits[@]}"; do
   base=BC
   [ -n "${have["BC (the ILLC prior)"]:-}" ] && base="BC (the ILLC prior)"
   if [ -n "${have[$base]:-}" ]; then
-    for name in ILLC "ILLC (closed_loop)" GAIL "DAgger (closed-loop SPTA)"; do
+    for name in ILLC "Closed-loop SPTA (the ILLC run's)" GAIL "DAgger (closed-loop SPTA)"; do
       [ -n "${have[$name]:-}" ] && compare+=(--compare "$name:$base")
     done
   fi

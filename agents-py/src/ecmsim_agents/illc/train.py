@@ -261,22 +261,18 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         if phase == "adversarial" and cfg.closed_loop_rounds > 0 and (cfg.algo == "illc" or cfg.prior):
             phase = "closed_loop"
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
-    if phase == "closed_loop":
-        # Not resumable mid-phase either: an interrupted one starts again from the prior.
-        rows = train_dagger(cfg, net, demos, client, fit, validate, log, rounds=cfg.closed_loop_rounds)
-        write_rows(out / "closed_loop_log.csv", rows, "round")
+    if phase in ("closed_loop", "dagger"):
+        # DAgger alone (algo dagger) or ILLC's closed-loop rounds before its adversarial phase. Not
+        # resumable mid-phase: an interrupted one starts again from the prior.
+        alone = phase == "dagger"
+        rows = train_dagger(cfg, net, demos, client, fit, validate, log, None if alone else cfg.closed_loop_rounds)
+        write_rows(out / f"{phase}_log.csv", rows, "round")
         for row in rows:
-            scalars.row("closed_loop", row, int(row.get("round", 0)))
-        save_atomic({"config": replace(cfg, algo="dagger").to_dict(), "net": net.state_dict()}, out / "closed_loop.pt")
-        phase = "adversarial"
-        save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
-    if phase == "dagger":
-        # Not resumable mid-phase: an interrupted DAgger phase starts again from the prior.
-        rows = train_dagger(cfg, net, demos, client, fit, validate, log)
-        write_rows(out / "dagger_log.csv", rows, "round")
-        for row in rows:
-            scalars.row("dagger", row, int(row.get("round", 0)))
-        phase = "done"
+            scalars.row(phase, row, int(row.get("round", 0)))
+        if not alone:
+            refined = {"config": replace(cfg, algo="dagger").to_dict(), "net": net.state_dict()}
+            save_atomic(refined, out / "closed_loop.pt")
+        phase = "done" if alone else "adversarial"
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
     if phase == "adversarial":
         adversarial(
