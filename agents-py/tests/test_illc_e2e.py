@@ -106,6 +106,11 @@ def test_dagger_adds_expert_labelled_states_each_round(client, tmp_path):
     assert [int(r["states"]) for r in rows] == [per_round, 2 * per_round]
     assert all(float(r["expert_gap"]) >= 0 and r["val"] != "" for r in rows)
     assert (run / "prior.pt").exists() and load_policy(run)[1].algo == "dagger"
+    # The last round beside the validated one: refit, so not the prior.
+    last, last_cfg = load_policy(run, "policy_last.pt")
+    prior, _ = load_policy(run, "prior.pt")
+    assert last_cfg.algo == "dagger"
+    assert any(not torch.equal(v, prior.state_dict()[k]) for k, v in last.state_dict().items())
 
 
 def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client, server, tmp_path):

@@ -79,11 +79,14 @@ def train_dagger(
     validate: Callable[[ActorCritic], float] | None = None,
     log=None,
     rounds: int | None = None,
+    last_state: dict | None = None,
 ) -> list[dict]:
     """``rounds`` (default ``cfg.dagger_rounds``) rounds of collect, aggregate and refit (``cfg.dagger_epochs`` epochs
     over all the data, the BC settings of ``cfg``). Returns one row per round: ``round``,
     ``states`` (added in all), ``expert_gap`` (mean |policy − expert| action difference in the
-    round's new states, before refitting), ``mse`` (of the refit) and ``val`` when validating."""
+    round's new states, before refitting), ``mse`` (of the refit) and ``val`` when validating.
+    ``last_state``, when given, receives the last round's weights (those the validation may not
+    keep), so that keeping the last round is judged without a second run."""
     rounds = cfg.dagger_rounds if rounds is None else rounds
     if rounds < 0 or cfg.dagger_epochs < 1:
         raise ValueError(f"{rounds} DAgger rounds, dagger_epochs={cfg.dagger_epochs}: need ≥ 0 and ≥ 1")
@@ -119,6 +122,8 @@ def train_dagger(
                 f"[dagger {r}/{rounds}] {row['states']} expert-labelled states, policy–expert gap "
                 f"{gap:.3f}, mse {row['mse']:.4f}" + (f", validation SR {row['val']:.2f}%" if validate else "")
             )
+    if last_state is not None:
+        last_state.update(copy.deepcopy(net.state_dict()))
     if best:
         net.load_state_dict(best[1])
         if log:

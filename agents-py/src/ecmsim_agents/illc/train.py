@@ -265,8 +265,14 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         # DAgger alone (algo dagger) or ILLC's closed-loop rounds before its adversarial phase. Not
         # resumable mid-phase: an interrupted one starts again from the prior.
         alone = phase == "dagger"
-        rows = train_dagger(cfg, net, demos, client, fit, validate, log, None if alone else cfg.closed_loop_rounds)
+        last: dict = {}
+        rounds = None if alone else cfg.closed_loop_rounds
+        rows = train_dagger(cfg, net, demos, client, fit, validate, log, rounds, last_state=last)
         write_rows(out / f"{phase}_log.csv", rows, "round")
+        if validate is not None:
+            # The last round beside the validated one (`policy_last.pt` for DAgger alone).
+            name = "policy_last.pt" if alone else "closed_loop_last.pt"
+            save_atomic({"config": replace(cfg, algo="dagger").to_dict(), "net": last}, out / name)
         for row in rows:
             scalars.row(phase, row, int(row.get("round", 0)))
         if not alone:
