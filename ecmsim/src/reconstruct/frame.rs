@@ -62,9 +62,12 @@ pub fn back_project(
         let z = f64::from(depth[i]);
         z >= near && z <= far && !mask.is_some_and(|m| m[i])
     };
+    // Each pixel's ray, once: a point is then three multiplications, and a normal needs four.
+    let rx: Vec<f64> = (0..w).map(|x| (x as f64 - k.cx) / k.fx).collect();
+    let ry: Vec<f64> = (0..h).map(|y| (y as f64 - k.cy) / k.fy).collect();
     let point = |x: usize, y: usize| {
         let z = f64::from(depth[y * w + x]);
-        Vector3::new((x as f64 - k.cx) * z / k.fx, (y as f64 - k.cy) * z / k.fy, z)
+        Vector3::new(rx[x] * z, ry[y] * z, z)
     };
     let mut out = FramePoints::default();
     for y in 0..h {

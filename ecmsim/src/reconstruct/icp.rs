@@ -167,7 +167,9 @@ pub fn align(frame: &FramePoints, model: &Model, guess: Pose, cfg: &IcpConfig) -
         let mut pairs = vec![NONE; source.len()];
         let mut moved = f64::INFINITY; // since the last search
         for _ in 0..level.iterations {
-            let rot = pose.rotation;
+            // A rotation matrix costs less per point than rotating by the quaternion.
+            let rot = pose.rotation.to_rotation_matrix();
+            let shift = pose.translation.vector;
             let search = moved > REASSOCIATE_MM;
             // Chunks of a fixed size are summed in parallel and their sums added in order, so
             // the result does not depend on the number of threads or their scheduling.
@@ -179,7 +181,7 @@ pub fn align(frame: &FramePoints, model: &Model, guess: Pose, cfg: &IcpConfig) -
                 .map(|((ps, ns), js)| {
                     let mut sums = NormalEquations::default();
                     for ((p, np), j) in ps.iter().zip(ns).zip(js) {
-                        let s = (pose * nalgebra::Point3::from(*p)).coords;
+                        let s = rot * p + shift;
                         if search {
                             let (k, d2) = model.nearest(&s);
                             *j = if d2 > max_d2 { NONE } else { k as u32 };

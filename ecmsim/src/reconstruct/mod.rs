@@ -12,13 +12,13 @@ pub mod frame;
 pub mod fusion;
 pub mod icp;
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::Vector3;
 
 use crate::pose::Pose;
 use crate::rgbd::{RgbdClip, RgbdError};
 use crate::trajectory::Trajectory;
 use frame::back_project;
-use fusion::{Fused, VoxelGrid, remove_outliers};
+use fusion::{Carries, Fused, VoxelGrid, remove_outliers};
 use icp::{IcpConfig, Model, align};
 
 /// Settings of a reconstruction.
@@ -99,8 +99,11 @@ pub struct Reconstruction {
 }
 
 fn add_frame(grid: &mut VoxelGrid, pose: &Pose, f: &frame::FramePoints) {
+    // A rotation matrix costs less per point than rotating by the quaternion.
+    let r = pose.rotation.to_rotation_matrix();
+    let t = pose.translation.vector;
     for ((p, n), c) in f.positions.iter().zip(&f.normals).zip(&f.colors) {
-        grid.add((pose * Point3::from(*p)).coords, pose.rotation * n, *c);
+        grid.add(r * p + t, r * n, *c);
     }
 }
 
@@ -151,8 +154,8 @@ pub fn reconstruct(
         ))
     };
     let n = clip.frames.len();
-    let mut model_grid = VoxelGrid::new(cfg.model_voxel_mm);
-    let mut fusion_grid = VoxelGrid::new(cfg.fusion_voxel_mm);
+    let mut model_grid = VoxelGrid::new(cfg.model_voxel_mm, Carries::Normals);
+    let mut fusion_grid = VoxelGrid::new(cfg.fusion_voxel_mm, Carries::Colours);
     let mut model: Option<(Model, usize)> = None; // and the first frame it was built for
     let mut poses: Vec<Pose> = Vec::with_capacity(n);
     let mut reports = Vec::with_capacity(n);
