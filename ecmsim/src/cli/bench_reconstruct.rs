@@ -32,6 +32,10 @@ pub struct BenchReconstructArgs {
     /// Rebuild the model ICP aligns to every N frames (1: before every frame).
     #[arg(long, default_value_t = ReconstructConfig::default().model_every)]
     pub model_every: usize,
+    /// Reconstructions of each clip; its frames/s is that of the median time (one run of a
+    /// short clip is at the mercy of whatever else the cores did meanwhile).
+    #[arg(long, default_value_t = 3)]
+    pub repeat: usize,
     /// Print JSON instead of markdown.
     #[arg(long)]
     pub json: bool,
@@ -58,6 +62,7 @@ pub fn bench_reconstruct(args: &BenchReconstructArgs) -> Result<()> {
         bail!("no split '{}' in {}", args.split, args.scenes.display());
     };
     anyhow::ensure!(args.model_every > 0, "--model-every must be positive");
+    anyhow::ensure!(args.repeat > 0, "--repeat must be positive");
     let cfg = ReconstructConfig {
         model_every: args.model_every,
         ..ReconstructConfig::default()
@@ -74,9 +79,16 @@ pub fn bench_reconstruct(args: &BenchReconstructArgs) -> Result<()> {
             dir.path(),
         )?;
         let clip = RgbdClip::open(dir.path(), None)?;
-        let t = std::time::Instant::now();
-        let r = reconstruct(&clip, &cfg, |_| {})?;
-        let seconds = t.elapsed().as_secs_f64();
+        let mut times = Vec::with_capacity(args.repeat);
+        let mut r = None;
+        for _ in 0..args.repeat {
+            let t = std::time::Instant::now();
+            r = Some(reconstruct(&clip, &cfg, |_| {})?);
+            times.push(t.elapsed().as_secs_f64());
+        }
+        let r = r.expect("repeat > 0");
+        times.sort_by(f64::total_cmp);
+        let seconds = times[times.len() / 2];
         // The clean depth of every frame, for what the generator's cloud showed.
         let k = scene.meta.intrinsics.scaled_to(args.width, args.height);
         let mut renderer = CpuRenderer::new(args.width, args.height);

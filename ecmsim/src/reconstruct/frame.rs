@@ -19,6 +19,16 @@ pub struct FramePoints {
 }
 
 impl FramePoints {
+    /// No points, room for `n` (a frame's pushes would otherwise copy its vectors as they grow).
+    pub fn with_capacity(n: usize) -> FramePoints {
+        FramePoints {
+            positions: Vec::with_capacity(n),
+            normals: Vec::with_capacity(n),
+            colors: Vec::with_capacity(n),
+            pixels: Vec::with_capacity(n),
+        }
+    }
+
     /// Number of points.
     pub fn len(&self) -> usize {
         self.positions.len()
@@ -31,7 +41,7 @@ impl FramePoints {
 
     /// The points on pixels whose coordinates are multiples of `stride` (a coarse level).
     pub fn every(&self, stride: u32) -> FramePoints {
-        let mut out = FramePoints::default();
+        let mut out = FramePoints::with_capacity(self.len() / (stride * stride) as usize + 1);
         for i in 0..self.len() {
             let (x, y) = self.pixels[i];
             if x % stride == 0 && y % stride == 0 && self.normals[i] != Vector3::zeros() {
@@ -69,7 +79,7 @@ pub fn back_project(
         let z = f64::from(depth[y * w + x]);
         Vector3::new(rx[x] * z, ry[y] * z, z)
     };
-    let mut out = FramePoints::default();
+    let mut out = FramePoints::with_capacity(w * h);
     for y in 0..h {
         for x in 0..w {
             let i = y * w + x;

@@ -5,16 +5,15 @@
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use super::neighbours::mean_neighbour_distances;
 use nalgebra::Vector3;
-use rayon::prelude::*;
 
 /// FxHash's multiply-rotate over the key's bytes: several times cheaper than the default SipHash
 /// for 12-byte voxel keys (which no adversary chooses), and the same on every run, so that
 /// `coarsened`'s sums are added in the same order each time (the default hasher is seeded per
 /// process).
 #[derive(Default)]
-struct VoxelHasher(u64);
+pub(crate) struct VoxelHasher(u64);
 
 impl Hasher for VoxelHasher {
     fn finish(&self) -> u64 {
@@ -98,7 +97,7 @@ pub struct VoxelGrid {
 
 /// `floor(v)` as an integer without a libm call (x86-64's baseline has no `roundsd`).
 #[inline]
-fn floor_i32(v: f64) -> i32 {
+pub(crate) fn floor_i32(v: f64) -> i32 {
     let t = v as i32;
     t - i32::from(f64::from(t) > v)
 }
@@ -225,6 +224,33 @@ impl VoxelGrid {
         out
     }
 
+    /// For a `factor` that divides the block edge, a coarse voxel lies inside one block: the
+    /// blocks are merged one at a time, into at most `(EDGE / factor)³` sums each, with no hash
+    /// map (a map of every voxel cost 40 ms at the end of a 36-frame clip). `emit` sees each
+    /// non-empty coarse voxel's sums, in the grid's order.
+    fn coarsened_in_blocks(&self, factor: i32, mut emit: impl FnMut(&Cell)) {
+        debug_assert!(EDGE % factor == 0);
+        let side = EDGE / factor;
+        let mut sums = vec![Cell::default(); (side * side * side) as usize];
+        let mut block = None;
+        let mut flush = |sums: &mut Vec<Cell>| {
+            for c in sums.iter_mut().filter(|c| c.count > 0) {
+                emit(c);
+                *c = Cell::default();
+            }
+        };
+        for (k, c) in self.cells() {
+            let b = k.map(|v| v >> EDGE_SHIFT);
+            if block != Some(b) {
+                flush(&mut sums);
+                block = Some(b);
+            }
+            let l = k.map(|v| (v & (EDGE - 1)) / factor);
+            sums[(l[0] + side * (l[1] + side * l[2])) as usize].add(&c);
+        }
+        flush(&mut sums);
+    }
+
     /// The mean of every voxel, in the grid's order (blocks as first touched).
     pub fn means(&self) -> Fused {
         let mut out = Fused::default();
@@ -237,16 +263,28 @@ impl VoxelGrid {
     /// The voxel means, in voxels coarsened by the smallest integer factor that leaves at most
     /// `budget` of them; returns the cloud and the voxel size used (mm).
     pub fn to_budget(&self, budget: usize) -> (Fused, f64) {
-        if self.filled <= budget.max(1) {
+        let budget = budget.max(1);
+        if self.filled <= budget {
             return (self.means(), self.voxel_mm);
         }
         let mut factor = 2;
-        let mut cells = self.coarsened(factor);
-        while cells.len() > budget.max(1) {
+        loop {
+            if EDGE % factor == 0 {
+                let mut count = 0;
+                self.coarsened_in_blocks(factor, |_| count += 1);
+                if count <= budget {
+                    let mut out = Fused::default();
+                    self.coarsened_in_blocks(factor, |c| push_mean(&mut out, c, self.carries));
+                    return (out, self.voxel_mm * f64::from(factor));
+                }
+            } else {
+                let cells = self.coarsened(factor);
+                if cells.len() <= budget {
+                    return (means(&cells, self.carries), self.voxel_mm * f64::from(factor));
+                }
+            }
             factor += 1;
-            cells = self.coarsened(factor);
         }
-        (means(&cells, self.carries), self.voxel_mm * f64::from(factor))
     }
 }
 
@@ -275,24 +313,12 @@ fn means(cells: &Cells, carries: Carries) -> Fused {
 
 /// Removes points whose mean distance to their `k` nearest neighbours is more than `std_ratio`
 /// standard deviations above the mean of that distance (PCL's and Open3D's rule); returns the
-/// number removed.
-pub fn remove_outliers(cloud: &mut Fused, k: usize, std_ratio: f64) -> usize {
+/// number removed. `spacing_mm`, the cloud's voxel, sets only the speed of the neighbour search.
+pub fn remove_outliers(cloud: &mut Fused, k: usize, std_ratio: f64, spacing_mm: f64) -> usize {
     if cloud.positions.len() <= k + 1 {
         return 0;
     }
-    let coords: Vec<[f64; 3]> = cloud.positions.iter().map(|p| [p.x, p.y, p.z]).collect();
-    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&coords);
-    let k1 = std::num::NonZeroUsize::new(k + 1).expect("k + 1 > 0");
-    // Each point's neighbours are found independently: in parallel, the same result on any
-    // number of threads.
-    let mean_d: Vec<f64> = coords
-        .par_iter()
-        .map(|p| {
-            let nn = tree.nearest_n::<SquaredEuclidean>(p, k1);
-            // The first neighbour is the point itself.
-            nn.iter().skip(1).map(|n| n.distance.sqrt()).sum::<f64>() / k as f64
-        })
-        .collect();
+    let mean_d = mean_neighbour_distances(&cloud.positions, k, 2.0 * spacing_mm);
     let mu = mean_d.iter().sum::<f64>() / mean_d.len() as f64;
     let sd = (mean_d.iter().map(|d| (d - mu).powi(2)).sum::<f64>() / mean_d.len() as f64).sqrt();
     let limit = mu + std_ratio * sd;
@@ -387,6 +413,46 @@ mod tests {
     }
 
     #[test]
+    fn coarsening_in_blocks_matches_the_map_of_coarse_voxels() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+        let mut g = VoxelGrid::new(0.25, Carries::Colours);
+        for _ in 0..4000 {
+            let p = Vector3::new(
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-0.5..0.5),
+            );
+            g.add(p, Vector3::zeros(), [rng.random(), 0, 0]);
+        }
+        for factor in [2, 4] {
+            let mut blocks = Fused::default();
+            g.coarsened_in_blocks(factor, |c| push_mean(&mut blocks, c, Carries::Colours));
+            let map = means(&g.coarsened(factor), Carries::Colours);
+            assert_eq!(blocks.positions.len(), map.positions.len());
+            let sorted = |f: &Fused| {
+                let mut v: Vec<_> = f
+                    .positions
+                    .iter()
+                    .zip(&f.colors)
+                    .map(|(p, c)| ([p.x, p.y, p.z], *c))
+                    .collect();
+                v.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
+                v
+            };
+            for ((p, c), (q, d)) in sorted(&blocks).into_iter().zip(sorted(&map)) {
+                assert!(
+                    (0..3).all(|a| (p[a] - q[a]).abs() < 1e-9) && c == d,
+                    "{p:?} {q:?}"
+                );
+            }
+        }
+        // The budget takes the smallest factor that fits, through either path.
+        let (fused, voxel) = g.to_budget(g.len() / 5);
+        assert!(fused.positions.len() <= g.len() / 5 && voxel > 0.25);
+    }
+
+    #[test]
     fn floor_matches_the_library() {
         for v in [-2.5, -2.0, -1e-12, 0.0, 1e-12, 0.999_999, 1.0, 7.25, -7.25] {
             assert_eq!(floor_i32(v), v.floor() as i32, "{v}");
@@ -405,7 +471,7 @@ mod tests {
         c.positions.push(Vector3::new(5.0, 5.0, 30.0));
         c.colors = vec![[0; 3]; c.positions.len()];
         c.normals = vec![Vector3::zeros(); c.positions.len()];
-        assert_eq!(remove_outliers(&mut c, 8, 2.0), 1);
+        assert_eq!(remove_outliers(&mut c, 8, 2.0, 0.5), 1);
         assert_eq!(c.positions.len(), 400);
         assert!(c.positions.iter().all(|p| p.z == 0.0));
     }

@@ -5,12 +5,14 @@
 //! - `frame`: back-projection with validity masks, normals from the depth map;
 //! - `icp`: the alignment, coarse to fine, Huber-weighted, against a k-d tree of the model;
 //! - `fusion`: voxel averaging to a point budget, statistical outlier removal;
+//! - `neighbours`: the outlier test's k-nearest-neighbour distances, from a grid of cells;
 //! - `eval`: ATE/RPE against ground truth, chamfer distance between clouds.
 
 pub mod eval;
 pub mod frame;
 pub mod fusion;
 pub mod icp;
+pub mod neighbours;
 
 use nalgebra::Vector3;
 
@@ -215,7 +217,7 @@ pub fn reconstruct(
         add_frame(&mut fusion_grid, &pose, &last);
     }
     let (mut cloud, voxel_mm) = fusion_grid.to_budget(cfg.point_budget);
-    let outliers_removed = remove_outliers(&mut cloud, cfg.outlier_neighbours, cfg.outlier_std);
+    let outliers_removed = remove_outliers(&mut cloud, cfg.outlier_neighbours, cfg.outlier_std, voxel_mm);
     Ok(Reconstruction {
         positions: cloud
             .positions
