@@ -117,11 +117,16 @@ fn servers_are_discovered_through_the_router_with_their_digests_and_capacity() {
     // endpoint): fewer servers is a failure that says so.
     let servers = |endpoint: &str, min: &str| {
         std::process::Command::new(env!("CARGO_BIN_EXE_ecmsim"))
-            .args(["servers", "--connect", endpoint, "--min", min])
+            .args(["servers", "--connect", endpoint, "--min", min, "--wait-s", "5"])
             .output()
             .expect("ecmsim servers")
     };
-    assert!(servers(&a.endpoint, "1").status.success());
+    let direct = servers(&a.endpoint, "1");
+    assert!(
+        direct.status.success(),
+        "{}",
+        String::from_utf8_lossy(&direct.stderr)
+    );
     let short = servers(&router.endpoint, "2");
     assert!(!short.status.success());
     assert!(

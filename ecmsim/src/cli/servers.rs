@@ -1,7 +1,7 @@
 //! `ecmsim servers`: the live servers an endpoint (a router, or a server) knows of, with what
 //! each offers.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use zenoh::Wait;
@@ -24,6 +24,10 @@ pub struct ServersArgs {
     /// and container health checks.
     #[arg(long, default_value_t = 0)]
     pub min: usize,
+    /// With `--min`: keep looking this long (s) before failing. A session just opened, or a
+    /// server just joining a router under load, can miss one round of replies.
+    #[arg(long, default_value_t = 10.0)]
+    pub wait_s: f64,
 }
 
 /// Lists the live servers.
@@ -32,12 +36,22 @@ pub fn servers(args: &ServersArgs) -> Result<()> {
         args.timeout_s.is_finite() && args.timeout_s > 0.0,
         "--timeout-s must be positive"
     );
+    anyhow::ensure!(
+        args.wait_s.is_finite() && args.wait_s >= 0.0,
+        "--wait-s must be zero or positive"
+    );
     let session = args
         .zenoh
         .open(Mode::Client)
         .map_err(anyhow::Error::msg)
         .with_context(|| format!("connecting to {}", args.zenoh.connect.join(", ")))?;
-    let found = discover(&session, Duration::from_secs_f64(args.timeout_s))?;
+    let timeout = Duration::from_secs_f64(args.timeout_s);
+    let deadline = Instant::now() + Duration::from_secs_f64(args.wait_s);
+    let mut found = discover(&session, timeout)?;
+    while found.len() < args.min && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(250));
+        found = discover(&session, timeout)?;
+    }
     let _ = session.close().wait();
     if args.json {
         println!("{}", serde_json::to_string_pretty(&found)?);
