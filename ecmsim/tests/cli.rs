@@ -291,6 +291,38 @@ fn render_a_tum_rgbd_clip_and_reconstruct_it() {
     };
     assert_eq!(sr(set2.to_str().unwrap(), "test"), 100.0);
     assert_eq!(sr(&p("set"), "all"), 100.0);
+    // A frame without depth is skipped and named; too many of them, and no scene is written.
+    let clean = ecmsim::rgbd::RgbdClip::open(&dir.path().join("clean"), None).unwrap();
+    let blank = |frame: usize| {
+        let file = std::io::BufWriter::new(std::fs::File::create(&clean.frames[frame].depth).unwrap());
+        let mut enc = png::Encoder::new(file, 320, 256);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Sixteen);
+        enc.write_header()
+            .unwrap()
+            .write_image_data(&vec![0; 320 * 256 * 2])
+            .unwrap();
+    };
+    blank(2);
+    let out = ecmsim(&["reconstruct", "--rgbd", &p("clean"), "--out", &p("gap"), "--json"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let named = format!("frame 2 ({}) skipped: no depth", clean.frames[2].depth.display());
+    assert!(err.contains(&named) && err.contains("(1 skipped)"), "{err}");
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(json["skipped"], 1);
+    assert_eq!(json["frames"][2]["skipped"]["reason"], "depth");
+    assert!(json["trajectory_error"]["ate_rmse_mm"].as_f64().unwrap() <= 0.5);
+    let gap = ecmsim::scene::Scene::load(&dir.path().join("gap")).unwrap();
+    assert_eq!(gap.trajectory.len(), clean.frames.len() - 1);
+    (3..3 + clean.frames.len() / 4).for_each(blank);
+    let out = ecmsim(&["reconstruct", "--rgbd", &p("clean"), "--out", &p("refused")]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("frames skipped") && !err.contains("panicked"),
+        "{err}"
+    );
+    assert!(!dir.path().join("refused").exists(), "a scene was written");
     // Bad input: one clear line, no panic.
     let out = ecmsim(&["reconstruct", "--rgbd", &p("missing"), "--out", &p("x")]);
     let err = String::from_utf8_lossy(&out.stderr);

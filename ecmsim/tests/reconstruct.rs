@@ -85,3 +85,99 @@ fn the_result_does_not_depend_on_threads_and_a_stale_model_still_tracks() {
         "model_every changed nothing"
     );
 }
+
+/// A rendered clip of `scene` at 160×128 in `dir`, and its frames' depth and RGB files.
+fn small_clip(scene: &ecmsim::scene::Scene, dir: &std::path::Path) -> RgbdClip {
+    write_scene_clip(scene, &mut CpuRenderer::new(160, 128), None, dir).unwrap();
+    RgbdClip::open(dir, None).unwrap()
+}
+
+fn write_depth(path: &std::path::Path, values: &[u16]) {
+    let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let mut enc = png::Encoder::new(file, 160, 128);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Sixteen);
+    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_be_bytes()).collect();
+    enc.write_header().unwrap().write_image_data(&bytes).unwrap();
+}
+
+/// Frames with no depth, or with another scene's images, are skipped (in neither the scene nor
+/// the trajectory), and the rest still give the generator's path.
+#[test]
+fn frames_without_depth_or_from_another_scene_are_skipped() {
+    use ecmsim::reconstruct::checks::Skip;
+    let set = SceneSet::load(common::scene_set()).unwrap();
+    let (scene, other) = (&set.scenes[0], &set.scenes[1]);
+    let (dir, other_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let clip = small_clip(scene, dir.path());
+    let theirs = small_clip(other, other_dir.path());
+    let n = clip.frames.len();
+    assert!(n >= 8, "{n} frames");
+    write_depth(&clip.frames[0].depth, &vec![0; 160 * 128]);
+    let intruder = n / 2;
+    for (mine, from) in [
+        (&clip.frames[intruder].depth, &theirs.frames[intruder].depth),
+        (&clip.frames[intruder].rgb, &theirs.frames[intruder].rgb),
+    ] {
+        std::fs::copy(from, mine).unwrap();
+    }
+    let r = reconstruct(&clip, &ReconstructConfig::default(), |_| {}).unwrap();
+    assert!(matches!(
+        r.frames[0].skipped,
+        Some(Skip::Depth {
+            measured_fraction: 0.0,
+            ..
+        })
+    ));
+    assert!(
+        matches!(r.frames[intruder].skipped, Some(Skip::Alignment { .. })),
+        "{:?}",
+        r.frames[intruder]
+    );
+    let skipped: Vec<usize> = (0..n).filter(|&i| r.frames[i].skipped.is_some()).collect();
+    assert_eq!(skipped, [0, intruder]);
+    assert_eq!(r.kept.len(), n - 2);
+    assert_eq!(r.trajectory.len(), n - 2);
+    assert_eq!(r.trajectory.timestamps[0], clip.frames[1].depth_time);
+    let truth: Vec<_> = r.kept.iter().map(|&i| scene.trajectory.poses[i]).collect();
+    let e = trajectory_error(&r.trajectory.poses, &truth);
+    assert!(e.ate_rmse_mm <= 0.5, "{e:?}");
+}
+
+/// Metres read as millimetres (a depth scale 1000 times too small, here ten) stop the run at the
+/// first frame, with the scale that would fit; too many empty frames stop it at the end.
+#[test]
+fn a_wrong_depth_scale_and_too_many_bad_frames_are_errors() {
+    use ecmsim::rgbd::RgbdError;
+    let set = SceneSet::load(common::scene_set()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut clip = small_clip(&set.scenes[0], dir.path());
+    let right = clip.camera.depth_units_per_mm;
+    clip.camera.depth_units_per_mm = right / 10.0;
+    let err = reconstruct(&clip, &ReconstructConfig::default(), |_| {}).unwrap_err();
+    let text = err.to_string();
+    assert!(matches!(err, RgbdError::DepthScale { frame: 0, .. }), "{text}");
+    assert!(
+        text.contains(&clip.frames[0].depth.display().to_string()),
+        "{text}"
+    );
+    assert!(
+        text.contains(&format!("with depth_units_per_mm = {right} ")),
+        "{text}"
+    );
+    clip.camera.depth_units_per_mm = right;
+    let n = clip.frames.len();
+    for f in &clip.frames[..n / 3] {
+        write_depth(&f.depth, &vec![0; 160 * 128]);
+    }
+    let mut seen = 0;
+    let err = reconstruct(&clip, &ReconstructConfig::default(), |_| seen += 1).unwrap_err();
+    let text = err.to_string();
+    assert!(matches!(err, RgbdError::Frames { .. }), "{text}");
+    assert!(
+        text.contains(&format!("{} of {n} frames skipped", n / 3)),
+        "{text}"
+    );
+    assert!(text.contains("no depth (every pixel 0 or NaN)"), "{text}");
+    assert_eq!(seen, n, "every frame is reported before the run fails");
+}

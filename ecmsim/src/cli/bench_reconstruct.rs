@@ -53,6 +53,8 @@ struct Row {
     chamfer_seen_truth_to_ours_mm: f64,
     points: usize,
     frames_per_s: f64,
+    /// Frames the checks left out (none, on a rendered clip).
+    skipped: usize,
 }
 
 /// Runs the benchmark and prints one row per scene and the medians.
@@ -99,18 +101,20 @@ pub fn bench_reconstruct(args: &BenchReconstructArgs) -> Result<()> {
         let depth: Vec<Vec<f32>> = (0..batch.frames).map(|f| batch.depth_frame(f).to_vec()).collect();
         let truth: Vec<[f32; 3]> = (0..scene.cloud.len()).map(|j| scene.cloud.position(j)).collect();
         let seen = seen_points(&truth, &scene.trajectory.poses, &depth, &k, 0.5);
-        // Ours is in the first camera's frame; the generator's world is the scene's.
-        let ours = transformed(&r.positions, &scene.trajectory.poses[0]);
+        // Ours is in the first kept camera's frame; the generator's world is the scene's.
+        let truth_path: Vec<_> = r.kept.iter().map(|&f| scene.trajectory.poses[f]).collect();
+        let ours = transformed(&r.positions, &truth_path[0]);
         let (ours_to_truth, _) = chamfer(&ours, &truth);
         let (seen_to_ours, _) = chamfer(&seen, &ours);
         rows.push(Row {
             scene: scene.name.clone(),
             frames: r.frames.len(),
-            error: trajectory_error(&r.trajectory.poses, &scene.trajectory.poses),
+            error: trajectory_error(&r.trajectory.poses, &truth_path),
             chamfer_ours_to_truth_mm: ours_to_truth,
             chamfer_seen_truth_to_ours_mm: seen_to_ours,
             points: r.positions.len(),
             frames_per_s: r.frames.len() as f64 / seconds,
+            skipped: r.frames.len() - r.kept.len(),
         });
     }
     let median = |f: &dyn Fn(&Row) -> f64| {
@@ -160,5 +164,9 @@ pub fn bench_reconstruct(args: &BenchReconstructArgs) -> Result<()> {
         median(&|r| r.chamfer_seen_truth_to_ours_mm),
         median(&|r| r.frames_per_s)
     );
+    let skipped: usize = rows.iter().map(|r| r.skipped).sum();
+    if skipped > 0 {
+        println!("\n{skipped} frame(s) skipped by the frame checks (ATE over the kept ones)");
+    }
     Ok(())
 }

@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use ecmsim::reconstruct::checks::FrameChecks;
 use ecmsim::reconstruct::eval::trajectory_error;
 use ecmsim::reconstruct::{ReconstructConfig, reconstruct as run};
 use ecmsim::rgbd::RgbdClip;
@@ -34,6 +35,14 @@ pub struct ReconstructArgs {
     /// Rebuild the model ICP aligns to every N frames (1: before every frame).
     #[arg(long, default_value_t = ReconstructConfig::default().model_every)]
     pub model_every: usize,
+    /// Fail, writing no scene, when more than this fraction of the frames is skipped (frames
+    /// without depth, with implausible depth, or whose ICP failed).
+    #[arg(long, default_value_t = FrameChecks::default().max_skipped_fraction)]
+    pub max_skipped: f64,
+    /// Skip a frame whose ICP residual exceeds this many times the median of the frames kept so
+    /// far (after the first three); raise it for clips whose quality varies a lot.
+    #[arg(long, default_value_t = FrameChecks::default().max_residual_ratio)]
+    pub max_residual_ratio: f64,
     /// Print the summary and per-frame reports as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -50,12 +59,25 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
         args.near,
         args.far
     );
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&args.max_skipped),
+        "--max-skipped must be a fraction in [0, 1]"
+    );
+    anyhow::ensure!(
+        args.max_residual_ratio >= 1.0,
+        "--max-residual-ratio must be at least 1"
+    );
     let clip = RgbdClip::open(&args.rgbd, args.intrinsics.as_deref())?;
     let cfg = ReconstructConfig {
         near_mm: args.near,
         far_mm: args.far,
         point_budget: args.points,
         model_every: args.model_every,
+        checks: FrameChecks {
+            max_skipped_fraction: args.max_skipped,
+            max_residual_ratio: args.max_residual_ratio,
+            ..FrameChecks::default()
+        },
         ..ReconstructConfig::default()
     };
     let bar = indicatif::ProgressBar::new(clip.frames.len() as u64).with_style(
@@ -65,6 +87,16 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
     bar.set_prefix("reconstructing");
     let t = std::time::Instant::now();
     let r = run(&clip, &cfg, |f| {
+        if let Some(why) = &f.skipped {
+            // `suspend`, not `println`: a hidden bar (no terminal) drops what `println` gives it.
+            bar.suspend(|| {
+                eprintln!(
+                    "frame {} ({}) skipped: {why}",
+                    f.frame,
+                    clip.frames[f.frame].depth.display()
+                );
+            });
+        }
         bar.set_message(format!(
             "ICP residual {:.3} mm, inliers {:.0} %",
             f.residual_mm,
@@ -89,8 +121,9 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
             generator: Some(format!("ecmsim {} reconstruct", env!("CARGO_PKG_VERSION"))),
             seed: None,
             notes: Some(format!(
-                "{} frames; point-to-plane ICP, frame to model; voxel {:.3} mm; {} outliers removed",
+                "{} frames ({} skipped); point-to-plane ICP, frame to model; voxel {:.3} mm; {} outliers removed",
                 r.frames.len(),
+                r.frames.len() - r.kept.len(),
                 r.voxel_mm,
                 r.outliers_removed
             )),
@@ -102,7 +135,8 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
     };
     Scene::write(&args.out, &meta, &points, &r.trajectory)
         .with_context(|| format!("writing {}", args.out.display()))?;
-    let tracked = &r.frames[1.min(r.frames.len())..];
+    // The kept frames but the first (the world's, not aligned).
+    let tracked: Vec<_> = r.kept[1..].iter().map(|&i| &r.frames[i]).collect();
     let mut residuals: Vec<f64> = tracked.iter().map(|f| f.residual_mm).collect();
     residuals.sort_by(f64::total_cmp);
     let median = residuals.get(residuals.len() / 2).copied().unwrap_or(0.0);
@@ -111,11 +145,16 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
     let error = clip
         .groundtruth
         .as_ref()
-        .filter(|gt| gt.len() == r.trajectory.len())
-        .map(|gt| trajectory_error(&r.trajectory.poses, &gt.poses));
+        .filter(|gt| gt.len() == r.frames.len())
+        .map(|gt| {
+            let truth: Vec<_> = r.kept.iter().map(|&i| gt.poses[i]).collect();
+            trajectory_error(&r.trajectory.poses, &truth)
+        });
+    let skipped = r.frames.len() - r.kept.len();
     eprintln!(
-        "reconstructed {} frames in {seconds:.1} s ({:.1} frames/s): ICP residual median {median:.3} mm, worst \
-         {worst:.3} mm, lowest inlier ratio {:.0} %; {} points kept (voxel {:.3} mm, {} outliers removed) in {}",
+        "reconstructed {} frames ({skipped} skipped) in {seconds:.1} s ({:.1} frames/s): ICP residual median \
+         {median:.3} mm, worst {worst:.3} mm, lowest inlier ratio {:.0} %; {} points kept (voxel {:.3} mm, {} \
+         outliers removed) in {}",
         r.frames.len(),
         r.frames.len() as f64 / seconds,
         100.0 * min_inliers,
@@ -133,6 +172,7 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
     if args.json {
         let summary = serde_json::json!({
             "frames": r.frames,
+            "skipped": skipped,
             "points": r.positions.len(),
             "voxel_mm": r.voxel_mm,
             "outliers_removed": r.outliers_removed,

@@ -2,12 +2,14 @@
 //! camera pose found by frame-to-model point-to-plane ICP (the first frame defines the world),
 //! and all frames fused into one static coloured cloud, whose poses are the expert trajectory.
 //!
+//! - `checks`: which frames to trust (depth present and in range, ICP converged);
 //! - `frame`: back-projection with validity masks, normals from the depth map;
 //! - `icp`: the alignment, coarse to fine, Huber-weighted, against a k-d tree of the model;
 //! - `fusion`: voxel averaging to a point budget, statistical outlier removal;
 //! - `neighbours`: the outlier test's k-nearest-neighbour distances, from a grid of cells;
 //! - `eval`: ATE/RPE against ground truth, chamfer distance between clouds.
 
+pub mod checks;
 pub mod eval;
 pub mod frame;
 pub mod fusion;
@@ -19,6 +21,7 @@ use nalgebra::Vector3;
 use crate::pose::Pose;
 use crate::rgbd::{RgbdClip, RgbdError};
 use crate::trajectory::Trajectory;
+use checks::{AlignmentCheck, DepthStats, FrameChecks, Skip, likely_units_per_mm};
 use frame::back_project;
 use fusion::{Carries, Fused, VoxelGrid, remove_outliers};
 use icp::{IcpConfig, Model, align};
@@ -47,6 +50,8 @@ pub struct ReconstructConfig {
     pub outlier_neighbours: usize,
     /// Standard deviations above the mean neighbour distance that make an outlier.
     pub outlier_std: f64,
+    /// Which frames are skipped, and how many may be.
+    pub checks: FrameChecks,
 }
 
 impl Default for ReconstructConfig {
@@ -62,6 +67,7 @@ impl Default for ReconstructConfig {
             point_budget: 190_000,
             outlier_neighbours: 8,
             outlier_std: 2.0,
+            checks: FrameChecks::default(),
         }
     }
 }
@@ -69,6 +75,8 @@ impl Default for ReconstructConfig {
 /// How one frame went.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct FrameReport {
+    /// Why the frame was left out of the scene and the trajectory (`None`: it is in both).
+    pub skipped: Option<Skip>,
     /// Frame index in the clip.
     pub frame: usize,
     /// Its (depth) timestamp (s).
@@ -90,8 +98,11 @@ pub struct Reconstruction {
     pub positions: Vec<[f32; 3]>,
     /// Its colours.
     pub colors: Vec<[u8; 3]>,
-    /// The camera path: one `world_from_camera` per frame, at the depth timestamps.
+    /// The camera path: one `world_from_camera` per kept frame, at the depth timestamps.
     pub trajectory: Trajectory,
+    /// The frames of the trajectory, by index in the clip (all but the skipped ones). The first
+    /// is the world's frame.
+    pub kept: Vec<usize>,
     /// Per-frame reports.
     pub frames: Vec<FrameReport>,
     /// Voxel size the budget needed (mm).
@@ -121,31 +132,111 @@ fn model_of(grid: &VoxelGrid) -> Model {
     Model::new(p, n)
 }
 
-/// The next pose if the camera keeps its last motion (identity for the first frame).
+/// The next pose if the camera keeps its last motion (identity for the first frame); `gap` is
+/// the frames from the last pose to the next over those from the one before to the last (1
+/// unless frames were skipped), and scales the motion.
 ///
 /// Renormalized: this composes three rotations per frame, one an inverse (which nalgebra takes as
 /// the conjugate), so an error in a quaternion's norm is cubed each frame; without it, a 36-frame
 /// clip's last rotation came out with norm 0.9986, and loading the trajectory failed.
-fn constant_velocity(poses: &[Pose]) -> Pose {
+fn constant_velocity(poses: &[Pose], gap: f64) -> Pose {
     let mut next = match poses {
         [] => Pose::identity(),
         [only] => *only,
-        [.., before, last] => last * (before.inverse() * last),
+        [.., before, last] => {
+            let motion = before.inverse() * last;
+            if gap == 1.0 {
+                last * motion
+            } else {
+                let scaled = Pose::from_parts(
+                    (motion.translation.vector * gap).into(),
+                    motion.rotation.powf(gap),
+                );
+                last * scaled
+            }
+        }
     };
     next.rotation.renormalize();
     next
 }
 
+/// A frame read and back-projected, with what its depth map measured.
+struct Loaded {
+    points: frame::FramePoints,
+    depth: DepthStats,
+}
+
+/// The error for a clip whose first measured frame has its depths mostly out of range.
+fn depth_scale_error(clip: &RgbdClip, i: usize, d: &DepthStats, cfg: &ReconstructConfig) -> RgbdError {
+    let units = clip.camera.depth_units_per_mm;
+    let hint = likely_units_per_mm(d.median_mm, units, cfg.near_mm, cfg.far_mm).map_or(String::new(), |u| {
+        format!(
+            "; with depth_units_per_mm = {u} the median would be {:.1} mm",
+            d.median_mm * units / u
+        )
+    });
+    RgbdError::DepthScale {
+        path: clip.frames[i].depth.clone(),
+        frame: i,
+        message: format!(
+            "median depth {:.3} mm, and {:.0} % of the measured pixels within [{}, {}] mm: is \
+             intrinsics.toml's depth_units_per_mm = {units} right (or --near/--far){hint}",
+            d.median_mm,
+            100.0 * d.in_range as f64 / d.measured.max(1) as f64,
+            cfg.near_mm,
+            cfg.far_mm
+        ),
+    }
+}
+
+/// The error for a clip with too many frames skipped, naming the first few.
+fn skipped_error(clip: &RgbdClip, reports: &[FrameReport], cfg: &ReconstructConfig) -> RgbdError {
+    let skipped: Vec<&FrameReport> = reports.iter().filter(|r| r.skipped.is_some()).collect();
+    let listed: Vec<String> = skipped
+        .iter()
+        .take(5)
+        .map(|r| {
+            let reason = r.skipped.expect("a skipped frame");
+            format!(
+                "frame {} ({}): {reason}",
+                r.frame,
+                clip.frames[r.frame].depth.display()
+            )
+        })
+        .collect();
+    let kept = reports.len() - skipped.len();
+    RgbdError::Frames {
+        dir: clip.dir.clone(),
+        message: format!(
+            "{} of {} frames skipped ({kept} kept; at most {:.0} % may be, and two must be kept), so no scene \
+             is written; {}{}",
+            skipped.len(),
+            reports.len(),
+            100.0 * cfg.checks.max_skipped_fraction,
+            listed.join("; "),
+            if skipped.len() > listed.len() { "; …" } else { "" }
+        ),
+    }
+}
+
 /// Reconstructs a clip; `progress` sees each frame's report as it is done.
+///
+/// A frame whose depth is missing or implausible, or whose alignment fails the checks
+/// (`ReconstructConfig::checks`), is skipped: it is in neither the scene nor the trajectory, and
+/// the next frame is aligned as if it had not been there. The first kept frame defines the
+/// world. If the first frame with measurements has its depths mostly out of range, the depth
+/// scale is wrong and the run stops; if too many frames are skipped, it fails rather than
+/// return a scene built from the rest.
 pub fn reconstruct(
     clip: &RgbdClip,
     cfg: &ReconstructConfig,
     mut progress: impl FnMut(&FrameReport),
 ) -> Result<Reconstruction, RgbdError> {
     let k = clip.camera.intrinsics;
-    let load = |i: usize| -> Result<frame::FramePoints, RgbdError> {
+    let load = |i: usize| -> Result<Loaded, RgbdError> {
         let images = clip.read_frame(i)?;
-        Ok(back_project(
+        let depth = DepthStats::of(&images.depth_mm, cfg.near_mm, cfg.far_mm, &cfg.checks);
+        let points = back_project(
             &k,
             &images.rgb,
             &images.depth_mm,
@@ -153,35 +244,66 @@ pub fn reconstruct(
             cfg.near_mm,
             cfg.far_mm,
             cfg.edge_mm,
-        ))
+        );
+        Ok(Loaded { points, depth })
     };
     let n = clip.frames.len();
     let mut model_grid = VoxelGrid::new(cfg.model_voxel_mm, Carries::Normals);
     let mut fusion_grid = VoxelGrid::new(cfg.fusion_voxel_mm, Carries::Colours);
     let mut model: Option<(Model, usize)> = None; // and the first frame it was built for
     let mut poses: Vec<Pose> = Vec::with_capacity(n);
+    let mut kept: Vec<usize> = Vec::with_capacity(n);
     let mut reports = Vec::with_capacity(n);
+    let mut alignments = AlignmentCheck::default();
+    let mut scale_checked = false;
     let mut next = (n > 0).then(|| load(0));
     // A frame fused into the scene's grid while the next one is aligned: ICP needs only the model.
     let mut pending: Option<(Pose, frame::FramePoints)> = None;
     for i in 0..n {
-        let points = next.take().expect("frame i was loaded")?;
-        let guess = constant_velocity(&poses);
-        // Two lanes: this frame is aligned, added to the model, and the model rebuilt for the
-        // next frame; the last frame is fused and the next one read and back-projected.
+        let Loaded { points, depth } = next.take().expect("frame i was loaded")?;
+        if !scale_checked && depth.has_measurements(&cfg.checks) {
+            if !depth.plausible(&cfg.checks) {
+                return Err(depth_scale_error(clip, i, &depth, cfg));
+            }
+            scale_checked = true;
+        }
+        let mut report = FrameReport {
+            skipped: depth.check(points.len(), &cfg.checks),
+            frame: i,
+            time: clip.frames[i].depth_time,
+            points: points.len(),
+            residual_mm: 0.0,
+            inlier_ratio: 1.0,
+            iterations: 0,
+        };
+        let gap = match kept[..] {
+            [.., before, last] => (i - last) as f64 / (last - before) as f64,
+            _ => 1.0,
+        };
+        let guess = constant_velocity(&poses, gap);
+        let depth_ok = report.skipped.is_none();
+        // Two lanes: this frame is aligned, checked, added to the model, and the model rebuilt
+        // for the next frame; the last kept frame is fused and the next one read and
+        // back-projected.
         let (aligned, loaded) = rayon::join(
             || {
-                let r = model.as_ref().map(|(m, _)| align(&points, m, guess, &cfg.icp));
-                let pose = r.map_or(Pose::identity(), |r| r.pose);
-                // The model's voxels are coarser than two pixels: every other pixel fills them.
-                add_frame(&mut model_grid, &pose, &points.every(2));
-                let stale = model
-                    .as_ref()
-                    .is_none_or(|(_, at)| i + 1 - at >= cfg.model_every.max(1));
-                if i + 1 < n && stale {
-                    model = Some((model_of(&model_grid), i + 1));
+                if !depth_ok {
+                    return None;
                 }
-                r
+                let r = model.as_ref().map(|(m, _)| align(&points, m, guess, &cfg.icp));
+                let skip = r.and_then(|r| alignments.check(r.inlier_ratio, r.residual_mm, &cfg.checks));
+                if skip.is_none() {
+                    let pose = r.map_or(Pose::identity(), |r| r.pose);
+                    // The model's voxels are coarser than two pixels: every other pixel fills them.
+                    add_frame(&mut model_grid, &pose, &points.every(2));
+                    let stale = model
+                        .as_ref()
+                        .is_none_or(|(_, at)| i + 1 - at >= cfg.model_every.max(1));
+                    if i + 1 < n && stale {
+                        model = Some((model_of(&model_grid), i + 1));
+                    }
+                }
+                Some((r, skip))
             },
             || {
                 if let Some((pose, last)) = pending.take() {
@@ -191,30 +313,32 @@ pub fn reconstruct(
             },
         );
         next = loaded;
-        let mut report = FrameReport {
-            frame: i,
-            time: clip.frames[i].depth_time,
-            points: points.len(),
-            residual_mm: 0.0,
-            inlier_ratio: 1.0,
-            iterations: 0,
-        };
-        let pose = match aligned {
-            None => Pose::identity(),
-            Some(r) => {
+        if let Some((r, skip)) = aligned {
+            if let Some(r) = r {
                 report.residual_mm = r.residual_mm;
                 report.inlier_ratio = r.inlier_ratio;
                 report.iterations = r.iterations;
-                r.pose
             }
-        };
-        pending = Some((pose, points));
-        poses.push(pose);
+            report.skipped = skip;
+            if skip.is_none() {
+                let pose = r.map_or(Pose::identity(), |r| r.pose);
+                if r.is_some() {
+                    alignments.keep(report.inlier_ratio, report.residual_mm);
+                }
+                pending = Some((pose, points));
+                poses.push(pose);
+                kept.push(i);
+            }
+        }
         progress(&report);
         reports.push(report);
     }
     if let Some((pose, last)) = pending {
         add_frame(&mut fusion_grid, &pose, &last);
+    }
+    let skipped = n - kept.len();
+    if kept.len() < 2 || skipped as f64 > cfg.checks.max_skipped_fraction * n as f64 {
+        return Err(skipped_error(clip, &reports, cfg));
     }
     let (mut cloud, voxel_mm) = fusion_grid.to_budget(cfg.point_budget);
     let outliers_removed = remove_outliers(&mut cloud, cfg.outlier_neighbours, cfg.outlier_std, voxel_mm);
@@ -226,9 +350,10 @@ pub fn reconstruct(
             .collect(),
         colors: cloud.colors,
         trajectory: Trajectory {
-            timestamps: reports.iter().map(|r| r.time).collect(),
+            timestamps: kept.iter().map(|&i| reports[i].time).collect(),
             poses,
         },
+        kept,
         frames: reports,
         voxel_mm,
         outliers_removed,
@@ -250,7 +375,7 @@ mod tests {
             ),
         ];
         for _ in 0..80 {
-            poses.push(constant_velocity(&poses));
+            poses.push(constant_velocity(&poses, 1.0));
         }
         for p in &poses {
             let n = p.rotation.quaternion().norm();

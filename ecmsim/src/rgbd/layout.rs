@@ -60,6 +60,25 @@ pub enum RgbdError {
         /// What was found.
         message: String,
     },
+    /// The first frame with measurements has most of its depths outside `[near, far]`: the
+    /// clip's depth scale (`depth_units_per_mm`) is likely wrong.
+    #[error("{path} (frame {frame}): {message}")]
+    DepthScale {
+        /// The depth image.
+        path: PathBuf,
+        /// Its frame index.
+        frame: usize,
+        /// What was measured and what to check.
+        message: String,
+    },
+    /// Too many frames were skipped for the reconstruction to be trusted; no scene is written.
+    #[error("{dir}: {message}")]
+    Frames {
+        /// The clip folder.
+        dir: PathBuf,
+        /// How many were skipped, and the first few with their depth files and reasons.
+        message: String,
+    },
     /// The ground-truth trajectory is malformed.
     #[error(transparent)]
     Trajectory(#[from] SceneError),
