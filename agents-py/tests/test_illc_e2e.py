@@ -94,6 +94,36 @@ def test_validation_holds_out_scenes_and_keeps_the_best(client, tmp_path):
     assert best["iteration"] in (0, 2, 4)
 
 
+def test_the_bc_term_can_hold_the_policy_on_its_own_rollout_states(client, tmp_path):
+    # DAgger inside PPO: each rollout's states, labelled by the served expert, join the BC term.
+    cfg = replace(preset("tiny"), bc_coef=1.0, iterations=3, bc_rollout_labels=True, bc_rollout_capacity=40)
+    train(cfg, client, tmp_path / "run")
+    rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
+    per_iteration = cfg.num_envs * cfg.rollout_steps
+    assert [int(r["labelled_states"]) for r in rows] == [min(k * per_iteration, 40) for k in (1, 2, 3)]
+    assert all(0 <= float(r["bc_rollout_mse"]) < 1 for r in rows[cfg.value_warmup :])
+    with pytest.raises(ValueError, match="bc_coef"):
+        train(replace(cfg, bc_coef=0.0), client, tmp_path / "no-term")
+
+
+def test_rollout_labels_are_the_served_experts_actions(client):
+    from ecmsim_agents.illc.dagger import expert_labelled
+    from ecmsim_agents.illc.ppo import collector_policy
+    from ecmsim_agents.illc.train import make_net
+    from ecmsim_agents.torchrl_env import ECMSimTorchEnv
+
+    cfg = preset("tiny")
+    env = ECMSimTorchEnv(3, client=client, split="train", width=cfg.width, height=cfg.height, depth=True, seed=4)
+    try:
+        td = env.reset()
+        out = expert_labelled(collector_policy(make_net(cfg)), env)(td)
+        assert out["expert_action"].shape == (3, 6) and out["action"].shape == (3, 6)
+        np.testing.assert_array_equal(out["expert_action"].numpy(), env.expert_actions().numpy().astype(np.float32))
+        assert out["expert_action"].abs().sum() > 0
+    finally:
+        env.close()
+
+
 def test_dagger_adds_expert_labelled_states_each_round(client, tmp_path):
     cfg = replace(
         preset("tiny"), algo="dagger", dagger_rounds=2, val_scenes=1, val_episodes=1, bc_goal_coef=1.0,

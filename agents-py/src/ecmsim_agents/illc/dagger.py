@@ -20,6 +20,10 @@ import copy
 from collections.abc import Callable
 
 import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
 
 from ..client import Client
 from ..demos import DemoDataset, goal_action
@@ -130,3 +134,53 @@ def train_dagger(
             log(f"[dagger] keeping round {best[2]} (validation SR {best[0]:.2f}%)")
     net.eval()
     return rows
+
+
+class _ExpertNow(nn.Module):
+    """The served expert's actions at the env's current states (the input only orders the call)."""
+
+    def __init__(self, env):
+        super().__init__()
+        self.env = env
+
+    def forward(self, rgb):
+        """``[N, 6]`` float32, for the states whose ``rgb`` the policy is about to act on."""
+        return self.env.expert_actions().to(torch.float32).reshape(rgb.shape[0], -1)
+
+
+def expert_labelled(policy: TensorDictModule, env) -> TensorDictSequential:
+    """``policy`` with an ``expert_action`` entry written first: the served expert's action at the
+    state being acted on (``env``: an ``ECMSimTorchEnv``). DAgger's label of every visited state,
+    at one request per step."""
+    return TensorDictSequential(TensorDictModule(_ExpertNow(env), in_keys=["rgb"], out_keys=["expert_action"]), policy)
+
+
+class LabelledStates:
+    """The states a rollout visited with their expert labels, for the BC term: a buffer of at
+    most ``capacity`` states (first in, first out), sampled uniformly by a seeded generator."""
+
+    def __init__(self, capacity: int, batch_size: int, use_depth: bool, seed: int):
+        from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        from torchrl.data.replay_buffers.samplers import RandomSampler
+
+        if capacity < 1:
+            raise ValueError(f"bc_rollout_capacity={capacity}: need ≥ 1")
+        self.use_depth = use_depth
+        self.rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(capacity), sampler=RandomSampler(), batch_size=batch_size
+        )
+        self.rb.set_rng(torch.Generator().manual_seed(seed))
+
+    def __len__(self) -> int:
+        return len(self.rb)
+
+    def add(self, flat: TensorDict) -> None:
+        """Adds a flattened rollout's states (``rgb``, ``depth``, ``expert_action``)."""
+        entries = {"rgb": flat["rgb"], "action": flat["expert_action"]}
+        if self.use_depth:
+            entries["depth"] = flat["depth"]
+        self.rb.extend(TensorDict(entries, batch_size=[len(flat)]))
+
+    def sample(self) -> TensorDict:
+        """A minibatch: ``rgb``, ``action`` and, with depth, ``depth``."""
+        return self.rb.sample()

@@ -80,6 +80,13 @@ class Config:
     bc_coef: float = 0.0
     """Weight of a behaviour-cloning term (``bc_loss`` on an expert minibatch, mean action only)
     added to every PPO minibatch, to keep the prior through the adversarial phase (0 = the paper)."""
+    bc_rollout_labels: bool = False
+    """DAgger inside PPO: every state the adversarial phase's rollouts visit is labelled with the
+    served expert's action (closed-loop SPTA, as in ``closed_loop_rounds``), and the BC term
+    (``bc_coef``) averages its loss on demonstrations with its loss on those states, so the policy
+    is held on the states it reaches, not only on the expert's."""
+    bc_rollout_capacity: int = 16384
+    """States the phase's labelled-state buffer keeps (the oldest go first)."""
     ppo_freeze: str = "none"
     """What of the prior the adversarial phase leaves as it is: ``none``, ``conv`` (the conv stack
     and keypoints: PPO moves the MLP and the heads) or ``encoder`` (only the heads move)."""

@@ -33,7 +33,7 @@ from .adversarial import (
     update_discriminator,
 )
 from .bc import AVERAGES, bc_loss, train_bc
-from .dagger import train_dagger
+from .dagger import LabelledStates, expert_labelled, train_dagger
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic, freeze
 from .ppo import collector_policy, ppo_update, set_advantages
@@ -364,9 +364,14 @@ def adversarial(
         best_val = validate(net)
         save_atomic({"net": net.state_dict(), "iteration": start}, best_path)
         log(f"[{cfg.algo}] validation SR before the adversarial phase {best_val:.2f}%")
-    collector = Collector(
-        env, collector_policy(net), frames_per_batch=n * t, total_frames=-1, auto_register_policy_transforms=False
-    )
+    policy = collector_policy(net)
+    labelled = None
+    if cfg.bc_rollout_labels:
+        if cfg.bc_coef <= 0:
+            raise ValueError("bc_rollout_labels needs a BC term: set bc_coef > 0")
+        policy = expert_labelled(policy, env)
+        labelled = LabelledStates(cfg.bc_rollout_capacity, cfg.batch_size, cfg.use_depth, cfg.seed + 1)
+    collector = Collector(env, policy, frames_per_batch=n * t, total_frames=-1, auto_register_policy_transforms=False)
     expert_rb = demos.replay_buffer(batch_size=cfg.batch_size, seed=cfg.seed)
     reward_scale = RunningStd()
     if ckpt and "reward_scale" in ckpt:
@@ -375,7 +380,7 @@ def adversarial(
     fields = [
         "iteration", "frames", "minutes", "disc_loss", "d_expert", "d_policy", "adv_reward", "task_reward",
         "episodes", "rollout_sr", "value_loss", "approx_kl", "clip_frac", "bc_mse", "ppo_epochs_run",
-        "grad_penalty", "val_sr",
+        "grad_penalty", "val_sr", "bc_rollout_mse", "labelled_states",
     ]  # fmt: skip
     new_log = not log_path.exists() or start == 0
     logf = open(log_path, "w" if new_log else "a", newline="")
@@ -389,7 +394,14 @@ def adversarial(
     def bc_term() -> tuple[torch.Tensor, dict]:
         e = expert_rb.sample()
         bc, mse, *_ = bc_loss(net, e["rgb"], e["depth"] if d else None, e["action"], cfg.bc_loss, False)
-        return cfg.bc_coef * bc, {"bc_mse": mse.item()}
+        stats = {"bc_mse": mse.item()}
+        if labelled is not None and len(labelled):
+            # Half the weight on the states the policy reached, labelled by the expert.
+            s = labelled.sample()
+            bc_s, mse_s, *_ = bc_loss(net, s["rgb"], s["depth"] if d else None, s["action"], cfg.bc_loss, False)
+            bc = (bc + bc_s) / 2
+            stats["bc_rollout_mse"] = mse_s.item()
+        return cfg.bc_coef * bc, stats
 
     lost_seen = moves_seen = 0
     t_iter = time.monotonic()
@@ -407,6 +419,8 @@ def adversarial(
                 log(f"[{cfg.algo}] iteration {it}: envs back on a server that joined again: {back}")
                 moves_seen = len(moves)
             flat = td.reshape(-1)
+            if labelled is not None:
+                labelled.add(flat)
             # Discriminator: expert transitions (label 1) against this rollout (label 0).
             disc_stats = update_discriminator(
                 disc,
@@ -442,6 +456,8 @@ def adversarial(
                 "rollout_sr": round(100 * float(wins) / max(int(done.sum()), 1), 2),
                 **{k: round(v, 5) for k, v in ppo_stats.items()},
             }
+            if labelled is not None:
+                row["labelled_states"] = len(labelled)
             if validate is not None and ((it + 1) % cfg.val_every == 0 or it + 1 == cfg.iterations):
                 row["val_sr"] = round(validate(net), 2)
                 if row["val_sr"] > best_val:
