@@ -385,5 +385,13 @@ mod tests {
         let first = poses[0].inverse() * poses[1];
         let last = poses[80].inverse() * poses[81];
         assert!((first.translation.vector - last.translation.vector).norm() < 1e-9);
+        // Over a skipped frame (a gap of 2) the motion is taken twice: the rotation exactly, the
+        // translation to first order in the rotation (here 0.37 mm and 1.3° a frame: 6 µm off), far
+        // inside the 6 mm that ICP's coarse level reaches.
+        let over_gap = constant_velocity(&poses[..2], 2.0);
+        let twice = constant_velocity(&[poses[1], constant_velocity(&poses[..2], 1.0)], 1.0);
+        assert!((over_gap.rotation.angle_to(&twice.rotation)) < 1e-12);
+        let off = (over_gap.translation.vector - twice.translation.vector).norm();
+        assert!(off < 0.01, "{off} mm");
     }
 }
