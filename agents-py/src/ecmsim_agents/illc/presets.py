@@ -219,6 +219,7 @@ PRESETS: dict[str, Config] = {
         ppo_epochs=4,
         target_kl=0.02,
         bc_coef=100.0,
+        bc_rollout_labels=True,  # the phase stops eroding the prior: 2 of 3 seeds gain, 1 keeps it (docs/results.md)
         disc_steps=16,
         disc_gp=10.0,
         value_warmup=5,
