@@ -288,7 +288,8 @@ def test_a_router_restart_is_survived(scene_set):
     try:
         _wait_namespaces(router, ["ra", "rb"])
         opts = dict(width=16, height=16, seed=6, autoreset="next_step", max_steps=1024)
-        with GroupPool(router, 4, split="train", grace=60, timeout=5.0, **opts) as pool:
+        pool = GroupPool(router, 4, split="train", grace=60, timeout=5.0, rebalance_every=0.2, **opts)
+        with pool:
             pool.reset()
             zero = np.zeros((4, 6), np.float32)
             proc.terminate()
@@ -298,7 +299,12 @@ def test_a_router_restart_is_survived(scene_set):
             proc = _start_router(router)  # the same port: sessions and servers reconnect
             r = pool.step(zero)  # waits for the servers behind the new router
             assert r.info["reset"].all() and not r.info["server_lost"].any()
-            assert sorted(s["namespace"] for s in pool.servers) == ["ra", "rb"]
+            # The servers rejoin one at a time: envs that doubled up on the first go back to the
+            # second once it is there (CI once saw ['rb', 'rb'] right after the restart).
+            deadline = time.monotonic() + 30
+            while sorted(s["namespace"] for s in pool.servers) != ["ra", "rb"]:
+                assert time.monotonic() < deadline, [s["namespace"] for s in pool.servers]
+                assert not pool.step(zero).info["server_lost"].any()
             assert not pool.step(zero).info["server_lost"].any()
     finally:
         a.stop()
