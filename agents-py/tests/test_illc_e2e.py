@@ -145,7 +145,7 @@ def test_dagger_adds_expert_labelled_states_each_round(client, tmp_path):
 
 def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client, server, tmp_path):
     # No validation, so the last round is kept (with it, a tie keeps the prior).
-    cfg = replace(preset("tiny"), closed_loop_rounds=2, val_scenes=0)
+    cfg = replace(preset("tiny"), closed_loop_rounds=2, val_scenes=0, dagger_snapshots=[1], dagger_refit_samples=8)
     run = tmp_path / "run"
     train(cfg, client, run)
     rows = list(csv.DictReader(open(run / "closed_loop_log.csv")))
@@ -156,6 +156,11 @@ def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client
     refined, refined_cfg = load_policy(run, "closed_loop.pt")
     assert (prior_cfg.algo, refined_cfg.algo) == ("bc", "dagger")
     assert any(not torch.equal(v, refined.state_dict()[k]) for k, v in prior.state_dict().items())
+    # Round 1's weights, kept beside: neither the prior nor round 2's.
+    first, first_cfg = load_policy(run, "closed_loop_round1.pt")
+    assert first_cfg.algo == "dagger"
+    for other in (prior, refined):
+        assert any(not torch.equal(v, other.state_dict()[k]) for k, v in first.state_dict().items())
     assert [int(r["iteration"]) for r in csv.DictReader(open(run / "log.csv"))] == [1, 2]
     assert load_policy(run)[1].algo == "illc"
     # A finished run resumes to nothing more: no phase runs twice.

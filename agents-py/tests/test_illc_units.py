@@ -1,3 +1,4 @@
+import copy
 import math
 
 import pytest
@@ -222,6 +223,36 @@ def _tiny_demos(n: int = 32):
     rgb = torch.randint(0, 255, (n, 16, 16, 3), dtype=torch.uint8)
     return DemoDataset(rgb, torch.full((n, 16, 16), 50.0), torch.arange(n), torch.arange(n),
                        torch.rand(n, 6) * 2 - 1, z, z, z, z, ["s"])  # fmt: skip
+
+
+def test_bc_samples_bound_an_epoch_without_repeats():
+    from ecmsim_agents.illc.bc import train_bc
+
+    base = _tiny_demos()
+
+    class Counted(type(base)):
+        def __getitem__(self, i):
+            seen.append(int(i))
+            return super().__getitem__(i)
+
+    ds = copy.copy(base)
+    ds.__class__ = Counted
+
+    def run(samples):
+        seen.clear()
+        torch.manual_seed(0)
+        net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
+        torch.manual_seed(1)
+        return train_bc(net, ds, epochs=2, lr=1e-2, batch_size=4, samples=samples), list(seen)
+
+    seen: list[int] = []
+    _, visited = run(12)
+    assert len(visited) == 24  # 12 a pass, 2 passes
+    assert all(len(set(half)) == 12 for half in (visited[:12], visited[12:]))  # no repeats within one
+    assert set(visited[:12]) != set(visited[12:])  # each pass draws its own subset
+    # More samples than items is all of them, drawn as without `samples`: the same run.
+    assert run(100) == run(0)
+    assert sorted(run(0)[1][:32]) == list(range(32))
 
 
 def test_weight_averages_by_hand():

@@ -165,6 +165,7 @@ def train_bc(
     ema_decay: float = 0.999,
     swa_epochs: int = 5,
     averages: dict | None = None,
+    samples: int = 0,
 ) -> list[dict]:
     """Fits the policy head and encoder to the expert actions with ``loss`` (``mse`` or ``nll``).
 
@@ -176,7 +177,8 @@ def train_bc(
     (of the expert actions under the tanh-Gaussian), ``mse`` (of the mean action) and ``goal`` (the
     auxiliary loss, 0 without it), averaged over the epoch, and ``val`` when validating.
     ``last_state``, when given, receives the last epoch's weights (whichever epoch is kept), so that
-    the selection rule can be judged without a second run.
+    the selection rule can be judged without a second run. ``samples`` > 0 makes each epoch a pass
+    over that many items drawn uniformly without repeats (all of them when there are fewer).
 
     ``average`` (``none``, ``ema`` or ``swa``; ``WeightAverages`` with ``ema_decay`` and
     ``swa_epochs``): the net keeps that average of its weights instead of an epoch's (the
@@ -199,7 +201,12 @@ def train_bc(
     )
     std_params = set(net.log_std.parameters()) if loss == "mse" else set()
     clipped = [p for p in net.parameters() if p not in std_params]
-    loader = torch.utils.data.DataLoader(demos, batch_size=batch_size, shuffle=True, drop_last=len(demos) > batch_size)
+    per_epoch = min(samples, len(demos)) if samples > 0 else len(demos)
+    # Without `num_samples` the sampler is the one `shuffle=True` makes: the same torch draws.
+    sampler = torch.utils.data.RandomSampler(demos, num_samples=per_epoch if per_epoch < len(demos) else None)
+    loader = torch.utils.data.DataLoader(
+        demos, batch_size=batch_size, sampler=sampler, drop_last=per_epoch > batch_size
+    )
     history: list[dict] = []
     best = (float("-inf"), None)
     tracked = WeightAverages(net, ema_decay, epochs, swa_epochs) if average != "none" or averages is not None else None

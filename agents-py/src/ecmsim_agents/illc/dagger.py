@@ -84,16 +84,22 @@ def train_dagger(
     log=None,
     rounds: int | None = None,
     last_state: dict | None = None,
+    snapshots: dict[int, dict] | None = None,
 ) -> list[dict]:
     """``rounds`` (default ``cfg.dagger_rounds``) rounds of collect, aggregate and refit (``cfg.dagger_epochs`` epochs
     over all the data, the BC settings of ``cfg``). Returns one row per round: ``round``,
     ``states`` (added in all), ``expert_gap`` (mean |policy − expert| action difference in the
     round's new states, before refitting), ``mse`` (of the refit) and ``val`` when validating.
     ``last_state``, when given, receives the last round's weights (those the validation may not
-    keep), so that keeping the last round is judged without a second run."""
+    keep), so that keeping the last round is judged without a second run. ``snapshots``, when given,
+    maps rounds to the weights that would be kept had the run stopped there (filled in for the
+    keys ``cfg.dagger_snapshots`` names); ``cfg.dagger_refit_samples`` > 0 bounds each refit."""
     rounds = cfg.dagger_rounds if rounds is None else rounds
-    if rounds < 0 or cfg.dagger_epochs < 1:
-        raise ValueError(f"{rounds} DAgger rounds, dagger_epochs={cfg.dagger_epochs}: need ≥ 0 and ≥ 1")
+    if rounds < 0 or cfg.dagger_epochs < 1 or cfg.dagger_refit_samples < 0:
+        raise ValueError(
+            f"{rounds} DAgger rounds, dagger_epochs={cfg.dagger_epochs}, dagger_refit_samples="
+            f"{cfg.dagger_refit_samples}: need ≥ 0, ≥ 1 and ≥ 0"
+        )
     use_goal = cfg.bc_goal_coef > 0
     if use_goal and demos.goal_pose is None:
         raise ValueError("DAgger with the goal head needs the scenes' goal poses (demonstrations from a server)")
@@ -113,6 +119,7 @@ def train_dagger(
         hist = train_bc(
             net, data, cfg.dagger_epochs, cfg.bc_lr, cfg.batch_size, None, mirror=cfg.bc_mirror, jitter=cfg.bc_jitter,
             loss=cfg.bc_loss, goal_coef=cfg.bc_goal_coef, weight_decay=cfg.bc_weight_decay,
+            samples=cfg.dagger_refit_samples,
         )  # fmt: skip
         row = {"round": r, "states": len(data) - len(demos), "expert_gap": round(gap, 4), "mse": hist[-1]["mse"]}
         if validate:
@@ -121,6 +128,8 @@ def train_dagger(
             if val > best[0]:
                 best = (val, copy.deepcopy(net.state_dict()), r)
         rows.append(row)
+        if snapshots is not None and r in cfg.dagger_snapshots:
+            snapshots[r] = copy.deepcopy(best[1] if best else net.state_dict())
         if log:
             log(
                 f"[dagger {r}/{rounds}] {row['states']} expert-labelled states, policy–expert gap "

@@ -159,6 +159,14 @@ class Config:
     """DAgger: rounds of collect (``num_envs × rollout_steps`` states), aggregate, refit."""
     dagger_epochs: int = 1
     """DAgger: epochs over all the data per round."""
+    dagger_refit_samples: int = 0
+    """DAgger: when > 0, each round's refit is ``dagger_epochs`` passes over that many samples drawn
+    uniformly (without repeats) from all the data, instead of over all of it, so that a round costs
+    the same however much data the rounds have added. 0 = all the data."""
+    dagger_snapshots: list[int] = field(default_factory=list)
+    """DAgger: rounds after which the weights kept so far (the best validated round up to there) are
+    also saved, as ``policy_round{R}.pt`` (``closed_loop_round{R}.pt`` inside ILLC): one run of many
+    rounds judges fewer rounds too."""
     closed_loop_rounds: int = 0
     """illc (and gail, ppo from a given ``prior``): DAgger rounds (``dagger_epochs`` each) between
     the prior and the adversarial phase, whose labels are SPTA paths planned from the policy's own states

@@ -266,9 +266,13 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         # resumable mid-phase: an interrupted one starts again from the prior.
         alone = phase == "dagger"
         last: dict = {}
+        snapshots: dict[int, dict] = {}
         rounds = None if alone else cfg.closed_loop_rounds
-        rows = train_dagger(cfg, net, demos, client, fit, validate, log, rounds, last_state=last)
+        rows = train_dagger(cfg, net, demos, client, fit, validate, log, rounds, last_state=last, snapshots=snapshots)
         write_rows(out / f"{phase}_log.csv", rows, "round")
+        for r, state in snapshots.items():
+            file = f"policy_round{r}.pt" if alone else f"closed_loop_round{r}.pt"
+            save_atomic({"config": replace(cfg, algo="dagger").to_dict(), "net": state}, out / file)
         if validate is not None:
             # The last round beside the validated one (`policy_last.pt` for DAgger alone).
             name = "policy_last.pt" if alone else "closed_loop_last.pt"
