@@ -250,14 +250,19 @@ class DemoDataset(Dataset):
 
     def replay_buffer(self, batch_size: int = 64, seed: int | None = None):
         """A TorchRL ``TensorDictReplayBuffer`` holding every transition, sampling uniformly."""
-        from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-        from torchrl.data.replay_buffers.samplers import RandomSampler
-
-        td = self.as_tensordict()
-        rb = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(len(self)), sampler=RandomSampler(), batch_size=batch_size
-        )
-        if seed is not None:
-            rb.set_rng(torch.Generator().manual_seed(seed))
-        rb.extend(td)
+        rb = uniform_buffer(len(self), batch_size, seed)
+        rb.extend(self.as_tensordict())
         return rb
+
+
+def uniform_buffer(capacity: int, batch_size: int, seed: int | None = None):
+    """An empty TorchRL ``TensorDictReplayBuffer`` of ``capacity`` entries (first in, first out
+    once full) that samples ``batch_size`` of them uniformly, by a generator seeded with ``seed``
+    (torch's global one when None)."""
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.data.replay_buffers.samplers import RandomSampler
+
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), sampler=RandomSampler(), batch_size=batch_size)
+    if seed is not None:
+        rb.set_rng(torch.Generator().manual_seed(seed))
+    return rb

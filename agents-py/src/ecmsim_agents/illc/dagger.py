@@ -26,7 +26,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
 from ..client import Client
-from ..demos import DemoDataset, goal_action
+from ..demos import DemoDataset, goal_action, uniform_buffer
 from .bc import train_bc
 from .evaluate import net_policy
 from .nets import ActorCritic
@@ -169,16 +169,10 @@ class LabelledStates:
     most ``capacity`` states (first in, first out), sampled uniformly by a seeded generator."""
 
     def __init__(self, capacity: int, batch_size: int, use_depth: bool, seed: int):
-        from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-        from torchrl.data.replay_buffers.samplers import RandomSampler
-
         if capacity < 1:
             raise ValueError(f"bc_rollout_capacity={capacity}: need ≥ 1")
         self.use_depth = use_depth
-        self.rb = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(capacity), sampler=RandomSampler(), batch_size=batch_size
-        )
-        self.rb.set_rng(torch.Generator().manual_seed(seed))
+        self.rb = uniform_buffer(capacity, batch_size, seed)
 
     def __len__(self) -> int:
         return len(self.rb)
