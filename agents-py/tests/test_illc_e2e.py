@@ -216,6 +216,12 @@ def test_bc_can_keep_its_last_epoch(client, tmp_path):
     assert len(rows) == 2 and all(r.get("val", "") == "" for r in rows), "no validation picks the epoch"
     with pytest.raises(ValueError, match="bc_select"):
         train(replace(cfg, bc_select="best"), client, tmp_path / "bad")
+    # DAgger settings that could only fail after BC are refused before it.
+    with pytest.raises(ValueError, match=r"rounds \[3\] are not among this run's 1..2"):
+        train(replace(cfg, algo="dagger", dagger_rounds=2, dagger_snapshots=[1, 3]), client, tmp_path / "bad")
+    with pytest.raises(ValueError, match="dagger_refit_samples=-1"):
+        train(replace(cfg, algo="dagger", dagger_refit_samples=-1), client, tmp_path / "bad")
+    assert not (tmp_path / "bad").exists()
 
 
 def test_baselines_and_policy_independent_starts(client):

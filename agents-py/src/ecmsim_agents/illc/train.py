@@ -186,12 +186,25 @@ def train(
         scalars.close()
 
 
+def check_rounds(cfg: Config) -> None:
+    """Refuses DAgger settings that would fail, or do nothing, only after BC has run."""
+    rounds = cfg.dagger_rounds if cfg.algo == "dagger" else cfg.closed_loop_rounds
+    if cfg.dagger_refit_samples < 0:
+        raise ValueError(f"dagger_refit_samples={cfg.dagger_refit_samples}: need ≥ 0 (0 = all the data)")
+    outside = [r for r in cfg.dagger_snapshots if not 1 <= r <= rounds]
+    if outside:
+        raise ValueError(
+            f"dagger_snapshots={cfg.dagger_snapshots}: rounds {outside} are not among this run's 1..{rounds}"
+        )
+
+
 def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace: float, scalars: Scalars) -> Path:
     """:func:`train` with its scalar logger open."""
     if cfg.bc_select not in ("validation", "last"):
         raise ValueError(f"bc_select={cfg.bc_select!r}: expected 'validation' or 'last'")
     if cfg.bc_average not in AVERAGES:
         raise ValueError(f"bc_average={cfg.bc_average!r}: expected one of {', '.join(AVERAGES)}")
+    check_rounds(cfg)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     torch.manual_seed(cfg.torch_seed)
