@@ -47,3 +47,18 @@ def test_probability_of_improvement_by_hand():
     y = evals([[1, 2], [2, 2]])
     assert probability_of_improvement(x, y, reps=50).mean == pytest.approx(0.75)
     assert probability_of_improvement(y, y, reps=50).mean == pytest.approx(0.5)
+
+
+def test_intervals_repeat_exactly_and_leave_numpys_generator_alone():
+    # rliable draws from numpy's global generator whatever random_state it is given: the summary
+    # must still print the same ends every time, and not move the caller's stream.
+    x = np.random.RandomState(1).rand(5, 40) * 100
+    a, b = evals(x.tolist()), evals((x * 0.9).tolist())
+    np.random.seed(123)
+    before = np.random.rand()
+    np.random.seed(123)
+    first = (mean_interval(x, reps=300), paired_difference(a, b, reps=300), probability_of_improvement(a, b, reps=50))
+    assert np.random.rand() == before
+    again = (mean_interval(x, reps=300), paired_difference(a, b, reps=300), probability_of_improvement(a, b, reps=50))
+    assert first == again
+    assert mean_interval(x, reps=300, seed=1) != first[0]

@@ -9,6 +9,8 @@ difference matrix ``a[i, s] − b[i, s]`` removes what the seed does to both.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +36,19 @@ def score_matrix(results: list[dict]) -> tuple[np.ndarray, list[str]]:
     return np.array([[r["per_scene"][s]["success_rate"] for s in names] for r in results], float), names
 
 
+@contextmanager
+def _numpy_seeded(seed: int) -> Iterator[None]:
+    """Seeds numpy's global generator with ``seed`` inside, and restores it after. rliable's bootstraps
+    draw their indices with ``np.random.choice`` and ignore the ``random_state`` they are given, so
+    without this the same summary would print other interval ends on every run."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 @dataclass
 class Interval:
     """A point estimate with its 95 % bootstrap confidence interval."""
@@ -50,13 +65,14 @@ def mean_interval(scores: np.ndarray, reps: int = REPS, seed: int = 0) -> Interv
     """The mean over runs and scenes of ``scores`` ``[runs, scenes]``, with a 95 % percentile CI by
     rliable's stratified bootstrap over runs, then over scenes (``task_bootstrap``): what a new set
     of seeds on a new set of scenes from the same generator would give."""
-    point, ci = rly.get_interval_estimates(
-        {"x": scores},
-        lambda x: np.array([x.mean()]),
-        task_bootstrap=True,
-        reps=reps,
-        random_state=np.random.RandomState(seed),
-    )
+    with _numpy_seeded(seed):
+        point, ci = rly.get_interval_estimates(
+            {"x": scores},
+            lambda x: np.array([x.mean()]),
+            task_bootstrap=True,
+            reps=reps,
+            random_state=np.random.RandomState(seed),
+        )
     return Interval(float(point["x"][0]), float(ci["x"][0, 0]), float(ci["x"][1, 0]))
 
 
@@ -77,10 +93,11 @@ def probability_of_improvement(a: list[dict], b: list[dict], reps: int = POI_REP
     scenes (rliable's Mann–Whitney form, ties counting half), with its 95 % CI."""
     sa, _ = score_matrix(a)
     sb, _ = score_matrix(b)
-    point, ci = rly.get_interval_estimates(
-        {"p": [sa, sb]},
-        lambda x, y: np.array([rly_metrics.probability_of_improvement(x, y)]),
-        reps=reps,
-        random_state=np.random.RandomState(seed),
-    )
+    with _numpy_seeded(seed):
+        point, ci = rly.get_interval_estimates(
+            {"p": [sa, sb]},
+            lambda x, y: np.array([rly_metrics.probability_of_improvement(x, y)]),
+            reps=reps,
+            random_state=np.random.RandomState(seed),
+        )
     return Interval(float(point["p"][0]), float(ci["p"][0, 0]), float(ci["p"][1, 0]))
