@@ -144,6 +144,8 @@ class GroupPool:
         self._last: list[StepResult | None] = []
         #: Servers that went away during the run (namespace/server_id), in order.
         self.lost_servers: list[str] = []
+        # Slots lost during a reset: no step has reported their episodes as ended yet.
+        self._unreported: set[int] = set()
         #: Envs moved back onto a server that joined again, one line each, in order.
         self.moves: list[str] = []
         self.closed = False
@@ -214,6 +216,7 @@ class GroupPool:
                         raise
                     continue
                 self.servers[k] = best
+                self._unreported.discard(k)
                 self._rehomed = [j for j in self._rehomed if j != k] + [k]
                 if waiting:
                     self._log(f"pool: {envs} on {best['namespace']}/{best['server_id']} after the wait")
@@ -333,14 +336,22 @@ class GroupPool:
         futures = [self._threads.submit(guarded, k, g) for k, g in enumerate(self.groups)]
         return [f.result() for f in futures]
 
-    def _flagged(self, parts: list[StepResult | None]) -> list[StepResult]:
+    def _flagged(
+        self, parts: list[StepResult | None], in_reset: bool = False, cut: dict[int, StepResult] | None = None
+    ) -> list[StepResult]:
         """Parts with ``info["server_lost"]``; a missing part (its server gone) becomes the
-        truncation of its slot, and the slot waits for its next reset boundary."""
+        truncation of its slot, and the slot waits for its next reset boundary. ``cut``: slots
+        whose truncation is reported now, as they are."""
         out = []
         for k, p in enumerate(parts):
+            if cut and k in cut:
+                out.append(cut[k])
+                continue
             if p is None:
                 self._lose(k)
                 p = self._cut_short(k)
+                if in_reset:
+                    self._unreported.add(k)
             else:
                 p.info["server_lost"] = np.zeros(self.sizes[k], bool)
                 p.info["moved"] = np.zeros(self.sizes[k], bool)
@@ -377,7 +388,7 @@ class GroupPool:
             eps = None if episodes is None else list(episodes)[cuts[k] : cuts[k + 1]]
             return g.reset(mask=sub, seed=seed, scenes=names, episodes=eps)
 
-        return self._join(self._flagged(self._each(one)))
+        return self._join(self._flagged(self._each(one), in_reset=True))
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Steps every env (``[num_envs, 6]``), every server at once.
@@ -393,10 +404,17 @@ class GroupPool:
         a = np.asarray(actions).reshape(self.num_envs, 6)
         self._look_for_homes()
         fresh: dict[int, StepResult] = {}
+        cut: dict[int, StepResult] = {}
         for k, g in enumerate(self.groups):
             if g is not None:
                 continue
             if self.autoreset == "disabled":
+                if k in self._unreported:
+                    # Lost during a reset that did not start these envs' episodes: a reset's
+                    # reply ends no episode, so this step is the one that ends them.
+                    self._unreported.discard(k)
+                    cut[k] = self._cut_short(k)
+                    continue
                 first, last = self._starts[k], self._starts[k + 1] - 1
                 raise ServerError("needs_reset", f"envs {first}..{last} ended when their server went away")
             # next_step: the step after an end starts new episodes and ignores the actions.
@@ -404,9 +422,11 @@ class GroupPool:
             fresh[k] = self.groups[k].reset()
 
         def one(k, g):
+            if k in cut:
+                return None
             return fresh[k] if k in fresh else g.step(self._part(k, a))
 
-        parts = self._flagged(self._each(one))
+        parts = self._flagged(self._each(one), cut=cut)
         if self._moving is not None:
             k = self._moving[0]
             p = parts[k]
