@@ -182,6 +182,40 @@ def test_failover_when_a_server_dies(scene_set, mode):
         proc.wait(10)
 
 
+def test_a_server_lost_during_a_partial_reset_ends_its_episodes_at_the_next_step(scene_set):
+    # TorchRL resets only the envs that ended, and the pool asks every server. A server that dies
+    # just before such a reset is found gone there. A reset's reply ends no episode, so the next
+    # step must end them (truncated, server_lost), not refuse with needs_reset.
+    router = f"tcp/127.0.0.1:{free_port()}"
+    proc = _start_router(router)
+    args = ("--connect", router, "--renderer", "cpu", "--max-envs-total", "8")
+    keep = ServerProcess(scene_set, args=(*args, "--namespace", "pk"))
+    doomed = ServerProcess(scene_set, args=(*args, "--namespace", "pd"))
+    try:
+        _wait_namespaces(router, {"pk", "pd"})
+        opts = dict(width=16, height=16, seed=2, autoreset="disabled", max_steps=64)
+        with GroupPool(router, 4, split="train", **opts) as pool:
+            gone = next(k for k, s in enumerate(pool.servers) if s["namespace"] == "pd")
+            lost = np.zeros(4, bool)
+            lost[pool._starts[gone] : pool._starts[gone + 1]] = True
+            pool.reset()
+            zero = np.zeros((4, 6), np.float32)
+            pool.step(zero)
+            doomed.stop()
+            pool.reset(mask=~lost)  # only the surviving server's envs start again
+            r = pool.step(zero)
+            assert np.array_equal(r.info["server_lost"], lost) and np.array_equal(r.truncated, lost)
+            assert len(pool.lost_servers) == 1
+            r = pool.reset(mask=lost)  # their boundary: new episodes on the surviving server
+            assert r.info["reset"][lost].all() and all(s["namespace"] == "pk" for s in pool.servers)
+            assert not pool.step(zero).info["server_lost"].any()
+    finally:
+        keep.stop()
+        doomed.stop()
+        proc.terminate()
+        proc.wait(10)
+
+
 def _start_router(ep: str) -> subprocess.Popen:
     return subprocess.Popen([str(find_ecmsim()), "router", "--listen", ep], stderr=subprocess.DEVNULL)
 
