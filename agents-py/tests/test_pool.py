@@ -1,5 +1,6 @@
 """GroupPool and the pooled vector env: two real servers behind a real router on loopback."""
 
+import contextlib
 import subprocess
 import threading
 import time
@@ -126,19 +127,46 @@ def test_illc_train_over_a_router_rolls_out_on_every_server(two_servers, router,
     assert (out / "policy.pt").exists()
 
 
+def _start_router(ep: str) -> subprocess.Popen:
+    return subprocess.Popen([str(find_ecmsim()), "router", "--listen", ep], stderr=subprocess.DEVNULL)
+
+
+def _wait_namespaces(router, names, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while set(names) - {s["namespace"] for s in discover(router, timeout=2.0)}:
+        assert time.monotonic() < deadline, f"{names} not all behind {router}"
+        time.sleep(0.2)
+
+
+@contextlib.contextmanager
+def _router_with(scene_set, *namespaces):
+    """A router of the test's own with a server per namespace behind it, all discovered (these
+    tests kill them): ``(router, servers by namespace, start)``; ``start(ns)`` adds one more.
+    Everything started is stopped afterwards."""
+    router = f"tcp/127.0.0.1:{free_port()}"
+    proc = _start_router(router)
+    args = ("--connect", router, "--renderer", "cpu", "--max-envs-total", "8")
+    started: list[ServerProcess] = []
+
+    def start(ns: str) -> ServerProcess:
+        started.append(ServerProcess(scene_set, args=(*args, "--namespace", ns)))
+        return started[-1]
+
+    try:
+        servers = {ns: start(ns) for ns in namespaces}
+        _wait_namespaces(router, namespaces)
+        yield router, servers, start
+    finally:
+        for server in started:
+            server.stop()
+        proc.terminate()
+        proc.wait(10)
+
+
 @pytest.mark.parametrize("mode", ["next_step", "same_step", "disabled"])
 def test_failover_when_a_server_dies(scene_set, mode):
-    # A router and servers of its own: this test kills them.
-    router = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.Popen([str(find_ecmsim()), "router", "--listen", router], stderr=subprocess.DEVNULL)
-    args = ("--connect", router, "--renderer", "cpu", "--max-envs-total", "8")
-    keep = ServerProcess(scene_set, args=(*args, "--namespace", f"k-{mode}"))
-    doomed = ServerProcess(scene_set, args=(*args, "--namespace", f"d-{mode}"))
-    try:
-        deadline = time.monotonic() + 30
-        while {f"k-{mode}", f"d-{mode}"} - {s["namespace"] for s in discover(router, timeout=2.0)}:
-            assert time.monotonic() < deadline
-            time.sleep(0.2)
+    with _router_with(scene_set, f"k-{mode}", f"d-{mode}") as (router, servers, _):
+        keep, doomed = servers[f"k-{mode}"], servers[f"d-{mode}"]
         pool = GroupPool(router, 4, split="train", width=16, height=16, seed=1, autoreset=mode, max_steps=64)
         with pool:
             assert pool.sizes == [2, 2]
@@ -175,24 +203,14 @@ def test_failover_when_a_server_dies(scene_set, mode):
                 with pytest.raises(NoServerError, match="no live server"):
                     pool.step(zero) if mode == "next_step" else pool.reset()
             assert time.monotonic() - t < 60
-    finally:
-        keep.stop()
-        doomed.stop()
-        proc.terminate()
-        proc.wait(10)
 
 
 def test_a_server_lost_during_a_partial_reset_ends_its_episodes_at_the_next_step(scene_set):
     # TorchRL resets only the envs that ended, and the pool asks every server. A server that dies
     # just before such a reset is found gone there. A reset's reply ends no episode, so the next
     # step must end them (truncated, server_lost), not refuse with needs_reset.
-    router = f"tcp/127.0.0.1:{free_port()}"
-    proc = _start_router(router)
-    args = ("--connect", router, "--renderer", "cpu", "--max-envs-total", "8")
-    keep = ServerProcess(scene_set, args=(*args, "--namespace", "pk"))
-    doomed = ServerProcess(scene_set, args=(*args, "--namespace", "pd"))
-    try:
-        _wait_namespaces(router, {"pk", "pd"})
+    with _router_with(scene_set, "pk", "pd") as (router, servers, _):
+        doomed = servers["pd"]
         opts = dict(width=16, height=16, seed=2, autoreset="disabled", max_steps=64)
         with GroupPool(router, 4, split="train", **opts) as pool:
             gone = next(k for k, s in enumerate(pool.servers) if s["namespace"] == "pd")
@@ -209,34 +227,12 @@ def test_a_server_lost_during_a_partial_reset_ends_its_episodes_at_the_next_step
             r = pool.reset(mask=lost)  # their boundary: new episodes on the surviving server
             assert r.info["reset"][lost].all() and all(s["namespace"] == "pk" for s in pool.servers)
             assert not pool.step(zero).info["server_lost"].any()
-    finally:
-        keep.stop()
-        doomed.stop()
-        proc.terminate()
-        proc.wait(10)
-
-
-def _start_router(ep: str) -> subprocess.Popen:
-    return subprocess.Popen([str(find_ecmsim()), "router", "--listen", ep], stderr=subprocess.DEVNULL)
-
-
-def _wait_namespaces(router, names, timeout=30.0):
-    deadline = time.monotonic() + timeout
-    while set(names) - {s["namespace"] for s in discover(router, timeout=2.0)}:
-        assert time.monotonic() < deadline, f"{names} not all behind {router}"
-        time.sleep(0.2)
 
 
 def test_a_restarted_server_gets_its_envs_back(scene_set):
-    router = f"tcp/127.0.0.1:{free_port()}"
-    proc = _start_router(router)
-    args = ("--connect", router, "--renderer", "cpu", "--max-envs-total", "8")
-    keep = ServerProcess(scene_set, args=(*args, "--namespace", "rk"))
-    doomed = ServerProcess(scene_set, args=(*args, "--namespace", "rd"))
-    back = None
     lines: list[str] = []
-    try:
-        _wait_namespaces(router, ["rk", "rd"])
+    with _router_with(scene_set, "rk", "rd") as (router, servers, start):
+        doomed = servers["rd"]
         opts = dict(width=16, height=16, seed=2, autoreset="next_step", max_steps=1024)
         with GroupPool(router, 4, split="train", rebalance_every=0.2, log=lines.append, **opts) as pool:
             gone = next(k for k, s in enumerate(pool.servers) if s["namespace"] == "rd")
@@ -247,7 +243,7 @@ def test_a_restarted_server_gets_its_envs_back(scene_set):
             assert pool.step(zero).info["server_lost"][slot].all()
             assert pool.step(zero).info["reset"][slot].all()  # doubled up on the survivor
             assert [s["namespace"] for s in pool.servers] == ["rk", "rk"]
-            back = ServerProcess(scene_set, args=(*args, "--namespace", "rd"))
+            start("rd")  # the same namespace comes back
             deadline = time.monotonic() + 30
             while not pool.moves:
                 assert time.monotonic() < deadline, "the restarted server was never used again"
@@ -261,12 +257,6 @@ def test_a_restarted_server_gets_its_envs_back(scene_set):
             assert r.info["reset"][slot].all() and not r.info["moved"].any()
             assert sorted(s["namespace"] for s in pool.servers) == ["rd", "rk"]
             assert any("moving envs" in line and "rk/" in line and "rd/" in line for line in lines), lines
-    finally:
-        for s in (keep, doomed, back):
-            if s is not None:
-                s.stop()
-        proc.terminate()
-        proc.wait(10)
 
 
 def test_a_lone_server_is_waited_for_within_the_grace(scene_set):
