@@ -397,7 +397,8 @@ class GroupPool:
         ``info["server_lost"]``. At their next reset boundary they are recreated on the live
         server with the most room, keeping their ``env_offset``: with ``next_step`` autoreset at
         the next step, with ``same_step`` at once, with ``disabled`` at the ``reset`` that masks
-        them (a step before that is ``needs_reset``, as for any ended env). When no server can take
+        them (a step before that is ``needs_reset``, as for any ended env; a server found gone during a
+        ``reset`` that started none of its envs' episodes ends them at the next step). When no server can take
         them within ``grace`` seconds, :class:`NoServerError` says so. A slot moving back onto a
         server that joined again ends its episodes the same way, with ``info["moved"]``.
         """
