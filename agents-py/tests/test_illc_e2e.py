@@ -73,7 +73,7 @@ def test_validation_holds_out_scenes_and_keeps_the_best(client, tmp_path):
     # The position-aware encoder, the goal head, the adversarial levers and validation together.
     cfg = replace(
         preset("tiny"), iterations=4, val_scenes=1, val_episodes=2, val_every=2, pool="spatial", coord_conv=True,
-        bc_goal_coef=1.0, bc_weight_decay=0.01, disc_gp=1.0, target_kl=0.01, bc_coef=1.0,
+        bc_goal_coef=1.0, bc_weight_decay=0.01, disc_gp=1.0, target_kl=0.01, bc_coef=1.0, phase_snapshots=[2],
     )  # fmt: skip
     run = tmp_path / "run"
     train(cfg, client, run)
@@ -92,6 +92,12 @@ def test_validation_holds_out_scenes_and_keeps_the_best(client, tmp_path):
     # The kept policy is the best validated one (the prior, iteration 0, unless an iterate beat it).
     assert all(torch.equal(net.state_dict()[k], v) for k, v in best["net"].items())
     assert best["iteration"] in (0, 2, 4)
+    # What a 2-iteration phase would have kept: the better validated of the prior and iteration 2.
+    snap, snap_cfg = load_policy(run, "policy_iter2.pt")
+    kept_at_2 = torch.load(run / "policy_iter2.pt", weights_only=False)["iteration"]
+    assert kept_at_2 in (0, 2) and snap_cfg.algo == "illc"
+    if best["iteration"] <= 2:
+        assert all(torch.equal(snap.state_dict()[k], v) for k, v in best["net"].items())
 
 
 def test_the_bc_term_can_hold_the_policy_on_its_own_rollout_states(client, tmp_path):
@@ -221,6 +227,9 @@ def test_bc_can_keep_its_last_epoch(client, tmp_path):
         train(replace(cfg, algo="dagger", dagger_rounds=2, dagger_snapshots=[1, 3]), client, tmp_path / "bad")
     with pytest.raises(ValueError, match="dagger_refit_samples=-1"):
         train(replace(cfg, algo="dagger", dagger_refit_samples=-1), client, tmp_path / "bad")
+    # A phase snapshot that no validation would make.
+    with pytest.raises(ValueError, match=r"phase_snapshots=\[1\]: each must be a multiple of val_every=2"):
+        train(replace(cfg, algo="illc", iterations=4, val_every=2, phase_snapshots=[1]), client, tmp_path / "bad")
     assert not (tmp_path / "bad").exists()
 
 

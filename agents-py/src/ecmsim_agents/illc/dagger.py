@@ -74,6 +74,22 @@ def collect(
     }
 
 
+def check_settings(cfg: Config, rounds: int) -> None:
+    """Refuses DAgger settings that cannot run: negative ``rounds``, ``dagger_epochs`` < 1, a
+    negative ``dagger_refit_samples``, or ``dagger_snapshots`` outside 1..``rounds``. ``illc train``
+    calls it before BC, so that a bad value fails in seconds, not after the prior is trained."""
+    if rounds < 0 or cfg.dagger_epochs < 1 or cfg.dagger_refit_samples < 0:
+        raise ValueError(
+            f"{rounds} DAgger rounds, dagger_epochs={cfg.dagger_epochs}, dagger_refit_samples="
+            f"{cfg.dagger_refit_samples}: need ≥ 0, ≥ 1 and ≥ 0 (0 = all the data)"
+        )
+    outside = [r for r in cfg.dagger_snapshots if not 1 <= r <= rounds]
+    if outside:
+        raise ValueError(
+            f"dagger_snapshots={cfg.dagger_snapshots}: rounds {outside} are not among this run's 1..{rounds}"
+        )
+
+
 def train_dagger(
     cfg: Config,
     net: ActorCritic,
@@ -95,11 +111,7 @@ def train_dagger(
     maps rounds to the weights that would be kept had the run stopped there (filled in for the
     keys ``cfg.dagger_snapshots`` names); ``cfg.dagger_refit_samples`` > 0 bounds each refit."""
     rounds = cfg.dagger_rounds if rounds is None else rounds
-    if rounds < 0 or cfg.dagger_epochs < 1 or cfg.dagger_refit_samples < 0:
-        raise ValueError(
-            f"{rounds} DAgger rounds, dagger_epochs={cfg.dagger_epochs}, dagger_refit_samples="
-            f"{cfg.dagger_refit_samples}: need ≥ 0, ≥ 1 and ≥ 0"
-        )
+    check_settings(cfg, rounds)
     use_goal = cfg.bc_goal_coef > 0
     if use_goal and demos.goal_pose is None:
         raise ValueError("DAgger with the goal head needs the scenes' goal poses (demonstrations from a server)")

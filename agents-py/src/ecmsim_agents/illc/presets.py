@@ -167,6 +167,11 @@ class Config:
     """DAgger: rounds after which the weights kept so far (the best validated round up to there) are
     also saved, as ``policy_round{R}.pt`` (``closed_loop_round{R}.pt`` inside ILLC): one run of many
     rounds judges fewer rounds too."""
+    phase_snapshots: list[int] = field(default_factory=list)
+    """Adversarial-phase iterations after which the weights kept so far (the best validated iterate
+    up to there, the prior included) are also saved, as ``policy_iter{N}.pt``: one run judges shorter
+    phases too. Each must be a validation point (a multiple of ``val_every``) below ``iterations``,
+    and the run needs validation scenes."""
     closed_loop_rounds: int = 0
     """illc (and gail, ppo from a given ``prior``): DAgger rounds (``dagger_epochs`` each) between
     the prior and the adversarial phase, whose labels are SPTA paths planned from the policy's own states

@@ -33,7 +33,7 @@ from .adversarial import (
     update_discriminator,
 )
 from .bc import AVERAGES, bc_loss, train_bc
-from .dagger import LabelledStates, expert_labelled, train_dagger
+from .dagger import LabelledStates, check_settings, expert_labelled, train_dagger
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic, freeze
 from .ppo import collector_policy, ppo_update, set_advantages
@@ -187,14 +187,13 @@ def train(
 
 
 def check_rounds(cfg: Config) -> None:
-    """Refuses DAgger settings that would fail, or do nothing, only after BC has run."""
-    rounds = cfg.dagger_rounds if cfg.algo == "dagger" else cfg.closed_loop_rounds
-    if cfg.dagger_refit_samples < 0:
-        raise ValueError(f"dagger_refit_samples={cfg.dagger_refit_samples}: need ≥ 0 (0 = all the data)")
-    outside = [r for r in cfg.dagger_snapshots if not 1 <= r <= rounds]
-    if outside:
+    """Refuses DAgger and snapshot settings that would fail, or do nothing, only after BC has run."""
+    check_settings(cfg, cfg.dagger_rounds if cfg.algo == "dagger" else cfg.closed_loop_rounds)
+    bad = [n for n in cfg.phase_snapshots if not (0 < n < cfg.iterations and n % cfg.val_every == 0)]
+    if bad or (cfg.phase_snapshots and cfg.val_scenes == 0):
         raise ValueError(
-            f"dagger_snapshots={cfg.dagger_snapshots}: rounds {outside} are not among this run's 1..{rounds}"
+            f"phase_snapshots={cfg.phase_snapshots}: each must be a multiple of val_every={cfg.val_every} "
+            f"below iterations={cfg.iterations}, with validation scenes (val_scenes={cfg.val_scenes})"
         )
 
 
@@ -480,6 +479,10 @@ def adversarial(
                 if row["val_sr"] > best_val:
                     best_val = row["val_sr"]
                     save_atomic({"net": net.state_dict(), "iteration": it + 1}, best_path)
+                if it + 1 in cfg.phase_snapshots:
+                    kept = torch.load(best_path, weights_only=False)
+                    snapshot = {"config": cfg.to_dict(), "net": kept["net"], "iteration": kept["iteration"]}
+                    save_atomic(snapshot, out / f"policy_iter{it + 1}.pt")
                 net.train()
             writer.writerow(row)
             logf.flush()

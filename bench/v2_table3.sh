@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# The Table III analogue on v2 (the paper's ablation), across training seeds: the cpu preset's
+# ILLC and one variant per thing taken away, each trained and evaluated by bench/v2_results.sh in a
+# root of its own, then summarized with each variant paired by seed against ILLC.
+#
+#   bash bench/v2_table3.sh                                  # seeds 0 1 2 into out/v2-table3/
+#   T3_SEEDS="0 1 2 3 4" T3_VARIANTS="nodepth" V2_JOBS=2 OMP_NUM_THREADS=1 bash bench/v2_table3.sh
+#
+# Variants (T3_VARIANTS, all by default), as the paper's rows and `illc experiment ablation`:
+#   illc     the cpu preset (Table III's first row; T3_ILLC=DIR reuses the runs of a
+#            bench/v2_results.sh root instead, e.g. the Table II runs)
+#   nospta   w/o SPTA: spta_rate=0, BC on the expert's path alone (the closed-loop rounds stay)
+#   spta8    SPTA@8x: spta_rate=8
+#   noprior  w/o prior policy: algo ppo, the adversarial phase from random weights (no BC, and so
+#            no closed-loop rounds either)
+#   nodepth  w/o depth: use_depth=false, the policy sees RGB alone
+# T3_ARGS: `illc train` arguments every variant gets (e.g. the preset's overrides under test).
+# V2_JOBS, V2_EPISODES_LARGE (20 here), OMP_NUM_THREADS: as bench/v2_results.sh. The expert, random
+# and servo baselines are evaluated once, in the first root, and linked into the others.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=${T3_ROOT:-out/v2-table3}
+seeds=${T3_SEEDS:-0 1 2}
+variants=${T3_VARIANTS:-illc nospta spta8 noprior nodepth}
+export V2_EPISODES_LARGE=${V2_EPISODES_LARGE:-20}
+declare -A args=([illc]="" [nospta]="--set spta_rate=0" [spta8]="--set spta_rate=8" [noprior]="--set bc_epochs=0"
+  [nodepth]="--set use_depth=false")
+declare -A algo=([illc]=illc [nospta]=illc [spta8]=illc [noprior]=ppo [nodepth]=illc)
+declare -A name=([illc]="ILLC (SPTA@32x)" [nospta]="w/o SPTA" [spta8]="SPTA@8x" [noprior]="w/o prior policy"
+  [nodepth]="w/o depth")
+mkdir -p "$root"
+first=""
+for v in $variants; do
+  [ -n "${args[$v]+x}" ] || { echo "error: unknown variant $v (have: ${!args[*]})" >&2; exit 2; }
+  [ "$v" = illc ] && [ -n "${T3_ILLC:-}" ] && continue
+  mkdir -p "$root/$v"
+  if [ -n "$first" ]; then
+    for b in expert random servo; do
+      for sp in test test-large; do [ -e "$root/$v/$b-$sp" ] || ln -s "../$first/$b-$sp" "$root/$v/$b-$sp"; done
+    done
+  fi
+  first=${first:-$v}
+  V2_ROOT="$root/$v" V2_SEEDS="$seeds" V2_ALGOS=${algo[$v]} V2_TRAIN_ARGS="${T3_ARGS:-} ${args[$v]}" \
+    bash bench/v2_results.sh > "$root/$v.md"
+done
+illc=${ECMSIM_VENV:-.venv}/bin/illc
+n_seeds=$(wc -w <<< "$seeds")
+for split in test test-large; do
+  echo "### $split"
+  rows=() compare=() complete=() complete_illc=""
+  for v in illc nospta spta8 noprior nodepth; do
+    dir="$root/$v"
+    [ "$v" = illc ] && [ -n "${T3_ILLC:-}" ] && dir=$T3_ILLC
+    found=()
+    for s in $seeds; do
+      [ -f "$dir/${algo[$v]}-s$s/eval-$split/eval.json" ] && found+=("$dir/${algo[$v]}-s$s/eval-$split")
+    done
+    [ ${#found[@]} -gt 0 ] || continue
+    rows+=("${name[$v]}=$(IFS=,; echo "${found[*]}")")
+    # Paired by position: only variants evaluated at every seed are compared, with ILLC at all.
+    if [ "${#found[@]}" -eq "$n_seeds" ]; then
+      if [ "$v" = illc ]; then complete_illc=1; else complete+=("${name[$v]}"); fi
+    fi
+  done
+  [ ${#rows[@]} -gt 0 ] || { echo "no evaluated runs under $root"; continue; }
+  if [ -n "$complete_illc" ]; then
+    for c in "${complete[@]}"; do compare+=(--compare "$c:${name[illc]}"); done
+  fi
+  "$illc" summarize "${rows[@]}" "${compare[@]}"
+done
