@@ -3,8 +3,9 @@
 # paper-shaped 15 test and 100 test-large), print its Table I, start the server, train ILLC with
 # the cpu preset (BC prior, closed-loop SPTA rounds, then PPO against AIRL), evaluate it, its BC
 # prior, its closed-loop prior, the expert, random and the image-only servo on both unseen test
-# splits, and print the results tables. Training took 33 min alone on the 2-core VM
-# (docs/results.md, session 16); the evaluations add ≈ 20 min (estimated from the parts timed).
+# splits, and print the results tables. Training takes ≈ 18 min alone on the 2-core VM
+# (docs/results.md, session 17: 17.8 min by a seed-4 run's timestamps); the evaluations add
+# ≈ 5 min (the run's three weights on both splits, ≈ 35 s each alone) plus the baselines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh

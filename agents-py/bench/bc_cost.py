@@ -6,6 +6,7 @@ refit per closed-loop round"), so this says which part a faster preset must cut.
 the preset's shapes; no server needed. Medians of ``--repeats`` timings, in ms per minibatch.
 
     python agents-py/bench/bc_cost.py [--batches 20 --repeats 5 --json out.json]
+    python agents-py/bench/bc_cost.py --set 'channels=[16,16,32,32,32,32]'   # another net
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import torch
 from ecmsim_agents.demos import DemoDataset
 from ecmsim_agents.illc.augment import augment
 from ecmsim_agents.illc.bc import bc_loss
+from ecmsim_agents.illc.cli import apply_sets
 from ecmsim_agents.illc.presets import preset
 from ecmsim_agents.illc.train import make_net
 
@@ -60,8 +62,9 @@ def main() -> None:
     ap.add_argument("--batches", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", help="also write the figures here")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a cpu preset field")
     args = ap.parse_args()
-    cfg = preset("cpu")
+    cfg = apply_sets(preset("cpu"), args.set)
     data = demos(cfg.batch_size * args.batches, cfg.width, cfg.height)
     loader = torch.utils.data.DataLoader(data, batch_size=cfg.batch_size, shuffle=True)
     torch.manual_seed(0)
@@ -87,6 +90,7 @@ def main() -> None:
         "threads": torch.get_num_threads(),
         "batch_size": cfg.batch_size,
         "image": f"{cfg.width}x{cfg.height}",
+        "channels": list(cfg.channels),
         "loader_ms": median_ms(lambda: [None for _ in loader], 1, args.repeats) / args.batches,
         "augment_ms": median_ms(
             lambda: augment(batch["rgb"], batch["depth"], labels, mirror=True, jitter=cfg.bc_jitter),

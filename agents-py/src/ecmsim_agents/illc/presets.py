@@ -205,10 +205,12 @@ PRESETS: dict[str, Config] = {
     # for validation (the adversarial phase's iterate is chosen there; BC keeps its last epoch,
     # which beat the validation-chosen one in 9 of 10 seed-and-split pairs: docs/results.md),
     # and an adversarial phase with a BC term, R1 on the discriminator and a target KL.
+    # Session 17: the last two conv layers at 32 channels (1.8× cheaper BC step) and a 10-iteration
+    # phase bring training from 33 to ≈ 18 min alone, at no measured SR cost (docs/results.md).
     "cpu": Config(
         width=80,
         height=64,
-        channels=[16, 16, 32, 32, 64, 64],
+        channels=[16, 16, 32, 32, 32, 32],
         hidden=128,
         pool="spatial",
         coord_conv=True,
@@ -226,8 +228,8 @@ PRESETS: dict[str, Config] = {
         closed_loop_rounds=16,  # 16 against 8: +16.8 points on test-large, 4 seeds (docs/results.md)
         num_envs=32,
         rollout_steps=32,
-        iterations=40,
-        max_minutes=10.0,
+        iterations=10,
+        max_minutes=10.0,  # a guard for slower machines: 10 iterations take ≈ 3 min alone here
         ppo_lr=3e-5,
         ppo_epochs=4,
         target_kl=0.02,
