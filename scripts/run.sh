@@ -5,7 +5,7 @@
 # prior, its closed-loop prior, the expert, random and the image-only servo on both unseen test
 # splits, and print the results tables. Training takes ≈ 18 min alone on the 2-core VM
 # (docs/results.md, session 17: 17.8 min by a seed-4 run's timestamps); the evaluations add
-# ≈ 5 min (the run's three weights on both splits, ≈ 35 s each alone) plus the baselines.
+# ≈ 3.5 min (its three weights on both splits, seed 4 alone in session 17) plus the baselines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh

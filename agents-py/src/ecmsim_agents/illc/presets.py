@@ -205,7 +205,7 @@ PRESETS: dict[str, Config] = {
     # for validation (the adversarial phase's iterate is chosen there; BC keeps its last epoch,
     # which beat the validation-chosen one in 9 of 10 seed-and-split pairs: docs/results.md),
     # and an adversarial phase with a BC term, R1 on the discriminator and a target KL.
-    # Session 17: the last two conv layers at 32 channels (1.8× cheaper BC step) and a 10-iteration
+    # Session 17: the last two conv layers at 32 channels (a 1.57× cheaper train step, bc_cost.py) and a 10-iteration
     # phase bring training from 33 to ≈ 18 min alone, at no measured SR cost (docs/results.md).
     "cpu": Config(
         width=80,
