@@ -50,3 +50,14 @@ def test_files_and_protocol_give_the_same_demonstrations(scene_set, client, tmp_
     s = rb.sample()
     assert s["rgb"].shape == (16, 24, 32, 3) and s["next", "done"].shape == (16, 1)
     assert np.isin(s["action"].numpy(), files.action.numpy()).all()
+
+    # The discriminator's `disc_expert="paths"`: the expert's own path of each scene, no SPTA path.
+    paths = files.expert_paths()
+    assert len(paths) == int((files.demo == 0).sum()) > 0 and int(paths.done.sum()) == 2
+    assert bool((paths.demo == 0).all()) and paths.scenes == files.scenes
+    first = paths[0]
+    assert torch.equal(first["rgb"], files[0]["rgb"]) and torch.equal(first["action"], files.action[0])
+    with_added = files.with_states(
+        files.rgb[:2], files.depth[:2], files.action[:2], files.scenes[:1] * 2, files.goal[:2]
+    )
+    assert len(with_added.expert_paths()) == len(paths), "added states (demo -1) are not the expert's"

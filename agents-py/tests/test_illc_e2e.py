@@ -101,8 +101,12 @@ def test_validation_holds_out_scenes_and_keeps_the_best(client, tmp_path):
 
 
 def test_the_bc_term_can_hold_the_policy_on_its_own_rollout_states(client, tmp_path):
-    # DAgger inside PPO: each rollout's states, labelled by the served expert, join the BC term.
-    cfg = replace(preset("tiny"), bc_coef=1.0, iterations=3, bc_rollout_labels=True, bc_rollout_capacity=40)
+    # DAgger inside PPO: each rollout's states, labelled by the served expert, join the BC term
+    # (and the discriminator sees the expert's own paths alone, not the SPTA paths).
+    cfg = replace(
+        preset("tiny"), bc_coef=1.0, iterations=3, bc_rollout_labels=True, bc_rollout_capacity=40,
+        disc_expert="paths",
+    )  # fmt: skip
     train(cfg, client, tmp_path / "run")
     rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
     per_iteration = cfg.num_envs * cfg.rollout_steps
@@ -222,6 +226,8 @@ def test_bc_can_keep_its_last_epoch(client, tmp_path):
     assert len(rows) == 2 and all(r.get("val", "") == "" for r in rows), "no validation picks the epoch"
     with pytest.raises(ValueError, match="bc_select"):
         train(replace(cfg, bc_select="best"), client, tmp_path / "bad")
+    with pytest.raises(ValueError, match="disc_expert='spta'"):
+        train(replace(cfg, algo="illc", disc_expert="spta"), client, tmp_path / "bad")
     # DAgger settings that could only fail after BC are refused before it.
     with pytest.raises(ValueError, match=r"rounds \[3\] are not among this run's 1..2"):
         train(replace(cfg, algo="dagger", dagger_rounds=2, dagger_snapshots=[1, 3]), client, tmp_path / "bad")

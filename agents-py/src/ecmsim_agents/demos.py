@@ -181,6 +181,15 @@ class DemoDataset(Dataset):
             None if self.goal_pose is None else {k: v for k, v in self.goal_pose.items() if k in keep_names},
         )  # fmt: skip
 
+    def expert_paths(self) -> "DemoDataset":
+        """The transitions of the expert's own paths (path 0 of each scene), without the SPTA paths
+        and the added states (states kept as they are)."""
+        m = self.demo == 0
+        return DemoDataset(
+            self.rgb, self.depth, self.obs[m], self.next_obs[m], self.action[m], self.done[m], self.scene[m],
+            self.demo[m], self.step[m], self.scenes, None if self.goal is None else self.goal[m], self.goal_pose,
+        )  # fmt: skip
+
     def with_states(self, rgb, depth, action, scene: list[str], goal=None) -> "DemoDataset":
         """A copy with single states added, each with its action label (DAgger's: states the
         policy visited, labelled by the expert). Each is a transition to itself, not ``done``,

@@ -151,6 +151,9 @@ class Config:
     disc_input: str = "pixels"
     """What AIRL's ``r_b`` and ``h`` read: ``pixels`` (the paper's small CNNs) or ``prior`` (MLPs on a
     frozen copy of the BC prior's features and goal prediction; ``PriorFeatureAIRL``)."""
+    disc_expert: str = "demos"
+    """The discriminator's expert transitions: ``demos`` (the BC data: the expert's paths and their
+    SPTA augmentations) or ``paths`` (the expert's own paths alone, path 0 of each scene)."""
     disc_lr: float = 3e-4
     """Discriminator learning rate (paper: 3e-4)."""
     disc_steps: int = 16

@@ -203,6 +203,8 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         raise ValueError(f"bc_select={cfg.bc_select!r}: expected 'validation' or 'last'")
     if cfg.bc_average not in AVERAGES:
         raise ValueError(f"bc_average={cfg.bc_average!r}: expected one of {', '.join(AVERAGES)}")
+    if cfg.disc_expert not in ("demos", "paths"):
+        raise ValueError(f"disc_expert={cfg.disc_expert!r}: expected 'demos' or 'paths'")
     check_rounds(cfg)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
@@ -389,6 +391,10 @@ def adversarial(
         labelled = LabelledStates(cfg.bc_rollout_capacity, cfg.batch_size, cfg.use_depth, cfg.seed + 1)
     collector = Collector(env, policy, frames_per_batch=n * t, total_frames=-1, auto_register_policy_transforms=False)
     expert_rb = demos.replay_buffer(batch_size=cfg.batch_size, seed=cfg.seed)
+    # The BC term keeps every demonstration; the discriminator may see the expert's paths alone.
+    disc_rb = expert_rb
+    if cfg.disc_expert == "paths":
+        disc_rb = demos.expert_paths().replay_buffer(batch_size=cfg.batch_size, seed=cfg.seed + 2)
     reward_scale = RunningStd()
     if ckpt and "reward_scale" in ckpt:
         reward_scale.__dict__.update(ckpt["reward_scale"])
@@ -441,7 +447,7 @@ def adversarial(
             disc_stats = update_discriminator(
                 disc,
                 opt_d,
-                lambda: expert_transitions(expert_rb.sample(), net, d),
+                lambda: expert_transitions(disc_rb.sample(), net, d),
                 lambda flat=flat: rollout_transitions(flat[torch.randint(len(flat), (cfg.batch_size,))], d),
                 cfg.disc_steps,
                 cfg.disc_gp,
