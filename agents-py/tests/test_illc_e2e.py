@@ -98,6 +98,15 @@ def test_validation_holds_out_scenes_and_keeps_the_best(client, tmp_path):
     assert kept_at_2 in (0, 2) and snap_cfg.algo == "illc"
     if best["iteration"] <= 2:
         assert all(torch.equal(snap.state_dict()[k], v) for k, v in best["net"].items())
+    # The last iterate beside the kept one (the checkpoint's weights), and a run that keeps it.
+    last = torch.load(run / "policy_last.pt", weights_only=False)
+    checkpoint = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert last["iteration"] == checkpoint["iteration"] == 4
+    assert all(torch.equal(checkpoint["net"][k], v) for k, v in last["net"].items())
+    train(replace(cfg, phase_keep="last", phase_snapshots=[]), client, tmp_path / "last")
+    kept = torch.load(tmp_path / "last" / "policy.pt", weights_only=False)["net"]
+    last = torch.load(tmp_path / "last" / "policy_last.pt", weights_only=False)["net"]
+    assert all(torch.equal(last[k], v) for k, v in kept.items())
 
 
 def test_the_bc_term_can_hold_the_policy_on_its_own_rollout_states(client, tmp_path):
@@ -226,6 +235,8 @@ def test_bc_can_keep_its_last_epoch(client, tmp_path):
     assert len(rows) == 2 and all(r.get("val", "") == "" for r in rows), "no validation picks the epoch"
     with pytest.raises(ValueError, match="bc_select"):
         train(replace(cfg, bc_select="best"), client, tmp_path / "bad")
+    with pytest.raises(ValueError, match="phase_keep='best'"):
+        train(replace(cfg, algo="illc", phase_keep="best"), client, tmp_path / "bad")
     with pytest.raises(ValueError, match="disc_expert='spta'"):
         train(replace(cfg, algo="illc", disc_expert="spta"), client, tmp_path / "bad")
     # DAgger settings that could only fail after BC are refused before it.

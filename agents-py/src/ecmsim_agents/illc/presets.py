@@ -170,6 +170,10 @@ class Config:
     """DAgger: rounds after which the weights kept so far (the best validated round up to there) are
     also saved, as ``policy_round{R}.pt`` (``closed_loop_round{R}.pt`` inside ILLC): one run of many
     rounds judges fewer rounds too."""
+    phase_keep: str = "validation"
+    """Which adversarial-phase weights the run keeps, when it has validation scenes: ``validation``
+    (the best validated iterate, the prior counting as iteration 0) or ``last`` (the last iterate).
+    Either way the last iterate is also saved as ``policy_last.pt``."""
     phase_snapshots: list[int] = field(default_factory=list)
     """Adversarial-phase iterations after which the weights kept so far (the best validated iterate
     up to there, the prior included) are also saved, as ``policy_iter{N}.pt``: one run judges shorter

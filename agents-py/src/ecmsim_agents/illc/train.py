@@ -203,6 +203,8 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         raise ValueError(f"bc_select={cfg.bc_select!r}: expected 'validation' or 'last'")
     if cfg.bc_average not in AVERAGES:
         raise ValueError(f"bc_average={cfg.bc_average!r}: expected one of {', '.join(AVERAGES)}")
+    if cfg.phase_keep not in ("validation", "last"):
+        raise ValueError(f"phase_keep={cfg.phase_keep!r}: expected 'validation' or 'last'")
     if cfg.disc_expert not in ("demos", "paths"):
         raise ValueError(f"disc_expert={cfg.disc_expert!r}: expected 'demos' or 'paths'")
     check_rounds(cfg)
@@ -427,6 +429,7 @@ def adversarial(
 
     lost_seen = moves_seen = 0
     t_iter = time.monotonic()
+    done_iterations = start
     try:
         for it, td in enumerate(collector, start=start):
             if it >= cfg.iterations or (cfg.max_minutes and time.monotonic() - t0 > 60 * cfg.max_minutes):
@@ -516,12 +519,22 @@ def adversarial(
                 },
                 out / "checkpoint.pt",
             )
+            done_iterations = it + 1
     finally:
         progress.close()
         logf.close()
         collector.shutdown()
         env.close()
     if validate is not None and best_path.exists():
+        # The last iterate beside the validated one: `phase_keep=last` judged without a second run.
+        last = {"config": cfg.to_dict(), "net": net.state_dict(), "iteration": done_iterations}
+        save_atomic(last, out / "policy_last.pt")
         best = torch.load(best_path, weights_only=False)
-        net.load_state_dict(best["net"])
-        log(f"[{cfg.algo}] keeping iteration {best['iteration']} (validation SR {best_val:.2f}%)")
+        if cfg.phase_keep == "last":
+            log(
+                f"[{cfg.algo}] keeping the last iterate, iteration {done_iterations} (the best validated: "
+                f"iteration {best['iteration']}, {best_val:.2f}%)"
+            )
+        else:
+            net.load_state_dict(best["net"])
+            log(f"[{cfg.algo}] keeping iteration {best['iteration']} (validation SR {best_val:.2f}%)")
