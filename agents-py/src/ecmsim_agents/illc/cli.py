@@ -271,7 +271,8 @@ def main(argv: list[str] | None = None) -> int:
         default="policy.pt",
         metavar="FILE",
         help="which of the run's weights to evaluate (default policy.pt; e.g. prior.pt, prior_ema.pt, "
-        "prior_swa.pt, prior_last.pt, policy_last.pt for DAgger, closed_loop_last.pt); results go to "
+        "prior_swa.pt, prior_last.pt, policy_last.pt (DAgger's last round, the adversarial phase's last iterate), "
+        "closed_loop_last.pt); results go to "
         "eval-SPLIT-NAME",
     )
     e.add_argument(
