@@ -1,0 +1,49 @@
+"""Why an AIRL discriminator goes blind: log π of the expert's own actions against log π of the
+policy's own samples, under trained weights, on the expert's paths of the training scenes.
+
+AIRL's logit is ``f − log π``; where both classes have the same log π, only ``f`` can separate
+them. Usage (docs/results.md, session 18)::
+
+    python agents-py/bench/logpi_probe.py tcp/127.0.0.1:7447 RUN:closed_loop.pt OTHER_RUN:policy.pt
+"""
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from ecmsim_agents import Client
+from ecmsim_agents.demos import DemoDataset
+from ecmsim_agents.illc.train import load_policy
+
+
+def main() -> None:
+    """Prints, per ``RUN:WEIGHTS``, the mean std, both mean log π and the action MSE of tanh(μ)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("endpoint")
+    ap.add_argument("weights", nargs="+", metavar="RUN:FILE")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    torch.manual_seed(args.seed)
+    client = Client(args.endpoint)
+    td = None
+    for spec in args.weights:
+        run, file = spec.split(":")
+        net, cfg = load_policy(Path(run), file)
+        if td is None:
+            d = DemoDataset.from_server(client, split="train", rate=0, width=cfg.width, height=cfg.height, depth=True)
+            td = d.as_tensordict()
+        depth = td["depth"] if cfg.use_depth else None
+        with torch.no_grad():
+            mu, log_std, _ = net(td["rgb"], depth)
+            expert = net.log_prob(td["rgb"], depth, td["action"])
+            own = net.log_prob_u(mu, log_std, mu + torch.exp(log_std) * torch.randn_like(mu))
+            mse = ((torch.tanh(mu) - td["action"]) ** 2).mean()
+        print(
+            f"{spec}: std {log_std.exp().mean():.3f}, log pi(expert action) {expert.mean():.2f}, "
+            f"log pi(own sample) {own.mean():.2f}, mse {mse:.4f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
