@@ -69,3 +69,34 @@ def test_set_overrides_parse_and_reject():
             assert "--set" in str(e)
         else:
             raise AssertionError(bad)
+
+
+def test_mirror_average_policy_is_equivariant_and_the_mean_of_both_views():
+    from ecmsim_agents.illc.train import make_net
+
+    torch.manual_seed(0)
+    cfg = preset("tiny", width=16, height=16)
+    net = make_net(cfg)
+    rgb = torch.randint(0, 256, (5, 16, 16, 3), dtype=torch.uint8)
+    depth = 40 + 10 * torch.rand(5, 16, 16, 1)
+    plain = net.act(rgb, depth, deterministic=True)[0]
+    plain_mirrored = net.act(rgb.flip(2), depth.flip(2), deterministic=True)[0]
+    # An untrained net is not equivariant by itself, so the average has something to do.
+    assert not torch.allclose(plain_mirrored, mirror_action(plain), atol=1e-3)
+    net.mirror_average = True
+    a = net.act(rgb, depth, deterministic=True)[0]
+    assert torch.allclose(a, 0.5 * (plain + mirror_action(plain_mirrored)), atol=1e-6)
+    assert torch.allclose(net.act(rgb.flip(2), depth.flip(2), deterministic=True)[0], mirror_action(a), atol=1e-6)
+    # Sampled actions (PPO's) are the network's own.
+    torch.manual_seed(1)
+    sampled = net.act(rgb, depth)[0]
+    net.mirror_average = False
+    torch.manual_seed(1)
+    assert torch.equal(sampled, net.act(rgb, depth)[0])
+
+
+def test_mirror_average_reaches_the_net_from_the_config():
+    from ecmsim_agents.illc.train import make_net
+
+    assert make_net(preset("tiny", mirror_average=True)).mirror_average
+    assert not make_net(preset("tiny")).mirror_average

@@ -170,25 +170,27 @@ class DemoDataset(Dataset):
             goal_pose,
         )
 
+    def _masked(self, m: torch.Tensor, scene: torch.Tensor, scenes: list[str], goal_pose) -> "DemoDataset":
+        """The transitions where ``m`` holds (states kept as they are), with their scene indices
+        ``scene`` into ``scenes``."""
+        return DemoDataset(
+            self.rgb, self.depth, self.obs[m], self.next_obs[m], self.action[m], self.done[m], scene, self.demo[m],
+            self.step[m], scenes, None if self.goal is None else self.goal[m], goal_pose,
+        )  # fmt: skip
+
     def subset(self, scenes: list[str]) -> "DemoDataset":
         """The transitions of some scenes only (states kept as they are, names re-indexed)."""
         keep_names = [s for s in self.scenes if s in set(scenes)]
         old = torch.tensor([keep_names.index(s) if s in keep_names else -1 for s in self.scenes])
         m = old[self.scene] >= 0
-        return DemoDataset(
-            self.rgb, self.depth, self.obs[m], self.next_obs[m], self.action[m], self.done[m], old[self.scene[m]],
-            self.demo[m], self.step[m], keep_names, None if self.goal is None else self.goal[m],
-            None if self.goal_pose is None else {k: v for k, v in self.goal_pose.items() if k in keep_names},
-        )  # fmt: skip
+        goal_pose = None if self.goal_pose is None else {k: v for k, v in self.goal_pose.items() if k in keep_names}
+        return self._masked(m, old[self.scene[m]], keep_names, goal_pose)
 
     def expert_paths(self) -> "DemoDataset":
         """The transitions of the expert's own paths (path 0 of each scene), without the SPTA paths
         and the added states (states kept as they are)."""
         m = self.demo == 0
-        return DemoDataset(
-            self.rgb, self.depth, self.obs[m], self.next_obs[m], self.action[m], self.done[m], self.scene[m],
-            self.demo[m], self.step[m], self.scenes, None if self.goal is None else self.goal[m], self.goal_pose,
-        )  # fmt: skip
+        return self._masked(m, self.scene[m], self.scenes, self.goal_pose)
 
     def with_states(self, rgb, depth, action, scene: list[str], goal=None) -> "DemoDataset":
         """A copy with single states added, each with its action label (DAgger's: states the

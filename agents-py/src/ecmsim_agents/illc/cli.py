@@ -146,8 +146,12 @@ def _eval_run(
     head: str = "action",
     out: Path | None = None,
     record=None,
+    mirror_average: bool = False,
 ) -> dict:
     net, cfg = load_policy(run, file)
+    # A run trained without it evaluated with it: its own folder, beside the run's own results.
+    mirror_suffix = "-mirror" if mirror_average and not cfg.mirror_average else ""
+    net.mirror_average = net.mirror_average or mirror_average
 
     def values(r) -> np.ndarray:
         rgb = torch.as_tensor(np.array(r.rgb))
@@ -170,6 +174,7 @@ def _eval_run(
         rewards=rewards,
     )
     suffix = ("" if file == "policy.pt" else "-" + file.removesuffix(".pt")) + ("-goal-head" if head == "goal" else "")
+    suffix += mirror_suffix
     write_eval(result, (out or run) / f"eval-{split}{suffix}", name or cfg.algo)
     return result
 
@@ -287,6 +292,12 @@ def main(argv: list[str] | None = None) -> int:
         "--out",
         type=Path,
         help="a baseline: the folder of its eval.json/eval.md; a run: where its eval-SPLIT folders go (default: RUN)",
+    )
+    e.add_argument(
+        "--mirror-average",
+        action="store_true",
+        help="act with the mean of each action and the mirrored view's, mirrored back (the config's "
+        "mirror_average), for a run trained without it; results go to eval-SPLIT[-NAME]-mirror",
     )
     e.add_argument(
         "--head",
@@ -420,7 +431,7 @@ def _run(args) -> int:
             if args.run:
                 r = _eval_run(
                     client, args.run, args.split, args.episodes, file=args.weights, head=args.head, out=args.out,
-                    record=record,
+                    record=record, mirror_average=args.mirror_average,
                 )  # fmt: skip
                 algo = load_policy(args.run, args.weights)[1].algo
                 name = algo + (" (goal head)" if args.head == "goal" else "")
@@ -429,7 +440,10 @@ def _run(args) -> int:
                 beside = args.weights == "policy.pt" and not args.no_prior
                 for file, label in (("prior.pt", "BC (prior)"), ("closed_loop.pt", "closed-loop SPTA")):
                     if (args.run / file).exists() and algo != "bc" and beside:
-                        _eval_run(client, args.run, args.split, args.episodes, label, file, args.head, args.out)
+                        _eval_run(
+                            client, args.run, args.split, args.episodes, label, file, args.head, args.out,
+                            mirror_average=args.mirror_average,
+                        )  # fmt: skip
             elif args.baseline:
                 r = _eval_baseline(
                     client, args.baseline, preset(args.preset), args.split, args.episodes, args.out, record

@@ -13,6 +13,8 @@ import math
 import torch
 from torch import nn
 
+from .augment import mirror_action
+
 DEPTH_SCALE_MM = 100.0
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
 # An action on a ±1 limit (a split expert step; rare: waypoints are 1 mm apart, two thirds of a
@@ -232,9 +234,11 @@ class ActorCritic(nn.Module):
         goal_head: bool = False,
         use_rgb: bool = True,
         fovea: bool = False,
+        mirror_average: bool = False,
     ):
         super().__init__()
         self.use_depth = use_depth
+        self.mirror_average = mirror_average
         self.use_rgb = use_rgb
         in_ch = 3 * use_rgb + use_depth
         depth_channel = (3 if use_rgb else 0) if use_depth else None
@@ -292,8 +296,19 @@ class ActorCritic(nn.Module):
 
     @torch.no_grad()
     def act(self, rgb, depth, deterministic: bool = False):
-        """Samples actions; returns ``(action, u, log_prob, value)``."""
+        """Samples actions; returns ``(action, u, log_prob, value)``.
+
+        With ``mirror_average`` the deterministic action is the mean of ``tanh(μ)`` on the view and
+        of the mirrored view's ``tanh(μ)`` mirrored back (``augment.mirror_action``): a policy that
+        is exactly left–right equivariant, as the task is, at twice the forward cost. Sampled
+        actions (PPO's rollouts) are left as they are, so that their log-probabilities stay the
+        network's own."""
         mu, log_std, v = self(rgb, depth)
+        if deterministic and self.mirror_average:
+            mu_m, _, _ = self(rgb.flip(2), None if depth is None else depth.flip(2))
+            a = 0.5 * (torch.tanh(mu) + mirror_action(torch.tanh(mu_m)))
+            u = self.u_of_action(a)
+            return a, u, self.log_prob_u(mu, log_std, u), v
         u = mu if deterministic else mu + torch.exp(log_std) * torch.randn_like(mu)
         return torch.tanh(u), u, self.log_prob_u(mu, log_std, u), v
 

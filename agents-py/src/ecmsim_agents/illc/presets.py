@@ -75,6 +75,10 @@ class Config:
     """Mirror half of every BC minibatch left–right, with the action mirrored (illc/augment.py)."""
     bc_jitter: float = 0.0
     """Colour jitter of BC minibatches (brightness, contrast, channel gains ±this)."""
+    mirror_average: bool = False
+    """The deterministic policy (evaluation, validation, the closed-loop rounds' rollouts) averages
+    its action with the mirrored view's, mirrored back: exactly left–right equivariant, as the
+    generator is (``ActorCritic.act``). Costs a second forward pass; training is unchanged."""
     airl_logpi_weight: float = 1.0
     """Weight β of ``log π`` in AIRL's logit ``f − β·log π`` (1 = AIRL)."""
     bc_coef: float = 0.0

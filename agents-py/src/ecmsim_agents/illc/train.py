@@ -62,6 +62,7 @@ def make_net(cfg: Config) -> ActorCritic:
         goal_head=cfg.bc_goal_coef > 0,
         use_rgb=cfg.use_rgb,
         fovea=cfg.fovea,
+        mirror_average=cfg.mirror_average,
     )
 
 
@@ -197,16 +198,27 @@ def check_rounds(cfg: Config) -> None:
         )
 
 
+# The string options and the values each may take, checked before anything trains.
+CHOICES = {
+    "bc_select": ("validation", "last"),
+    "bc_average": AVERAGES,
+    "phase_keep": ("validation", "last"),
+    "disc_expert": ("demos", "paths"),
+    "disc_input": ("pixels", "prior"),
+}
+
+
+def check_choice(cfg: Config, name: str) -> None:
+    """A ValueError naming the option, its value and what it may be, unless ``CHOICES`` allows it."""
+    value, allowed = getattr(cfg, name), CHOICES[name]
+    if value not in allowed:
+        raise ValueError(f"{name}={value!r}: expected one of {', '.join(map(repr, allowed))}")
+
+
 def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace: float, scalars: Scalars) -> Path:
     """:func:`train` with its scalar logger open."""
-    if cfg.bc_select not in ("validation", "last"):
-        raise ValueError(f"bc_select={cfg.bc_select!r}: expected 'validation' or 'last'")
-    if cfg.bc_average not in AVERAGES:
-        raise ValueError(f"bc_average={cfg.bc_average!r}: expected one of {', '.join(AVERAGES)}")
-    if cfg.phase_keep not in ("validation", "last"):
-        raise ValueError(f"phase_keep={cfg.phase_keep!r}: expected 'validation' or 'last'")
-    if cfg.disc_expert not in ("demos", "paths"):
-        raise ValueError(f"disc_expert={cfg.disc_expert!r}: expected 'demos' or 'paths'")
+    for name in CHOICES:
+        check_choice(cfg, name)
     check_rounds(cfg)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
@@ -323,8 +335,7 @@ def make_discriminator(cfg: Config, net: ActorCritic):
     """The adversarial phase's discriminator of ``cfg``: AIRL (illc, ppo) on pixels or on the
     prior's features (``disc_input``), or GAIL."""
     size = (cfg.height, cfg.width)
-    if cfg.disc_input not in ("pixels", "prior"):
-        raise ValueError(f"disc_input={cfg.disc_input!r}: expected 'pixels' or 'prior'")
+    check_choice(cfg, "disc_input")
     if cfg.algo not in ("illc", "ppo"):
         return GAIL(cfg.use_depth, size, cfg.pool)
     if cfg.disc_input == "prior":
