@@ -340,10 +340,13 @@ def test_cli_train_and_eval(server, tmp_path, capsys):
     assert main(["eval", "--run", str(tmp_path / "r"), "--episodes", "2", "--server", server.endpoint,
                  "--no-prior", "--out", str(tmp_path / "alone")]) == 0  # fmt: skip
     assert sorted(p.name for p in (tmp_path / "alone").iterdir()) == ["eval-test"]
-    # --mirror-average: the run's weights acting on both views, each in a folder of its own.
-    assert main(["eval", "--run", str(tmp_path / "r"), "--episodes", "2", "--server", server.endpoint,
-                 "--mirror-average", "--out", str(tmp_path / "mirror")]) == 0  # fmt: skip
+    # --mirror-average: the run's weights acting on both views, each in a folder of its own; the
+    # run's own setting changes nothing.
+    mirror = ["eval", "--run", str(tmp_path / "r"), "--episodes", "2", "--server", server.endpoint, "--mirror-average"]
+    assert main([*mirror, "on", "--out", str(tmp_path / "mirror")]) == 0
     assert sorted(p.name for p in (tmp_path / "mirror").iterdir()) == ["eval-test-mirror", "eval-test-prior-mirror"]
+    assert main([*mirror, "off", "--out", str(tmp_path / "own")]) == 0
+    assert sorted(p.name for p in (tmp_path / "own").iterdir()) == ["eval-test", "eval-test-prior"]
     assert main(["eval", "--run", str(tmp_path / "r"), "--weights", "nope.pt", "--server", server.endpoint]) == 1
     assert "holds no nope.pt" in capsys.readouterr().err
 

@@ -146,12 +146,14 @@ def _eval_run(
     head: str = "action",
     out: Path | None = None,
     record=None,
-    mirror_average: bool = False,
+    mirror_average: str | None = None,
 ) -> dict:
     net, cfg = load_policy(run, file)
-    # A run trained without it evaluated with it: its own folder, beside the run's own results.
-    mirror_suffix = "-mirror" if mirror_average and not cfg.mirror_average else ""
-    net.mirror_average = net.mirror_average or mirror_average
+    # `on` / `off` against the run's own `mirror_average`: a folder of its own when they differ.
+    mirror_suffix = ""
+    if mirror_average is not None and (mirror_average == "on") != cfg.mirror_average:
+        net.mirror_average = mirror_average == "on"
+        mirror_suffix = "-mirror" if net.mirror_average else "-nomirror"
 
     def values(r) -> np.ndarray:
         rgb = torch.as_tensor(np.array(r.rgb))
@@ -295,9 +297,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     e.add_argument(
         "--mirror-average",
-        action="store_true",
-        help="act with the mean of each action and the mirrored view's, mirrored back (the config's "
-        "mirror_average), for a run trained without it; results go to eval-SPLIT[-NAME]-mirror",
+        choices=["on", "off"],
+        help="on: act with the mean of each action and the mirrored view's, mirrored back (the config's "
+        "mirror_average); off: with the network's own action. Default: as the run was trained. Where "
+        "this differs from the run's config, results go to eval-SPLIT[-NAME]-mirror or -nomirror",
     )
     e.add_argument(
         "--head",
