@@ -1,0 +1,52 @@
+"""Why averaging with the mirrored view helps: on the expert's states of unseen scenes, the action
+error of the network alone, of the mirrored view's action mirrored back, and of their mean, with
+how far the two views disagree. If the two views' errors were the same, the mean would not help;
+the less they are correlated, the closer the mean's squared error comes to half of one view's.
+Usage (docs/results.md, session 19)::
+
+    python agents-py/bench/mirror_probe.py tcp/127.0.0.1:7447 RUN:prior.pt RUN:closed_loop.pt --split test-large
+"""
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from ecmsim_agents import Client
+from ecmsim_agents.demos import DemoDataset
+from ecmsim_agents.illc.augment import mirror_action
+from ecmsim_agents.illc.train import load_policy
+
+
+def main() -> None:
+    """Prints, per ``RUN:WEIGHTS``, the action MSE (action units) of each view and of their mean,
+    the correlation of the two views' errors, and their mean squared disagreement."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("endpoint")
+    ap.add_argument("weights", nargs="+", metavar="RUN:FILE")
+    ap.add_argument("--split", default="test-large")
+    ap.add_argument("--rate", type=int, default=0, help="SPTA paths per expert path (0: the expert's own)")
+    args = ap.parse_args()
+    client = Client(args.endpoint)
+    td = None
+    for spec in args.weights:
+        run, file = spec.split(":")
+        net, cfg = load_policy(Path(run), file)
+        if td is None:
+            d = DemoDataset.from_server(client, split=args.split, rate=args.rate, width=cfg.width, height=cfg.height)
+            td = d.as_tensordict()
+        rgb, depth, expert = td["rgb"], td["depth"] if cfg.use_depth else None, td["action"]
+        with torch.no_grad():
+            a = torch.tanh(net(rgb, depth)[0])
+            b = mirror_action(torch.tanh(net(rgb.flip(2), None if depth is None else depth.flip(2))[0]))
+        ea, eb = a - expert, b - expert
+        corr = (ea * eb).sum() / (ea.norm() * eb.norm())
+        mse = lambda e: (e**2).mean().item()  # noqa: E731
+        print(
+            f"{spec} on {args.split} ({len(expert)} states): MSE view {mse(ea):.4f}, mirrored view {mse(eb):.4f}, "
+            f"mean {mse((ea + eb) / 2):.4f}; error correlation {corr.item():.2f}; disagreement {mse(a - b):.4f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
