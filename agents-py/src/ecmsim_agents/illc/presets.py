@@ -231,6 +231,7 @@ PRESETS: dict[str, Config] = {
         bc_goal_coef=1.0,
         bc_mirror=True,
         bc_jitter=0.2,
+        mirror_average=True,  # ILLC +7.0 points on test-large, 3 seeds (docs/results.md, session 19)
         bc_weight_decay=0.01,
         val_scenes=8,
         val_episodes=20,
