@@ -83,7 +83,9 @@ def test_view_serves_the_bundled_web_viewer(scene_set):
            "--port", str(port), "--rate", "1"]  # fmt: skip
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
+        # A readiness wait, not a timing: alone the viewer answers in ≈ 30 s here (imports and the
+        # scene), and on a loaded 2-core machine it took more than 60.
+        deadline = time.monotonic() + 240
         while True:
             assert p.poll() is None, p.stderr.read()
             try:
