@@ -95,8 +95,17 @@ def test_mirror_average_policy_is_equivariant_and_the_mean_of_both_views():
     assert torch.equal(sampled, net.act(rgb, depth)[0])
 
 
-def test_mirror_average_reaches_the_net_from_the_config():
-    from ecmsim_agents.illc.train import make_net
+def test_mirror_average_acts_where_the_config_says(tmp_path):
+    from ecmsim_agents.illc.train import load_policy, make_net
 
-    assert make_net(preset("tiny", mirror_average=True)).mirror_average
-    assert not make_net(preset("tiny")).mirror_average
+    # Training nets average only with "all"; a finished run's policy with "eval" too.
+    for where, training, deployed in (("none", False, False), ("eval", False, True), ("all", True, True)):
+        cfg = preset("tiny", mirror_average=where)
+        net = make_net(cfg)
+        assert net.mirror_average is training
+        torch.save({"config": cfg.to_dict(), "net": net.state_dict()}, tmp_path / "policy.pt")
+        assert load_policy(tmp_path)[0].mirror_average is deployed
+    # Session 19's first runs saved a bool, which acted everywhere.
+    assert preset("tiny", mirror_average=True).mirror_average == "all"
+    assert preset("tiny", mirror_average=False).mirror_average == "none"
+    assert preset("cpu").mirror_average == "eval"

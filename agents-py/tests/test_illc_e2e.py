@@ -239,6 +239,8 @@ def test_bc_can_keep_its_last_epoch(client, tmp_path):
         train(replace(cfg, algo="illc", phase_keep="best"), client, tmp_path / "bad")
     with pytest.raises(ValueError, match="disc_expert='spta'"):
         train(replace(cfg, algo="illc", disc_expert="spta"), client, tmp_path / "bad")
+    with pytest.raises(ValueError, match="mirror_average='yes'"):
+        train(replace(cfg, mirror_average="yes"), client, tmp_path / "bad")
     # DAgger settings that could only fail after BC are refused before it.
     with pytest.raises(ValueError, match=r"rounds \[3\] are not among this run's 1..2"):
         train(replace(cfg, algo="dagger", dagger_rounds=2, dagger_snapshots=[1, 3]), client, tmp_path / "bad")

@@ -151,7 +151,7 @@ def _eval_run(
     net, cfg = load_policy(run, file)
     # `on` / `off` against the run's own `mirror_average`: a folder of its own when they differ.
     mirror_suffix = ""
-    if mirror_average is not None and (mirror_average == "on") != cfg.mirror_average:
+    if mirror_average is not None and (mirror_average == "on") != net.mirror_average:
         net.mirror_average = mirror_average == "on"
         mirror_suffix = "-mirror" if net.mirror_average else "-nomirror"
 
@@ -299,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         "--mirror-average",
         choices=["on", "off"],
         help="on: act with the mean of each action and the mirrored view's, mirrored back (the config's "
-        "mirror_average); off: with the network's own action. Default: as the run was trained. Where "
+        "mirror_average); off: with the network's own action. Default: as the run's config says. Where "
         "this differs from the run's config, results go to eval-SPLIT[-NAME]-mirror or -nomirror",
     )
     e.add_argument(

@@ -75,10 +75,13 @@ class Config:
     """Mirror half of every BC minibatch left–right, with the action mirrored (illc/augment.py)."""
     bc_jitter: float = 0.0
     """Colour jitter of BC minibatches (brightness, contrast, channel gains ±this)."""
-    mirror_average: bool = False
-    """The deterministic policy (evaluation, validation, the closed-loop rounds' rollouts) averages
-    its action with the mirrored view's, mirrored back: exactly left–right equivariant, as the
-    generator is (``ActorCritic.act``). Costs a second forward pass; training is unchanged."""
+    mirror_average: str = "none"
+    """Where the deterministic policy averages its action with the mirrored view's, mirrored back
+    (exactly left–right equivariant, as the generator is; ``ActorCritic.act``): ``none``, ``eval``
+    (the policy a finished run deploys: ``illc eval``, plots, probes; training acts with the network
+    alone, so the weights are those of ``none``) or ``all`` (also the validation and the closed-loop
+    rounds' rollouts during training). Costs a second forward pass where it acts. Older runs saved
+    a bool, read as ``all`` / ``none``."""
     airl_logpi_weight: float = 1.0
     """Weight β of ``log π`` in AIRL's logit ``f − β·log π`` (1 = AIRL)."""
     bc_coef: float = 0.0
@@ -203,6 +206,11 @@ class Config:
         """The seed of the held-out scenes' draw: ``val_seed``, or ``seed`` when it is −1."""
         return self.seed if self.val_seed < 0 else self.val_seed
 
+    def __post_init__(self):
+        # Session 19's first runs saved mirror_average as a bool, which acted everywhere.
+        if isinstance(self.mirror_average, bool):
+            self.mirror_average = "all" if self.mirror_average else "none"
+
     def to_dict(self) -> dict:
         """As a plain dict (saved in the run folder)."""
         return asdict(self)
@@ -231,7 +239,7 @@ PRESETS: dict[str, Config] = {
         bc_goal_coef=1.0,
         bc_mirror=True,
         bc_jitter=0.2,
-        mirror_average=True,  # ILLC +7.0 points on test-large, 3 seeds (docs/results.md, session 19)
+        mirror_average="eval",  # the same weights +7.3 points on test-large, 3 seeds (docs/results.md, session 19)
         bc_weight_decay=0.01,
         val_scenes=8,
         val_episodes=20,

@@ -62,7 +62,7 @@ def make_net(cfg: Config) -> ActorCritic:
         goal_head=cfg.bc_goal_coef > 0,
         use_rgb=cfg.use_rgb,
         fovea=cfg.fovea,
-        mirror_average=cfg.mirror_average,
+        mirror_average=cfg.mirror_average == "all",
     )
 
 
@@ -73,6 +73,7 @@ def load_policy(run: Path, file: str = "policy.pt") -> tuple[ActorCritic, Config
     net = make_net(cfg)
     net.load_state_dict(blob["net"])
     net.eval()
+    net.mirror_average = cfg.mirror_average != "none"  # a finished run's policy, as deployed
     return net, cfg
 
 
@@ -205,6 +206,7 @@ CHOICES = {
     "phase_keep": ("validation", "last"),
     "disc_expert": ("demos", "paths"),
     "disc_input": ("pixels", "prior"),
+    "mirror_average": ("none", "eval", "all"),
 }
 
 
