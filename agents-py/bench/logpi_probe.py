@@ -8,13 +8,11 @@ them. Usage (docs/results.md, session 18)::
 """
 
 import argparse
-from pathlib import Path
 
 import torch
+from _probes import policies_on_demos
 
 from ecmsim_agents import Client
-from ecmsim_agents.demos import DemoDataset
-from ecmsim_agents.illc.train import load_policy
 
 
 def main() -> None:
@@ -26,13 +24,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.manual_seed(args.seed)
     client = Client(args.endpoint)
-    td = None
-    for spec in args.weights:
-        run, file = spec.split(":")
-        net, cfg = load_policy(Path(run), file)
-        if td is None:
-            d = DemoDataset.from_server(client, split="train", rate=0, width=cfg.width, height=cfg.height, depth=True)
-            td = d.as_tensordict()
+    for spec, net, cfg, td in policies_on_demos(client, args.weights):
         depth = td["depth"] if cfg.use_depth else None
         with torch.no_grad():
             mu, log_std, _ = net(td["rgb"], depth)

@@ -8,14 +8,12 @@ Usage (docs/results.md, session 19)::
 """
 
 import argparse
-from pathlib import Path
 
 import torch
+from _probes import policies_on_demos
 
 from ecmsim_agents import Client
-from ecmsim_agents.demos import DemoDataset
 from ecmsim_agents.illc.augment import mirror_action
-from ecmsim_agents.illc.train import load_policy
 
 
 def main() -> None:
@@ -28,13 +26,7 @@ def main() -> None:
     ap.add_argument("--rate", type=int, default=0, help="SPTA paths per expert path (0: the expert's own)")
     args = ap.parse_args()
     client = Client(args.endpoint)
-    td = None
-    for spec in args.weights:
-        run, file = spec.split(":")
-        net, cfg = load_policy(Path(run), file)
-        if td is None:
-            d = DemoDataset.from_server(client, split=args.split, rate=args.rate, width=cfg.width, height=cfg.height)
-            td = d.as_tensordict()
+    for spec, net, cfg, td in policies_on_demos(client, args.weights, args.split, args.rate):
         rgb, depth, expert = td["rgb"], td["depth"] if cfg.use_depth else None, td["action"]
         with torch.no_grad():
             a = torch.tanh(net(rgb, depth)[0])
