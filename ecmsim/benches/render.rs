@@ -32,6 +32,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| splat(cloud, black_box(&params), &mut zbuf))
     });
     let (mut rgb, mut depth) = (vec![0u8; (w * h * 3) as usize], vec![0f32; (w * h) as usize]);
+    let mut shown = Vec::new();
     group.bench_function("resolve", |b| {
         b.iter(|| {
             resolve(
@@ -39,6 +40,7 @@ fn bench(c: &mut Criterion) {
                 black_box(&zbuf),
                 w as usize,
                 h as usize,
+                &mut shown,
                 &mut rgb,
                 &mut depth,
             )

@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use ecmsim::camera::Intrinsics;
 use ecmsim::generate::{CLOSEST_WORKING_DISTANCE_MM, GenerateConfig, generate_scene};
-use ecmsim::points::PointCloud;
+use ecmsim::points::{PointCloud, unpack_rgb};
 use ecmsim::pose::{Pose, look_at};
 use ecmsim::render::cpu::{filled_key, key_depth, resolve, splat, zbuf_len};
 use ecmsim::render::{
@@ -178,12 +178,27 @@ fn culling_and_blocking_never_change_a_pixel() {
             assert_eq!(&z[..z.len() - 1], &reference_zbuf(&cloud, &p)[..], "scene {s}");
             // resolve() is the separable form of the reference filled_key().
             let (mut rgb, mut depth) = (vec![0u8; (W * H * 3) as usize], vec![0f32; (W * H) as usize]);
-            resolve(&cloud, &z, W as usize, H as usize, &mut rgb, &mut depth);
+            resolve(
+                &cloud,
+                &z,
+                W as usize,
+                H as usize,
+                &mut Vec::new(),
+                &mut rgb,
+                &mut depth,
+            );
             for y in 0..H as usize {
                 for x in 0..W as usize {
                     let k = filled_key(&z, W as usize, x, y);
                     let want = if k == EMPTY_KEY { 0.0 } else { key_depth(k) };
-                    assert_eq!(depth[y * W as usize + x], want, "({x},{y})");
+                    let i = y * W as usize + x;
+                    assert_eq!(depth[i], want, "({x},{y})");
+                    let colour = if k == EMPTY_KEY {
+                        [0; 3]
+                    } else {
+                        unpack_rgb(cloud.colors()[(k & 0xffff_ffff) as usize])
+                    };
+                    assert_eq!(rgb[3 * i..3 * i + 3], colour, "({x},{y})");
                 }
             }
         }

@@ -63,13 +63,13 @@ impl Renderer for CpuRenderer {
             .zip(out.rgb.par_chunks_mut(px * 3))
             .zip(out.depth.par_chunks_mut(px))
             .for_each_init(
-                || (vec![EMPTY_KEY; zbuf_len], Vec::new()),
-                |(zbuf, strides), ((view, rgb), depth)| {
+                || (vec![EMPTY_KEY; zbuf_len], Vec::new(), Vec::new()),
+                |(zbuf, strides, shown), ((view, rgb), depth)| {
                     let cloud = &self.scenes[view.scene];
                     let params = ViewParams::new(view);
                     lod::strides(&params, cloud, self.detail, strides);
                     splat_strided(cloud, &params, strides, zbuf);
-                    resolve(cloud, zbuf, w, h, rgb, depth);
+                    resolve(cloud, zbuf, w, h, shown, rgb, depth);
                 },
             );
         Ok(())
@@ -276,20 +276,29 @@ fn choose(own: u64, best: u64) -> u64 {
     }
 }
 
+/// What [`resolve`] records for a pixel showing no point.
+const NO_POINT: u32 = u32::MAX;
+
 /// Applies the fill rule and writes RGB and depth for one frame. The 3×3 minimum is separable:
 /// a horizontal 3-minimum per z-buffer row, then the minimum of three such rows; the rare pixels
 /// still empty then scan their 5×5 window. The guard band means no window is ever clipped.
+///
+/// The colours are gathered in a second pass, from the point index each pixel shows (kept in
+/// `shown`, reused between calls): a scene's colours do not fit the core's cache, and a loop
+/// that does nothing else keeps many of those misses in flight at once, where the fill pass
+/// would wait for them one at a time (measured: the colour load was ≈ 2/3 of the pass).
 pub fn resolve(
     cloud: &PointCloud,
     zbuf: &[u64],
     width: usize,
     height: usize,
+    shown: &mut Vec<u32>,
     rgb: &mut [u8],
     depth: &mut [f32],
 ) {
-    let colors = cloud.colors();
     let g = GUARD as usize;
     let zw = width + 2 * g;
+    shown.resize(width * height, NO_POINT);
     // Horizontal 3-minima of z-buffer row r, for the image columns.
     let hmin = |r: usize, out: &mut [u64]| {
         let row = &zbuf[r * zw + g - 1..r * zw + g + width + 1];
@@ -308,7 +317,7 @@ pub fn resolve(
         // rows[0], rows[1], rows[2] hold the horizontal minima of z-buffer rows around image row y.
         hmin(y + g + 1, &mut rows[2]);
         let own_row = &zbuf[(y + g) * zw + g..(y + g) * zw + g + width];
-        let rgb_row = &mut rgb[y * width * 3..(y + 1) * width * 3];
+        let shown_row = &mut shown[y * width..(y + 1) * width];
         let depth_row = &mut depth[y * width..(y + 1) * width];
         for x in 0..width {
             let best = rows[0][x].min(rows[1][x]).min(rows[2][x]);
@@ -317,14 +326,19 @@ pub fn resolve(
                 key = filled_key(zbuf, width, x, y);
             }
             if key == EMPTY_KEY {
-                rgb_row[3 * x..3 * x + 3].fill(0);
+                shown_row[x] = NO_POINT;
                 depth_row[x] = 0.0;
             } else {
-                let c = unpack_rgb(colors[(key & 0xffff_ffff) as usize]);
-                rgb_row[3 * x..3 * x + 3].copy_from_slice(&c);
+                shown_row[x] = key as u32;
                 depth_row[x] = key_depth(key);
             }
         }
         rows.rotate_left(1);
+    }
+    let colors = cloud.colors();
+    for (&i, c) in shown.iter().zip(rgb.chunks_exact_mut(3)) {
+        // A cloud never holds u32::MAX points (indices are 32-bit), so NO_POINT is no index.
+        let packed = if i == NO_POINT { 0 } else { colors[i as usize] };
+        c.copy_from_slice(&unpack_rgb(packed));
     }
 }
