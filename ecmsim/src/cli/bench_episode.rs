@@ -1,6 +1,6 @@
 //! `ecmsim bench episode`: the env step (actions, render, scoring) against the render alone,
-//! alternating the two so that both see the same machine state; prints medians and the
-//! overhead ratio as JSON.
+//! alternating the two (and which goes first) so that both see the same machine state; prints
+//! medians and the overhead ratio as JSON.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -56,13 +56,25 @@ pub fn bench_episode(args: &BenchEpisodeArgs) -> Result<()> {
         }
         // The renderers hold the same scenes in the same slots, so the envs' views fit both.
         let views = envs.views(&(0..envs.len()).collect::<Vec<_>>());
-        let t = std::time::Instant::now();
-        plain.render(&views, &mut out)?;
-        let r = t.elapsed().as_secs_f64();
         let actions = vec![[0.05, -0.05, 0.0, 0.02, 0.0, -0.02]; n_envs];
-        let t = std::time::Instant::now();
-        envs.step(&actions)?;
-        let s = t.elapsed().as_secs_f64();
+        let mut render = || -> Result<f64> {
+            let t = std::time::Instant::now();
+            plain.render(&views, &mut out)?;
+            Ok(t.elapsed().as_secs_f64())
+        };
+        // Whichever runs second finds the scenes warmer in the cache (about 1 % here), so the
+        // two take turns going first.
+        let (r, s) = if i % 2 == 0 {
+            let r = render()?;
+            let t = std::time::Instant::now();
+            envs.step(&actions)?;
+            (r, t.elapsed().as_secs_f64())
+        } else {
+            let t = std::time::Instant::now();
+            envs.step(&actions)?;
+            let s = t.elapsed().as_secs_f64();
+            (render()?, s)
+        };
         if i > 0 {
             t_render.push(r);
             t_step.push(s);

@@ -1,8 +1,7 @@
 //! A batch of envs over many scenes, rendered together: one renderer call per `reset` or `step`.
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
-use rayon::prelude::*;
 use serde::Serialize;
 
 use super::reward::{normalized_error, task_reward};
@@ -207,27 +206,30 @@ impl EnvBatch {
             slot.steps += 1;
         }
         let touched: Vec<usize> = resets.iter().map(|r| r.0).chain(envs.iter().copied()).collect();
-        self.render_envs(&touched)?;
+        // The stepped envs' frames are checked as the renderer draws them (`render_inspect`).
+        let distances: Vec<f64> = envs
+            .iter()
+            .map(|&env| {
+                let e = &self.envs[env];
+                position_error(&e.pose, self.tasks[e.task].goal())
+            })
+            .collect();
+        let found: Vec<OnceLock<Option<OutOfScene>>> = envs.iter().map(|_| OnceLock::new()).collect();
+        let (w, h) = self.renderer.size();
+        let (cfg, first) = (self.cfg, resets.len());
+        self.render_envs(&touched, &|k, depth| {
+            if let Some(j) = k.checked_sub(first) {
+                let out = out_of_scene(depth, w as usize, h as usize, distances[j], &cfg);
+                found[j].set(out).expect("each frame is inspected once");
+            }
+        })?;
         let reset_infos = resets
             .iter()
             .map(|r| self.info(r.0, 0.0, false, None).0)
             .collect();
-        // The image checks scan each frame; in parallel they stay a small fraction of the render.
-        let (obs, cfg) = (&self.obs, &self.cfg);
-        let checks: Vec<(usize, f64)> = envs
-            .iter()
-            .map(|&env| {
-                let e = &self.envs[env];
-                (env, position_error(&e.pose, self.tasks[e.task].goal()))
-            })
-            .collect();
-        let out: Vec<Option<OutOfScene>> = checks
-            .par_iter()
-            .map(|&(env, dp)| out_of_scene(obs, env, dp, cfg))
-            .collect();
         let mut infos = Vec::with_capacity(envs.len());
         for (k, &env) in envs.iter().enumerate() {
-            let out = out[k];
+            let out = *found[k].get().expect("every stepped frame was inspected");
             let (mut info, after) = self.info(env, 0.0, clipped[k], out);
             info.reward = task_reward(&self.cfg.reward, before[k], after, info.success, out.is_some());
             self.envs[env].done = info.terminated || info.truncated;
@@ -365,13 +367,17 @@ impl EnvBatch {
     }
 
     /// Renders the given envs in one call and copies their frames into the observation.
-    fn render_envs(&mut self, envs: &[usize]) -> Result<(), EpisodeError> {
+    fn render_envs(
+        &mut self,
+        envs: &[usize],
+        inspect: &(dyn Fn(usize, &[f32]) + Sync),
+    ) -> Result<(), EpisodeError> {
         let views = self.views(envs);
         if envs.len() == self.envs.len() && envs.iter().enumerate().all(|(i, &e)| i == e) {
             // The whole batch in order: render straight into the observation.
-            return Ok(self.renderer.render(&views, &mut self.obs)?);
+            return Ok(self.renderer.render_inspect(&views, &mut self.obs, inspect)?);
         }
-        self.renderer.render(&views, &mut self.scratch)?;
+        self.renderer.render_inspect(&views, &mut self.scratch, inspect)?;
         let (px, rgb_px) = (self.obs.pixels(), self.obs.pixels() * 3);
         for (k, &env) in envs.iter().enumerate() {
             self.obs.rgb[env * rgb_px..(env + 1) * rgb_px].copy_from_slice(self.scratch.rgb_frame(k));
@@ -381,16 +387,14 @@ impl EnvBatch {
     }
 }
 
-/// Out-of-scene rules on env `env`'s fresh frame, `dp` mm from the goal (see [`EpisodeConfig`]).
-fn out_of_scene(obs: &RgbdBatch, env: usize, dp: f64, cfg: &EpisodeConfig) -> Option<OutOfScene> {
+/// Out-of-scene rules on a fresh `w`×`h` depth frame, `dp` mm from the goal (see [`EpisodeConfig`]).
+fn out_of_scene(depth: &[f32], w: usize, h: usize, dp: f64, cfg: &EpisodeConfig) -> Option<OutOfScene> {
     if dp > cfg.max_goal_distance_mm {
         return Some(OutOfScene::Lost);
     }
     // Both checks look at a regular subsample of the frame (every 4th pixel for coverage, every
     // 2nd in the centre): they are coarse termination tests, and this keeps them at a small
     // fraction of the render's cost.
-    let depth = obs.depth_frame(env);
-    let (w, h) = (obs.width as usize, obs.height as usize);
     let (mut covered, mut sampled) = (0usize, 0usize);
     for y in (0..h).step_by(4) {
         for &d in depth[y * w..(y + 1) * w].iter().step_by(4) {
@@ -401,15 +405,71 @@ fn out_of_scene(obs: &RgbdBatch, env: usize, dp: f64, cfg: &EpisodeConfig) -> Op
     if (covered as f64) < cfg.min_coverage * sampled as f64 {
         return Some(OutOfScene::Empty);
     }
-    let mut centre: Vec<f32> = (h / 3..2 * h / 3)
-        .step_by(2)
-        .flat_map(|y| depth[y * w + w / 3..y * w + 2 * w / 3].iter().step_by(2).copied())
-        .filter(|&d| d > 0.0)
-        .collect();
-    if centre.is_empty() {
+    // The centre's median depth (the upper median of the drawn samples) is below the clearance
+    // exactly when more than half of them, rounded down, are: counting needs no sort.
+    let (mut drawn, mut near) = (0usize, 0usize);
+    for y in (h / 3..2 * h / 3).step_by(2) {
+        for &d in depth[y * w + w / 3..y * w + 2 * w / 3].iter().step_by(2) {
+            drawn += usize::from(d > 0.0);
+            near += usize::from(d > 0.0 && f64::from(d) < cfg.min_clearance_mm);
+        }
+    }
+    if drawn == 0 {
         return Some(OutOfScene::Empty);
     }
-    let mid = centre.len() / 2;
-    let (_, median, _) = centre.select_nth_unstable_by(mid, f32::total_cmp);
-    (f64::from(*median) < cfg.min_clearance_mm).then_some(OutOfScene::Collision)
+    (near > drawn / 2).then_some(OutOfScene::Collision)
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+
+    use super::*;
+
+    /// The rule as first written: the median of the centre's drawn samples, by sorting.
+    fn collides_by_sorting(depth: &[f32], w: usize, h: usize, clearance: f64) -> Option<bool> {
+        let mut centre: Vec<f32> = (h / 3..2 * h / 3)
+            .step_by(2)
+            .flat_map(|y| depth[y * w + w / 3..y * w + 2 * w / 3].iter().step_by(2).copied())
+            .filter(|&d| d > 0.0)
+            .collect();
+        centre.sort_by(f32::total_cmp);
+        (!centre.is_empty()).then(|| f64::from(centre[centre.len() / 2]) < clearance)
+    }
+
+    #[test]
+    fn counting_the_centre_matches_its_sorted_median() {
+        let cfg = EpisodeConfig {
+            min_coverage: 0.0,
+            ..EpisodeConfig::default()
+        };
+        let (w, h) = (40, 32);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let mut collisions = 0;
+        for case in 0..2000 {
+            // Depths around the clearance, some pixels empty, ties included (whole millimetres).
+            let empty = rng.random_range(0.0..1.0);
+            let depth: Vec<f32> = (0..w * h)
+                .map(|_| {
+                    if rng.random_bool(empty) {
+                        0.0
+                    } else {
+                        (cfg.min_clearance_mm + rng.random_range(-3.0..3.0)).round() as f32
+                    }
+                })
+                .collect();
+            let got = out_of_scene(&depth, w, h, 0.0, &cfg);
+            let want = match collides_by_sorting(&depth, w, h, cfg.min_clearance_mm) {
+                None => Some(OutOfScene::Empty),
+                Some(true) => Some(OutOfScene::Collision),
+                Some(false) => None,
+            };
+            assert_eq!(got, want, "case {case}");
+            collisions += usize::from(got == Some(OutOfScene::Collision));
+        }
+        assert!(
+            (200..1800).contains(&collisions),
+            "{collisions} collisions: both outcomes tested"
+        );
+    }
 }

@@ -53,6 +53,15 @@ impl Renderer for CpuRenderer {
     }
 
     fn render(&mut self, views: &[View], out: &mut RgbdBatch) -> Result<(), RenderError> {
+        self.render_inspect(views, out, &|_, _| {})
+    }
+
+    fn render_inspect(
+        &mut self,
+        views: &[View],
+        out: &mut RgbdBatch,
+        inspect: &(dyn Fn(usize, &[f32]) + Sync),
+    ) -> Result<(), RenderError> {
         check_views(views, self.scenes.len(), (self.width, self.height))?;
         let (w, h) = (self.width as usize, self.height as usize);
         out.reset(self.width, self.height, views.len());
@@ -62,14 +71,16 @@ impl Renderer for CpuRenderer {
             .par_iter()
             .zip(out.rgb.par_chunks_mut(px * 3))
             .zip(out.depth.par_chunks_mut(px))
+            .enumerate()
             .for_each_init(
                 || (vec![EMPTY_KEY; zbuf_len], Vec::new(), Vec::new()),
-                |(zbuf, strides, shown), ((view, rgb), depth)| {
+                |(zbuf, strides, shown), (k, ((view, rgb), depth))| {
                     let cloud = &self.scenes[view.scene];
                     let params = ViewParams::new(view);
                     lod::strides(&params, cloud, self.detail, strides);
                     splat_strided(cloud, &params, strides, zbuf);
                     resolve(cloud, zbuf, w, h, shown, rgb, depth);
+                    inspect(k, depth);
                 },
             );
         Ok(())

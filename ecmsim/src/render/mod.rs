@@ -149,6 +149,26 @@ pub trait Renderer: Send {
     /// Renders one frame per view into `out` (resized to fit). Each view's intrinsics must be
     /// of the renderer's size.
     fn render(&mut self, views: &[View], out: &mut RgbdBatch) -> Result<(), RenderError>;
+
+    /// [`Renderer::render`], then `inspect(k, depth)` on every frame `k` (in parallel, in no
+    /// particular order). The CPU backend calls it on the thread that drew the frame, as soon as
+    /// it is drawn, while the frame is still in that core's cache. The default renders the
+    /// batch and then inspects it.
+    fn render_inspect(
+        &mut self,
+        views: &[View],
+        out: &mut RgbdBatch,
+        inspect: &(dyn Fn(usize, &[f32]) + Sync),
+    ) -> Result<(), RenderError> {
+        use rayon::prelude::*;
+        self.render(views, out)?;
+        let px = out.pixels().max(1);
+        out.depth
+            .par_chunks(px)
+            .enumerate()
+            .for_each(|(k, d)| inspect(k, d));
+        Ok(())
+    }
 }
 
 /// Creates a renderer of the given kind for `width`×`height` images that draws every point.
