@@ -224,6 +224,54 @@ fn batches_equal_single_renders_and_mix_scenes() {
 }
 
 #[test]
+fn render_inspect_sees_every_finished_frame_once() {
+    // The CPU backend inspects each frame on the thread that drew it; what it sees must be the
+    // frame as returned, once per frame, on the CPU backend and through the trait's default.
+    struct Plain(CpuRenderer);
+    impl Renderer for Plain {
+        fn name(&self) -> String {
+            "plain".into()
+        }
+        fn size(&self) -> (u32, u32) {
+            self.0.size()
+        }
+        fn add_scene(&mut self, c: Arc<PointCloud>) -> Result<usize, RenderError> {
+            self.0.add_scene(c)
+        }
+        fn render(&mut self, v: &[View], out: &mut RgbdBatch) -> Result<(), RenderError> {
+            self.0.render(v, out)
+        }
+    }
+    let (a, ga) = scene(0);
+    let poses = &ga.trajectory.poses;
+    let views: Vec<View> = (0..7)
+        .map(|i| view(0, poses[i * (poses.len() - 1) / 6]))
+        .collect();
+    let want = render(std::slice::from_ref(&a), &views);
+    let mut cpu = CpuRenderer::new(W, H);
+    cpu.add_scene(Arc::new(a.clone())).unwrap();
+    let mut plain = Plain(CpuRenderer::new(W, H));
+    plain.add_scene(Arc::new(a)).unwrap();
+    for r in [&mut cpu as &mut dyn Renderer, &mut plain] {
+        let seen: Vec<std::sync::Mutex<Vec<Vec<f32>>>> = views.iter().map(|_| Default::default()).collect();
+        let mut out = RgbdBatch::default();
+        r.render_inspect(&views, &mut out, &|k, depth| {
+            seen[k].lock().unwrap().push(depth.to_vec());
+        })
+        .unwrap();
+        assert_eq!(out, want, "{}", r.name());
+        for (k, s) in seen.iter().enumerate() {
+            assert_eq!(
+                *s.lock().unwrap(),
+                vec![want.depth_frame(k).to_vec()],
+                "{} frame {k}",
+                r.name()
+            );
+        }
+    }
+}
+
+#[test]
 fn unknown_scene_and_bad_views_are_errors() {
     let mut r = CpuRenderer::new(W, H);
     r.add_scene(Arc::new(PointCloud::new(&[[0.0, 0.0, 50.0]], &[[1, 1, 1]])))
