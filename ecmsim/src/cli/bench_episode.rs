@@ -64,15 +64,16 @@ pub fn bench_episode(args: &BenchEpisodeArgs) -> Result<()> {
         };
         // Whichever runs second finds the scenes warmer in the cache (about 1 % here), so the
         // two take turns going first.
+        let mut step = || -> Result<f64> {
+            let t = std::time::Instant::now();
+            envs.step(&actions)?;
+            Ok(t.elapsed().as_secs_f64())
+        };
         let (r, s) = if i % 2 == 0 {
             let r = render()?;
-            let t = std::time::Instant::now();
-            envs.step(&actions)?;
-            (r, t.elapsed().as_secs_f64())
+            (r, step()?)
         } else {
-            let t = std::time::Instant::now();
-            envs.step(&actions)?;
-            let s = t.elapsed().as_secs_f64();
+            let s = step()?;
             (render()?, s)
         };
         if i > 0 {

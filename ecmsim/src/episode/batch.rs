@@ -8,7 +8,7 @@ use super::reward::{normalized_error, task_reward};
 use super::{EpisodeConfig, EpisodeError, OutOfScene, Task, expert_action};
 use crate::augment::spta;
 use crate::pose::{Pose, apply_action, pose_to_tum, position_error, rotation_error};
-use crate::render::{Renderer, RgbdBatch, View};
+use crate::render::{Inspect, Renderer, RgbdBatch, View};
 
 /// The state of one env.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -367,11 +367,7 @@ impl EnvBatch {
     }
 
     /// Renders the given envs in one call and copies their frames into the observation.
-    fn render_envs(
-        &mut self,
-        envs: &[usize],
-        inspect: &(dyn Fn(usize, &[f32]) + Sync),
-    ) -> Result<(), EpisodeError> {
+    fn render_envs(&mut self, envs: &[usize], inspect: &Inspect<'_>) -> Result<(), EpisodeError> {
         let views = self.views(envs);
         if envs.len() == self.envs.len() && envs.iter().enumerate().all(|(i, &e)| i == e) {
             // The whole batch in order: render straight into the observation.

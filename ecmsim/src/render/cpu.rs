@@ -7,7 +7,8 @@ use rayon::prelude::*;
 
 use super::lod::{self, CULLED, Detail};
 use super::{
-    EMPTY_KEY, FILL_RATIO, GUARD, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views, zbuf_size,
+    EMPTY_KEY, FILL_RATIO, GUARD, Inspect, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views,
+    zbuf_size,
 };
 use crate::points::{PointCloud, unpack_rgb};
 
@@ -60,7 +61,7 @@ impl Renderer for CpuRenderer {
         &mut self,
         views: &[View],
         out: &mut RgbdBatch,
-        inspect: &(dyn Fn(usize, &[f32]) + Sync),
+        inspect: &Inspect<'_>,
     ) -> Result<(), RenderError> {
         check_views(views, self.scenes.len(), (self.width, self.height))?;
         let (w, h) = (self.width as usize, self.height as usize);

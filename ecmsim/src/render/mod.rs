@@ -135,6 +135,10 @@ pub enum RenderError {
     Gpu(String),
 }
 
+/// A check run on each rendered frame: its index in the batch and its depth
+/// ([`Renderer::render_inspect`]).
+pub type Inspect<'a> = dyn Fn(usize, &[f32]) + Sync + 'a;
+
 /// A batched RGB-D renderer over a set of scenes uploaded once.
 pub trait Renderer: Send {
     /// Backend name for logs and benchmarks (`cpu`, or `wgpu (<adapter>)`).
@@ -158,7 +162,7 @@ pub trait Renderer: Send {
         &mut self,
         views: &[View],
         out: &mut RgbdBatch,
-        inspect: &(dyn Fn(usize, &[f32]) + Sync),
+        inspect: &Inspect<'_>,
     ) -> Result<(), RenderError> {
         use rayon::prelude::*;
         self.render(views, out)?;
