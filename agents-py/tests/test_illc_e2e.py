@@ -164,7 +164,10 @@ def test_dagger_adds_expert_labelled_states_each_round(client, tmp_path):
 
 def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client, server, tmp_path):
     # No validation, so the last round is kept (with it, a tie keeps the prior).
-    cfg = replace(preset("tiny"), closed_loop_rounds=2, val_scenes=0, dagger_snapshots=[1], dagger_refit_samples=8)
+    cfg = replace(
+        preset("tiny"), closed_loop_rounds=2, val_scenes=0, dagger_snapshots=[1], dagger_refit_samples=8,
+        dagger_lr_schedule="cosine",
+    )  # fmt: skip
     run = tmp_path / "run"
     train(cfg, client, run)
     rows = list(csv.DictReader(open(run / "closed_loop_log.csv")))
@@ -246,6 +249,8 @@ def test_bc_can_keep_its_last_epoch(client, tmp_path):
         train(replace(cfg, algo="dagger", dagger_rounds=2, dagger_snapshots=[1, 3]), client, tmp_path / "bad")
     with pytest.raises(ValueError, match="dagger_refit_samples=-1"):
         train(replace(cfg, algo="dagger", dagger_refit_samples=-1), client, tmp_path / "bad")
+    with pytest.raises(ValueError, match="dagger_lr_schedule='linear'"):
+        train(replace(cfg, algo="dagger", dagger_lr_schedule="linear"), client, tmp_path / "bad")
     # A phase snapshot that no validation would make.
     with pytest.raises(ValueError, match=r"phase_snapshots=\[1\]: each must be a multiple of val_every=2"):
         train(replace(cfg, algo="illc", iterations=4, val_every=2, phase_snapshots=[1]), client, tmp_path / "bad")

@@ -390,3 +390,41 @@ def test_reward_scale_stays_finite_when_d_is_constant():
     assert rs.scale("std_or_mean") == pytest.approx(max(rs.std, abs(rs.mean)))
     with pytest.raises(ValueError, match="reward_norm"):
         rs.scale("median")
+
+
+def test_cosine_schedule_by_hand_and_in_a_bc_run():
+    from ecmsim_agents.illc.bc import lr_schedule, train_bc
+
+    w = torch.nn.Parameter(torch.zeros(1))
+    opt = torch.optim.SGD([w], lr=0.4)
+    assert lr_schedule(opt, "constant", 4) is None
+    sched = lr_schedule(opt, "cosine", 4)
+    seen = []
+    for _ in range(5):
+        seen.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    # 0.4 (1 + cos(π t / 4)) / 2 for t = 0..4, then held at 0.
+    assert seen == pytest.approx([0.4, 0.4 * (1 + math.sqrt(0.5)) / 2, 0.2, 0.4 * (1 - math.sqrt(0.5)) / 2, 0.0])
+    with pytest.raises(ValueError, match="learning-rate schedule"):
+        lr_schedule(opt, "linear", 4)
+
+    ds = _tiny_demos()
+
+    def run(schedule):
+        torch.manual_seed(0)
+        net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
+        start = copy.deepcopy(net.state_dict())
+        torch.manual_seed(1)
+        hist = train_bc(net, ds, epochs=2, lr=1e-2, batch_size=8, schedule=schedule)
+        return net, start, hist
+
+    plain, start, _ = run("constant")
+    cosine, start_c, hist = run("cosine")
+    assert all(torch.equal(v, start_c[k]) for k, v in start.items())
+    # The same draws, other steps: the weights differ but both runs moved and stayed finite.
+    moved = [not torch.equal(v, cosine.state_dict()[k]) for k, v in plain.state_dict().items()]
+    assert any(moved)
+    assert all(math.isfinite(r["mse"]) for r in hist)
+    with pytest.raises(ValueError, match="learning-rate schedule"):
+        train_bc(plain, ds, epochs=1, lr=1e-2, batch_size=8, schedule="step")

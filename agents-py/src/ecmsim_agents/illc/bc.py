@@ -144,6 +144,18 @@ class WeightAverages:
 
 
 AVERAGES = ("none", "ema", "swa")
+SCHEDULES = ("constant", "cosine")
+
+
+def lr_schedule(opt: torch.optim.Optimizer, name: str, steps: int) -> torch.optim.lr_scheduler.LRScheduler | None:
+    """The per-step learning-rate schedule ``name`` of ``SCHEDULES`` over ``steps`` optimizer steps:
+    None for ``constant``; for ``cosine`` a factor ``(1 + cos(π t / steps)) / 2`` on the base rate,
+    1 at the first step and 0 after the last."""
+    if name not in SCHEDULES:
+        raise ValueError(f"unknown learning-rate schedule {name!r} ({', '.join(SCHEDULES)})")
+    if name == "constant":
+        return None
+    return torch.optim.lr_scheduler.LambdaLR(opt, lambda t: 0.5 * (1.0 + math.cos(math.pi * min(t, steps) / steps)))
 
 
 def train_bc(
@@ -166,6 +178,7 @@ def train_bc(
     swa_epochs: int = 5,
     averages: dict | None = None,
     samples: int = 0,
+    schedule: str = "constant",
 ) -> list[dict]:
     """Fits the policy head and encoder to the expert actions with ``loss`` (``mse`` or ``nll``).
 
@@ -179,6 +192,7 @@ def train_bc(
     ``last_state``, when given, receives the last epoch's weights (whichever epoch is kept), so that
     the selection rule can be judged without a second run. ``samples`` > 0 makes each epoch a pass
     over that many items drawn uniformly without repeats (all of them when there are fewer).
+    ``schedule`` (``lr_schedule``): the learning rate over the run's steps, ``constant`` or ``cosine``.
 
     ``average`` (``none``, ``ema`` or ``swa``; ``WeightAverages`` with ``ema_decay`` and
     ``swa_epochs``): the net keeps that average of its weights instead of an epoch's (the
@@ -187,6 +201,8 @@ def train_bc(
     """
     if loss not in ("mse", "nll"):
         raise ValueError(f"unknown BC loss {loss!r} (mse, nll)")
+    if schedule not in SCHEDULES:
+        raise ValueError(f"unknown learning-rate schedule {schedule!r} ({', '.join(SCHEDULES)})")
     if average not in AVERAGES:
         raise ValueError(f"unknown BC weight average {average!r} ({', '.join(AVERAGES)})")
     if epochs <= 0:
@@ -207,6 +223,8 @@ def train_bc(
     loader = torch.utils.data.DataLoader(
         demos, batch_size=batch_size, sampler=sampler, drop_last=per_epoch > batch_size
     )
+    # The schedule draws nothing, so `constant` runs follow the same trajectory as before it existed.
+    scheduler = lr_schedule(opt, schedule, max(1, epochs * len(loader)))
     history: list[dict] = []
     best = (float("-inf"), None)
     tracked = WeightAverages(net, ema_decay, epochs, swa_epochs) if average != "none" or averages is not None else None
@@ -236,6 +254,8 @@ def train_bc(
             # so that they do not scale down the mean's.
             torch.nn.utils.clip_grad_norm_(clipped, 1.0)
             opt.step()
+            if scheduler is not None:
+                scheduler.step()
             if tracked is not None:
                 tracked.step(net)
             sums["nll"] += nll.item() * len(action)

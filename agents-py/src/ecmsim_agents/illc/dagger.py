@@ -27,7 +27,7 @@ from torch import nn
 
 from ..client import Client
 from ..demos import DemoDataset, goal_action, uniform_buffer
-from .bc import train_bc
+from .bc import SCHEDULES, train_bc
 from .evaluate import net_policy
 from .nets import ActorCritic
 from .presets import Config
@@ -76,13 +76,16 @@ def collect(
 
 def check_settings(cfg: Config, rounds: int) -> None:
     """Refuses DAgger settings that cannot run: negative ``rounds``, ``dagger_epochs`` < 1, a
-    negative ``dagger_refit_samples``, or ``dagger_snapshots`` outside 1..``rounds``. ``illc train``
+    negative ``dagger_refit_samples``, an unknown ``dagger_lr_schedule``, or ``dagger_snapshots``
+    outside 1..``rounds``. ``illc train``
     calls it before BC, so that a bad value fails in seconds, not after the prior is trained."""
     if rounds < 0 or cfg.dagger_epochs < 1 or cfg.dagger_refit_samples < 0:
         raise ValueError(
             f"{rounds} DAgger rounds, dagger_epochs={cfg.dagger_epochs}, dagger_refit_samples="
             f"{cfg.dagger_refit_samples}: need ≥ 0, ≥ 1 and ≥ 0 (0 = all the data)"
         )
+    if cfg.dagger_lr_schedule not in SCHEDULES:
+        raise ValueError(f"dagger_lr_schedule={cfg.dagger_lr_schedule!r}: need one of {', '.join(SCHEDULES)}")
     outside = [r for r in cfg.dagger_snapshots if not 1 <= r <= rounds]
     if outside:
         raise ValueError(
@@ -131,7 +134,7 @@ def train_dagger(
         hist = train_bc(
             net, data, cfg.dagger_epochs, cfg.bc_lr, cfg.batch_size, None, mirror=cfg.bc_mirror, jitter=cfg.bc_jitter,
             loss=cfg.bc_loss, goal_coef=cfg.bc_goal_coef, weight_decay=cfg.bc_weight_decay,
-            samples=cfg.dagger_refit_samples,
+            samples=cfg.dagger_refit_samples, schedule=cfg.dagger_lr_schedule,
         )  # fmt: skip
         row = {"round": r, "states": len(data) - len(demos), "expert_gap": round(gap, 4), "mse": hist[-1]["mse"]}
         if validate:

@@ -173,6 +173,10 @@ class Config:
     """DAgger: when > 0, each round's refit is ``dagger_epochs`` passes over that many samples drawn
     uniformly (without repeats) from all the data, instead of over all of it, so that a round costs
     the same however much data the rounds have added. 0 = all the data."""
+    dagger_lr_schedule: str = "constant"
+    """DAgger: the learning rate within each round's refit: ``constant`` (``bc_lr`` throughout) or
+    ``cosine`` (from ``bc_lr`` to 0 over the refit's steps, restarting each round, as SGDR does), so
+    that each round ends where its minibatches' noise has been annealed out."""
     dagger_snapshots: list[int] = field(default_factory=list)
     """DAgger: rounds after which the weights kept so far (the best validated round up to there) are
     also saved, as ``policy_round{R}.pt`` (``closed_loop_round{R}.pt`` inside ILLC): one run of many
