@@ -422,7 +422,7 @@ def test_cosine_schedule_by_hand_and_in_a_bc_run():
     plain, start, _ = run("constant")
     cosine, start_c, hist = run("cosine")
     assert all(torch.equal(v, start_c[k]) for k, v in start.items())
-    # The same draws, other steps: the weights differ but both runs moved and stayed finite.
+    # The same start and draws, other step sizes: the two runs end apart, and finite.
     moved = [not torch.equal(v, cosine.state_dict()[k]) for k, v in plain.state_dict().items()]
     assert any(moved)
     assert all(math.isfinite(r["mse"]) for r in hist)
