@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The v2 results tables of docs/results.md: expert, random and the image-only servo once, then
-# ILLC (with its BC prior) and GAIL with the cpu preset for each training seed, all evaluated on
+# BC, ILLC (with its priors) and GAIL with the cpu preset for each training seed, all evaluated on
 # `test` and `test-large` (the same canonical starts for every method), then mean ± std across
 # seeds per split with `illc summarize`.
 #
@@ -8,7 +8,7 @@
 #   V2_SEEDS="3 4" bash bench/v2_results.sh
 #   V2_ROOT=out/v2-learning V2_SEEDS="0 1 2 3 4" V2_ALGOS=illc V2_JOBS=2 bash bench/v2_results.sh
 #
-# V2_ROOT: the folder of runs and baselines (out/v2); V2_ALGOS: what to train per seed ("illc
+# V2_ROOT: the folder of runs and baselines (out/v2); V2_ALGOS: what to train per seed ("bc illc
 # gail"); V2_JOBS: seeds trained at once (1; training is bounded by iterations, not wall time,
 # unless a run hits the preset's max_minutes, so sharing the cores changes times, not results);
 # V2_ALGOS may hold `bc` (BC alone, runs `bc-sS`, summarized as "BC") and `dagger` (closed-loop
@@ -54,7 +54,7 @@ train_and_eval() {
 # Only the training jobs are waited for (a bare `wait` would wait for the server too).
 pids=()
 for s in ${V2_SEEDS:-0 1 2}; do
-  for algo in ${V2_ALGOS:-illc gail}; do
+  for algo in ${V2_ALGOS:-bc illc gail}; do
     train_and_eval "$algo" "$s" &
     pids+=("$!")
     if [ "${#pids[@]}" -ge "${V2_JOBS:-1}" ]; then
@@ -86,15 +86,17 @@ for split in "${splits[@]}"; do
   rows=() compare=()
   declare -A have=()
   algo_rows bc BC
-  # What `illc eval --run` evaluates beside an ILLC run: its BC prior and its closed-loop prior.
-  row "BC (the ILLC prior)" illc -prior
+  # What `illc eval --run` evaluates beside an ILLC run: its BC prior (on the expert's paths alone
+  # with the cpu preset, whose rounds replace the offline SPTA paths) and its closed-loop prior.
+  row "ILLC's BC prior" illc -prior
   row "Closed-loop SPTA (the ILLC run's)" illc -closed_loop
   algo_rows gail GAIL
   algo_rows dagger "DAgger (closed-loop SPTA)"
   algo_rows illc ILLC
-  # Paired by seed against the prior: the run's own, or with V2_PRIOR the BC runs beside them.
+  # Paired by seed against BC: the BC runs (V2_ALGOS holds bc) when there are any, else the
+  # ILLC runs' own priors.
   base=BC
-  [ -n "${have["BC (the ILLC prior)"]:-}" ] && base="BC (the ILLC prior)"
+  [ -z "${have[BC]:-}" ] && [ -n "${have["ILLC's BC prior"]:-}" ] && base="ILLC's BC prior"
   if [ -n "${have[$base]:-}" ]; then
     for name in ILLC "Closed-loop SPTA (the ILLC run's)" GAIL "DAgger (closed-loop SPTA)"; do
       [ -n "${have[$name]:-}" ] && compare+=(--compare "$name:$base")

@@ -8,9 +8,13 @@
 #
 # Variants (T3_VARIANTS, all by default), as the paper's rows and `illc experiment ablation`:
 #   illc     the cpu preset (Table III's first row; T3_ILLC=DIR reuses the runs of a
-#            bench/v2_results.sh root instead, e.g. the Table II runs)
-#   nospta   w/o SPTA: spta_rate=0, BC on the expert's path alone (the closed-loop rounds stay)
-#   spta8    SPTA@8x: spta_rate=8
+#            bench/v2_results.sh root instead, e.g. the Table II runs): SPTA planned in closed
+#            loop alone, the prior on the expert's paths (closed_loop_offline_spta=0)
+#   spta32   offline SPTA@32x: the prior on 32 SPTA paths per scene as well (the preset until
+#            session 23)
+#   spta8    offline SPTA@8x
+#   nospta   w/o SPTA: neither offline paths nor closed-loop rounds (spta_rate=0,
+#            closed_loop_rounds=0), the paper's row
 #   noprior  w/o prior policy: algo ppo, the adversarial phase from random weights (no BC, and so
 #            no closed-loop rounds either)
 #   nodepth  w/o depth: use_depth=false, the policy sees RGB alone
@@ -21,13 +25,13 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root=${T3_ROOT:-out/v2-table3}
 seeds=${T3_SEEDS:-0 1 2}
-variants=${T3_VARIANTS:-illc nospta spta8 noprior nodepth}
+variants=${T3_VARIANTS:-illc spta32 spta8 nospta noprior nodepth}
 export V2_EPISODES_LARGE=${V2_EPISODES_LARGE:-20}
-declare -A args=([illc]="" [nospta]="--set spta_rate=0" [spta8]="--set spta_rate=8" [noprior]="--set bc_epochs=0"
-  [nodepth]="--set use_depth=false")
-declare -A algo=([illc]=illc [nospta]=illc [spta8]=illc [noprior]=ppo [nodepth]=illc)
-declare -A name=([illc]="ILLC (SPTA@32x)" [nospta]="w/o SPTA" [spta8]="SPTA@8x" [noprior]="w/o prior policy"
-  [nodepth]="w/o depth")
+declare -A args=([illc]="" [spta32]="--set closed_loop_offline_spta=32" [spta8]="--set closed_loop_offline_spta=8"
+  [nospta]="--set spta_rate=0 --set closed_loop_rounds=0" [noprior]="--set bc_epochs=0" [nodepth]="--set use_depth=false")
+declare -A algo=([illc]=illc [spta32]=illc [spta8]=illc [nospta]=illc [noprior]=ppo [nodepth]=illc)
+declare -A name=([illc]="ILLC" [spta32]="offline SPTA@32x" [spta8]="offline SPTA@8x" [nospta]="w/o SPTA"
+  [noprior]="w/o prior policy" [nodepth]="w/o depth")
 mkdir -p "$root"
 first=""
 for v in $variants; do
@@ -48,7 +52,7 @@ n_seeds=$(wc -w <<< "$seeds")
 for split in test test-large; do
   echo "### $split"
   rows=() compare=() complete=() complete_illc=""
-  for v in illc nospta spta8 noprior nodepth; do
+  for v in illc spta32 spta8 nospta noprior nodepth; do
     dir="$root/$v"
     [ "$v" = illc ] && [ -n "${T3_ILLC:-}" ] && dir=$T3_ILLC
     found=()

@@ -35,26 +35,33 @@ endpoint="tcp/127.0.0.1:$port"
 start_server "$out/benchmark" "$endpoint" "$out/serve.log" --renderer auto
 
 run="$out/runs/illc-$preset-seed$train_seed"
+bc_run="$out/runs/bc-$preset-seed$train_seed"
 echo "## Training ILLC (preset $preset, seed $train_seed) into $run"
 "$illc" train --algo illc --preset "$preset" --seed "$train_seed" --server "$endpoint" --out "$run"
+# The BC baseline: ILLC's prior learns from the expert's paths alone (its closed-loop rounds
+# replace the offline SPTA paths), so BC on the SPTA-augmented demonstrations is a run of its own.
+echo "## Training the BC baseline (preset $preset, seed $train_seed) into $bc_run"
+"$illc" train --algo bc --preset "$preset" --seed "$train_seed" --server "$endpoint" --out "$bc_run"
 for split in test test-large; do
   echo "## Evaluation on the unseen $split scenes"
   "$illc" eval --run "$run" --split "$split" --server "$endpoint" > "$run/eval-$split-summary.txt"
+  "$illc" eval --run "$bc_run" --split "$split" --server "$endpoint" > "$bc_run/eval-$split-summary.txt"
   for baseline in expert random servo; do
     "$illc" eval --baseline "$baseline" --preset "$preset" --split "$split" --server "$endpoint" \
       --out "$out/runs/$baseline-$split" > /dev/null
   done
 done
-"$ECMSIM_VENV/bin/python" - "$run" "$out/runs" <<'PY'
+"$ECMSIM_VENV/bin/python" - "$run" "$out/runs" "$bc_run" <<'PY'
 import json, sys
 from pathlib import Path
-run, runs = Path(sys.argv[1]), Path(sys.argv[2])
+run, runs, bc_run = Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3])
 from ecmsim_agents.illc.evaluate import TABLE_HEADER, markdown_row
 for split in ("test", "test-large"):
     print(f"\n### {split}\n")
     rows = [("Expert", runs / f"expert-{split}"), ("Random", runs / f"random-{split}"),
             ("Image-only servo", runs / f"servo-{split}"),
-            ("BC (the prior)", run / f"eval-{split}-prior"),
+            ("BC", bc_run / f"eval-{split}"),
+            ("ILLC's BC prior (the expert's paths alone)", run / f"eval-{split}-prior"),
             ("Closed-loop SPTA (before the adversarial phase)", run / f"eval-{split}-closed_loop"),
             ("ILLC", run / f"eval-{split}")]
     print(TABLE_HEADER)

@@ -164,19 +164,25 @@ def test_dagger_adds_expert_labelled_states_each_round(client, tmp_path):
 
 def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client, server, tmp_path):
     # No validation, so the last round is kept (with it, a tie keeps the prior).
+    # The cpu preset's choice: the rounds replace the offline SPTA paths (tiny has 1 per scene).
     cfg = replace(
         preset("tiny"), closed_loop_rounds=2, val_scenes=0, dagger_snapshots=[1], dagger_refit_samples=8,
-        dagger_lr_schedule="cosine",
+        dagger_lr_schedule="cosine", closed_loop_offline_spta=0,
     )  # fmt: skip
     run = tmp_path / "run"
-    train(cfg, client, run)
+    lines: list[str] = []
+    train(cfg, client, run, log=lines.append)
     rows = list(csv.DictReader(open(run / "closed_loop_log.csv")))
     per_round = cfg.num_envs * cfg.rollout_steps
     assert [int(r["states"]) for r in rows] == [per_round, 2 * per_round]
-    # prior.pt stays the BC prior (the BC baseline); closed_loop.pt is what the phase started from.
+    paths_only = len(DemoDataset.from_server(client, split="train", rate=0, width=16, height=16))
+    assert paths_only < len(DemoDataset.from_server(client, split="train", rate=1, width=16, height=16))
+    assert f"{paths_only} demonstration transitions from" in "\n".join(lines)
+    # prior.pt stays the BC prior, saved as the BC run on its data (the expert's paths alone);
+    # closed_loop.pt is what the phase started from.
     prior, prior_cfg = load_policy(run, "prior.pt")
     refined, refined_cfg = load_policy(run, "closed_loop.pt")
-    assert (prior_cfg.algo, refined_cfg.algo) == ("bc", "dagger")
+    assert (prior_cfg.algo, refined_cfg.algo, prior_cfg.demo_spta_rate) == ("bc", "dagger", 0)
     assert any(not torch.equal(v, refined.state_dict()[k]) for k, v in prior.state_dict().items())
     # Round 1's weights, kept beside: neither the prior nor round 2's.
     first, first_cfg = load_policy(run, "closed_loop_round1.pt")

@@ -428,3 +428,31 @@ def test_cosine_schedule_by_hand_and_in_a_bc_run():
     assert all(math.isfinite(r["mse"]) for r in hist)
     with pytest.raises(ValueError, match="learning-rate schedule"):
         train_bc(plain, ds, epochs=1, lr=1e-2, batch_size=8, schedule="step")
+
+
+def test_demo_spta_rate_follows_whether_rounds_refine_the_prior():
+    import argparse
+    from dataclasses import replace
+
+    from ecmsim_agents.illc.cli import _config
+    from ecmsim_agents.illc.presets import preset
+
+    cpu = preset("cpu")
+    assert (cpu.spta_rate, cpu.closed_loop_offline_spta, cpu.closed_loop_rounds) == (32, 0, 32)
+    # ILLC refines its prior in closed loop: the expert's paths alone; BC and GAIL keep SPTA@32x.
+    assert replace(cpu, algo="illc").demo_spta_rate == 0
+    assert replace(cpu, algo="bc").demo_spta_rate == 32
+    assert replace(cpu, algo="gail").demo_spta_rate == 32
+    assert replace(cpu, algo="dagger").demo_spta_rate == 32, "DAgger alone has dagger_rounds, not these"
+    # A prior given to GAIL is refined too; without rounds, or with −1, spta_rate holds.
+    assert replace(cpu, algo="gail", prior="p.pt").demo_spta_rate == 0
+    assert replace(cpu, algo="illc", closed_loop_rounds=0).demo_spta_rate == 32
+    assert replace(cpu, algo="illc", closed_loop_offline_spta=-1).demo_spta_rate == 32
+    assert replace(cpu, algo="illc", closed_loop_offline_spta=8).demo_spta_rate == 8
+    # `--spta-rate N` is the run's offline rate whatever it trains.
+    args = argparse.Namespace(
+        preset="cpu", seed=None, iterations=None, max_minutes=None, bc_epochs=None, spta_rate=4,
+        num_envs=None, algo="illc", prior=None, no_depth=False, set=[],
+    )  # fmt: skip
+    assert _config(args).demo_spta_rate == 4
+    assert _config(argparse.Namespace(**{**vars(args), "spta_rate": None})).demo_spta_rate == 0

@@ -104,6 +104,9 @@ def _config(args) -> Config:
         spta_rate=args.spta_rate,
         num_envs=args.num_envs,
     )
+    if args.spta_rate is not None:
+        # `--spta-rate N` is this run's offline rate whatever it trains, rounds or not.
+        cfg = replace(cfg, closed_loop_offline_spta=-1)
     if getattr(args, "algo", None):
         cfg = replace(cfg, algo=args.algo)
     if getattr(args, "prior", None):
@@ -438,8 +441,8 @@ def _run(args) -> int:
                 )  # fmt: skip
                 algo = load_policy(args.run, args.weights)[1].algo
                 name = algo + (" (goal head)" if args.head == "goal" else "")
-                # The BC prior of an ILLC run is the BC baseline: evaluated beside it (a BC run's
-                # prior is its policy), and so is the prior its closed-loop rounds refined.
+                # The BC prior of an ILLC run is evaluated beside it (a BC run's prior is its
+                # policy), and so is the prior its closed-loop rounds refined.
                 beside = args.weights == "policy.pt" and not args.no_prior
                 for file, label in (("prior.pt", "BC (prior)"), ("closed_loop.pt", "closed-loop SPTA")):
                     if (args.run / file).exists() and algo != "bc" and beside:
@@ -531,9 +534,11 @@ def experiment(args, client: Client) -> None:
         rows.append(("ILLC", replace(base, algo="illc")))
     else:
         rows = [
-            ("ILLC (SPTA@32x)", replace(base, algo="illc", spta_rate=32)),
-            ("w/o SPTA", replace(base, algo="illc", spta_rate=0)),
-            ("SPTA@8x", replace(base, algo="illc", spta_rate=8)),
+            # The cpu preset's ILLC plans SPTA in closed loop alone; the paper's rows are its offline rates.
+            ("ILLC", replace(base, algo="illc")),
+            ("offline SPTA@32x", replace(base, algo="illc", closed_loop_offline_spta=32)),
+            ("offline SPTA@8x", replace(base, algo="illc", closed_loop_offline_spta=8)),
+            ("w/o SPTA", replace(base, algo="illc", spta_rate=0, closed_loop_offline_spta=0, closed_loop_rounds=0)),
             ("w/o prior policy", replace(base, algo="ppo", bc_epochs=0)),
             ("w/o depth", replace(base, algo="illc", use_depth=False)),
         ]

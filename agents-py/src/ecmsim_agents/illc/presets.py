@@ -112,7 +112,8 @@ class Config:
     every adversarial-phase variant, GAIL included, start from the same prior at the cost of the
     adversarial phase alone ("" = train the prior as ``algo`` says)."""
     spta_rate: int = 32
-    """SPTA paths per training scene (0 = the expert's path only: "w/o SPTA")."""
+    """SPTA paths per training scene in the offline demonstrations (0 = the expert's path only);
+    a run that refines its prior in closed-loop rounds reads ``closed_loop_offline_spta`` first."""
     bc_epochs: int = 50
     """Behaviour-cloning epochs over the demonstrations (the prior; 0 = "w/o prior policy")."""
     bc_lr: float = 3e-4
@@ -195,6 +196,12 @@ class Config:
     the prior and the adversarial phase, whose labels are SPTA paths planned from the policy's own states
     (closed-loop SPTA; docs/decisions.md). The run keeps the refined prior as
     ``closed_loop.pt``; ``prior.pt`` stays the BC prior. 0 = none, the paper's ILLC."""
+    closed_loop_offline_spta: int = -1
+    """SPTA paths per training scene in the demonstrations of a run that refines its prior in
+    closed-loop rounds (``refines_prior``), in place of ``spta_rate``: −1 = ``spta_rate``. The
+    rounds plan SPTA from the policy's own states, so the offline paths can go (0: the prior
+    learns from the expert's paths alone, and each round's refit costs a third as much). BC,
+    DAgger alone and runs without rounds keep ``spta_rate``."""
     eval_episodes: int = 50
     """Evaluation episodes per test scene."""
     eval_envs: int = 64
@@ -209,6 +216,20 @@ class Config:
     def held_out_seed(self) -> int:
         """The seed of the held-out scenes' draw: ``val_seed``, or ``seed`` when it is −1."""
         return self.seed if self.val_seed < 0 else self.val_seed
+
+    @property
+    def refines_prior(self) -> bool:
+        """Whether closed-loop rounds refine the prior before the adversarial phase: ILLC's, or a
+        ``prior`` given to GAIL or PPO (from scratch those stay the baselines they are)."""
+        return self.closed_loop_rounds > 0 and (self.algo == "illc" or bool(self.prior))
+
+    @property
+    def demo_spta_rate(self) -> int:
+        """SPTA paths per training scene in this run's demonstrations: ``closed_loop_offline_spta``
+        when the run refines its prior and that is set (≥ 0), else ``spta_rate``."""
+        if self.refines_prior and self.closed_loop_offline_spta >= 0:
+            return self.closed_loop_offline_spta
+        return self.spta_rate
 
     def __post_init__(self):
         # Session 19's first runs saved mirror_average as a bool, which acted everywhere.
@@ -249,7 +270,10 @@ PRESETS: dict[str, Config] = {
         val_episodes=20,
         val_every=10,
         bc_select="last",
-        closed_loop_rounds=16,  # 16 against 8: +16.8 points on test-large, 4 seeds (docs/results.md)
+        # Session 23: the rounds without offline SPTA cost a third as much, so 32 of them fit where
+        # 16 did (docs/results.md, "closed-loop SPTA alone"); 16 against 8 was +16.8 points (session 14).
+        closed_loop_rounds=32,
+        closed_loop_offline_spta=0,
         num_envs=32,
         rollout_steps=32,
         iterations=10,

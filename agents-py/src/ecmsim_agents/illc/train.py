@@ -150,11 +150,12 @@ def validation_sr(client: Client, net: ActorCritic, cfg: Config, scenes: list[st
 
 
 def load_demos(client: Client, cfg: Config) -> DemoDataset:
-    """The training split's expert + SPTA demonstrations, rendered by the server."""
+    """The training split's expert + SPTA demonstrations (``cfg.demo_spta_rate`` SPTA paths per
+    scene), rendered by the server."""
     return DemoDataset.from_server(
         client,
         split="train",
-        rate=cfg.spta_rate,
+        rate=cfg.demo_spta_rate,
         seed=cfg.seed,
         width=cfg.width,
         height=cfg.height,
@@ -277,18 +278,18 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
             write_rows(out / "bc_log.csv", hist, "epoch", "nll")
             for row in hist:
                 scalars.row("bc", row, int(row.get("epoch", 0)))
-            # The prior alone is the BC baseline (same data, same epochs).
-            save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": net.state_dict()}, out / "prior.pt")
+            # The prior alone is a BC run on the same data: the BC baseline, unless the closed-loop
+            # rounds replaced its offline SPTA paths (`closed_loop_offline_spta`).
+            as_bc = replace(cfg, algo="bc", spta_rate=cfg.demo_spta_rate).to_dict()
+            save_atomic({"config": as_bc, "net": net.state_dict()}, out / "prior.pt")
             if cfg.bc_select == "validation" and validate is not None:
                 # The last epoch beside the validated one: `bc_select=last` without a second run.
-                save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": last}, out / "prior_last.pt")
+                save_atomic({"config": as_bc, "net": last}, out / "prior_last.pt")
             # The weight averages beside the kept weights: `bc_average` judged without a second run.
             for which, state in averages.items():
-                save_atomic({"config": replace(cfg, algo="bc").to_dict(), "net": state}, out / f"prior_{which}.pt")
+                save_atomic({"config": as_bc, "net": state}, out / f"prior_{which}.pt")
         phase = {"bc": "done", "dagger": "dagger"}.get(cfg.algo, "adversarial")
-        # Closed-loop rounds refine a prior: ILLC's, or one given to GAIL or PPO (from scratch
-        # they stay the baselines they are).
-        if phase == "adversarial" and cfg.closed_loop_rounds > 0 and (cfg.algo == "illc" or cfg.prior):
+        if phase == "adversarial" and cfg.refines_prior:
             phase = "closed_loop"
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
     if phase in ("closed_loop", "dagger"):
