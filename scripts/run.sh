@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The main job (README): build, generate the synthetic benchmark v2 (195 scenes: 80 train, the
 # paper-shaped 15 test and 100 test-large), print its Table I, start the server, train ILLC with
-# the cpu preset (BC prior, closed-loop SPTA rounds, then PPO against AIRL), evaluate it, its BC
-# prior, its closed-loop prior, the expert, random and the image-only servo on both unseen test
-# splits, and print the results tables. Training takes ≈ 18 min alone on the 2-core VM
-# (docs/results.md, session 17: 17.8 min by a seed-4 run's timestamps); the evaluations add
-# ≈ 3.5 min (its three weights on both splits, seed 4 alone in session 17) plus the baselines.
+# the cpu preset (a BC prior on the expert's paths, 32 closed-loop SPTA rounds, then PPO against
+# AIRL) and the BC baseline (SPTA@32x), evaluate them, ILLC's BC and closed-loop priors, the
+# expert, random and the image-only servo on both unseen test splits, and print the results
+# tables. ILLC's training takes ≈ 17.5 min alone on the 2-core VM (docs/results.md, session 23,
+# a seed-4 run's timestamps), the BC baseline ≈ 4.5 min more; the evaluations add ≈ 5 min plus
+# the baselines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
