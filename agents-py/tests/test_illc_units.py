@@ -436,6 +436,7 @@ def test_demo_spta_rate_follows_whether_rounds_refine_the_prior():
 
     from ecmsim_agents.illc.cli import _config
     from ecmsim_agents.illc.presets import preset
+    from ecmsim_agents.illc.train import check_rounds
 
     cpu = preset("cpu")
     assert (cpu.spta_rate, cpu.closed_loop_offline_spta, cpu.closed_loop_rounds) == (32, 0, 32)
@@ -456,3 +457,5 @@ def test_demo_spta_rate_follows_whether_rounds_refine_the_prior():
     )  # fmt: skip
     assert _config(args).demo_spta_rate == 4
     assert _config(argparse.Namespace(**{**vars(args), "spta_rate": None})).demo_spta_rate == 0
+    with pytest.raises(ValueError, match="closed_loop_offline_spta"):
+        check_rounds(replace(cpu, closed_loop_offline_spta=-2))

@@ -192,6 +192,8 @@ def train(
 def check_rounds(cfg: Config) -> None:
     """Refuses DAgger and snapshot settings that would fail, or do nothing, only after BC has run."""
     check_settings(cfg, cfg.dagger_rounds if cfg.algo == "dagger" else cfg.closed_loop_rounds)
+    if cfg.closed_loop_offline_spta < -1:
+        raise ValueError(f"closed_loop_offline_spta={cfg.closed_loop_offline_spta}: need ≥ 0, or −1 for spta_rate")
     bad = [n for n in cfg.phase_snapshots if not (0 < n < cfg.iterations and n % cfg.val_every == 0)]
     if bad or (cfg.phase_snapshots and cfg.val_scenes == 0):
         raise ValueError(
