@@ -222,6 +222,27 @@ def test_closed_loop_rounds_are_the_dagger_runs_rounds(client, tmp_path):
     assert all(torch.equal(v, refined.state_dict()[k]) for k, v in dagger.state_dict().items())
 
 
+def test_dagger_swa_keeps_the_mean_of_the_last_rounds(client, tmp_path):
+    # Rounds 1 and 2 of the same prior: the average is their mean, tracked beside rounds whose
+    # rollouts it never touches (the run without it ends at the same round 2).
+    base = replace(preset("tiny"), val_scenes=0, algo="dagger")
+    train(replace(base, algo="bc"), client, tmp_path / "bc")
+    prior = str(tmp_path / "bc" / "prior.pt")
+    train(replace(base, dagger_rounds=1, prior=prior), client, tmp_path / "one")
+    train(replace(base, dagger_rounds=2, prior=prior), client, tmp_path / "two")
+    lines: list[str] = []
+    train(replace(base, dagger_rounds=2, dagger_swa_rounds=5, prior=prior), client, tmp_path / "swa", log=lines.append)
+    one, two = (load_policy(tmp_path / d)[0].state_dict() for d in ("one", "two"))
+    swa, swa_cfg = load_policy(tmp_path / "swa")
+    best, best_cfg = load_policy(tmp_path / "swa", "policy_best.pt")
+    assert (swa_cfg.dagger_swa_rounds, best_cfg.dagger_swa_rounds) == (5, 0)
+    assert all(torch.equal(v, two[k]) for k, v in best.state_dict().items()), "without validation: the last round"
+    for k, v in swa.state_dict().items():
+        torch.testing.assert_close(v, (one[k] + two[k]) / 2)
+    assert any(not torch.equal(v, two[k]) for k, v in swa.state_dict().items())
+    assert "keeping the mean of rounds 1–2" in "\n".join(lines)
+
+
 def test_dagger_goal_labels_match_the_demonstrations(client):
     """The goal a DAgger state is labelled with (``demos.goal_pose``: the expert path's last pose)
     reproduces the expert demonstration's own goal labels, and those of the SPTA paths, which end
@@ -257,6 +278,8 @@ def test_bc_can_keep_its_last_epoch(client, tmp_path):
         train(replace(cfg, algo="dagger", dagger_refit_samples=-1), client, tmp_path / "bad")
     with pytest.raises(ValueError, match="dagger_lr_schedule='linear'"):
         train(replace(cfg, algo="dagger", dagger_lr_schedule="linear"), client, tmp_path / "bad")
+    with pytest.raises(ValueError, match="dagger_swa_rounds=-1"):
+        train(replace(cfg, algo="dagger", dagger_swa_rounds=-1), client, tmp_path / "bad")
     # A phase snapshot that no validation would make.
     with pytest.raises(ValueError, match=r"phase_snapshots=\[1\]: each must be a multiple of val_every=2"):
         train(replace(cfg, algo="illc", iterations=4, val_every=2, phase_snapshots=[1]), client, tmp_path / "bad")

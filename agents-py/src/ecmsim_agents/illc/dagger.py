@@ -11,7 +11,8 @@ Each round rolls out the current deterministic policy on the training scenes (β
 already stands for DAgger's expert-only first round), labels every visited state with the
 server's expert action (``expert``) and, when the net has a goal head, with the goal relative to
 the camera (``demos.goal_action``), adds them to the data and refits on all of it. With a
-validation function the best round is kept (the prior counts as round 0).
+validation function the best round is kept (the prior counts as round 0); with
+``dagger_swa_rounds`` the mean of the last rounds' weights is kept instead.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from torch import nn
 
 from ..client import Client
 from ..demos import DemoDataset, goal_action, uniform_buffer
-from .bc import SCHEDULES, train_bc
+from .bc import SCHEDULES, WeightAverages, train_bc
 from .evaluate import net_policy
 from .nets import ActorCritic
 from .presets import Config
@@ -76,14 +77,16 @@ def collect(
 
 def check_settings(cfg: Config, rounds: int) -> None:
     """Refuses DAgger settings that cannot run: negative ``rounds``, ``dagger_epochs`` < 1, a
-    negative ``dagger_refit_samples``, an unknown ``dagger_lr_schedule``, or ``dagger_snapshots``
-    outside 1..``rounds``. ``illc train``
+    negative ``dagger_refit_samples``, an unknown ``dagger_lr_schedule``, a negative
+    ``dagger_swa_rounds``, or ``dagger_snapshots`` outside 1..``rounds``. ``illc train``
     calls it before BC, so that a bad value fails in seconds, not after the prior is trained."""
     if rounds < 0 or cfg.dagger_epochs < 1 or cfg.dagger_refit_samples < 0:
         raise ValueError(
             f"{rounds} DAgger rounds, dagger_epochs={cfg.dagger_epochs}, dagger_refit_samples="
             f"{cfg.dagger_refit_samples}: need ≥ 0, ≥ 1 and ≥ 0 (0 = all the data)"
         )
+    if cfg.dagger_swa_rounds < 0:
+        raise ValueError(f"dagger_swa_rounds={cfg.dagger_swa_rounds}: need ≥ 0 (0 = keep the best validated round)")
     if cfg.dagger_lr_schedule not in SCHEDULES:
         raise ValueError(f"dagger_lr_schedule={cfg.dagger_lr_schedule!r}: need one of {', '.join(SCHEDULES)}")
     outside = [r for r in cfg.dagger_snapshots if not 1 <= r <= rounds]
@@ -104,6 +107,7 @@ def train_dagger(
     rounds: int | None = None,
     last_state: dict | None = None,
     snapshots: dict[int, dict] | None = None,
+    best_state: dict | None = None,
 ) -> list[dict]:
     """``rounds`` (default ``cfg.dagger_rounds``) rounds of collect, aggregate and refit (``cfg.dagger_epochs`` epochs
     over all the data, the BC settings of ``cfg``). Returns one row per round: ``round``,
@@ -112,7 +116,10 @@ def train_dagger(
     ``last_state``, when given, receives the last round's weights (those the validation may not
     keep), so that keeping the last round is judged without a second run. ``snapshots``, when given,
     maps rounds to the weights that would be kept had the run stopped there (filled in for the
-    keys ``cfg.dagger_snapshots`` names); ``cfg.dagger_refit_samples`` > 0 bounds each refit."""
+    keys ``cfg.dagger_snapshots`` names); ``cfg.dagger_refit_samples`` > 0 bounds each refit. With
+    ``cfg.dagger_swa_rounds`` > 0 the net ends as the mean of the last rounds' weights (all of
+    them when there are fewer), and ``best_state``, when given, receives the best validated round
+    (the prior counting as round 0; the last round without validation)."""
     rounds = cfg.dagger_rounds if rounds is None else rounds
     check_settings(cfg, rounds)
     use_goal = cfg.bc_goal_coef > 0
@@ -124,6 +131,8 @@ def train_dagger(
         data.goal = None
     rows: list[dict] = []
     best = (validate(net), copy.deepcopy(net.state_dict()), 0) if validate else None
+    # The average is tracked beside the rounds; their rollouts always use the current weights.
+    swa = WeightAverages(net, 0.0, rounds, cfg.dagger_swa_rounds) if cfg.dagger_swa_rounds > 0 else None
     if best and log:
         log(f"[dagger] validation SR of the prior {best[0]:.2f}%")
     for r in range(1, rounds + 1):
@@ -136,6 +145,8 @@ def train_dagger(
             loss=cfg.bc_loss, goal_coef=cfg.bc_goal_coef, weight_decay=cfg.bc_weight_decay,
             samples=cfg.dagger_refit_samples, schedule=cfg.dagger_lr_schedule,
         )  # fmt: skip
+        if swa is not None:
+            swa.epoch_end(net, r)
         row = {"round": r, "states": len(data) - len(demos), "expert_gap": round(gap, 4), "mse": hist[-1]["mse"]}
         if validate:
             val = float(validate(net))
@@ -152,7 +163,16 @@ def train_dagger(
             )
     if last_state is not None:
         last_state.update(copy.deepcopy(net.state_dict()))
-    if best:
+    if swa is not None and swa.swa is not None:
+        if best_state is not None:
+            best_state.update(copy.deepcopy(best[1] if best else net.state_dict()))
+        net.load_state_dict(swa.state("swa"))
+        if log:
+            first = max(1, rounds - cfg.dagger_swa_rounds + 1)
+            scored = f" (validation SR {float(validate(net)):.2f}%)" if validate else ""
+            rival = f"; the best validated round: {best[2]}, {best[0]:.2f}%" if best else ""
+            log(f"[dagger] keeping the mean of rounds {first}–{rounds}{scored}{rival}")
+    elif best:
         net.load_state_dict(best[1])
         if log:
             log(f"[dagger] keeping round {best[2]} (validation SR {best[0]:.2f}%)")

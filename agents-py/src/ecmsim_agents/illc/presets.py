@@ -178,6 +178,13 @@ class Config:
     """DAgger: the learning rate within each round's refit: ``constant`` (``bc_lr`` throughout) or
     ``cosine`` (from ``bc_lr`` to 0 over the refit's steps, restarting each round, as SGDR does), so
     that each round ends where its minibatches' noise has been annealed out."""
+    dagger_swa_rounds: int = 0
+    """DAgger: when > 0, the rounds keep the uniform mean of the last ``dagger_swa_rounds`` rounds'
+    weights (stochastic weight averaging over rounds, ``bc.WeightAverages``) instead of the best
+    validated round, and also write the best validated round (``closed_loop_best.pt``, or
+    ``policy_best.pt`` for DAgger alone) so that the old rule is judged without a second run. The
+    average never feeds back into the rollouts. 0 = keep the best validated round (the last without
+    validation scenes)."""
     dagger_snapshots: list[int] = field(default_factory=list)
     """DAgger: rounds after which the weights kept so far (the best validated round up to there) are
     also saved, as ``policy_round{R}.pt`` (``closed_loop_round{R}.pt`` inside ILLC): one run of many

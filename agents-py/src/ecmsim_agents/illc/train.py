@@ -300,8 +300,11 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         alone = phase == "dagger"
         last: dict = {}
         snapshots: dict[int, dict] = {}
+        best: dict = {}
         rounds = None if alone else cfg.closed_loop_rounds
-        rows = train_dagger(cfg, net, demos, client, fit, validate, log, rounds, last_state=last, snapshots=snapshots)
+        rows = train_dagger(
+            cfg, net, demos, client, fit, validate, log, rounds, last_state=last, snapshots=snapshots, best_state=best
+        )
         write_rows(out / f"{phase}_log.csv", rows, "round")
         for r, state in snapshots.items():
             file = f"policy_round{r}.pt" if alone else f"closed_loop_round{r}.pt"
@@ -310,6 +313,11 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
             # The last round beside the validated one (`policy_last.pt` for DAgger alone).
             name = "policy_last.pt" if alone else "closed_loop_last.pt"
             save_atomic({"config": replace(cfg, algo="dagger").to_dict(), "net": last}, out / name)
+        if best:
+            # The best validated round beside the kept average: `dagger_swa_rounds = 0` judged
+            # without a second run.
+            name = "policy_best.pt" if alone else "closed_loop_best.pt"
+            save_atomic({"config": replace(cfg, algo="dagger", dagger_swa_rounds=0).to_dict(), "net": best}, out / name)
         for row in rows:
             scalars.row(phase, row, int(row.get("round", 0)))
         if not alone:
