@@ -440,6 +440,7 @@ def test_demo_spta_rate_follows_whether_rounds_refine_the_prior():
 
     cpu = preset("cpu")
     assert (cpu.spta_rate, cpu.closed_loop_offline_spta, cpu.closed_loop_rounds) == (32, 0, 32)
+    assert (cpu.dagger_swa_rounds, preset("paper").dagger_swa_rounds) == (8, 0)
     # ILLC refines its prior in closed loop: the expert's paths alone; BC and GAIL keep SPTA@32x.
     assert replace(cpu, algo="illc").demo_spta_rate == 0
     assert replace(cpu, algo="bc").demo_spta_rate == 32

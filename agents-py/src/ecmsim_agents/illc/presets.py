@@ -281,6 +281,9 @@ PRESETS: dict[str, Config] = {
         # 16 did (docs/results.md, "closed-loop SPTA alone"); 16 against 8 was +16.8 points (session 14).
         closed_loop_rounds=32,
         closed_loop_offline_spta=0,
+        # Session 24: the mean of the last 8 rounds' weights instead of the best validated round,
+        # whose validation is the maximum of 32 noisy values (docs/results.md, "rounds averaged").
+        dagger_swa_rounds=8,
         num_envs=32,
         rollout_steps=32,
         iterations=10,
