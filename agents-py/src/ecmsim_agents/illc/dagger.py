@@ -168,10 +168,9 @@ def train_dagger(
             best_state.update(copy.deepcopy(best[1] if best else net.state_dict()))
         net.load_state_dict(swa.state("swa"))
         if log:
-            first = max(1, rounds - cfg.dagger_swa_rounds + 1)
             scored = f" (validation SR {float(validate(net)):.2f}%)" if validate else ""
             rival = f"; the best validated round: {best[2]}, {best[0]:.2f}%" if best else ""
-            log(f"[dagger] keeping the mean of rounds {first}–{rounds}{scored}{rival}")
+            log(f"[dagger] keeping the mean of rounds {swa.swa_from}–{rounds}{scored}{rival}")
     elif best:
         net.load_state_dict(best[1])
         if log:

@@ -282,7 +282,8 @@ PRESETS: dict[str, Config] = {
         closed_loop_rounds=32,
         closed_loop_offline_spta=0,
         # Session 24: the mean of the last 8 rounds' weights instead of the best validated round,
-        # whose validation is the maximum of 32 noisy values (docs/results.md, "rounds averaged").
+        # whose validation is the maximum of 32 noisy values (docs/results.md, "the closed-loop
+        # rounds' weights averaged over the last 8 rounds").
         dagger_swa_rounds=8,
         num_envs=32,
         rollout_steps=32,
