@@ -7,6 +7,7 @@ import torch
 
 from ecmsim_agents.demos import DemoDataset, goal_action
 from ecmsim_agents.illc.cli import main
+from ecmsim_agents.illc.dagger import dart_states
 from ecmsim_agents.illc.evaluate import evaluate, expert_policy, net_policy, random_policy_factory
 from ecmsim_agents.illc.presets import preset
 from ecmsim_agents.illc.train import load_policy, train, validation_split
@@ -241,6 +242,35 @@ def test_dagger_swa_keeps_the_mean_of_the_last_rounds(client, tmp_path):
         torch.testing.assert_close(v, (one[k] + two[k]) / 2)
     assert any(not torch.equal(v, two[k]) for k, v in swa.state_dict().items())
     assert "keeping the mean of rounds 1–2" in "\n".join(lines)
+
+
+def test_dart_states_are_the_noisy_experts_and_feed_bc_alone(client, tmp_path):
+    # Noise 0: the expert acts as labelled; noise 0.5: acted − label is the clipped noise, and the
+    # same seed gives the same states.
+    cfg = replace(preset("tiny"), bc_dart_rollouts=2, bc_dart_noise=0.0)
+    scenes = client.info()["splits"]["train"]
+    goal_pose = DemoDataset.from_server(client, split="train", rate=0, width=16, height=16).goal_pose
+    clean = dart_states(client, cfg, scenes, goal_pose)
+    n = 2 * cfg.num_envs * cfg.rollout_steps
+    assert clean["rgb"].shape[0] == clean["depth"].shape[0] == clean["goal"].shape[0] == len(clean["scene"]) == n
+    np.testing.assert_allclose(clean["policy_action"], np.clip(clean["action"], -1, 1), atol=1e-6)
+    noisy = dart_states(client, replace(cfg, bc_dart_noise=0.5), scenes, goal_pose)
+    diff = noisy["policy_action"] - noisy["action"]
+    assert 0.3 < np.abs(diff).mean() < 0.5 and np.abs(noisy["policy_action"]).max() <= 1.0
+    again = dart_states(client, replace(cfg, bc_dart_noise=0.5), scenes, goal_pose)
+    assert np.array_equal(again["rgb"], noisy["rgb"]) and np.array_equal(again["action"], noisy["action"])
+    # In a BC run: the log counts them; the rounds' data (here DAgger alone) does not hold them.
+    lines: list[str] = []
+    run = replace(preset("tiny"), algo="dagger", dagger_rounds=1, val_scenes=0, bc_dart_rollouts=2)
+    train(run, client, tmp_path / "dart", log=lines.append)
+    text = "\n".join(lines)
+    assert f"DART: {n} states of the expert acting with noise 0.5" in text
+    assert f"[dagger 1/1] {cfg.num_envs * cfg.rollout_steps} expert-labelled states" in text
+    with pytest.raises(ValueError, match="bc_dart_noise=nan"):
+        train(replace(run, bc_dart_noise=float("nan")), client, tmp_path / "bad")
+    with pytest.raises(ValueError, match="bc_dart_rollouts=-1"):
+        train(replace(run, bc_dart_rollouts=-1), client, tmp_path / "bad")
+    assert not (tmp_path / "bad").exists()
 
 
 def test_dagger_goal_labels_match_the_demonstrations(client):

@@ -35,13 +35,21 @@ from .presets import Config
 
 
 def collect(
-    client: Client, net: ActorCritic, cfg: Config, scenes: list[str], seed: int, goal_pose: dict | None
+    client: Client,
+    net: ActorCritic | None,
+    cfg: Config,
+    scenes: list[str],
+    seed: int,
+    goal_pose: dict | None,
+    noise: float = 0.0,
 ) -> dict:
     """``cfg.num_envs × cfg.rollout_steps`` states visited by the deterministic policy (episodes
     restart as they end), each with the expert's action there: ``rgb``, ``depth`` (or None),
     ``action``, ``policy_action`` (what the policy did there), ``scene`` (names) and, with
-    ``goal_pose``, ``goal``."""
-    policy = net_policy(net)
+    ``goal_pose``, ``goal``. With ``net`` None the expert itself acts, its action plus Gaussian
+    noise of standard deviation ``noise`` (seeded by ``seed``), clipped to ±1: DART's states."""
+    policy = net_policy(net) if net is not None else None
+    rng = np.random.default_rng(seed)
     rgb, depth, action, acted, names, goal = [], [], [], [], [], []
     with client.env_group(
         cfg.num_envs, split=None, scenes=scenes, width=cfg.width, height=cfg.height, depth=cfg.use_depth,
@@ -63,7 +71,10 @@ def collect(
                 goal.append(
                     np.stack([goal_action(np.stack([p, goal_pose[s]]))[0] for p, s in zip(poses, here, strict=True)])
                 )
-            acted.append(policy(result, group))
+            if policy is None:
+                acted.append(np.clip(expert + rng.normal(0.0, noise, expert.shape), -1.0, 1.0).astype(np.float32))
+            else:
+                acted.append(policy(result, group))
             result = group.step(acted[-1])
     return {
         "rgb": np.concatenate(rgb),
@@ -73,6 +84,20 @@ def collect(
         "scene": names,
         "goal": np.concatenate(goal) if goal_pose is not None else None,
     }
+
+
+def dart_states(client: Client, cfg: Config, scenes: list[str], goal_pose: dict | None) -> dict:
+    """``cfg.bc_dart_rollouts`` rollouts of the noisy expert (:func:`collect` without a net, noise
+    ``cfg.bc_dart_noise``) on ``scenes``, concatenated: DART's data for BC. Their seeds are apart
+    from the rounds' (``seed · 1000 + round``), so no rollout repeats a round's starts."""
+    parts = [
+        collect(client, None, cfg, scenes, 10**6 + cfg.seed * 1000 + k, goal_pose, cfg.bc_dart_noise)
+        for k in range(cfg.bc_dart_rollouts)
+    ]
+    out = {"scene": [n for p in parts for n in p["scene"]]}
+    for key in ("rgb", "depth", "action", "policy_action", "goal"):
+        out[key] = None if parts[0][key] is None else np.concatenate([p[key] for p in parts])
+    return out
 
 
 def check_settings(cfg: Config, rounds: int) -> None:

@@ -75,6 +75,15 @@ class Config:
     """Mirror half of every BC minibatch left–right, with the action mirrored (illc/augment.py)."""
     bc_jitter: float = 0.0
     """Colour jitter of BC minibatches (brightness, contrast, channel gains ±this)."""
+    bc_dart_rollouts: int = 0
+    """BC: rollouts of the served expert acting with Gaussian noise (DART, Laskey et al. 2017) on
+    the training scenes, each ``num_envs × rollout_steps`` states labelled with the expert's action
+    there (closed-loop SPTA, the rule of ``closed_loop_rounds``), added to BC's data alone: the
+    states beside the expert's paths that a learner drifts into, with no learner in the loop. The
+    discriminator and the closed-loop rounds keep the demonstrations. 0 = none."""
+    bc_dart_noise: float = 0.5
+    """BC: the standard deviation of the noise added to the expert's normalized action when it acts
+    in ``bc_dart_rollouts`` (clipped to ±1; the label stays the expert's action)."""
     mirror_average: str = "none"
     """Where the deterministic policy averages its action with the mirrored view's, mirrored back
     (exactly left–right equivariant, as the generator is; ``ActorCritic.act``): ``none``, ``eval``

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import time
 from dataclasses import replace
@@ -33,7 +34,7 @@ from .adversarial import (
     update_discriminator,
 )
 from .bc import AVERAGES, bc_loss, train_bc
-from .dagger import LabelledStates, check_settings, expert_labelled, train_dagger
+from .dagger import LabelledStates, check_settings, dart_states, expert_labelled, train_dagger
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic, freeze
 from .ppo import collector_policy, ppo_update, set_advantages
@@ -163,6 +164,22 @@ def load_demos(client: Client, cfg: Config) -> DemoDataset:
     )
 
 
+def with_dart(client: Client, cfg: Config, demos: DemoDataset, scenes: list[str], log) -> DemoDataset:
+    """BC's data: ``demos`` plus ``cfg.bc_dart_rollouts`` rollouts of the noisy expert on
+    ``scenes`` (DART; ``dagger.dart_states``), goal-labelled when ``demos`` is."""
+    if cfg.bc_dart_rollouts == 0:
+        return demos
+    t0 = time.monotonic()
+    new = dart_states(client, cfg, scenes, demos.goal_pose if demos.goal is not None else None)
+    depth = None if new["depth"] is None else new["depth"][..., None]
+    noise = float(np.abs(new["policy_action"] - new["action"]).mean())
+    log(
+        f"DART: {len(new['action'])} states of the expert acting with noise {cfg.bc_dart_noise} "
+        f"(mean |acted − expert| {noise:.3f}; {time.monotonic() - t0:.1f} s)"
+    )
+    return demos.with_states(new["rgb"], depth, new["action"], new["scene"], new["goal"])
+
+
 def train(
     cfg: Config,
     client: Client,
@@ -190,8 +207,13 @@ def train(
 
 
 def check_rounds(cfg: Config) -> None:
-    """Refuses DAgger and snapshot settings that would fail, or do nothing, only after BC has run."""
+    """Refuses DAgger, DART and snapshot settings that would fail, or do nothing, only after BC (or
+    the DART rollouts) has run."""
     check_settings(cfg, cfg.dagger_rounds if cfg.algo == "dagger" else cfg.closed_loop_rounds)
+    if cfg.bc_dart_rollouts < 0 or not (math.isfinite(cfg.bc_dart_noise) and cfg.bc_dart_noise >= 0):
+        raise ValueError(
+            f"bc_dart_rollouts={cfg.bc_dart_rollouts}, bc_dart_noise={cfg.bc_dart_noise}: need ≥ 0 and a finite ≥ 0"
+        )
     if cfg.closed_loop_offline_spta < -1:
         raise ValueError(f"closed_loop_offline_spta={cfg.closed_loop_offline_spta}: need ≥ 0, or −1 for spta_rate")
     bad = [n for n in cfg.phase_snapshots if not (0 < n < cfg.iterations and n % cfg.val_every == 0)]
@@ -259,7 +281,7 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
             averages: dict = {}
             hist = train_bc(
                 net,
-                demos,
+                with_dart(client, cfg, demos, fit, log),
                 cfg.bc_epochs,
                 cfg.bc_lr,
                 cfg.batch_size,
