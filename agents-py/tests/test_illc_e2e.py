@@ -1,4 +1,5 @@
 import csv
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -6,6 +7,7 @@ import pytest
 import torch
 
 from ecmsim_agents.demos import DemoDataset, goal_action
+from ecmsim_agents.illc import train as train_module
 from ecmsim_agents.illc.cli import main
 from ecmsim_agents.illc.dagger import dart_states
 from ecmsim_agents.illc.evaluate import evaluate, expert_policy, net_policy, random_policy_factory
@@ -208,6 +210,27 @@ def test_closed_loop_rounds_refine_the_prior_before_the_adversarial_phase(client
     # From scratch, GAIL stays the baseline it is: no prior, no closed-loop rounds.
     train(replace(cfg, algo="gail"), client, tmp_path / "gail")
     assert not (tmp_path / "gail" / "closed_loop.pt").exists()
+
+
+def test_the_phase_takes_the_kept_rounds_validation(client, tmp_path, monkeypatch):
+    # Validation is deterministic, so the phase starts from the score the rounds measured for the
+    # weights they kept, under either rule, instead of validating the same weights again.
+    calls: list[float] = []
+    real = train_module.validation_sr
+    monkeypatch.setattr(train_module, "validation_sr", lambda *a, **k: calls.append(real(*a, **k)) or calls[-1])
+    for swa in (0, 2):
+        calls.clear()
+        lines: list[str] = []
+        cfg = replace(
+            preset("tiny"), closed_loop_rounds=2, dagger_swa_rounds=swa, val_scenes=1, val_episodes=2, iterations=1
+        )
+        train(cfg, client, tmp_path / f"swa{swa}", log=lines.append)
+        text = "\n".join(lines)
+        # BC's epoch, the prior, rounds 1 and 2, the mean (when averaging), the phase's iteration.
+        assert len(calls) == 4 + (swa > 0) + 1, text
+        kept = re.search(r"\[dagger\] keeping [^(]*\(validation SR ([\d.]+)%", text)
+        phase = re.search(r"validation SR before the adversarial phase ([\d.]+)%", text)
+        assert kept and phase and kept.group(1) == phase.group(1)
 
 
 def test_closed_loop_rounds_are_the_dagger_runs_rounds(client, tmp_path):

@@ -133,6 +133,7 @@ def train_dagger(
     last_state: dict | None = None,
     snapshots: dict[int, dict] | None = None,
     best_state: dict | None = None,
+    kept: dict | None = None,
 ) -> list[dict]:
     """``rounds`` (default ``cfg.dagger_rounds``) rounds of collect, aggregate and refit (``cfg.dagger_epochs`` epochs
     over all the data, the BC settings of ``cfg``). Returns one row per round: ``round``,
@@ -144,7 +145,9 @@ def train_dagger(
     keys ``cfg.dagger_snapshots`` names); ``cfg.dagger_refit_samples`` > 0 bounds each refit. With
     ``cfg.dagger_swa_rounds`` > 0 the net ends as the mean of the last rounds' weights (all of
     them when there are fewer), and ``best_state``, when given, receives the best validated round
-    (the prior counting as round 0; the last round without validation)."""
+    (the prior counting as round 0; the last round without validation). ``kept``, when given and
+    validating, receives the kept weights' validation SR as ``val``, so that the adversarial phase
+    that follows need not validate the same weights again."""
     rounds = cfg.dagger_rounds if rounds is None else rounds
     check_settings(cfg, rounds)
     use_goal = cfg.bc_goal_coef > 0
@@ -192,12 +195,17 @@ def train_dagger(
         if best_state is not None:
             best_state.update(copy.deepcopy(best[1] if best else net.state_dict()))
         net.load_state_dict(swa.state("swa"))
+        score = float(validate(net)) if validate else None
+        if kept is not None and score is not None:
+            kept["val"] = score
         if log:
-            scored = f" (validation SR {float(validate(net)):.2f}%)" if validate else ""
+            scored = f" (validation SR {score:.2f}%)" if score is not None else ""
             rival = f"; the best validated round: {best[2]}, {best[0]:.2f}%" if best else ""
             log(f"[dagger] keeping the mean of rounds {swa.swa_from}–{rounds}{scored}{rival}")
     elif best:
         net.load_state_dict(best[1])
+        if kept is not None:
+            kept["val"] = best[0]
         if log:
             log(f"[dagger] keeping round {best[2]} (validation SR {best[0]:.2f}%)")
     net.eval()

@@ -316,6 +316,7 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         if phase == "adversarial" and cfg.refines_prior:
             phase = "closed_loop"
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
+    prior_val = None
     if phase in ("closed_loop", "dagger"):
         # DAgger alone (algo dagger) or ILLC's closed-loop rounds before its adversarial phase. Not
         # resumable mid-phase: an interrupted one starts again from the prior.
@@ -323,10 +324,12 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
         last: dict = {}
         snapshots: dict[int, dict] = {}
         best: dict = {}
+        kept: dict = {}
         rounds = None if alone else cfg.closed_loop_rounds
         rows = train_dagger(
-            cfg, net, demos, client, fit, validate, log, rounds, last_state=last, snapshots=snapshots, best_state=best
-        )
+            cfg, net, demos, client, fit, validate, log, rounds, last_state=last, snapshots=snapshots, best_state=best,
+            kept=kept,
+        )  # fmt: skip
         write_rows(out / f"{phase}_log.csv", rows, "round")
         for r, state in snapshots.items():
             file = f"policy_round{r}.pt" if alone else f"closed_loop_round{r}.pt"
@@ -347,6 +350,7 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
             save_atomic(refined, out / "closed_loop.pt")
         phase = "done" if alone else "adversarial"
         save_atomic({"phase": phase, "net": net.state_dict(), "iteration": 0}, ckpt_path)
+        prior_val = kept.get("val")
     if phase == "adversarial":
         adversarial(
             cfg,
@@ -361,6 +365,7 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
             pool,
             grace,
             scalars,
+            prior_val,
         )
     save_atomic({"config": cfg.to_dict(), "net": net.state_dict()}, out / "policy.pt")
     return out / "policy.pt"
@@ -392,6 +397,7 @@ def adversarial(
     pool: str | None = None,
     grace: float = 0.0,
     scalars: Scalars | None = None,
+    prior_val: float | None = None,
 ) -> None:
     """PPO against the AIRL (illc, ppo) or GAIL discriminator, rollouts from the training scenes
     (``scenes``: those not held out).
@@ -399,6 +405,8 @@ def adversarial(
     With ``validate(net)`` (SR on held-out training scenes), the policy is validated before the
     first update and every ``cfg.val_every`` iterations, and the best one (the prior unless an
     iterate beats it) is what the run keeps: the phase cannot end below its prior there.
+    ``prior_val``: the starting weights' validation SR when the closed-loop rounds just measured
+    it (validation is deterministic, so it is not measured twice).
     """
     disc = make_discriminator(cfg, net)
     # Frozen parts keep the prior's features, which transfer to unseen scenes (docs/results.md).
@@ -427,7 +435,7 @@ def adversarial(
     best_path = out / "best.pt"
     best_val = ckpt.get("best_val") if ckpt else None
     if validate is not None and best_val is None:
-        best_val = validate(net)
+        best_val = validate(net) if prior_val is None else prior_val
         save_atomic({"net": net.state_dict(), "iteration": start}, best_path)
         log(f"[{cfg.algo}] validation SR before the adversarial phase {best_val:.2f}%")
     policy = collector_policy(net)
