@@ -87,12 +87,12 @@ def collect(
 
 
 def dart_states(client: Client, cfg: Config, scenes: list[str], goal_pose: dict | None) -> dict:
-    """``cfg.bc_dart_rollouts`` rollouts of the noisy expert (:func:`collect` without a net, noise
+    """``cfg.demo_dart_rollouts`` rollouts of the noisy expert (:func:`collect` without a net, noise
     ``cfg.bc_dart_noise``) on ``scenes``, concatenated: DART's data for BC. Their seeds are apart
     from the rounds' (``seed · 1000 + round``), so no rollout repeats a round's starts."""
     parts = [
         collect(client, None, cfg, scenes, 10**6 + cfg.seed * 1000 + k, goal_pose, cfg.bc_dart_noise)
-        for k in range(cfg.bc_dart_rollouts)
+        for k in range(cfg.demo_dart_rollouts)
     ]
     out = {"scene": [n for p in parts for n in p["scene"]]}
     for key in ("rgb", "depth", "action", "policy_action", "goal"):

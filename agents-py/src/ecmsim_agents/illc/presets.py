@@ -80,7 +80,8 @@ class Config:
     the training scenes, each ``num_envs × rollout_steps`` states labelled with the expert's action
     there (closed-loop SPTA, the rule of ``closed_loop_rounds``), added to BC's data alone: the
     states beside the expert's paths that a learner drifts into, with no learner in the loop. The
-    discriminator and the closed-loop rounds keep the demonstrations. 0 = none."""
+    discriminator and the closed-loop rounds keep the demonstrations; a run whose rounds replace
+    the offline augmentation has none (``demo_dart_rollouts``). 0 = none."""
     bc_dart_noise: float = 0.5
     """BC: the standard deviation of the noise added to the expert's normalized action when it acts
     in ``bc_dart_rollouts`` (clipped to ±1; the label stays the expert's action)."""
@@ -246,6 +247,15 @@ class Config:
         if self.refines_prior and self.closed_loop_offline_spta >= 0:
             return self.closed_loop_offline_spta
         return self.spta_rate
+
+    @property
+    def demo_dart_rollouts(self) -> int:
+        """DART rollouts in this run's BC data: none where the closed-loop rounds replace the
+        offline augmentation (``closed_loop_offline_spta`` ≥ 0 in a run that refines its prior; the
+        rounds are DART's on-policy counterpart), else ``bc_dart_rollouts``."""
+        if self.refines_prior and self.closed_loop_offline_spta >= 0:
+            return 0
+        return self.bc_dart_rollouts
 
     def __post_init__(self):
         # Session 19's first runs saved mirror_average as a bool, which acted everywhere.

@@ -165,9 +165,9 @@ def load_demos(client: Client, cfg: Config) -> DemoDataset:
 
 
 def with_dart(client: Client, cfg: Config, demos: DemoDataset, scenes: list[str], log) -> DemoDataset:
-    """BC's data: ``demos`` plus ``cfg.bc_dart_rollouts`` rollouts of the noisy expert on
+    """BC's data: ``demos`` plus ``cfg.demo_dart_rollouts`` rollouts of the noisy expert on
     ``scenes`` (DART; ``dagger.dart_states``), goal-labelled when ``demos`` is."""
-    if cfg.bc_dart_rollouts == 0:
+    if cfg.demo_dart_rollouts == 0:
         return demos
     t0 = time.monotonic()
     new = dart_states(client, cfg, scenes, demos.goal_pose if demos.goal is not None else None)
@@ -304,7 +304,9 @@ def _train(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
                 scalars.row("bc", row, int(row.get("epoch", 0)))
             # The prior alone is a BC run on the same data: the BC baseline, unless the closed-loop
             # rounds replaced its offline SPTA paths (`closed_loop_offline_spta`).
-            as_bc = replace(cfg, algo="bc", spta_rate=cfg.demo_spta_rate).to_dict()
+            as_bc = replace(
+                cfg, algo="bc", spta_rate=cfg.demo_spta_rate, bc_dart_rollouts=cfg.demo_dart_rollouts
+            ).to_dict()
             save_atomic({"config": as_bc, "net": net.state_dict()}, out / "prior.pt")
             if cfg.bc_select == "validation" and validate is not None:
                 # The last epoch beside the validated one: `bc_select=last` without a second run.
