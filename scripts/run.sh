@@ -2,11 +2,11 @@
 # The main job (README): build, generate the synthetic benchmark v2 (195 scenes: 80 train, the
 # paper-shaped 15 test and 100 test-large), print its Table I, start the server, train ILLC with
 # the cpu preset (a BC prior on the expert's paths, 32 closed-loop SPTA rounds, then PPO against
-# AIRL) and the BC baseline (SPTA@32x), evaluate them, ILLC's BC and closed-loop priors, the
+# AIRL) and the BC baseline (SPTA@32x and DART's noisy-expert states), evaluate them, ILLC's BC and closed-loop priors, the
 # expert, random and the image-only servo on both unseen test splits, and print the results
 # tables. ILLC's training takes ≈ 17.5 min alone on the 2-core VM (docs/results.md, session 23,
-# a seed-4 run's timestamps), the BC baseline ≈ 4.5 min more; the evaluations add ≈ 5 min plus
-# the baselines.
+# a seed-4 run's timestamps), the BC baseline ≈ 7.5 min more (≈ 4.5 before DART, whose states
+# made it 1.65× longer in session 25's runs); the evaluations add ≈ 5 min plus the baselines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
@@ -40,7 +40,8 @@ bc_run="$out/runs/bc-$preset-seed$train_seed"
 echo "## Training ILLC (preset $preset, seed $train_seed) into $run"
 "$illc" train --algo illc --preset "$preset" --seed "$train_seed" --server "$endpoint" --out "$run"
 # The BC baseline: ILLC's prior learns from the expert's paths alone (its closed-loop rounds
-# replace the offline SPTA paths), so BC on the SPTA-augmented demonstrations is a run of its own.
+# replace the offline SPTA paths and DART's states), so BC on the augmented demonstrations is a run
+# of its own.
 echo "## Training the BC baseline (preset $preset, seed $train_seed) into $bc_run"
 "$illc" train --algo bc --preset "$preset" --seed "$train_seed" --server "$endpoint" --out "$bc_run"
 for split in test test-large; do
