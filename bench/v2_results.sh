@@ -51,21 +51,24 @@ train_and_eval() {
     done
   done
 }
-# Only the training jobs are waited for (a bare `wait` would wait for the server too).
+# Only the training jobs are waited for (a bare `wait` would wait for the server too). A job that
+# fails (killed for memory, say) does not stop the others, whose runs share this script's server:
+# the script goes on, summarizes what finished, and exits 1 at the end.
 pids=()
+failed=0
 for s in ${V2_SEEDS:-0 1 2}; do
   for algo in ${V2_ALGOS:-bc illc gail}; do
     train_and_eval "$algo" "$s" &
     pids+=("$!")
     if [ "${#pids[@]}" -ge "${V2_JOBS:-1}" ]; then
-      wait -n "${pids[@]}"
+      wait -n "${pids[@]}" || failed=1
       running=()
       for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && running+=("$p"); done
       pids=("${running[@]}")
     fi
   done
 done
-[ "${#pids[@]}" -eq 0 ] || wait "${pids[@]}"
+for p in "${pids[@]}"; do wait "$p" || failed=1; done
 join() { local IFS=,; echo "$*"; }
 # `row NAME ALGO SUFFIX`: a row NAME of the runs ALGO-s* that have an evaluation
 # eval-SPLIT-SUFFIX (runs without one, such as priors given by V2_PRIOR, are left out).
@@ -106,3 +109,7 @@ for split in "${splits[@]}"; do
     "Image-only servo=$root/servo-$split" "${rows[@]}" "${compare[@]}"
   unset have
 done
+if [ "$failed" -ne 0 ]; then
+  echo "v2_results: a training or evaluation job failed; see the run logs in $root" >&2
+  exit 1
+fi
