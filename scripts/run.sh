@@ -2,9 +2,9 @@
 # The main job (README): build, generate the synthetic benchmark v2 (195 scenes: 80 train, the
 # paper-shaped 15 test and 100 test-large), print its Table I, start the server, train ILLC with
 # the cpu preset (a BC prior on the expert's paths, 32 closed-loop SPTA rounds, then PPO against
-# AIRL) and the BC baseline (SPTA@32x and DART's noisy-expert states), evaluate them, ILLC's BC and closed-loop priors, the
-# expert, random and the image-only servo on both unseen test splits, and print the results
-# tables. ILLC's training takes ≈ 17.5 min alone on the 2-core VM (docs/results.md, session 23,
+# AIRL) and the BC baseline (SPTA@32x and DART's noisy-expert states), evaluate them, ILLC's BC
+# and closed-loop priors, the expert, random and the image-only servo on both unseen test splits,
+# and print the results tables. ILLC's training takes ≈ 17.5 min alone on the 2-core VM (docs/results.md, session 23,
 # a seed-4 run's timestamps), the BC baseline ≈ 7.5 min more (≈ 4.5 before DART, whose states
 # made it 1.65× longer in session 25's runs); the evaluations add ≈ 5 min plus the baselines.
 set -euo pipefail

@@ -241,21 +241,22 @@ class Config:
         return self.closed_loop_rounds > 0 and (self.algo == "illc" or bool(self.prior))
 
     @property
+    def rounds_replace_offline(self) -> bool:
+        """Whether the closed-loop rounds replace the offline augmentation (SPTA paths and DART's
+        states): the run refines its prior and sets ``closed_loop_offline_spta`` (≥ 0)."""
+        return self.refines_prior and self.closed_loop_offline_spta >= 0
+
+    @property
     def demo_spta_rate(self) -> int:
         """SPTA paths per training scene in this run's demonstrations: ``closed_loop_offline_spta``
-        when the run refines its prior and that is set (≥ 0), else ``spta_rate``."""
-        if self.refines_prior and self.closed_loop_offline_spta >= 0:
-            return self.closed_loop_offline_spta
-        return self.spta_rate
+        where the rounds replace the offline augmentation, else ``spta_rate``."""
+        return self.closed_loop_offline_spta if self.rounds_replace_offline else self.spta_rate
 
     @property
     def demo_dart_rollouts(self) -> int:
         """DART rollouts in this run's BC data: none where the closed-loop rounds replace the
-        offline augmentation (``closed_loop_offline_spta`` ≥ 0 in a run that refines its prior; the
-        rounds are DART's on-policy counterpart), else ``bc_dart_rollouts``."""
-        if self.refines_prior and self.closed_loop_offline_spta >= 0:
-            return 0
-        return self.bc_dart_rollouts
+        offline augmentation (they are DART's on-policy counterpart), else ``bc_dart_rollouts``."""
+        return 0 if self.rounds_replace_offline else self.bc_dart_rollouts
 
     def __post_init__(self):
         # Session 19's first runs saved mirror_average as a bool, which acted everywhere.
