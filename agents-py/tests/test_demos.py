@@ -1,6 +1,7 @@
 import subprocess
 
 import numpy as np
+import pytest
 import torch
 
 from ecmsim_agents.demos import DemoDataset
@@ -61,3 +62,23 @@ def test_files_and_protocol_give_the_same_demonstrations(scene_set, client, tmp_
         files.rgb[:2], files.depth[:2], files.action[:2], files.scenes[:1] * 2, files.goal[:2]
     )
     assert len(with_added.expert_paths()) == len(paths), "added states (demo -1) are not the expert's"
+
+    # Blocks (DART's rollouts, one at a time) store what one concatenated addition stores, depth
+    # with or without its channel axis; a count the blocks do not fill, or a missing goal, is refused.
+    k = 5
+    block = lambda lo, hi, d: {  # noqa: E731
+        "rgb": files.rgb[lo:hi], "depth": d[lo:hi], "action": files.action[lo:hi],
+        "scene": [files.scenes[-1]] * (hi - lo), "goal": files.goal[lo:hi],
+    }  # fmt: skip
+    whole = files.with_states(**block(0, k, files.depth))
+    parts = files.with_state_blocks(iter([block(0, 2, files.depth[..., 0]), block(2, k, files.depth)]), k)
+    for key in ("rgb", "depth", "obs", "next_obs", "action", "done", "scene", "demo", "step", "goal"):
+        assert torch.equal(getattr(parts, key), getattr(whole, key)), key
+    assert parts.scenes == whole.scenes and len(parts) == len(files) + k
+    assert torch.equal(parts[len(files) + 3]["rgb"], files.rgb[3]) and int(parts.demo[-1]) == -1
+    with pytest.raises(ValueError, match="4 states added where 5 were announced"):
+        files.with_state_blocks([block(0, 4, files.depth)], k)
+    with pytest.raises(ValueError, match="more than the 3 states"):
+        files.with_state_blocks([block(0, 2, files.depth), block(2, 4, files.depth)], 3)
+    with pytest.raises(ValueError, match="goal labels"):
+        files.with_state_blocks([{**block(0, k, files.depth), "goal": None}], k)

@@ -9,7 +9,7 @@ import torch
 from ecmsim_agents.demos import DemoDataset, goal_action
 from ecmsim_agents.illc import train as train_module
 from ecmsim_agents.illc.cli import main
-from ecmsim_agents.illc.dagger import dart_states
+from ecmsim_agents.illc.dagger import dart_rollouts
 from ecmsim_agents.illc.evaluate import evaluate, expert_policy, net_policy, random_policy_factory
 from ecmsim_agents.illc.presets import preset
 from ecmsim_agents.illc.train import load_policy, train, validation_split
@@ -273,14 +273,22 @@ def test_dart_states_are_the_noisy_experts_and_feed_bc_alone(client, tmp_path):
     cfg = replace(preset("tiny"), bc_dart_rollouts=2, bc_dart_noise=0.0)
     scenes = client.info()["splits"]["train"]
     goal_pose = DemoDataset.from_server(client, split="train", rate=0, width=16, height=16).goal_pose
-    clean = dart_states(client, cfg, scenes, goal_pose)
+
+    def dart_states(cfg):
+        rollouts = list(dart_rollouts(client, cfg, scenes, goal_pose))
+        assert len(rollouts) == cfg.bc_dart_rollouts
+        return {
+            k: np.concatenate([r[k] for r in rollouts]) for k in ("rgb", "depth", "action", "policy_action", "goal")
+        } | {"scene": [s for r in rollouts for s in r["scene"]]}
+
+    clean = dart_states(cfg)
     n = 2 * cfg.num_envs * cfg.rollout_steps
     assert clean["rgb"].shape[0] == clean["depth"].shape[0] == clean["goal"].shape[0] == len(clean["scene"]) == n
     np.testing.assert_allclose(clean["policy_action"], np.clip(clean["action"], -1, 1), atol=1e-6)
-    noisy = dart_states(client, replace(cfg, bc_dart_noise=0.5), scenes, goal_pose)
+    noisy = dart_states(replace(cfg, bc_dart_noise=0.5))
     diff = noisy["policy_action"] - noisy["action"]
     assert 0.3 < np.abs(diff).mean() < 0.5 and np.abs(noisy["policy_action"]).max() <= 1.0
-    again = dart_states(client, replace(cfg, bc_dart_noise=0.5), scenes, goal_pose)
+    again = dart_states(replace(cfg, bc_dart_noise=0.5))
     assert np.array_equal(again["rgb"], noisy["rgb"]) and np.array_equal(again["action"], noisy["action"])
     # In a BC run: the log counts them; the rounds' data (here DAgger alone) does not hold them.
     lines: list[str] = []

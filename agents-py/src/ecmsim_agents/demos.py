@@ -11,6 +11,7 @@ goal) relative to the state's camera, as an action (``goal_action``).
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -196,28 +197,59 @@ class DemoDataset(Dataset):
         """A copy with single states added, each with its action label (DAgger's: states the
         policy visited, labelled by the expert). Each is a transition to itself, not ``done``,
         ``demo`` = −1. ``scene`` names them (new names are added); ``goal`` labels them where
-        this dataset has goal labels."""
-        if (self.goal is None) != (goal is None):
-            raise ValueError("added states need goal labels exactly when the dataset has them")
-        if (self.depth is None) != (depth is None):
-            raise ValueError("added states need depth exactly when the dataset has it")
-        names = list(self.scenes) + [s for s in dict.fromkeys(scene) if s not in self.scenes]
-        k, s0 = len(action), int(self.rgb.shape[0])
-        idx = torch.arange(s0, s0 + k)
-        rgb = torch.cat([self.rgb, torch.as_tensor(rgb)])
-        dep = None if depth is None else torch.cat([self.depth.reshape(s0, -1), torch.as_tensor(depth).reshape(k, -1)])
+        this dataset has goal labels; ``depth`` is ``[K, H, W]`` or ``[K, H, W, 1]``."""
+        block = {"rgb": rgb, "depth": depth, "action": action, "scene": scene, "goal": goal}
+        return self.with_state_blocks([block], len(action))
+
+    def with_state_blocks(self, blocks: Iterable[dict], count: int) -> "DemoDataset":
+        """:meth:`with_states` for ``count`` states that arrive in blocks (dicts with its
+        arguments as keys; DART's rollouts, one at a time). The states are written into storage
+        allocated once, so that an addition costs its own size once, not the copies of
+        concatenating it first; a generator of blocks is never held whole. Raises ValueError when
+        the blocks hold other than ``count`` states, or lack (or add) depth or goal labels the
+        dataset has (or lacks)."""
+        s0 = int(self.rgb.shape[0])
+        rgb = torch.empty((s0 + count, *self.rgb.shape[1:]), dtype=self.rgb.dtype)
+        rgb[:s0] = self.rgb
+        dep = None
+        if self.depth is not None:
+            dep = torch.empty((s0 + count, *self.depth.shape[1:]), dtype=torch.float32)
+            dep[:s0] = self.depth
+        actions, names, goals, k = [], [], [], 0
+        for block in blocks:
+            if (self.goal is None) != (block.get("goal") is None):
+                raise ValueError("added states need goal labels exactly when the dataset has them")
+            if (self.depth is None) != (block.get("depth") is None):
+                raise ValueError("added states need depth exactly when the dataset has it")
+            n = len(block["action"])
+            if k + n > count:
+                raise ValueError(f"more than the {count} states announced were added")
+            rgb[s0 + k : s0 + k + n] = torch.as_tensor(block["rgb"])
+            if dep is not None:
+                dep[s0 + k : s0 + k + n] = torch.as_tensor(block["depth"], dtype=torch.float32).reshape(
+                    n, *dep.shape[1:]
+                )
+            actions.append(torch.as_tensor(block["action"], dtype=torch.float32).reshape(n, -1))
+            names.extend(block["scene"])
+            if self.goal is not None:
+                goals.append(torch.as_tensor(block["goal"], dtype=torch.float32).reshape(n, -1))
+            k += n
+        if k != count:
+            raise ValueError(f"{k} states added where {count} were announced")
+        scenes = list(self.scenes) + [s for s in dict.fromkeys(names) if s not in self.scenes]
+        idx, position = torch.arange(s0, s0 + count), {s: i for i, s in enumerate(scenes)}
         return DemoDataset(
             rgb,
-            None if dep is None else dep.reshape(*rgb.shape[:3], 1),
+            dep,
             torch.cat([self.obs, idx]),
             torch.cat([self.next_obs, idx]),
-            torch.cat([self.action, torch.as_tensor(action, dtype=torch.float32)]),
-            torch.cat([self.done, torch.zeros(k, dtype=torch.bool)]),
-            torch.cat([self.scene, torch.tensor([names.index(s) for s in scene], dtype=torch.int64)]),
-            torch.cat([self.demo, torch.full((k,), -1, dtype=torch.int64)]),
-            torch.cat([self.step, torch.zeros(k, dtype=torch.int64)]),
-            names,
-            None if goal is None else torch.cat([self.goal, torch.as_tensor(goal, dtype=torch.float32)]),
+            torch.cat([self.action, *actions]),
+            torch.cat([self.done, torch.zeros(count, dtype=torch.bool)]),
+            torch.cat([self.scene, torch.tensor([position[s] for s in names], dtype=torch.int64)]),
+            torch.cat([self.demo, torch.full((count,), -1, dtype=torch.int64)]),
+            torch.cat([self.step, torch.zeros(count, dtype=torch.int64)]),
+            scenes,
+            None if self.goal is None else torch.cat([self.goal, *goals]),
             self.goal_pose,
         )
 

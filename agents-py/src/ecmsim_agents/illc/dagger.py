@@ -18,7 +18,7 @@ validation function the best round is kept (the prior counts as round 0); with
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import torch
@@ -86,18 +86,14 @@ def collect(
     }
 
 
-def dart_states(client: Client, cfg: Config, scenes: list[str], goal_pose: dict | None) -> dict:
+def dart_rollouts(client: Client, cfg: Config, scenes: list[str], goal_pose: dict | None) -> Iterator[dict]:
     """``cfg.demo_dart_rollouts`` rollouts of the noisy expert (:func:`collect` without a net, noise
-    ``cfg.bc_dart_noise``) on ``scenes``, concatenated: DART's data for BC. Their seeds are apart
-    from the rounds' (``seed · 1000 + round``), so no rollout repeats a round's starts."""
-    parts = [
-        collect(client, None, cfg, scenes, 10**6 + cfg.seed * 1000 + k, goal_pose, cfg.bc_dart_noise)
-        for k in range(cfg.demo_dart_rollouts)
-    ]
-    out = {"scene": [n for p in parts for n in p["scene"]]}
-    for key in ("rgb", "depth", "action", "policy_action", "goal"):
-        out[key] = None if parts[0][key] is None else np.concatenate([p[key] for p in parts])
-    return out
+    ``cfg.bc_dart_noise``) on ``scenes``, one at a time as they are run (for
+    ``DemoDataset.with_state_blocks``, which stores them without concatenating them): DART's data
+    for BC. Their seeds are apart from the rounds' (``seed · 1000 + round``), so no rollout
+    repeats a round's starts."""
+    for k in range(cfg.demo_dart_rollouts):
+        yield collect(client, None, cfg, scenes, 10**6 + cfg.seed * 1000 + k, goal_pose, cfg.bc_dart_noise)
 
 
 def check_settings(cfg: Config, rounds: int) -> None:
@@ -166,8 +162,9 @@ def train_dagger(
     for r in range(1, rounds + 1):
         new = collect(client, net, cfg, scenes, cfg.seed * 1000 + r, demos.goal_pose if use_goal else None)
         gap = float(np.abs(new["policy_action"] - new["action"]).mean())
-        depth = None if new["depth"] is None else new["depth"][..., None]
-        data = data.with_states(new["rgb"], depth, new["action"], new["scene"], new["goal"] if use_goal else None)
+        data = data.with_states(
+            new["rgb"], new["depth"], new["action"], new["scene"], new["goal"] if use_goal else None
+        )
         hist = train_bc(
             net, data, cfg.dagger_epochs, cfg.bc_lr, cfg.batch_size, None, mirror=cfg.bc_mirror, jitter=cfg.bc_jitter,
             loss=cfg.bc_loss, goal_coef=cfg.bc_goal_coef, weight_decay=cfg.bc_weight_decay,

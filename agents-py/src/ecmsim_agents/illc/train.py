@@ -34,7 +34,7 @@ from .adversarial import (
     update_discriminator,
 )
 from .bc import AVERAGES, bc_loss, train_bc
-from .dagger import LabelledStates, check_settings, dart_states, expert_labelled, train_dagger
+from .dagger import LabelledStates, check_settings, dart_rollouts, expert_labelled, train_dagger
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic, freeze
 from .ppo import collector_policy, ppo_update, set_advantages
@@ -166,18 +166,24 @@ def load_demos(client: Client, cfg: Config) -> DemoDataset:
 
 def with_dart(client: Client, cfg: Config, demos: DemoDataset, scenes: list[str], log) -> DemoDataset:
     """BC's data: ``demos`` plus ``cfg.demo_dart_rollouts`` rollouts of the noisy expert on
-    ``scenes`` (DART; ``dagger.dart_states``), goal-labelled when ``demos`` is."""
+    ``scenes`` (DART; ``dagger.dart_rollouts``), goal-labelled when ``demos`` is."""
     if cfg.demo_dart_rollouts == 0:
         return demos
-    t0 = time.monotonic()
-    new = dart_states(client, cfg, scenes, demos.goal_pose if demos.goal is not None else None)
-    depth = None if new["depth"] is None else new["depth"][..., None]
-    noise = float(np.abs(new["policy_action"] - new["action"]).mean())
+    t0, gap = time.monotonic(), [0.0]
+
+    def measured(rollouts):
+        for r in rollouts:
+            gap[0] += float(np.abs(r["policy_action"] - r["action"]).sum())
+            yield r
+
+    count = cfg.demo_dart_rollouts * cfg.num_envs * cfg.rollout_steps
+    rollouts = dart_rollouts(client, cfg, scenes, demos.goal_pose if demos.goal is not None else None)
+    out = demos.with_state_blocks(measured(rollouts), count)
     log(
-        f"DART: {len(new['action'])} states of the expert acting with noise {cfg.bc_dart_noise} "
-        f"(mean |acted − expert| {noise:.3f}; {time.monotonic() - t0:.1f} s)"
+        f"DART: {count} states of the expert acting with noise {cfg.bc_dart_noise} "
+        f"(mean |acted − expert| {gap[0] / (6 * count):.3f}; {time.monotonic() - t0:.1f} s)"
     )
-    return demos.with_states(new["rgb"], depth, new["action"], new["scene"], new["goal"])
+    return out
 
 
 def train(
