@@ -293,10 +293,11 @@ PRESETS: dict[str, Config] = {
         bc_jitter=0.2,
         mirror_average="eval",  # the same weights +6.3 points on test-large, 4 seeds (docs/results.md, session 19)
         bc_weight_decay=0.01,
-        # Session 25: DART's states (the expert acting with noise) in BC's data, +5.4 [1.5, 9.3]
-        # points on test-large over 5 seeds (docs/results.md, "BC with DART"). ILLC's prior has none:
-        # its rounds replace the offline augmentation (Config.demo_dart_rollouts).
-        bc_dart_rollouts=16,
+        # Sessions 25–26: DART's states (the expert acting with noise) in BC's data: 16 rollouts
+        # +5.4 [1.5, 9.3] points on test-large over 5 seeds, 32 a further +11.4 [7.2, 15.7]
+        # (docs/results.md, "BC with DART"). ILLC's prior has none: its rounds replace the
+        # offline augmentation (Config.demo_dart_rollouts).
+        bc_dart_rollouts=32,
         bc_dart_noise=0.25,
         val_scenes=8,
         val_episodes=20,
