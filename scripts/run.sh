@@ -5,8 +5,9 @@
 # AIRL) and the BC baseline (SPTA@32x and DART's noisy-expert states), evaluate them, ILLC's BC
 # and closed-loop priors, the expert, random and the image-only servo on both unseen test splits,
 # and print the results tables. ILLC's training takes ≈ 17.5 min alone on the 2-core VM (docs/results.md, session 23,
-# a seed-4 run's timestamps), the BC baseline ≈ 7.5 min more (≈ 4.5 before DART, whose states
-# made it 1.65× longer in session 25's runs); the evaluations add ≈ 5 min plus the baselines.
+# a seed-4 run's timestamps), the BC baseline ≈ 19 min more and ≈ 6.4 GB (≈ 4.5 min before DART,
+# whose 64 rollouts make its data and its run ≈ 4× as long: docs/results.md, session 26; not
+# timed alone); the evaluations add ≈ 5 min plus the baselines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh

@@ -452,7 +452,7 @@ def test_demo_spta_rate_follows_whether_rounds_refine_the_prior():
     assert replace(cpu, algo="illc", closed_loop_offline_spta=-1).demo_spta_rate == 32
     assert replace(cpu, algo="illc", closed_loop_offline_spta=8).demo_spta_rate == 8
     # DART's states follow the offline augmentation: the rounds replace both.
-    assert (cpu.bc_dart_rollouts, cpu.bc_dart_noise, preset("paper").bc_dart_rollouts) == (32, 0.25, 0)
+    assert (cpu.bc_dart_rollouts, cpu.bc_dart_noise, preset("paper").bc_dart_rollouts) == (64, 0.25, 0)
     assert replace(cpu, algo="illc").demo_dart_rollouts == 0
     assert replace(cpu, algo="bc").demo_dart_rollouts == cpu.bc_dart_rollouts
     assert replace(cpu, algo="illc", closed_loop_offline_spta=-1).demo_dart_rollouts == cpu.bc_dart_rollouts

@@ -293,11 +293,12 @@ PRESETS: dict[str, Config] = {
         bc_jitter=0.2,
         mirror_average="eval",  # the same weights +6.3 points on test-large, 4 seeds (docs/results.md, session 19)
         bc_weight_decay=0.01,
-        # Sessions 25–26: DART's states (the expert acting with noise) in BC's data: 16 rollouts
-        # +5.4 [1.5, 9.3] points on test-large over 5 seeds, 32 a further +11.4 [7.2, 15.7]
-        # (docs/results.md, "BC with DART"). ILLC's prior has none: its rounds replace the
-        # offline augmentation (Config.demo_dart_rollouts).
-        bc_dart_rollouts=32,
+        # Sessions 25–26: DART's states (the expert acting with noise) in BC's data, each doubling
+        # a gain on test-large over 5 seeds: 16 rollouts +5.4 [1.5, 9.3] points, 32 a further
+        # +11.4 [7.2, 15.7], 64 a further +15.9 [10.9, 20.9], to 55.6 % (docs/results.md, "more
+        # DART states"). ILLC's prior has none: its rounds replace the offline augmentation
+        # (Config.demo_dart_rollouts).
+        bc_dart_rollouts=64,
         bc_dart_noise=0.25,
         val_scenes=8,
         val_episodes=20,
