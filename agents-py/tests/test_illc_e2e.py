@@ -9,7 +9,7 @@ import torch
 from ecmsim_agents.demos import DemoDataset, goal_action
 from ecmsim_agents.illc import train as train_module
 from ecmsim_agents.illc.cli import main
-from ecmsim_agents.illc.dagger import dart_rollouts
+from ecmsim_agents.illc.dagger import collect_size, dart_rollouts, dart_state_count
 from ecmsim_agents.illc.evaluate import evaluate, expert_policy, net_policy, random_policy_factory
 from ecmsim_agents.illc.presets import preset
 from ecmsim_agents.illc.train import load_policy, train, validation_split
@@ -282,7 +282,8 @@ def test_dart_states_are_the_noisy_experts_and_feed_bc_alone(client, tmp_path):
         } | {"scene": [s for r in rollouts for s in r["scene"]]}
 
     clean = dart_states(cfg)
-    n = 2 * cfg.num_envs * cfg.rollout_steps
+    n = dart_state_count(cfg)
+    assert n == 2 * cfg.num_envs * cfg.rollout_steps
     assert clean["rgb"].shape[0] == clean["depth"].shape[0] == clean["goal"].shape[0] == len(clean["scene"]) == n
     np.testing.assert_allclose(clean["policy_action"], np.clip(clean["action"], -1, 1), atol=1e-6)
     noisy = dart_states(replace(cfg, bc_dart_noise=0.5))
@@ -296,7 +297,7 @@ def test_dart_states_are_the_noisy_experts_and_feed_bc_alone(client, tmp_path):
     train(run, client, tmp_path / "dart", log=lines.append)
     text = "\n".join(lines)
     assert f"DART: {n} states of the expert acting with noise 0.5" in text
-    assert f"[dagger 1/1] {cfg.num_envs * cfg.rollout_steps} expert-labelled states" in text
+    assert f"[dagger 1/1] {collect_size(cfg)} expert-labelled states" in text
     with pytest.raises(ValueError, match="bc_dart_noise=nan"):
         train(replace(run, bc_dart_noise=float("nan")), client, tmp_path / "bad")
     with pytest.raises(ValueError, match="bc_dart_rollouts=-1"):

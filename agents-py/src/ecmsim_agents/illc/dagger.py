@@ -34,6 +34,11 @@ from .nets import ActorCritic
 from .presets import Config
 
 
+def collect_size(cfg: Config) -> int:
+    """How many states one :func:`collect` returns: ``cfg.num_envs × cfg.rollout_steps``."""
+    return cfg.num_envs * cfg.rollout_steps
+
+
 def collect(
     client: Client,
     net: ActorCritic | None,
@@ -43,7 +48,7 @@ def collect(
     goal_pose: dict | None,
     noise: float = 0.0,
 ) -> dict:
-    """``cfg.num_envs × cfg.rollout_steps`` states visited by the deterministic policy (episodes
+    """:func:`collect_size` states visited by the deterministic policy (episodes
     restart as they end), each with the expert's action there: ``rgb``, ``depth`` (or None),
     ``action``, ``policy_action`` (what the policy did there), ``scene`` (names) and, with
     ``goal_pose``, ``goal``. With ``net`` None the expert itself acts, its action plus Gaussian
@@ -91,9 +96,14 @@ def dart_rollouts(client: Client, cfg: Config, scenes: list[str], goal_pose: dic
     ``cfg.bc_dart_noise``) on ``scenes``, one at a time as they are run (for
     ``DemoDataset.with_state_blocks``, which stores them without concatenating them): DART's data
     for BC. Their seeds are apart from the rounds' (``seed · 1000 + round``), so no rollout
-    repeats a round's starts."""
+    repeats a round's starts. They hold :func:`dart_state_count` states in all."""
     for k in range(cfg.demo_dart_rollouts):
         yield collect(client, None, cfg, scenes, 10**6 + cfg.seed * 1000 + k, goal_pose, cfg.bc_dart_noise)
+
+
+def dart_state_count(cfg: Config) -> int:
+    """How many states :func:`dart_rollouts` yields in all."""
+    return cfg.demo_dart_rollouts * collect_size(cfg)
 
 
 def check_settings(cfg: Config, rounds: int) -> None:

@@ -34,7 +34,14 @@ from .adversarial import (
     update_discriminator,
 )
 from .bc import AVERAGES, bc_loss, train_bc
-from .dagger import LabelledStates, check_settings, dart_rollouts, expert_labelled, train_dagger
+from .dagger import (
+    LabelledStates,
+    check_settings,
+    dart_rollouts,
+    dart_state_count,
+    expert_labelled,
+    train_dagger,
+)
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic, freeze
 from .ppo import collector_policy, ppo_update, set_advantages
@@ -169,19 +176,20 @@ def with_dart(client: Client, cfg: Config, demos: DemoDataset, scenes: list[str]
     ``scenes`` (DART; ``dagger.dart_rollouts``), goal-labelled when ``demos`` is."""
     if cfg.demo_dart_rollouts == 0:
         return demos
-    t0, gap = time.monotonic(), [0.0]
+    t0, gap, entries = time.monotonic(), [0.0], [0]
 
     def measured(rollouts):
         for r in rollouts:
             gap[0] += float(np.abs(r["policy_action"] - r["action"]).sum())
+            entries[0] += r["action"].size
             yield r
 
-    count = cfg.demo_dart_rollouts * cfg.num_envs * cfg.rollout_steps
+    count = dart_state_count(cfg)
     rollouts = dart_rollouts(client, cfg, scenes, demos.goal_pose if demos.goal is not None else None)
     out = demos.with_state_blocks(measured(rollouts), count)
     log(
         f"DART: {count} states of the expert acting with noise {cfg.bc_dart_noise} "
-        f"(mean |acted − expert| {gap[0] / (6 * count):.3f}; {time.monotonic() - t0:.1f} s)"
+        f"(mean |acted − expert| {gap[0] / max(entries[0], 1):.3f}; {time.monotonic() - t0:.1f} s)"
     )
     return out
 
