@@ -8,6 +8,25 @@ from ecmsim_agents.demos import DemoDataset
 from ecmsim_agents.server import find_ecmsim
 
 
+class _MorePathsWithObservations:
+    """A real client that asks for one more SPTA path per scene when the observations come: the
+    server's demonstrations as if they had changed between from_server's two passes."""
+
+    def __init__(self, client):
+        self.client = client
+
+    def demos(self, **request):
+        if request.get("observations"):
+            request = {**request, "rate": request["rate"] + 1}
+        return self.client.demos(**request)
+
+
+def test_demonstrations_that_change_between_the_passes_are_refused(client):
+    changing = _MorePathsWithObservations(client)
+    with pytest.raises(RuntimeError, match="changed while they were downloaded"):
+        DemoDataset.from_server(changing, split="test", rate=2, seed=3, width=32, height=24, page=4)
+
+
 def test_files_and_protocol_give_the_same_demonstrations(scene_set, client, tmp_path):
     out = tmp_path / "demos"
     subprocess.run(
@@ -41,6 +60,9 @@ def test_files_and_protocol_give_the_same_demonstrations(scene_set, client, tmp_
     a, b = files[5], wire[5]
     assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["next_rgb"], b["next_rgb"])
     assert torch.allclose(a["depth"], b["depth"])
+    # Every state, stored in place page by page (from_server's one allocation).
+    assert torch.equal(files.rgb, wire.rgb) and torch.equal(files.depth, wire.depth)
+    assert torch.equal(files.obs, wire.obs) and torch.equal(files.next_obs, wire.next_obs)
     assert int(files.done.sum()) == 2 * 3, "2 scenes × (expert + 2 SPTA paths)"
 
     loader = torch.utils.data.DataLoader(files, batch_size=8, shuffle=True)

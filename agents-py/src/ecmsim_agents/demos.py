@@ -11,7 +11,7 @@ goal) relative to the state's camera, as an action (``goal_action``).
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +52,19 @@ def _goal_labels(state_pose: np.ndarray, obs: np.ndarray, next_obs: np.ndarray, 
         rows = np.flatnonzero(goal_state == g)
         out[rows] = goal_action(np.concatenate([state_pose[obs[rows]], state_pose[g][None]]))[:-1]
     return out
+
+
+def _pages(client: Client, page: int, **request) -> Iterator[dict]:
+    """Every page of a ``demos`` request (``client.demos``), in order, until one comes back empty
+    or the total is reached."""
+    start, total = 0, None
+    while total is None or start < total:
+        p = client.demos(start=start, count=page, **request)
+        total = p["total"]
+        if not p["demos"]:
+            return
+        yield p
+        start += len(p["demos"])
 
 
 class DemoDataset(Dataset):
@@ -119,28 +132,33 @@ class DemoDataset(Dataset):
         depth: bool = True,
         page: int = 64,
     ) -> "DemoDataset":
-        """Downloads rendered demonstrations page by page over the protocol (same seeding as files)."""
+        """Downloads rendered demonstrations page by page over the protocol (same seeding as files).
+
+        A first pass without observations counts the states, so that the frames are stored once:
+        each page is copied into storage allocated for all of them, and the page is dropped
+        (the memory held is the dataset plus one page, not the pages and their concatenation)."""
         req = {
             "split": None if scenes else split,
             "scenes": scenes,
             "rate": rate,
             "seed": seed,
-            "observations": True,
             "width": width,
             "height": height,
             "depth": "float32" if depth else "none",
         }
-        rgb, dep, obs, nxt, act, done, scn, dem, stp, names, goal = [], [], [], [], [], [], [], [], [], [], []
+        states = sum(d["poses"].shape[0] for p in _pages(client, page, observations=False, **req) for d in p["demos"])
+        rgb = np.empty((states, height, width, 3), np.uint8)
+        dep = np.empty((states, height, width, 1), np.float32) if depth else None
+        obs, nxt, act, done, scn, dem, stp, names, goal = [], [], [], [], [], [], [], [], []
         goal_pose: dict[str, np.ndarray] = {}
-        start, base, total = 0, 0, None
-        while total is None or start < total:
-            p = client.demos(start=start, count=page, **req)
-            total = p["total"]
-            if not p["demos"]:
-                break
-            rgb.append(np.array(p["rgb"]))
-            if depth:
-                dep.append(np.array(p["depth"]))
+        base = 0
+        for p in _pages(client, page, observations=True, **req):
+            n = p["rgb"].shape[0]
+            if base + n > states or n != sum(d["poses"].shape[0] for d in p["demos"]):
+                raise RuntimeError(f"the server's demonstrations changed while they were downloaded ({states} states)")
+            rgb[base : base + n] = p["rgb"]
+            if dep is not None:
+                dep[base : base + n] = p["depth"].reshape(n, height, width, 1)
             for d in p["demos"]:
                 t = d["actions"].shape[0]
                 if d["scene"] not in names:
@@ -155,10 +173,11 @@ class DemoDataset(Dataset):
                 dem.append(np.full(t, d["path"]))
                 stp.append(np.arange(t))
                 base += t + 1
-            start += len(p["demos"])
+        if base != states:
+            raise RuntimeError(f"the server's demonstrations changed while they were downloaded ({base} of {states})")
         return cls(
-            np.concatenate(rgb),
-            np.concatenate(dep) if depth else None,
+            rgb,
+            dep,
             np.concatenate(obs),
             np.concatenate(nxt),
             np.concatenate(act),
