@@ -28,6 +28,21 @@ def test_info_and_a_group_lifecycle(client):
     assert client.info()["load"]["groups"] == 0, "the context manager closed the group"
 
 
+def test_replies_over_shared_memory_and_over_the_socket_agree(server):
+    # Large replies come through Zenoh's shared memory on the server's host (copied out of the
+    # ZShm), and over the socket for a client without it (ZBytes.to_bytes): the same bytes.
+    results = []
+    for shm in (True, False):
+        with Client(server.endpoint, timeout=20.0, shared_memory=shm) as c:
+            with c.create_group(16, split="train", width=160, height=128, seed=5) as g:
+                g.reset()
+                results.append(g.step(np.full((16, 6), 0.25, np.float32)))
+    a, b = results
+    assert a.rgb.nbytes + a.depth.nbytes > 2_000_000, "a reply big enough to travel by shared memory"
+    assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)
+    assert np.array_equal(a.reward, b.reward) and np.array_equal(a.info["pose"], b.info["pose"])
+
+
 def test_server_errors_carry_code_and_message(client):
     g = client.create_group(2, width=16, height=16)
     with pytest.raises(ServerError) as e:

@@ -281,8 +281,12 @@ class Pending:
         if reply is None:
             raise NoServerError(f"no server answered {self._key}")
         if reply.ok is not None:
-            # One copy out of Zenoh: eclipse-zenoh 1.10's ZBytes/ZShm offer no buffer protocol.
-            return reply.ok.payload.to_bytes()
+            # One copy out of Zenoh: eclipse-zenoh 1.10's abi3 wheel compiles ZBytes' buffer
+            # protocol out (it needs the 3.11 limited API). bytes(ZShm) is a plain copy, where
+            # ZBytes.to_bytes zeroes its buffer first: 1.0 against 1.5 ms for a 9 MB step reply.
+            payload = reply.ok.payload
+            shm = payload.as_shm()
+            return bytes(shm) if shm is not None else payload.to_bytes()
         err = reply.err.payload.to_bytes()
         try:
             m = wire.decode(err)
