@@ -30,7 +30,8 @@ nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu
   > "$out/cpu.json"
 cat "$out/gpu.txt" "$out/wgpu.json" "$out/cpu.json"
 py=${GPU_CHECK_PYTHON:-python3}
-if [ -d .gpu/whl ]; then
+# GPU_CHECK_STAGES=1 stops after stage 1 (tests/system/test_gpu_check.py, where .gpu may exist).
+if [ -d .gpu/whl ] && [ "${GPU_CHECK_STAGES:-2}" -ge 2 ]; then
   # The wheels only where the interpreter lacks the packages (GPU_CHECK_PYTHON=.venv/bin/python here).
   if ! "$py" -c "import torchrl, tensordict, gymnasium, zenoh, rliable" 2> /dev/null; then
     "$py" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$work/site" \
