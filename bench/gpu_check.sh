@@ -12,6 +12,12 @@ cd "$(dirname "$0")/.."
 out=${OUT:-out/gpu_check}
 mkdir -p "$out"
 work=$(mktemp -d)
+server=
+cleanup() {
+  [ -z "$server" ] || kill "$server" 2>/dev/null || true
+  rm -rf "$work"
+}
+trap cleanup EXIT
 bin=${ECMSIM_BIN:-.gpu/ecmsim}
 [ -x "$bin" ] || { echo "gpu_check: no $bin: run bench/gpu_pack.sh first and carry .gpu" >&2; exit 2; }
 if ! ldconfig -p | grep -q libvulkan.so.1; then
@@ -41,7 +47,6 @@ if [ -d .gpu/whl ] && [ "${GPU_CHECK_STAGES:-2}" -ge 2 ]; then
   ep=tcp/127.0.0.1:7499
   "$bin" serve --scenes "$work/scenes" --listen "$ep" --renderer auto 2> "$out/serve.log" &
   server=$!
-  trap 'kill $server 2>/dev/null || true' EXIT
   for _ in $(seq 150); do "$bin" servers --connect "$ep" --min 1 > /dev/null 2>&1 && break; sleep 0.2; done
   illc=("$py" -m ecmsim_agents.illc.cli)
   { time "${illc[@]}" train --algo illc --preset paper --seed 0 --server "$ep" --out "$work/paper-run" \
