@@ -4,10 +4,10 @@
 # the cpu preset (a BC prior on the expert's paths, 32 closed-loop SPTA rounds, then PPO against
 # AIRL) and the BC baseline (SPTA@32x and DART's noisy-expert states), evaluate them, ILLC's BC
 # and closed-loop priors, the expert, random and the image-only servo on both unseen test splits,
-# and print the results tables. ILLC's training takes ≈ 17.5 min alone on the 2-core VM (docs/results.md, session 23,
-# a seed-4 run's timestamps), the BC baseline ≈ 19 min more and ≈ 6.4 GB (≈ 4.5 min before DART,
-# whose 64 rollouts make its data and its run ≈ 4× as long: docs/results.md, session 26; not
-# timed alone); the evaluations add ≈ 5 min plus the baselines.
+# and print the results tables. Timed alone on the 2-core VM (session 27, this script's seed-0 run):
+# ILLC's training 18 min, the BC baseline 21 min more and ≈ 5.5 GB resident (≈ 4.5 min before
+# DART, whose 64 rollouts make its data and its run ≈ 4× as long: docs/results.md, session 26),
+# the evaluations ≈ 10 min.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
