@@ -6,7 +6,7 @@ use common::ServerProcess;
 use ecmsim::client::{Client, ClientError};
 use protocol::{Autoreset, CreateGroup, DType, DepthEncoding, ErrorCode, Reset, StepReply};
 
-fn group(c: &Client, envs: u32, seed: u64, autoreset: Autoreset) -> protocol::GroupCreated {
+fn group(c: &Client, envs: u64, seed: u64, autoreset: Autoreset) -> protocol::GroupCreated {
     c.create(&CreateGroup {
         num_envs: envs,
         split: Some("train".into()),
@@ -189,7 +189,7 @@ fn expert_succeeds_and_autoreset_modes_behave() {
 }
 
 /// Observations and poses of 4 steps from seed 11 with fixed actions.
-fn trace(c: &Client, envs: u32) -> Vec<(Vec<u8>, Vec<u8>, Vec<f64>)> {
+fn trace(c: &Client, envs: u64) -> Vec<(Vec<u8>, Vec<u8>, Vec<f64>)> {
     let g = group(c, envs, 11, Autoreset::NextStep).group;
     let mut out = Vec::new();
     let p = reset_all(c, g);

@@ -27,7 +27,7 @@ fn message(r: Result<impl Sized, ClientError>) -> String {
     }
 }
 
-fn group(c: &Client, envs: u32, seed: u64, autoreset: Autoreset) -> u64 {
+fn group(c: &Client, envs: u64, seed: u64, autoreset: Autoreset) -> u64 {
     c.create(&CreateGroup {
         client_id: c.id().into(),
         num_envs: envs,

@@ -19,7 +19,7 @@ fn code(r: Result<impl Sized, ClientError>) -> ErrorCode {
     }
 }
 
-fn small_group(c: &Client, envs: u32) -> u64 {
+fn small_group(c: &Client, envs: u64) -> u64 {
     let g = c
         .create(&CreateGroup {
             num_envs: envs,
@@ -170,6 +170,124 @@ fn every_bad_input_gets_a_typed_error() {
     // And the server still serves.
     let g = small_group(&c, 2);
     c.step(g, &[0.1; 12]).expect("a good step after all that");
+}
+
+/// A request map of `fields` (already encoded values) whose last field is `levels` of maps,
+/// arrays or both around a 0, built without recursion.
+fn deep_request(fields: &[(&str, Vec<u8>)], deep_field: &str, levels: usize, kind: &str) -> Vec<u8> {
+    let key = |v: &mut Vec<u8>, k: &str| {
+        v.push(0xa0 | k.len() as u8);
+        v.extend_from_slice(k.as_bytes());
+    };
+    let mut v = vec![0x80 | (fields.len() + 1) as u8];
+    for (k, value) in fields {
+        key(&mut v, k);
+        v.extend_from_slice(value);
+    }
+    key(&mut v, deep_field);
+    for level in 0..levels {
+        let map = kind == "maps" || (kind == "mixed" && level % 2 == 0);
+        v.extend_from_slice(if map { &[0x81, 0xa1, b'k'][..] } else { &[0x91][..] });
+    }
+    v.push(0x00);
+    v
+}
+
+#[test]
+fn deep_nesting_is_malformed_through_every_method_and_harms_no_one() {
+    let server = ServerProcess::start(&[]);
+    let c = server.client();
+    let g = small_group(&c, 2);
+    let before = poses(&c, g);
+    let id = [&[0xa0 | c.id().len() as u8][..], c.id().as_bytes()].concat();
+    let group = [&[0xcf][..], &g.to_be_bytes()].concat();
+    let create = [("client_id", id), ("num_envs", vec![0x01])];
+    let step = [("group", group)];
+    let demos = [
+        ("rate", vec![0x00]),
+        ("seed", vec![0x00]),
+        ("start", vec![0x00]),
+        ("count", vec![0x01]),
+    ];
+    let methods = [
+        ("create", &create[..], "scenes"),
+        ("step", &step[..], "actions"),
+        ("demos", &demos[..], "split"),
+    ];
+    for (method, fields, field) in methods {
+        for kind in ["maps", "arrays", "mixed"] {
+            for levels in [1_000, 10_000, 100_000, 1_000_000] {
+                match c.call_raw(method, deep_request(fields, field, levels, kind)) {
+                    Err(ClientError::Server(e)) => assert!(
+                        e.code == ErrorCode::Malformed && e.message.contains("nesting deeper than 64"),
+                        "{method} {kind} {levels}: {e}"
+                    ),
+                    other => panic!("{method} {kind} {levels}: {:?}", other.map(|p| p.bytes().len())),
+                }
+            }
+        }
+    }
+    // Nothing moved, and the server still serves.
+    assert_eq!(poses(&c, g), before);
+    c.step(g, &[0.1; 12]).expect("a good step after all that");
+    let mut server = server;
+    assert!(server.alive());
+}
+
+#[test]
+fn positional_tensors_and_integers_at_any_value_get_the_spec_codes() {
+    let server = ServerProcess::start(&[]);
+    let c = server.client();
+    let g = small_group(&c, 2);
+    // {"group": g, "actions": ["float32", [2, 6], bin(48)]}: a tensor by position.
+    let mut step = vec![0x82, 0xa5];
+    step.extend_from_slice(b"group");
+    step.push(0xcf);
+    step.extend_from_slice(&g.to_be_bytes());
+    step.extend_from_slice(&[0xa7, b'a', b'c', b't', b'i', b'o', b'n', b's', 0x93, 0xa7]);
+    step.extend_from_slice(b"float32");
+    step.extend_from_slice(&[0x92, 0x02, 0x06, 0xc4, 48]);
+    step.extend_from_slice(&[0; 48]);
+    let e = match c.call_raw("step", step) {
+        Err(ClientError::Server(e)) => e,
+        other => panic!(
+            "a positional tensor was accepted: {:?}",
+            other.map(|p| p.bytes().len())
+        ),
+    };
+    assert_eq!(e.code, ErrorCode::Malformed, "{e}");
+    assert!(e.message.contains("tensor as a map"), "{e}");
+
+    let demos = |start: u64, count: u64| {
+        c.demos(&protocol::DemosRequest {
+            split: Some("test".into()),
+            start,
+            count,
+            ..Default::default()
+        })
+    };
+    assert_eq!(code(demos(0, u64::MAX)), ErrorCode::LimitExceeded);
+    assert_eq!(code(demos(0, u64::from(u32::MAX) + 1)), ErrorCode::LimitExceeded);
+    for start in [u64::from(u32::MAX) + 1, u64::MAX] {
+        let page = demos(start, 1).expect("a page past the end");
+        let r: protocol::DemosReply<'_> = page.decode().unwrap();
+        assert!(
+            r.demos.is_empty() && r.start == start && r.total == 2,
+            "{start}: {r:?}"
+        );
+    }
+    let create = |f: &dyn Fn(&mut CreateGroup)| {
+        let mut req = CreateGroup {
+            num_envs: 1,
+            ..Default::default()
+        };
+        f(&mut req);
+        code(c.create(&req))
+    };
+    assert_eq!(create(&|r| r.num_envs = u64::MAX), ErrorCode::LimitExceeded);
+    assert_eq!(create(&|r| r.width = Some(u64::MAX)), ErrorCode::BadRequest);
+    assert_eq!(create(&|r| r.max_steps = Some(u64::MAX)), ErrorCode::BadRequest);
+    c.step(g, &[0.1; 12]).expect("the group still steps");
 }
 
 /// Random bytes, mutated valid requests and valid requests with random field values.

@@ -60,6 +60,12 @@ pub enum ProtocolError {
     /// Not a valid message of the expected type.
     #[error("malformed message: {0}")]
     Decode(#[from] rmp_serde::decode::Error),
+    /// Maps and arrays nested deeper than [`crate::MAX_NESTING`].
+    #[error(
+        "malformed message: nesting deeper than {} levels of maps and arrays",
+        crate::MAX_NESTING
+    )]
+    TooDeep,
     /// A tensor's dtype, shape or byte count is inconsistent.
     #[error("bad tensor: {0}")]
     BadTensor(String),

@@ -170,20 +170,20 @@ pub struct CreateGroup {
     /// The client's id; its liveliness token is `ecmsim/<namespace>/client/<client_id>`.
     pub client_id: String,
     /// Number of envs.
-    pub num_envs: u32,
+    pub num_envs: u64,
     /// Scene names to draw episodes from (exclusive with `split`).
     pub scenes: Option<Vec<String>>,
     /// A split name (`train`, `test`); used when `scenes` is absent. Default: all scenes.
     pub split: Option<String>,
     /// Image width (default: `info.observation.width`).
-    pub width: Option<u32>,
+    pub width: Option<u64>,
     /// Image height.
-    pub height: Option<u32>,
+    pub height: Option<u64>,
     /// Depth encoding.
     #[serde(default, deserialize_with = "nil_is_default")]
     pub depth: DepthEncoding,
     /// Steps before truncation (1..=1024).
-    pub max_steps: Option<u32>,
+    pub max_steps: Option<u64>,
     /// Success position threshold (mm).
     pub success_mm: Option<f64>,
     /// Success rotation threshold (degrees).
@@ -391,20 +391,20 @@ pub struct DemosRequest {
     /// Split name; absent with `scenes` absent = all scenes.
     pub split: Option<String>,
     /// SPTA paths per scene (0 = expert only). At most 256.
-    pub rate: u32,
+    pub rate: u64,
     /// Augmentation seed (scene k of the manifest uses `path_seed(seed, k)`, as `ecmsim demos`).
     pub seed: u64,
     /// First demonstration (scene-major: scene 0's expert, its SPTA paths, then scene 1's...).
-    pub start: u32,
+    pub start: u64,
     /// Demonstrations wanted (at most `limits.max_demos_per_request`; a page may hold fewer when
     /// its rendered frames would exceed `limits.max_reply_bytes`).
-    pub count: u32,
+    pub count: u64,
     /// Render the states (else poses and actions only).
     pub observations: bool,
     /// Image width when rendering.
-    pub width: Option<u32>,
+    pub width: Option<u64>,
     /// Image height when rendering.
-    pub height: Option<u32>,
+    pub height: Option<u64>,
     /// Depth encoding when rendering.
     #[serde(deserialize_with = "nil_is_default")]
     pub depth: DepthEncoding,
@@ -429,9 +429,9 @@ pub struct DemoRecord<'a> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DemosReply<'a> {
     /// Demonstrations the request's scenes and rate give in all.
-    pub total: u32,
+    pub total: u64,
     /// Index of the first one here.
-    pub start: u32,
+    pub start: u64,
     /// The demonstrations.
     #[serde(borrow)]
     pub demos: Vec<DemoRecord<'a>>,

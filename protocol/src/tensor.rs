@@ -1,8 +1,11 @@
 //! Typed arrays on the wire: `{dtype, shape, data}` with little-endian, C-order bytes.
 
 use std::borrow::Cow;
+use std::fmt;
+use std::marker::PhantomData;
 
-use serde::{Deserialize, Serialize};
+use serde::de::{MapAccess, Visitor, value::MapAccessDeserializer};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::ProtocolError;
 
@@ -53,8 +56,9 @@ impl DType {
 
 /// An n-dimensional array. `data` holds `shape.product() * dtype.size()` bytes, little-endian,
 /// C order (last index fastest). Borrows when it can: the server encodes straight from its
-/// buffers and a client can decode without copying the payload.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// buffers and a client can decode without copying the payload. Decodes from a map only: serde's
+/// derive would also take `[dtype, shape, data]` by position, which PROTOCOL.md §4 refuses.
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Tensor<'a> {
     /// Element type.
     pub dtype: DType,
@@ -63,6 +67,36 @@ pub struct Tensor<'a> {
     /// The elements' bytes.
     #[serde(with = "serde_bytes", borrow)]
     pub data: Cow<'a, [u8]>,
+}
+
+impl<'de: 'a, 'a> Deserialize<'de> for Tensor<'a> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        /// The map's fields, as serde's derive reads them (unknown fields ignored).
+        #[derive(Deserialize)]
+        struct Fields<'a> {
+            dtype: DType,
+            shape: Vec<u64>,
+            #[serde(with = "serde_bytes", borrow)]
+            data: Cow<'a, [u8]>,
+        }
+
+        struct MapOnly<'a>(PhantomData<&'a ()>);
+
+        impl<'de: 'a, 'a> Visitor<'de> for MapOnly<'a> {
+            type Value = Tensor<'a>;
+
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a tensor as a map {dtype, shape, data}")
+            }
+
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Tensor<'a>, A::Error> {
+                let Fields { dtype, shape, data } = Fields::deserialize(MapAccessDeserializer::new(map))?;
+                Ok(Tensor { dtype, shape, data })
+            }
+        }
+
+        d.deserialize_map(MapOnly(PhantomData))
+    }
 }
 
 macro_rules! typed {

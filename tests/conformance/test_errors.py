@@ -128,3 +128,62 @@ def test_a_passed_deadline_drops_the_request(wire, split):
     msg = {"client_id": wire.client_id, "num_envs": 1, "split": split, "width": 16, "height": 16, "timeout_ms": 0}
     assert code(wire, "create", msg) == "deadline_exceeded"
     assert wire.call("info")["load"]["groups"] <= before["groups"], "the dropped create made a group"
+
+
+def nested(levels: int, kind: str) -> bytes:
+    """``levels`` of maps (``{"k": …}``), arrays or both in turn around a 0, built without
+    recursion (msgpack's packer would refuse such depths)."""
+    wraps = [b"\x81\xa1k" if kind == "maps" or (kind == "mixed" and i % 2 == 0) else b"\x91" for i in range(levels)]
+    return b"".join(wraps) + b"\x00"
+
+
+def with_field(msg: dict, name: str, raw_value: bytes) -> bytes:
+    """``msg`` packed as a map with one more field whose value is already encoded."""
+    head = msgpack.packb({**msg, name: None})
+    assert head.endswith(b"\xc0") and len(msg) + 1 < 16
+    return head[:-1] + raw_value
+
+
+@pytest.mark.parametrize("kind", ["maps", "arrays", "mixed"])
+@pytest.mark.parametrize("levels", [64, 1_000, 10_000, 1_000_000])
+def test_nesting_deeper_than_64_is_malformed(wire, group, split, kind, levels):
+    """§2: maps and arrays nest at most 64 deep (the request's map is level 1); deeper is
+    ``malformed`` through every method, however deep, and the server keeps serving."""
+    cases = [
+        ("create", {"client_id": wire.client_id, "num_envs": 1}, "scenes"),
+        ("step", {"group": group["group"]}, "actions"),
+        ("demos", {"rate": 0, "seed": 0, "start": 0, "count": 1, "observations": False}, "split"),
+    ]
+    for method, msg, field in cases:
+        err = wire.error(method, None, raw_payload=with_field(msg, field, nested(levels, kind)))
+        assert err.code == "malformed" and "nesting deeper than 64" in err.message, (method, err)
+    zero = tensor(np.zeros((2, 6), np.float32))
+    wire.call("step", {"group": group["group"], "actions": zero})
+
+
+def test_nesting_of_64_levels_is_within_the_bound(wire):
+    """An unknown field is ignored (§2) at the deepest nesting allowed, and refused one deeper:
+    ``close`` of a group that does not exist gets past the decoder to ``unknown_group``."""
+    closing = {"group": 12345}
+    assert wire.error("close", None, raw_payload=with_field(closing, "x", nested(63, "mixed"))).code == "unknown_group"
+    assert wire.error("close", None, raw_payload=with_field(closing, "x", nested(64, "mixed"))).code == "malformed"
+
+
+def test_a_tensor_by_position_is_malformed(wire, group):
+    """§4: arrays by position are malformed, a tensor ``[dtype, shape, data]`` too."""
+    t = tensor(np.zeros((2, 6), np.float32))
+    positional = [t["dtype"], t["shape"], t["data"]]
+    assert code(wire, "step", {"group": group["group"], "actions": positional}) == "malformed"
+
+
+def test_integers_at_any_value_get_their_fields_codes(wire, split):
+    """§2: request integers are uint64; past a field's range is that field's code, not malformed."""
+    top = 2**64 - 1
+    page = {"split": split, "rate": 0, "seed": 0, "observations": False}
+    assert code(wire, "demos", {**page, "start": 0, "count": top}) == "limit_exceeded"
+    for start in (2**32, top):
+        reply = wire.call("demos", {**page, "start": start, "count": 1})
+        assert reply["demos"] == [] and reply["start"] == start
+    assert create_code(wire, num_envs=top, split=split) == "limit_exceeded"
+    assert create_code(wire, num_envs=1, split=split, width=top) == "bad_request"
+    assert code(wire, "demos", {**page, "start": -1, "count": 1}) == "malformed"

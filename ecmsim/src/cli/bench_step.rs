@@ -235,10 +235,10 @@ fn measure(
             .map(|(k, c)| {
                 s.spawn(move || -> Result<(Vec<f64>, Vec<f64>, usize)> {
                     let g = c.create(&CreateGroup {
-                        num_envs: envs,
+                        num_envs: envs.into(),
                         split: Some("train".into()),
-                        width: Some(args.width),
-                        height: Some(args.height),
+                        width: Some(args.width.into()),
+                        height: Some(args.height.into()),
                         depth,
                         seed: k as u64,
                         ..Default::default()

@@ -208,19 +208,16 @@ fn limits_of(cfg: &EpisodeConfig) -> EpisodeLimits {
 }
 
 /// Checks an image size against the limits; absent values take the defaults.
-fn image_size(server: &Server, width: Option<u32>, height: Option<u32>) -> Result<(u32, u32), ErrorReply> {
-    let w = width.unwrap_or(server.config.default_width);
-    let h = height.unwrap_or(server.config.default_height);
-    if !(8..=4096).contains(&w)
-        || !(8..=4096).contains(&h)
-        || u64::from(w) * u64::from(h) > server.config.max_pixels
-    {
+fn image_size(server: &Server, width: Option<u64>, height: Option<u64>) -> Result<(u32, u32), ErrorReply> {
+    let w = width.unwrap_or(server.config.default_width.into());
+    let h = height.unwrap_or(server.config.default_height.into());
+    if !(8..=4096).contains(&w) || !(8..=4096).contains(&h) || w * h > server.config.max_pixels {
         return Err(bad(format!(
             "image {w}x{h}: each side must be 8..=4096 px and width×height at most {}",
             server.config.max_pixels
         )));
     }
-    Ok((w, h))
+    Ok((w as u32, h as u32))
 }
 
 fn in_range(name: &str, v: f64, lo: f64, hi: f64) -> Result<f64, ErrorReply> {
@@ -236,7 +233,7 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
     if !keys::valid_chunk(&req.client_id) {
         return Err(bad("client_id must be 1..=128 characters of [A-Za-z0-9_.-]"));
     }
-    if req.num_envs == 0 || req.num_envs > c.max_envs_per_group {
+    if req.num_envs == 0 || req.num_envs > u64::from(c.max_envs_per_group) {
         return Err(ErrorReply::new(
             if req.num_envs == 0 {
                 ErrorCode::BadRequest
@@ -255,7 +252,7 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
     let (width, height) = image_size(server, req.width, req.height)?;
     // A step reply holds every env's frame (and, same-step, up to as many final frames): sized
     // here, so that no reset or step of the group can outgrow the budget.
-    let frames = req.num_envs as u64
+    let frames = req.num_envs
         * if req.autoreset == Autoreset::SameStep {
             2
         } else {
@@ -264,7 +261,7 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
     check_reply_size(
         server,
         "a step reply of this group",
-        frames * frame_bytes(width, height, req.depth) + req.num_envs as u64 * INFO_BYTES_PER_ENV,
+        frames * frame_bytes(width, height, req.depth) + req.num_envs * INFO_BYTES_PER_ENV,
     )?;
     let mut episode = EpisodeConfig::default();
     if let Some(m) = req.max_steps {
@@ -308,7 +305,7 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
     );
     Ok(enc.encode(&GroupCreated {
         group: id,
-        num_envs: req.num_envs,
+        num_envs: spec.num_envs as u32,
         scenes: spec
             .scenes
             .iter()
@@ -432,8 +429,9 @@ fn demos<E: Encoder>(
     let scenes = catalog.select(req.scenes.as_deref(), req.split.as_deref())?;
     let per_scene = 1 + req.rate as usize;
     let total = scenes.len() * per_scene;
-    let start = req.start as usize;
-    if req.count > server.config.max_demos_per_request {
+    // Any u64 is a valid `start`: one past the end gives an empty page (no overflow below).
+    let start = usize::try_from(req.start).unwrap_or(usize::MAX);
+    if req.count > u64::from(server.config.max_demos_per_request) {
         return Err(ErrorReply::new(
             ErrorCode::LimitExceeded,
             format!(
@@ -535,7 +533,7 @@ fn demos<E: Encoder>(
         None
     };
     Ok(enc.encode(&DemosReply {
-        total: total as u32,
+        total: total as u64,
         start: req.start,
         demos: records,
         obs,
