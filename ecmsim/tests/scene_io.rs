@@ -38,6 +38,7 @@ fn reads_plyfile_and_open3d_variants_identically() {
         "binary_be_double.ply",
         "open3d_double_normals.ply",
         "extra_alpha_faces.ply",
+        "meshlab_diffuse_colors.ply",
     ] {
         let p = read_ply(&fixture(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(p.positions, XYZ.to_vec(), "{name}");

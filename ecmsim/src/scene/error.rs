@@ -25,7 +25,7 @@ pub enum SceneError {
     },
     /// A required vertex property is missing (e.g. no colour).
     #[error(
-        "{path}: the vertex element has no `{property}` property (need x, y, z as float/double and red, green, blue as uchar)"
+        "{path}: the vertex element has no `{property}` property (need x, y, z as float/double and red, green, blue (or diffuse_red, diffuse_green, diffuse_blue) as uchar)"
     )]
     MissingProperty {
         /// The file.

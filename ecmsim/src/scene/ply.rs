@@ -1,14 +1,16 @@
 //! Reading and writing `points.ply` (x, y, z as float/double mm; red, green, blue as uchar).
 //!
 //! Reading goes through the maintained `ply-rs-bw` parser (ASCII and binary, either endianness);
-//! other properties (normals, alpha, ...) and other elements (faces) are ignored. Writing is the
+//! other properties (normals, alpha, ...) and other elements (faces) are ignored. Colours named
+//! `diffuse_red`, `diffuse_green`, `diffuse_blue` (older MeshLab, several scanners) are read as
+//! `red`, `green`, `blue` where those are absent. Writing is the
 //! one fixed layout we produce (binary little-endian float xyz + uchar rgb), done directly.
 
 use std::io::{BufReader, BufWriter, Write};
 use std::path::Path;
 
 use ply_rs_bw::parser::{Parser, Reader};
-use ply_rs_bw::ply::{Property, PropertyAccess, PropertyType, ScalarType};
+use ply_rs_bw::ply::{ElementDef, KeyMap, Property, PropertyAccess, PropertyType, ScalarType};
 
 use super::error::SceneError;
 
@@ -79,15 +81,16 @@ pub fn read_ply(path: &Path) -> Result<PlyPoints, SceneError> {
     let file = std::fs::File::open(path).map_err(|e| SceneError::io(path, e))?;
     let mut reader = Reader::new(BufReader::with_capacity(1 << 20, file));
     let vertex_parser = Parser::<Vertex>::new();
-    let header = vertex_parser
+    let mut header = vertex_parser
         .read_header(&mut reader)
         .map_err(|e| ply_error(path, e))?;
-    let Some(vertex_def) = header.elements.get("vertex") else {
+    let Some(vertex_def) = header.elements.get_mut("vertex") else {
         return Err(SceneError::MissingProperty {
             path: path.to_owned(),
             property: "vertex",
         });
     };
+    read_colour_aliases(vertex_def);
     check_types(path, vertex_def)?;
 
     let mut vertices = Vec::new();
@@ -127,6 +130,32 @@ pub fn read_ply(path: &Path) -> Result<PlyPoints, SceneError> {
         out.colors.push(v.c);
     }
     Ok(out)
+}
+
+/// Renames `diffuse_red` (and green, blue) to `red` where `red` is absent, in place: the payload
+/// is read in the header's property order, which must not change.
+fn read_colour_aliases(def: &mut ElementDef) {
+    let renames: Vec<(String, &str)> = ["red", "green", "blue"]
+        .into_iter()
+        .filter(|c| !def.properties.contains_key(*c))
+        .map(|c| (format!("diffuse_{c}"), c))
+        .filter(|(alias, _)| def.properties.contains_key(alias))
+        .collect();
+    if renames.is_empty() {
+        return;
+    }
+    let properties = std::mem::take(&mut def.properties);
+    def.properties = properties
+        .into_iter()
+        .map(|(name, mut p)| {
+            if let Some((_, c)) = renames.iter().find(|(alias, _)| *alias == name) {
+                p.name = (*c).to_owned();
+                ((*c).to_owned(), p)
+            } else {
+                (name, p)
+            }
+        })
+        .collect::<KeyMap<_>>();
 }
 
 fn check_types(path: &Path, def: &ply_rs_bw::ply::ElementDef) -> Result<(), SceneError> {

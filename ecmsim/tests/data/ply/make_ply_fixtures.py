@@ -10,14 +10,16 @@ XYZ = np.array([[0.0, 0.0, 50.0], [1.5, -2.25, 48.0], [-10.0, 3.0, 60.5], [7.0, 
 RGB = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [12, 34, 56], [200, 100, 50]], dtype=np.uint8)
 
 
-def vertices(coord_type, extra=()):
+def vertices(coord_type, extra=(), colour=""):
+    """The 5 points; ``colour`` prefixes the colour names (``diffuse_``: older MeshLab)."""
+    r, g, b = (colour + c for c in ("red", "green", "blue"))
     fields = [("x", coord_type), ("y", coord_type), ("z", coord_type)]
     fields += [(name, t) for name, t, _ in extra if name in ("nx", "ny", "nz")]
-    fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    fields += [(r, "u1"), (g, "u1"), (b, "u1")]
     fields += [(name, t) for name, t, _ in extra if name not in ("nx", "ny", "nz")]
     v = np.empty(len(XYZ), dtype=fields)
     v["x"], v["y"], v["z"] = XYZ[:, 0], XYZ[:, 1], XYZ[:, 2]
-    v["red"], v["green"], v["blue"] = RGB[:, 0], RGB[:, 1], RGB[:, 2]
+    v[r], v[g], v[b] = RGB[:, 0], RGB[:, 1], RGB[:, 2]
     for name, _, value in extra:
         v[name] = value
     return v
@@ -36,6 +38,8 @@ write("binary_le_float.ply", vertices("f4"))
 write("binary_be_double.ply", vertices("f8"), byte_order=">")
 # Open3D's convention: double coordinates, normals before the colour, binary little-endian.
 write("open3d_double_normals.ply", vertices("f8", [("nx", "f8", 0.0), ("ny", "f8", 0.0), ("nz", "f8", 1.0)]))
+# Older MeshLab and several scanners name the colours diffuse_red/green/blue.
+write("meshlab_diffuse_colors.ply", vertices("f4", [("nx", "f4", 0.0), ("ny", "f4", 0.0), ("nz", "f4", 1.0)], "diffuse_"))
 write("extra_alpha_faces.ply", vertices("f4", [("alpha", "u1", 255), ("confidence", "f4", 0.5)]), faces=True)
 
 # Bad inputs.
