@@ -327,7 +327,10 @@ fn render_a_tum_rgbd_clip_and_reconstruct_it() {
     let out = ecmsim(&["reconstruct", "--rgbd", &p("missing"), "--out", &p("x")]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        !out.status.success() && err.contains("intrinsics.toml") && !err.contains("panicked"),
+        !out.status.success()
+            && err.contains("intrinsics.toml")
+            && err.lines().next().unwrap_or("").contains("--intrinsics")
+            && !err.contains("panicked"),
         "{err}"
     );
     let out = ecmsim(&[

@@ -137,7 +137,11 @@ fn bad_clips_get_typed_errors_naming_the_file() {
     .unwrap();
     assert!(open().unwrap_err().to_string().contains("depth_units_per_mm"));
     std::fs::remove_file(&k).unwrap();
-    assert!(matches!(open(), Err(RgbdError::Io { .. })));
+    let missing = open().unwrap_err();
+    assert!(
+        matches!(missing, RgbdError::Intrinsics { .. }) && missing.to_string().contains("--intrinsics"),
+        "{missing}"
+    );
     let elsewhere = tempfile::NamedTempFile::new().unwrap();
     std::fs::write(elsewhere.path(), text).unwrap();
     assert!(RgbdClip::open(dir.path(), Some(elsewhere.path())).is_ok());

@@ -236,6 +236,16 @@ impl RgbdClip {
     /// Opens a clip folder; `intrinsics` overrides `DIR/intrinsics.toml`.
     pub fn open(dir: &Path, intrinsics: Option<&Path>) -> Result<RgbdClip, RgbdError> {
         let k_path = intrinsics.map_or_else(|| dir.join("intrinsics.toml"), Path::to_owned);
+        if intrinsics.is_none() && !k_path.exists() {
+            // TUM's own sequences ship no intrinsics file: say where the camera goes.
+            return Err(RgbdError::Intrinsics {
+                path: k_path,
+                message:
+                    "not found: write the clip's camera there (docs/rgbd.md: [intrinsics] fx, fy, cx, cy, \
+                          width, height and depth_units_per_mm), or name one with `--intrinsics FILE`"
+                        .to_owned(),
+            });
+        }
         let camera = RgbdIntrinsics::read(&k_path)?;
         let assoc = dir.join("associations.txt");
         let pairs: Vec<(f64, String, f64, String)> = if assoc.exists() {
