@@ -47,6 +47,55 @@ fn same_seed_same_bytes_other_seed_other_scenes() {
 }
 
 #[test]
+fn the_val_split_has_a_stream_of_its_own_and_changes_no_other_scene() {
+    let base = GenerateConfig {
+        count: 3,
+        test: 1,
+        seed: 11,
+        points: (2e4, 1e3),
+        ..GenerateConfig::default()
+    };
+    let with_val = GenerateConfig {
+        val: 2,
+        ..base.clone()
+    };
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    generate_set(&base, a.path(), || {}).unwrap();
+    generate_set(&with_val, b.path(), || {}).unwrap();
+    for name in [
+        "scene-000/points.ply",
+        "scene-001/trajectory.txt",
+        "scene-002/points.ply",
+    ] {
+        assert!(
+            std::fs::read(a.path().join(name)).unwrap() == std::fs::read(b.path().join(name)).unwrap(),
+            "{name} changed when the val split was added"
+        );
+    }
+    let set = SceneSet::load(b.path()).unwrap();
+    assert_eq!(set.split("train").unwrap(), vec![0, 1]);
+    assert_eq!(set.split("test").unwrap(), vec![2]);
+    assert_eq!(set.split("val").unwrap(), vec![3, 4]);
+    let names: Vec<&str> = set.scenes.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(
+        names,
+        ["scene-000", "scene-001", "scene-002", "val-000", "val-001"]
+    );
+    // Not the scene a larger set would have at that index, nor another val scene.
+    let bigger = generate_scene(
+        &GenerateConfig {
+            count: 4,
+            ..base.clone()
+        },
+        3,
+    );
+    let (v0, v1) = (generate_scene(&with_val, 3), generate_scene(&with_val, 4));
+    assert_ne!(bigger.points.positions, v0.points.positions);
+    assert_ne!(v0.points.positions, v1.points.positions);
+    assert_eq!(set.scenes[3].cloud.len(), v0.points.positions.len());
+}
+
+#[test]
 fn final_view_is_the_view_rules_fixed_point() {
     use ecmsim::episode::{EpisodeConfig, Task};
     use ecmsim::generate::{GOAL_TOLERANCE, RuleCamera};

@@ -18,6 +18,10 @@ pub struct GenerateArgs {
     /// How many (the last ones) form the `test-large` split (none by default).
     #[arg(long, default_value_t = 0)]
     pub test_large: usize,
+    /// Scenes of the `val` split (the one that chooses presets, epochs and checkpoints), written
+    /// besides the `--count` others as `val-000`, … from a random stream of their own.
+    #[arg(long, default_value_t = 0)]
+    pub val: usize,
     /// Master seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -42,6 +46,7 @@ pub fn generate(args: &GenerateArgs) -> Result<()> {
         count,
         test,
         test_large,
+        val,
         seed,
         ref out,
     } = *args;
@@ -52,10 +57,11 @@ pub fn generate(args: &GenerateArgs) -> Result<()> {
         count,
         test,
         test_large,
+        val,
         seed,
         ..GenerateConfig::default()
     };
-    let bar = indicatif::ProgressBar::new(count as u64).with_style(
+    let bar = indicatif::ProgressBar::new((count + val) as u64).with_style(
         indicatif::ProgressStyle::with_template(
             "{prefix} [{bar:40}] {pos}/{len} scenes, {elapsed} (eta {eta})",
         )?
@@ -66,9 +72,10 @@ pub fn generate(args: &GenerateArgs) -> Result<()> {
     let summary = generate_set(&cfg, out, || bar.inc(1))?;
     bar.finish_and_clear();
     eprintln!(
-        "wrote {count} scenes ({} train, {test} test, {test_large} test-large) to {} in {:.1} s; \
+        "wrote {} scenes ({} train, {val} val, {test} test, {test_large} test-large) to {} in {:.1} s; \
          {} draw(s) redrawn because the view rule could not be computed; largest rule correction \
          at a goal {:.3} mm / {:.3}°",
+        count + val,
         count - test - test_large,
         out.display(),
         t.elapsed().as_secs_f64(),

@@ -57,6 +57,10 @@ pub struct GenerateConfig {
     pub test: usize,
     /// How many of them (the last ones) form the `test-large` split.
     pub test_large: usize,
+    /// Scenes of the `val` split, written after the `count` others (`val-000`, …) and drawn from
+    /// a stream of their own: adding them changes no other scene, and none of them is a scene
+    /// that a larger `count` would give.
+    pub val: usize,
     /// Master seed; scene i uses a stream derived from (seed, i).
     pub seed: u64,
     /// Mean and standard deviation of the point count.
@@ -75,6 +79,7 @@ impl Default for GenerateConfig {
             count: 95,
             test: 15,
             test_large: 0,
+            val: 0,
             seed: 0,
             points: (1.85e5, 0.53e5),
             distance_mm: (7.6, 4.8),
@@ -154,8 +159,12 @@ fn clamped_normal(rng: &mut impl Rng, (mean, std): (f64, f64), lo: f64, hi: f64)
     (mean + std * normal(rng) as f64).clamp(lo, hi)
 }
 
+/// Salt of the `val` scenes' random streams, apart from every index of the other scenes'.
+const VAL_STREAM: u64 = 0x5641_4C5F_5350_4C54;
+
 /// Generates scene `index` of the set with master seed `seed`: the first draw for which the view
-/// rule fixes the goal (others are redrawn and counted in [`GeneratedScene::redraws`]).
+/// rule fixes the goal (others are redrawn and counted in [`GeneratedScene::redraws`]). Indices
+/// from `cfg.count` on are the `val` scenes (`index − count` in their own stream).
 ///
 /// # Panics
 /// When [`MAX_DRAWS`] draws in a row fail, which means the generator itself is broken.
@@ -178,8 +187,14 @@ pub fn generate_scene(cfg: &GenerateConfig, index: usize) -> GeneratedScene {
 
 /// One draw of scene `index`.
 fn draw_scene(cfg: &GenerateConfig, index: usize, draw: usize) -> Result<GeneratedScene, GoalRuleError> {
+    let (salt, k) = if index < cfg.count {
+        (0, index)
+    } else {
+        (VAL_STREAM, index - cfg.count)
+    };
     let stream = cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (index as u64).wrapping_add(1)
+        ^ salt
+        ^ (k as u64).wrapping_add(1)
         ^ (draw as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
     let mut rng = Pcg64Mcg::seed_from_u64(stream);
     let total = clamped_normal(&mut rng, cfg.points, 0.9e5, 3.3e5) as usize;
@@ -316,7 +331,12 @@ fn draw_scene(cfg: &GenerateConfig, index: usize, draw: usize) -> Result<Generat
             generator: Some(format!("ecmsim {}", env!("CARGO_PKG_VERSION"))),
             seed: Some(cfg.seed),
             notes: Some(format!(
-                "scene {index} (draw {draw}): {count} instrument(s); final view = the view rule's fixed point (tips at {} mm)",
+                "{} (draw {draw}): {count} instrument(s); final view = the view rule's fixed point (tips at {} mm)",
+                if salt == 0 {
+                    format!("scene {k}")
+                } else {
+                    format!("val scene {k}")
+                },
                 crate::view_goal::WORKING_DISTANCE_MM
             )),
         },
@@ -351,6 +371,15 @@ pub fn scene_name(i: usize) -> String {
     format!("scene-{i:03}")
 }
 
+/// Folder name of scene `i` of a set of `cfg`: `scene-NNN`, or `val-NNN` past `cfg.count`.
+pub fn set_scene_name(cfg: &GenerateConfig, i: usize) -> String {
+    if i < cfg.count {
+        scene_name(i)
+    } else {
+        format!("val-{:03}", i - cfg.count)
+    }
+}
+
 /// What [`generate_set`] did.
 #[derive(Debug, Clone)]
 pub struct SetSummary {
@@ -370,16 +399,21 @@ pub fn generate_set(
     on_scene: impl Fn() + Sync,
 ) -> Result<SetSummary, SceneError> {
     std::fs::create_dir_all(out).map_err(|e| SceneError::io(out, e))?;
-    let per_scene = (0..cfg.count)
+    let per_scene = (0..cfg.count + cfg.val)
         .into_par_iter()
         .map(|i| {
             let g = generate_scene(cfg, i);
-            Scene::write(&out.join(scene_name(i)), &g.meta, &g.points, &g.trajectory)?;
+            Scene::write(
+                &out.join(set_scene_name(cfg, i)),
+                &g.meta,
+                &g.points,
+                &g.trajectory,
+            )?;
             on_scene();
             Ok::<_, SceneError>((g.redraws, g.goal_residual))
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let names: Vec<String> = (0..cfg.count).map(scene_name).collect();
+    let names: Vec<String> = (0..cfg.count + cfg.val).map(|i| set_scene_name(cfg, i)).collect();
     let large = cfg.test_large.min(cfg.count);
     let test = cfg.test.min(cfg.count - large);
     let (a, b) = (cfg.count - large - test, cfg.count - large);
@@ -390,7 +424,10 @@ pub fn generate_set(
     .into_iter()
     .collect();
     if large > 0 {
-        splits.insert("test-large".to_owned(), names[b..].to_vec());
+        splits.insert("test-large".to_owned(), names[b..cfg.count].to_vec());
+    }
+    if cfg.val > 0 {
+        splits.insert("val".to_owned(), names[cfg.count..].to_vec());
     }
     let manifest = Manifest {
         format: crate::scene::SCENE_SET_FORMAT,
