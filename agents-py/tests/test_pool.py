@@ -335,3 +335,24 @@ def test_a_router_restart_is_survived(scene_set):
         b.stop()
         proc.terminate()
         proc.wait(10)
+
+
+def test_no_server_error_names_each_lost_server_once(scene_set):
+    # Both slots end up on one server (the other died); when it dies too, both slots are lost
+    # there, and the error names it once.
+    with _router_with(scene_set, "ok", "od") as (router, servers, _):
+        opts = dict(width=16, height=16, seed=1, autoreset="next_step", max_steps=64)
+        with GroupPool(router, 4, split="train", **opts) as pool:
+            pool.reset()
+            zero = np.zeros((4, 6), np.float32)
+            servers["od"].stop()
+            pool.step(zero)  # od's episodes end
+            pool.step(zero)  # and start again on ok
+            assert [s["namespace"] for s in pool.servers] == ["ok", "ok"]
+            servers["ok"].stop()
+            assert pool.step(zero).info["server_lost"].all()
+            with pytest.raises(NoServerError, match="lost so far: ") as raised:
+                pool.step(zero)
+    lost = str(raised.value).split("lost so far: ")[1].split(", ")
+    assert [name.split("/")[0] for name in lost] == ["od", "ok"], raised.value
+    assert len(pool.lost_servers) == 3  # the record keeps every loss, one per slot

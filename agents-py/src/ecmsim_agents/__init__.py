@@ -4,7 +4,17 @@ Importing the package registers the gymnasium id ``ECMSim-v0``. ``ECMSimTorchEnv
 imported on first use, so that the rest does not pay for importing torch.
 """
 
-from .client import Client, ECMSimError, Group, NoServerError, ServerError, StepResult, TransportError, discover
+from .client import (
+    Client,
+    ECMSimError,
+    Group,
+    NoServerError,
+    ProtocolError,
+    ServerError,
+    StepResult,
+    TransportError,
+    discover,
+)
 from .gym_env import ECMSimEnv, ECMSimVectorEnv, register_envs
 
 register_envs()
@@ -27,6 +37,7 @@ __all__ = [
     "ECMSimVectorEnv",
     "Group",
     "NoServerError",
+    "ProtocolError",
     "ServerError",
     "StepResult",
     "TransportError",

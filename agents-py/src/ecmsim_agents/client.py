@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import secrets
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -50,6 +51,53 @@ class TransportError(ECMSimError):
 
 class NoServerError(ECMSimError):
     """Nobody answered: no server serves this namespace at the configured endpoints."""
+
+
+class ProtocolError(ECMSimError, wire.WireError):
+    """A reply that is not the protocol's: not MessagePack, nested too deep, a bad tensor."""
+
+
+# What Zenoh's messages carry for its own developers: the Rust source location (`at
+# /root/.cargo/.../orchestrator.rs:447.`, `[zenoh/src/net/....rs:12]`) and Debug wrappers.
+_ZENOH_SOURCE = re.compile(r"\s*(?:\bat\s+\S+\.rs:\d+(?::\d+)?\.?|\[[^\]\s]+\.rs(?::\d+)*\])")
+_ZENOH_JSON5 = re.compile(r'Json5Err\(Message \{ msg: "(.*?)", location: .*', re.S)
+_ZENOH_SINGLE = re.compile(r"Single\(([^()]*)\)")
+
+
+def zenoh_message(error: BaseException | str) -> str:
+    """Zenoh's error text as a user should see it: without its source paths and Debug wrappers
+    (``Unable to connect to any of [tcp/127.0.0.1:9]!``, not ``... [Single(tcp/127.0.0.1:9)]!  at
+    /root/.cargo/git/checkouts/zenoh-.../orchestrator.rs:447.``)."""
+    text = str(error)
+    text = _ZENOH_JSON5.sub(r"\1", text)
+    text = _ZENOH_SOURCE.sub("", text)
+    text = _ZENOH_SINGLE.sub(r"\1", text)
+    return " ".join(text.split())
+
+
+def _endpoints_text(endpoints: Sequence[str] | str | None, config_file: str | Path | None) -> str:
+    """The endpoints a session was given, as in :func:`zenoh_config`, for a message."""
+    if endpoints is None:
+        return f"the endpoints of {config_file}" if config_file else os.environ.get("ECMSIM_ENDPOINT", DEFAULT_ENDPOINT)
+    return endpoints if isinstance(endpoints, str) else ", ".join(endpoints)
+
+
+def _unreachable(endpoints: Sequence[str] | str | None, config_file: str | Path | None, e: zenoh.ZError) -> str:
+    """Why a session could not open, once per endpoint (Zenoh names each endpoint again)."""
+    where, why = _endpoints_text(endpoints, config_file), zenoh_message(e)
+    if why.startswith("Unable to connect to any of"):
+        return f"cannot reach {where}: nothing answered (nothing listens there, or it refused TLS or credentials)"
+    if "Endpoints must be of the form" in why:
+        return f"{where}: not an endpoint; give PROTOCOL/ADDRESS, e.g. {DEFAULT_ENDPOINT}"
+    return f"cannot reach {where}: {why}"
+
+
+def _decode(method: str, payload: bytes) -> Any:
+    """A reply's payload decoded; :class:`ProtocolError` when it is not MessagePack."""
+    try:
+        return wire.decode(payload)
+    except wire.WireError as e:
+        raise ProtocolError(f"{method}: the server's reply is not the protocol's: {e}") from e
 
 
 def zenoh_config(
@@ -110,7 +158,14 @@ class StepResult:
 
     @classmethod
     def from_message(cls, m: dict) -> "StepResult":
-        """Builds the arrays of a decoded reply."""
+        """Builds the arrays of a decoded reply (:class:`ProtocolError` when it lacks a field)."""
+        try:
+            return cls._from_message(m)
+        except (KeyError, TypeError, AttributeError, wire.WireError) as e:
+            raise ProtocolError(f"a reset/step reply that is not the protocol's: {type(e).__name__} {e}") from e
+
+    @classmethod
+    def _from_message(cls, m: dict) -> "StepResult":
         obs = m["obs"]
         final = m.get("final_obs")
         return cls(
@@ -157,7 +212,7 @@ class Client:
         try:
             self._session = zenoh.open(zenoh_config(endpoints, config_file, shared_memory))
         except zenoh.ZError as e:
-            raise NoServerError(f"cannot reach {endpoints or DEFAULT_ENDPOINT}: {e}") from e
+            raise NoServerError(_unreachable(endpoints, config_file, e)) from e
         self._token = self._session.liveliness().declare_token(f"ecmsim/{namespace}/client/{self.id}")
         self._closed = False
 
@@ -187,7 +242,7 @@ class Client:
         try:
             replies = self._session.get(key, payload=payload, timeout=self.timeout)
         except zenoh.ZError as e:
-            raise TransportError(f"{method}: {e}") from e
+            raise TransportError(f"{method}: {zenoh_message(e)}") from e
         return Pending(method, key, replies)
 
     def call(self, method: str, message: dict | None = None) -> Any:
@@ -203,14 +258,16 @@ class Client:
 
     def info(self) -> dict:
         """The server's ``info`` (scenes, splits, specs, limits), with a version check."""
-        info = wire.decode(self.call_raw("info"))
+        info = _decode("info", self.call_raw("info"))
+        if not isinstance(info, dict):
+            raise ProtocolError(f"info: the server's reply is a {type(info).__name__}, not a map")
         if info.get("protocol_version") != PROTOCOL_VERSION:
             raise ECMSimError(f"server speaks protocol {info.get('protocol_version')}, this client {PROTOCOL_VERSION}")
         return info
 
     def ping(self) -> dict:
         """An empty round trip."""
-        return wire.decode(self.call_raw("ping"))
+        return _decode("ping", self.call_raw("ping"))
 
     def create_group(self, num_envs: int, **options: Any) -> "Group":
         """Creates an env group (options as in PROTOCOL.md ``create``: split, scenes, width,
@@ -277,7 +334,7 @@ class Pending:
         try:
             reply = next(iter(self._replies), None)
         except zenoh.ZError as e:
-            raise TransportError(f"{self._method}: {e}") from e
+            raise TransportError(f"{self._method}: {zenoh_message(e)}") from e
         if reply is None:
             raise NoServerError(f"no server answered {self._key}")
         if reply.ok is not None:
@@ -292,11 +349,13 @@ class Pending:
             m = wire.decode(err)
             raise ServerError(str(m["code"]), str(m["message"]))
         except (wire.WireError, KeyError, TypeError):
-            raise TransportError(f"{self._method}: {err.decode('utf-8', 'replace')}") from None
+            # Zenoh's own errors (a timeout) are text; anything else, a hostile reply, is cut short.
+            text = zenoh_message(err.decode("utf-8", "replace"))
+            raise TransportError(f"{self._method}: {text[:300]}{'…' if len(text) > 300 else ''}") from None
 
     def wait(self) -> Any:
-        """Blocks for the reply and decodes it."""
-        return wire.decode(self.wait_raw())
+        """Blocks for the reply and decodes it (:class:`ProtocolError` if it is not MessagePack)."""
+        return _decode(self._method, self.wait_raw())
 
 
 class Group:
@@ -434,7 +493,7 @@ def discover(
     try:
         session = zenoh.open(zenoh_config(endpoints, config_file, shared_memory=False))
     except zenoh.ZError as e:
-        raise NoServerError(f"cannot reach {endpoints or DEFAULT_ENDPOINT}: {e}") from e
+        raise NoServerError(_unreachable(endpoints, config_file, e)) from e
     try:
         live: set[tuple[str, str]] = set()
         for reply in session.liveliness().get("ecmsim/*/server/*", timeout=timeout):
@@ -450,12 +509,12 @@ def discover(
                     continue
                 try:
                     info = wire.decode(reply.ok.payload.to_bytes())
-                except wire.WireError:
-                    continue
-                sid = info.get("server_id")
-                if info.get("protocol_version") != PROTOCOL_VERSION or (ns, sid) not in live or sid in found:
-                    continue
-                free = max(0, info["limits"]["max_envs_total"] - info["load"]["envs"])
+                    sid = info.get("server_id")
+                    if info.get("protocol_version") != PROTOCOL_VERSION or (ns, sid) not in live or sid in found:
+                        continue
+                    free = max(0, info["limits"]["max_envs_total"] - info["load"]["envs"])
+                except (wire.WireError, AttributeError, KeyError, TypeError):
+                    continue  # not a server's info: a hostile or broken peer is not listed
                 found[sid] = {"namespace": ns, "server_id": sid, "free_envs": free, "info": info}
         return sorted(found.values(), key=lambda s: (s["namespace"], s["server_id"]))
     finally:

@@ -65,6 +65,11 @@ def patiently(call: Callable[[], Any], grace: float, log: Callable[[str], None],
             time.sleep(min(2.0, max(0.0, deadline - time.monotonic())))
 
 
+def _names(names) -> str:
+    """Server names for a message: each once, in first-seen order; ``none`` when there are none."""
+    return ", ".join(dict.fromkeys(names)) or "none"
+
+
 def _room(server: dict) -> int:
     """Envs one new group on ``server`` may have: its free envs, at most a group's limit."""
     return min(server["free_envs"], server["info"]["limits"]["max_envs_per_group"])
@@ -117,7 +122,7 @@ class GroupPool:
             what, key = f"split {split!r}", split
             hosting = [s for s in found if s["info"]["splits"].get(split)]
         if not hosting:
-            seen = ", ".join(f"{s['namespace']}/{s['server_id']}" for s in found) or "none"
+            seen = _names(f"{s['namespace']}/{s['server_id']}" for s in found)
             raise NoServerError(f"no live server behind {endpoint} hosts {what} (servers: {seen})")
         digests = {s["server_id"]: s["info"].get("split_digests", {}).get(key) for s in hosting}
         if None in digests.values() or len(set(digests.values())) > 1:
@@ -222,7 +227,8 @@ class GroupPool:
                     self._log(f"pool: {envs} on {best['namespace']}/{best['server_id']} after the wait")
                 return
             if time.monotonic() >= deadline:
-                lost = ", ".join(self.lost_servers) or "none"
+                # A server that held two slots, or went away twice, is named once.
+                lost = _names(self.lost_servers)
                 waited = f" within {self._grace:.0f} s" if self._grace else ""
                 raise NoServerError(
                     f"no live server behind {self._endpoint} can take the {n} {envs}{waited} "

@@ -16,6 +16,12 @@ import numpy as np
 _BE = {1: ">B", 2: ">H", 4: ">I", 8: ">Q"}
 _BE_SIGNED = {1: ">b", 2: ">h", 4: ">i", 8: ">q"}
 
+#: The deepest nesting of maps and arrays a reply may have (the server's limit for requests too).
+#: The deepest real reply nests 5 (``demos``: page, list, demo, tensor, shape). The reader
+#: recurses per level: without a limit, a hostile reply ≈ 500 levels deep (1 KB) would end in a
+#: RecursionError that no caller expects, instead of a WireError.
+MAX_DEPTH = 64
+
 
 class WireError(ValueError):
     """A reply that is not valid MessagePack or not a valid tensor."""
@@ -27,10 +33,15 @@ def encode(message: Any) -> bytes:
 
 
 def decode(buffer: bytes | bytearray | memoryview) -> Any:
-    """Decodes one MessagePack value; bins are zero-copy ``memoryview`` slices of ``buffer``."""
+    """Decodes one MessagePack value; bins are zero-copy ``memoryview`` slices of ``buffer``.
+
+    Raises:
+        WireError: Not MessagePack, bytes left over, or maps and arrays nested deeper than
+            :data:`MAX_DEPTH`.
+    """
     view = memoryview(buffer).cast("B")
     try:
-        value, end = _read(view, 0)
+        value, end = _read(view, 0, 0)
     except (IndexError, struct.error, UnicodeDecodeError) as e:
         raise WireError(f"malformed MessagePack: {e}") from e
     if end != len(view):
@@ -38,15 +49,16 @@ def decode(buffer: bytes | bytearray | memoryview) -> Any:
     return value
 
 
-def _read(b: memoryview, i: int) -> tuple[Any, int]:
+def _read(b: memoryview, i: int, depth: int) -> tuple[Any, int]:
+    """The value at ``b[i]`` inside ``depth`` maps and arrays, and where it ends."""
     t = b[i]
     i += 1
     if t <= 0x7F:
         return t, i
     if 0x80 <= t <= 0x8F:
-        return _map(b, i, t & 0x0F)
+        return _map(b, i, t & 0x0F, depth)
     if 0x90 <= t <= 0x9F:
-        return _array(b, i, t & 0x0F)
+        return _array(b, i, t & 0x0F, depth)
     if 0xA0 <= t <= 0xBF:
         n = t & 0x1F
         return str(b[i : i + n], "utf-8"), i + n
@@ -82,10 +94,10 @@ def _read(b: memoryview, i: int) -> tuple[Any, int]:
         return str(b[i : i + n], "utf-8"), i + n
     if t in (0xDC, 0xDD):
         w = 2 if t == 0xDC else 4
-        return _array(b, i + w, _uint(b, i, w))
+        return _array(b, i + w, _uint(b, i, w), depth)
     if t in (0xDE, 0xDF):
         w = 2 if t == 0xDE else 4
-        return _map(b, i + w, _uint(b, i, w))
+        return _map(b, i + w, _uint(b, i, w), depth)
     raise WireError(f"unsupported MessagePack type 0x{t:02x}")
 
 
@@ -93,19 +105,31 @@ def _uint(b: memoryview, i: int, w: int) -> int:
     return struct.unpack_from(_BE[w], b, i)[0]
 
 
-def _map(b: memoryview, i: int, n: int) -> tuple[dict, int]:
+def _nest(depth: int) -> int:
+    """The depth inside one more map or array; refused past :data:`MAX_DEPTH`."""
+    if depth >= MAX_DEPTH:
+        raise WireError(f"malformed MessagePack: nesting deeper than {MAX_DEPTH}")
+    return depth + 1
+
+
+def _map(b: memoryview, i: int, n: int, depth: int) -> tuple[dict, int]:
+    depth = _nest(depth)
     out = {}
     for _ in range(n):
-        k, i = _read(b, i)
-        v, i = _read(b, i)
-        out[k] = v
+        k, i = _read(b, i, depth)
+        v, i = _read(b, i, depth)
+        try:
+            out[k] = v
+        except TypeError as e:  # a map or an array as a key
+            raise WireError(f"malformed MessagePack: a {type(k).__name__} as a map key") from e
     return out, i
 
 
-def _array(b: memoryview, i: int, n: int) -> tuple[list, int]:
+def _array(b: memoryview, i: int, n: int, depth: int) -> tuple[list, int]:
+    depth = _nest(depth)
     out = []
     for _ in range(n):
-        v, i = _read(b, i)
+        v, i = _read(b, i, depth)
         out.append(v)
     return out, i
 

@@ -12,7 +12,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import re
 import sys
+import tempfile
 import time
 from dataclasses import fields, replace
 from pathlib import Path
@@ -20,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..client import Client, ECMSimError, discover
+from ..client import Client, ECMSimError, NoServerError, discover
 from ..server import ServerProcess
 from ..servo import servo_policy
 from .adversarial import Transitions
@@ -37,8 +39,36 @@ from .evaluate import (
     write_eval,
 )
 from .presets import PRESETS, Config, preset
-from .progress import log_line
-from .train import load_policy, make_discriminator, train
+from .progress import log_line, plain_output
+from .train import CHOICES, check_choice, check_rounds, load_policy, load_prior, make_discriminator, train
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line that says where the help is (argparse's own
+    prints the whole usage first)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message} (see `{self.prog} --help`)\n")
+
+
+def _endpoint(value: str) -> str:
+    """``--server``: a Zenoh endpoint, ``PROTOCOL/ADDRESS``."""
+    if not re.fullmatch(r"[a-z][a-z0-9-]*/\S+", value):
+        raise argparse.ArgumentTypeError(
+            f"{value!r} is not an endpoint: give PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
+        )
+    return value
+
+
+def _positive(value: str) -> int:
+    """A count of at least 1."""
+    try:
+        n = int(value)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{value!r}: give a whole number ≥ 1")
+    return n
 
 
 def _live_servers(endpoint: str) -> list[dict]:
@@ -62,17 +92,33 @@ def connect(args, found: list[dict] | None = None):
         with Client(args.server, namespace=namespace, timeout=120.0) as c:
             yield c
     elif args.scenes:
-        with (
-            ServerProcess(args.scenes, args=("--renderer", args.renderer)) as s,
-            Client(s.endpoint, timeout=120.0) as c,
-        ):
-            yield c
+        with tempfile.TemporaryDirectory(prefix="illc-serve-") as tmp:
+            log = Path(tmp) / "serve.log"
+            try:
+                server = ServerProcess(args.scenes, args=("--renderer", args.renderer), log=log)
+            except ECMSimError as e:
+                # The server's own error says why (a scene that does not load, a renderer).
+                raise ECMSimError(f"{e}: {_serve_error(log)}") from e
+            with server, Client(server.endpoint, timeout=120.0) as c:
+                yield c
     else:
         raise SystemExit("give --server ENDPOINT or --scenes DIR")
 
 
+def _serve_error(log: Path) -> str:
+    """What ``ecmsim serve`` said as it failed, on one line: its error and first cause (anyhow's
+    ``Error: …`` and ``Caused by:``), without the backtrace."""
+    text = log.read_text(errors="replace").split("Stack backtrace:")[0]
+    lines = [x.strip() for x in text.splitlines() if x.strip()]
+    start = next((i for i, x in enumerate(lines) if x.startswith("Error:")), None)
+    if start is None:
+        return lines[-1] if lines else "(it said nothing)"
+    causes = [re.sub(r"^\d+:\s*", "", x) for x in lines[start + 1 :] if x != "Caused by:"]
+    return ": ".join([lines[start].removeprefix("Error:").strip(), *causes[:1]])
+
+
 def _server_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--server", help="endpoint of a running ecmsim server")
+    p.add_argument("--server", type=_endpoint, help="endpoint of a running ecmsim server")
     p.add_argument("--scenes", help="scene set: start a server on it for this command")
     p.add_argument("--renderer", default="auto", help="renderer of a server started here")
 
@@ -83,7 +129,7 @@ def _overrides(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-minutes", type=float)
     p.add_argument("--bc-epochs", type=int)
     p.add_argument("--spta-rate", type=int)
-    p.add_argument("--num-envs", type=int)
+    p.add_argument("--num-envs", type=_positive)
     p.add_argument("--no-depth", action="store_true", help='RGB only (the "w/o depth" ablation)')
     p.add_argument(
         "--set",
@@ -230,8 +276,18 @@ def _eval_baseline(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
-    p = argparse.ArgumentParser(prog="illc", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    """Entry point: ``illc`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status.
+
+    Bad input of any kind (an argument, a server, a run folder) ends in one line on stderr that
+    says what to do; output that is not a terminal carries no ANSI escape codes.
+    """
+    with plain_output():
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
+    """:func:`main` inside :func:`~.progress.plain_output`."""
+    p = _Parser(prog="illc", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train one algorithm")
     t.add_argument("--algo", choices=["illc", "bc", "gail", "ppo", "dagger"], default="illc")
@@ -268,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="FILE.rrd",
         help="a rerun recording of the first episodes of each scene: camera, RGB-D, action, reward, errors, value",
     )
-    e.add_argument("--record-episodes", type=int, default=2, help="episodes per scene in --record (default 2)")
+    e.add_argument("--record-episodes", type=_positive, default=2, help="episodes per scene in --record (default 2)")
     e.add_argument("--run", type=Path)
     e.add_argument(
         "--no-prior",
@@ -292,7 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     e.add_argument("--preset", choices=list(PRESETS), default="cpu", help="image size of a baseline")
     e.add_argument("--split", default="test")
-    e.add_argument("--episodes", type=int, default=50)
+    e.add_argument("--episodes", type=_positive, default=50)
     e.add_argument(
         "--out",
         type=Path,
@@ -321,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
     x.add_argument("which", choices=["compare", "ablation"])
     x.add_argument("--preset", choices=list(PRESETS), default="cpu")
     x.add_argument("--out", required=True, type=Path)
-    x.add_argument("--episodes", type=int)
+    x.add_argument("--episodes", type=_positive)
     _server_args(x)
     _overrides(x)
     m = sub.add_parser("summarize", help="mean ± std across runs (seeds) of evaluations already made")
@@ -337,10 +393,27 @@ def main(argv: list[str] | None = None) -> int:
     v = sub.add_parser("view", help="a scene in rerun: cloud, expert and SPTA paths, the goal camera and its RGB-D")
     v.add_argument("--scene", required=True, type=Path)
     v.add_argument("--save", type=Path, metavar="FILE.rrd", help="write a recording (open it with `rerun FILE.rrd`)")
-    v.add_argument("--web", action="store_true", help="serve rerun's bundled web viewer on 127.0.0.1:--port")
+    v.add_argument("--web", action="store_true", help="serve rerun's bundled web viewer on --bind:--port")
     v.add_argument("--port", type=int, default=9090, help="web viewer port (gRPC on the next one; default 9090)")
+    v.add_argument(
+        "--bind",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="address both viewer ports listen on (default 127.0.0.1: this machine only; 0.0.0.0: all)",
+    )
     v.add_argument("--rate", type=int, default=8, help="SPTA paths to show (default 8)")
     args = p.parse_args(argv)
+    try:
+        return _command(args)
+    except SystemExit as e:
+        # Each refusal names the command it ends, like argparse's own.
+        if isinstance(e.code, str) and not e.code.startswith("illc "):
+            raise SystemExit(f"illc {args.command}: {e.code}") from None
+        raise
+
+
+def _command(args) -> int:
+    """Runs the parsed command; bad input is a one-line ``SystemExit`` or a 1 after one line."""
     if args.command == "summarize":
         print(summarize_runs(args.rows, args.compare))
         return 0
@@ -349,15 +422,23 @@ def main(argv: list[str] | None = None) -> int:
     run = getattr(args, "run", None)
     weights = getattr(args, "weights", "policy.pt")
     if args.command == "eval" and run is not None and weights != "policy.pt" and not (run / weights).is_file():
-        print(f"illc eval: {run} holds no {weights}", file=sys.stderr)
+        held = ", ".join(sorted(f.name for f in run.glob("*.pt") if f.name != "checkpoint.pt")) or "none"
+        print(f"illc eval: {run} holds no {weights}; give --weights one of its weights ({held})", file=sys.stderr)
         return 1
     if args.command in ("eval", "plots") and run is not None and not (run / "policy.pt").is_file():
         print(f"illc {args.command}: {run} holds no trained policy (no policy.pt): train it first with "
               f"`illc train --out {run}`", file=sys.stderr)  # fmt: skip
         return 1
+    if args.command == "eval" and not (run or args.baseline):
+        raise SystemExit("give --run RUN or --baseline expert|random|servo")
+    _check_paths(args)
+    if args.command in ("train", "experiment"):
+        _check_config(_config(args))
     torch.set_num_threads(max(1, torch.get_num_threads()))
+    # Looked up once: the client's namespace and, for training, the pool both come from it.
+    found = _live_servers(args.server) if args.server else []
     try:
-        return _run(args)
+        return _run(args, found)
     except Exception as raised:
         # A protocol error may arrive wrapped (a collector re-raises what its env raised).
         e = raised
@@ -365,24 +446,80 @@ def main(argv: list[str] | None = None) -> int:
             e = e.__cause__ or e.__context__
         if e is None:
             raise
-        # One line, not a traceback: what failed, where, and how to go on.
-        where = args.server or f"a server started on {args.scenes}"
-        hint = ""
-        if args.command == "train":
-            hint = f"; `illc train` with the same arguments resumes from {args.out / 'checkpoint.pt'}"
-        print(f"illc {args.command}: {e} (server: {where}){hint}", file=sys.stderr)
+        print(f"illc {args.command}: {_one_line(args, e, found)}", file=sys.stderr)
         return 1
+
+
+def _one_line(args, e: ECMSimError, found: list[dict]) -> str:
+    """A protocol error as one line, not a traceback: what failed, where, and how to go on."""
+    msg = " ".join(str(e).split())
+    if not args.server:
+        msg += f" (server: a server started on {args.scenes})"
+    elif args.server not in msg:  # the endpoint once: the client's errors name it already
+        msg += f" (server: {args.server})"
+    if isinstance(e, NoServerError) and args.server and not found:
+        msg += (
+            f"; start one with `ecmsim serve --scenes DIR --listen {args.server}` (behind a router: "
+            f"`--connect {args.server}`), or give --scenes DIR instead of --server"
+        )
+    if args.command == "train":
+        ckpt = args.out / "checkpoint.pt"
+        # Resuming is promised only where there is something to resume from.
+        if ckpt.is_file():
+            msg += f"; `illc train` with the same arguments resumes from {ckpt}"
+        elif args.out.is_dir():
+            msg += f"; no checkpoint yet: `illc train` with the same arguments starts {args.out} again"
+    return msg
+
+
+def _check_paths(args) -> None:
+    """Folders and files named on the command line, checked before a server is asked for anything."""
+    scenes = getattr(args, "scenes", None)
+    if scenes and not (Path(scenes) / "manifest.toml").is_file():
+        what = "no manifest.toml, not a scene set" if Path(scenes).is_dir() else "no such folder"
+        raise SystemExit(f"--scenes {scenes}: {what} (make one with `ecmsim scenes generate --out DIR`)")
+    out = getattr(args, "out", None)
+    if out is not None and out.exists() and not out.is_dir():
+        raise SystemExit(f"--out {out} is a file: give a folder")
+    record = getattr(args, "record", None)
+    if record is not None and not record.parent.is_dir():
+        raise SystemExit(f"--record {record}: no folder {record.parent}: make it first")
+
+
+def _check_config(cfg: Config) -> None:
+    """The settings ``train`` would refuse only after connecting (a wrong choice, rounds, the
+    prior), refused now, as one line."""
+    try:
+        for name in CHOICES:
+            check_choice(cfg, name)
+        check_rounds(cfg)
+    except ValueError as e:
+        raise SystemExit(f"{e} (fix it with --set FIELD=VALUE)") from None
+    try:
+        if cfg.prior:
+            load_prior(cfg)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+
+
+def _check_split(client: Client, split: str) -> None:
+    """Refuses a split the server does not have (or has no scenes in), naming those it has."""
+    valid = [name for name, scenes in client.info()["splits"].items() if scenes]
+    if split not in valid:
+        raise SystemExit(
+            f"--split {split}: no such split on the server (or no scenes in it); give one of {', '.join(valid)}"
+        )
 
 
 def _view(args) -> int:
     """``illc view``: a scene's recording, saved or served; bad input is one line."""
-    from ..viewer import ViewerError, open_recording, record_scene
+    from ..viewer import ViewerError, open_recording, record_scene, web_url
 
     if bool(args.save) == bool(args.web):
         print("illc view: give one of --save FILE.rrd or --web", file=sys.stderr)
         return 2
     try:
-        rec = open_recording(args.scene.name, args.save, args.port if args.web else None)
+        rec = open_recording(args.scene.name, args.save, args.port if args.web else None, bind=args.bind)
         got = record_scene(rec, args.scene, rate=args.rate)
         rec.flush()
         if args.save:
@@ -394,7 +531,7 @@ def _view(args) -> int:
     if args.save:
         log_line(f"wrote {args.save} (rerun {args.save})")
         return 0
-    log_line(f"web viewer on http://127.0.0.1:{args.port} (Ctrl-C ends it)")
+    log_line(f"web viewer on {web_url(args.port, args.bind)} (Ctrl-C ends it)")
     try:
         while True:
             time.sleep(3600)
@@ -411,10 +548,8 @@ def _recorder(args):
     return EpisodeRecorder(open_recording(args.record.stem, args.record, None), args.record_episodes)
 
 
-def _run(args) -> int:
-    """Runs a command that needs a server."""
-    # Looked up once: the client's namespace and, for training, the pool both come from it.
-    found = _live_servers(args.server) if args.server else []
+def _run(args, found: list[dict]) -> int:
+    """Runs a command that needs a server (``found``: the live servers behind ``--server``)."""
     with connect(args, found) as client:
         if args.command == "train":
             cfg = _config(args)
@@ -433,6 +568,7 @@ def _run(args) -> int:
                 print(TABLE_HEADER)
                 print(markdown_row(cfg.algo, r))
         elif args.command == "eval":
+            _check_split(client, args.split)
             record = _recorder(args)
             if args.run:
                 r = _eval_run(
@@ -450,13 +586,11 @@ def _run(args) -> int:
                             client, args.run, args.split, args.episodes, label, file, args.head, args.out,
                             mirror_average=args.mirror_average,
                         )  # fmt: skip
-            elif args.baseline:
+            else:  # a baseline (checked before connecting)
                 r = _eval_baseline(
                     client, args.baseline, preset(args.preset), args.split, args.episodes, args.out, record
                 )
                 name = args.baseline
-            else:
-                raise SystemExit("give --run RUN or --baseline expert|random|servo")
             if record is not None:
                 record.close()
                 log_line(f"recorded {len(record.logged)} episodes into {args.record}")
@@ -466,10 +600,16 @@ def _run(args) -> int:
         elif args.command == "plots":
             from .figures import learning_curves, trajectories, tsne
 
+            info = client.info()
+            test = info["splits"].get("test") or []
+            names = [s["name"] for s in info["scenes"]]
+            if not test:
+                raise SystemExit("the server has no test split (the figures draw its scenes): serve a set with one")
+            if args.scene and args.scene not in names:
+                raise SystemExit(f"--scene {args.scene}: no such scene on the server; give one of {', '.join(test)}")
             net, cfg = load_policy(args.run)
             out = args.out or args.run / "figures"
             out.mkdir(parents=True, exist_ok=True)
-            test = client.info()["splits"]["test"]
             paths = [learning_curves(args.run, out)]
             paths += trajectories(client, net, cfg, out, args.scene or test[0])
             paths.append(tsne(client, net, cfg, out, test[:5]))
