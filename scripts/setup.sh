@@ -4,8 +4,9 @@
 set -euo pipefail
 
 # openssl: the TLS test makes its certificates with it; docker-compose: the test command
-# validates docker-compose.yml with it (no engine needed).
-apt_packages=(mesa-vulkan-drivers libvulkan1 pkg-config openssl docker-compose)
+# validates docker-compose.yml with it (no engine needed); chromium: the web viewer's test loads
+# `illc view --web`'s page in it, headless (agents-py/tests/test_viewer_web.py).
+apt_packages=(mesa-vulkan-drivers libvulkan1 pkg-config openssl docker-compose chromium)
 missing=()
 for p in "${apt_packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

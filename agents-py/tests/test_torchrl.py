@@ -34,3 +34,26 @@ def test_seeded_rollouts_repeat(server):
 
     assert torch.equal(run(4), run(4))
     assert not torch.equal(run(4), run(5))
+
+
+def test_depth_encodings(server):
+    # uint16 arrives as int32 (torch's uint16 has no comparisons), in the server's 1/64 mm units.
+    want = {"uint16": (torch.int32, 65535), "uint8": (torch.uint8, 255)}
+    ref = ECMSimTorchEnv(2, endpoint=server.endpoint, width=32, height=24)
+    ref.set_seed(6)
+    mm = ref.reset()["depth"]
+    ref.close()
+    for mode, (dtype, high) in want.items():
+        env = ECMSimTorchEnv(2, endpoint=server.endpoint, width=32, height=24, depth=mode)
+        check_env_specs(env, seed=3)
+        spec = env.observation_spec["depth"]
+        assert spec.dtype == dtype and spec.space.high.max() == high and spec.shape == (2, 24, 32, 1)
+        env.set_seed(6)
+        d = env.reset()["depth"]
+        assert d.dtype == dtype and torch.equal(d == 0, mm == 0)
+        if mode == "uint16":
+            assert (d * (1 / 64) - mm).abs().max() <= 1 / 128 + 1e-4
+        env.close()
+    env = ECMSimTorchEnv(2, endpoint=server.endpoint, width=32, height=24, depth="none")
+    assert "depth" not in env.observation_spec.keys() and "depth" not in env.reset().keys()
+    env.close()

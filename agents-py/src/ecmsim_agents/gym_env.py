@@ -1,14 +1,18 @@
 """Gymnasium environments over an ECMSim server: ``ECMSim-v0`` (one env) and a ``VectorEnv`` whose
 batch is one server group (the server batches; no Python subprocesses).
 
-Observations are a Dict: ``rgb`` uint8 ``(H, W, 3)`` and, unless depth is off, ``depth`` float32 mm
-``(H, W, 1)`` (0 = no point). Arrays are read-only views of the received reply; copy to modify.
+Observations are a Dict: ``rgb`` uint8 ``(H, W, 3)`` and, unless depth is off, ``depth`` ``(H, W, 1)``
+(0 = no point) in the encoding the ``depth`` argument names (:data:`DEPTH_MODES`): float32 mm (the
+default), uint16 in units of ``depth_scale_mm`` (1/64 mm, as the server sends it), or uint8 scaled
+over ``0..depth_max_mm`` (an image to Stable-Baselines3's CNNs). Arrays are read-only views of the
+received reply (uint8 depth excepted); copy to modify.
 Actions are ``Box(-1, 1, (6,))``: camera translation and rotation in the current camera frame,
 scaled to 1.5 mm and 3° (PROTOCOL.md §3.1).
 """
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import gymnasium as gym
@@ -32,16 +36,77 @@ _INFO_KEYS = (
 )
 
 
-# Upper bound of the depth Box: scenes' far planes are far below it (generated ones: 250 mm), and it
-# is the largest depth uint16 transport can carry.
+# Upper bound of the float32 depth Box: scenes' far planes are far below it (generated ones: 250 mm),
+# and it is the largest depth uint16 transport can carry.
 DEPTH_MAX_MM = 1024.0
 
+#: The ``depth`` encodings of the envs: what each observation holds and what the server is asked for.
+#: uint16 is the server's own encoding (no conversion, half float32's bytes); uint8 is made from it.
+DEPTH_MODES = {"float32": "float32", "uint16": "uint16", "uint8": "uint16", "none": "none"}
 
-def observation_space(width: int, height: int, depth: bool) -> spaces.Dict:
-    """The single-env observation space."""
+#: The default ``depth_max_mm`` of uint8 depth: just beyond the generated scenes' far plane (250 mm).
+DEPTH_UINT8_MAX_MM = 256.0
+
+#: Seconds a pooled env waits for a server that went away, as ``illc train --grace`` does.
+POOL_GRACE_S = 120.0
+
+
+class DepthCodec:
+    """One depth encoding (:data:`DEPTH_MODES`): its space and the conversion from the reply's.
+
+    Args:
+        depth: ``"float32"`` (mm), ``"uint16"`` (units of the group's ``depth_scale_mm``), ``"uint8"``
+            (``round(mm * 255 / max_mm)``, 255 from ``max_mm`` on; 0 stays "no point") or ``"none"``;
+            True and False mean ``"float32"`` and ``"none"``.
+        max_mm: The depth that uint8 shows as 255.
+    """
+
+    def __init__(self, depth: bool | str = True, max_mm: float = DEPTH_UINT8_MAX_MM):
+        mode = ("float32" if depth else "none") if isinstance(depth, bool) else depth
+        if mode not in DEPTH_MODES:
+            raise ValueError(f"depth {depth!r}: one of {', '.join(DEPTH_MODES)} (or True/False)")
+        if not max_mm > 0:
+            raise ValueError(f"depth_max_mm {max_mm!r}: must be > 0")
+        self.mode, self.max_mm = mode, float(max_mm)
+        #: What ``create`` asks the server for.
+        self.request = DEPTH_MODES[mode]
+        self._lut: np.ndarray | None = None
+
+    @property
+    def on(self) -> bool:
+        """Whether observations have depth."""
+        return self.mode != "none"
+
+    def box(self, height: int, width: int) -> spaces.Box:
+        """The single-env depth space, ``(H, W, 1)``."""
+        shape = (height, width, 1)
+        if self.mode == "uint16":
+            return spaces.Box(0, np.iinfo(np.uint16).max, shape, np.uint16)
+        if self.mode == "uint8":
+            return spaces.Box(0, 255, shape, np.uint8)
+        return spaces.Box(0.0, DEPTH_MAX_MM, shape, np.float32)
+
+    def convert(self, depth: np.ndarray | None, scale_mm: float) -> np.ndarray | None:
+        """The reply's depth ``[..., H, W]`` as this encoding's ``[..., H, W, 1]`` (a view unless uint8)."""
+        if depth is None:
+            return None
+        if self.mode == "uint8":
+            if self._lut is None:
+                # One table lookup per pixel: every uint16 value's uint8, clipped, 0 kept as "no point".
+                mm = np.arange(1 << 16, dtype=np.float64) * scale_mm
+                self._lut = np.minimum(np.rint(mm * (255.0 / self.max_mm)), 255).astype(np.uint8)
+            depth = self._lut[depth]
+        elif self.mode == "float32" and depth.dtype == np.uint16:
+            depth = depth.astype(np.float32) * np.float32(scale_mm)
+        return depth[..., None]
+
+
+def observation_space(width: int, height: int, depth: bool | str | DepthCodec) -> spaces.Dict:
+    """The single-env observation space (``depth``: a :class:`DepthCodec` or its ``depth`` argument)."""
+    codec = depth if isinstance(depth, DepthCodec) else DepthCodec(depth)
     parts: dict[str, spaces.Space] = {"rgb": spaces.Box(0, 255, (height, width, 3), np.uint8)}
-    if depth:
-        parts["depth"] = spaces.Box(0.0, DEPTH_MAX_MM, (height, width, 1), np.float32)
+    if codec.on:
+        parts["depth"] = codec.box(height, width)
     return spaces.Dict(parts)
 
 
@@ -54,21 +119,21 @@ _AUTORESET = {
 ACTION_SPACE = spaces.Box(-1.0, 1.0, (6,), np.float32)
 
 
-def _depth_mm(r: StepResult, group: Group) -> np.ndarray | None:
-    if r.depth is None:
-        return None
-    d = r.depth
-    if d.dtype == np.uint16:
-        d = d.astype(np.float32) * np.float32(group.depth_scale_mm)
-    return d[..., None]
-
-
-def _obs(r: StepResult, group: Group) -> dict[str, np.ndarray]:
+def _obs(r: StepResult, group: Group, codec: DepthCodec) -> dict[str, np.ndarray]:
     out = {"rgb": r.rgb}
-    depth = _depth_mm(r, group)
+    depth = codec.convert(r.depth, group.depth_scale_mm)
     if depth is not None:
         out["depth"] = depth
     return out
+
+
+def _create(client: Client, num_envs: int, split, scenes, width, height, codec: DepthCodec, max_steps, autoreset,
+            seed: int = 0) -> Group:  # fmt: skip
+    """The group behind an env: named scenes, else a split; depth as ``codec`` asks the server."""
+    return client.create_group(
+        num_envs, split=None if scenes else split, scenes=list(scenes) if scenes else None, width=width,
+        height=height, depth=codec.request, max_steps=max_steps, seed=seed, autoreset=autoreset,
+    )  # fmt: skip
 
 
 def _connect(client: Client | None, endpoint: str | None, config_file: str | None) -> tuple[Client, bool]:
@@ -86,11 +151,14 @@ class ECMSimEnv(gym.Env):
         scenes: Scene names.
         width: Image width.
         height: Image height.
-        depth: Include depth.
+        depth: Depth encoding, one of :data:`DEPTH_MODES`: ``"float32"`` mm (or True), ``"uint16"``
+            (1/64 mm units, the server's), ``"uint8"`` (scaled over ``0..depth_max_mm``: an image
+            to Stable-Baselines3) or ``"none"`` (or False).
         max_steps: Steps before truncation (server default 16).
         render_mode: ``"rgb_array"`` or None.
         client: An existing :class:`Client` to share (else one is opened and owned).
         config_file: Zenoh JSON5 config for an owned client.
+        depth_max_mm: With ``depth="uint8"``: the depth shown as 255 (farther points too).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -102,15 +170,17 @@ class ECMSimEnv(gym.Env):
         scenes: list[str] | None = None,
         width: int = 160,
         height: int = 128,
-        depth: bool = True,
+        depth: bool | str = True,
         max_steps: int | None = None,
         render_mode: str | None = None,
         client: Client | None = None,
         config_file: str | None = None,
+        depth_max_mm: float = DEPTH_UINT8_MAX_MM,
     ):
+        self._depth = DepthCodec(depth, depth_max_mm)
         self.client, self._owns_client = _connect(client, endpoint, config_file)
-        self.group = self.client.env_group(1, split, scenes, width, height, depth, max_steps, "disabled")
-        self.observation_space = observation_space(width, height, depth)
+        self.group = _create(self.client, 1, split, scenes, width, height, self._depth, max_steps, "disabled")
+        self.observation_space = observation_space(width, height, self._depth)
         self.action_space = ACTION_SPACE
         self.render_mode = render_mode
         self._last: StepResult | None = None
@@ -153,7 +223,7 @@ class ECMSimEnv(gym.Env):
             self.client.close()
 
     def _single_obs(self, r: StepResult) -> dict[str, np.ndarray]:
-        return {k: v[0] for k, v in _obs(r, self.group).items()}
+        return {k: v[0] for k, v in _obs(r, self.group, self._depth).items()}
 
     def _single_info(self, r: StepResult) -> dict[str, Any]:
         info = {k: r.info[k][0] for k in _INFO_KEYS}
@@ -176,7 +246,7 @@ class ECMSimVectorEnv(VectorEnv):
         scenes: Scene names.
         width: Image width.
         height: Image height.
-        depth: Include depth.
+        depth: Depth encoding (:data:`DEPTH_MODES`), as :class:`ECMSimEnv`'s.
         max_steps: Steps before truncation.
         autoreset_mode: A :class:`gymnasium.vector.AutoresetMode`.
         seed: Group seed used until ``reset(seed=...)``.
@@ -186,6 +256,10 @@ class ECMSimVectorEnv(VectorEnv):
         pool: Spread the envs over every live server behind ``endpoint`` (a router) that hosts
             ``split`` (:class:`~ecmsim_agents.pool.GroupPool`): the same seed gives the same
             episodes as one server would.
+        grace_s: With ``pool``: seconds a lost server's envs wait for a live server to take them
+            (a restart, a router restart) before :class:`~ecmsim_agents.client.NoServerError`;
+            the default is ``illc train --grace``'s. The wait is logged as a warning.
+        depth_max_mm: With ``depth="uint8"``: the depth shown as 255.
     """
 
     def __init__(
@@ -196,7 +270,7 @@ class ECMSimVectorEnv(VectorEnv):
         scenes: list[str] | None = None,
         width: int = 160,
         height: int = 128,
-        depth: bool = True,
+        depth: bool | str = True,
         max_steps: int | None = None,
         autoreset_mode: AutoresetMode = AutoresetMode.NEXT_STEP,
         seed: int = 0,
@@ -204,8 +278,11 @@ class ECMSimVectorEnv(VectorEnv):
         config_file: str | None = None,
         render_mode: str | None = None,
         pool: bool = False,
+        grace_s: float = POOL_GRACE_S,
+        depth_max_mm: float = DEPTH_UINT8_MAX_MM,
     ):
         mode = AutoresetMode(autoreset_mode)
+        self._depth = DepthCodec(depth, depth_max_mm)
         if pool:
             if scenes or client:
                 raise ValueError("a pool draws from a split over its own sessions: no scenes, no client")
@@ -214,17 +291,18 @@ class ECMSimVectorEnv(VectorEnv):
             self.client, self._owns_client = None, False
             self.group = GroupPool(
                 endpoint, num_envs, split or "train", config_file, width=width, height=height,
-                depth="float32" if depth else "none", max_steps=max_steps, seed=seed, autoreset=_AUTORESET[mode],
+                depth=self._depth.request, max_steps=max_steps, seed=seed, autoreset=_AUTORESET[mode],
+                grace=grace_s, log=logging.getLogger(__name__).warning,
             )  # fmt: skip
         else:
             self.client, self._owns_client = _connect(client, endpoint, config_file)
-            self.group = self.client.env_group(
-                num_envs, split, scenes, width, height, depth, max_steps, _AUTORESET[mode], seed
+            self.group = _create(
+                self.client, num_envs, split, scenes, width, height, self._depth, max_steps, _AUTORESET[mode], seed
             )
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": mode, "render_modes": ["rgb_array"]}
         self.render_mode = render_mode
-        self.single_observation_space = observation_space(width, height, depth)
+        self.single_observation_space = observation_space(width, height, self._depth)
         self.single_action_space = ACTION_SPACE
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -239,7 +317,7 @@ class ECMSimVectorEnv(VectorEnv):
         options = options or {}
         r = self.group.reset(mask=options.get("reset_mask"), seed=seed, scenes=options.get("scenes"))
         self._last = r
-        return _obs(r, self.group), self._infos(r)
+        return _obs(r, self.group, self._depth), self._infos(r)
 
     def step(self, actions):
         """Steps all envs with ``actions`` of shape ``(N, 6)``."""
@@ -260,14 +338,15 @@ class ECMSimVectorEnv(VectorEnv):
             mask = np.zeros(self.num_envs, bool)
             mask[r.final_envs] = True
             final_obs = np.empty(self.num_envs, dtype=object)
+            final_depth = self._depth.convert(r.final_depth, self.group.depth_scale_mm)
             for k, e in enumerate(r.final_envs):
                 o = {"rgb": r.final_rgb[k]}
-                if r.final_depth is not None:
-                    o["depth"] = r.final_depth[k][..., None]
+                if final_depth is not None:
+                    o["depth"] = final_depth[k]
                 final_obs[e] = o
             infos["final_obs"], infos["_final_obs"] = final_obs, mask
             infos["final_info"], infos["_final_info"] = {k: r.info[k] for k in _INFO_KEYS}, mask
-        return _obs(r, self.group), r.reward, r.terminated, r.truncated, infos
+        return _obs(r, self.group, self._depth), r.reward, r.terminated, r.truncated, infos
 
     def expert_actions(self) -> np.ndarray:
         """The expert policy's actions for every env (``(N, 6)``)."""

@@ -1,10 +1,11 @@
 """A batched TorchRL environment over one ECMSim server group.
 
-Batch size ``[N]``. Observations: ``rgb`` uint8 ``[N, H, W, 3]``, ``depth`` float32 mm
-``[N, H, W, 1]`` (unless off), plus per-env facts ``success``, ``position_error_mm``,
-``rotation_error_deg`` (``[N, 1]``) and ``episode_steps`` (int64 ``[N, 1]``). Action: float32
-``[N, 6]`` in [-1, 1]. The server's autoreset is disabled: TorchRL resets finished envs itself
-through ``"_reset"`` (partial resets), which become one masked ``reset`` call.
+Batch size ``[N]``. Observations: ``rgb`` uint8 ``[N, H, W, 3]``, ``depth`` ``[N, H, W, 1]`` in the
+encoding ``depth`` names (float32 mm by default; :data:`~ecmsim_agents.gym_env.DEPTH_MODES`), plus
+per-env facts ``success``, ``position_error_mm``, ``rotation_error_deg`` (``[N, 1]``) and
+``episode_steps`` (int64 ``[N, 1]``). Action: float32 ``[N, 6]`` in [-1, 1]. The server's autoreset
+is disabled: TorchRL resets finished envs itself through ``"_reset"`` (partial resets), which
+become one masked ``reset`` call.
 """
 
 from __future__ import annotations
@@ -16,7 +17,10 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .client import Client, StepResult
-from .gym_env import DEPTH_MAX_MM
+from .gym_env import DEPTH_UINT8_MAX_MM, DepthCodec, _create
+
+# torch's uint16 has no comparisons (which specs need): uint16 depth arrives as int32, the same units.
+_TORCH_DTYPES = {"float32": torch.float32, "uint16": torch.int32, "uint8": torch.uint8}
 
 
 class ECMSimTorchEnv(EnvBase):
@@ -29,7 +33,9 @@ class ECMSimTorchEnv(EnvBase):
         scenes: Scene names.
         width: Image width.
         height: Image height.
-        depth: Include depth.
+        depth: Depth encoding: ``"float32"`` mm (or True), ``"uint16"`` (1/64 mm units, the
+            server's, as int32 tensors), ``"uint8"`` (scaled over ``0..depth_max_mm``) or ``"none"``
+            (or False).
         max_steps: Steps before truncation.
         seed: Group seed (``set_seed`` overrides it at the next reset).
         client: An existing :class:`Client` to share.
@@ -37,7 +43,9 @@ class ECMSimTorchEnv(EnvBase):
         device: Torch device of the tensors.
         group: An existing group to step instead of creating one, such as a
             :class:`~ecmsim_agents.pool.GroupPool` over several servers; it must have
-            ``num_envs`` envs with autoreset ``disabled``, and the env closes it.
+            ``num_envs`` envs with autoreset ``disabled`` and depth as ``depth`` asks the
+            server (``DepthCodec(depth).request``), and the env closes it.
+        depth_max_mm: With ``depth="uint8"``: the depth shown as 255.
     """
 
     def __init__(
@@ -48,26 +56,29 @@ class ECMSimTorchEnv(EnvBase):
         scenes: list[str] | None = None,
         width: int = 160,
         height: int = 128,
-        depth: bool = True,
+        depth: bool | str = True,
         max_steps: int | None = None,
         seed: int = 0,
         client: Client | None = None,
         config_file: str | None = None,
         device: str | torch.device = "cpu",
         group=None,
+        depth_max_mm: float = DEPTH_UINT8_MAX_MM,
     ):
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self._depth = DepthCodec(depth, depth_max_mm)
         if group is not None:
             if group.num_envs != num_envs or group.autoreset != "disabled":
                 raise ValueError("the group must have num_envs envs with autoreset 'disabled'")
+            if group.depth != self._depth.request:
+                raise ValueError(f"depth {self._depth.mode!r} needs a group with depth {self._depth.request!r}")
             self._owns_client, self.client, self.group = False, None, group
         else:
             self._owns_client = client is None
             self.client = client if client is not None else Client(endpoint, config_file=config_file)
-            self.group = self.client.env_group(
-                num_envs, split, scenes, width, height, depth, max_steps, "disabled", seed
+            self.group = _create(
+                self.client, num_envs, split, scenes, width, height, self._depth, max_steps, "disabled", seed
             )
-        self._depth = depth
         self._pending_seed: int | None = None
         n = (num_envs,)
         obs = {
@@ -77,8 +88,10 @@ class ECMSimTorchEnv(EnvBase):
             "rotation_error_deg": Unbounded(shape=n + (1,), dtype=torch.float32, device=device),
             "episode_steps": Unbounded(shape=n + (1,), dtype=torch.int64, device=device),
         }
-        if depth:
-            obs["depth"] = Bounded(0.0, DEPTH_MAX_MM, shape=n + (height, width, 1), dtype=torch.float32, device=device)
+        if self._depth.on:
+            box = self._depth.box(height, width)
+            obs["depth"] = Bounded(box.low.flat[0].item(), box.high.flat[0].item(), shape=n + box.shape,
+                                   dtype=_TORCH_DTYPES[self._depth.mode], device=device)  # fmt: skip
         self.observation_spec = Composite(obs, shape=n, device=device)
         self.action_spec = Bounded(-1.0, 1.0, shape=n + (6,), dtype=torch.float32, device=device)
         self.reward_spec = Unbounded(shape=n + (1,), dtype=torch.float32, device=device)
@@ -98,8 +111,11 @@ class ECMSimTorchEnv(EnvBase):
             "rotation_error_deg": col(r.info["rotation_error_deg"], torch.float32),
             "episode_steps": col(r.info["steps"], torch.int64),
         }
-        if self._depth:
-            out["depth"] = torch.as_tensor(np.array(r.depth), device=dev).unsqueeze(-1)
+        if self._depth.on:
+            d = self._depth.convert(r.depth, self.group.depth_scale_mm)
+            # The reply's own arrays are read-only views: torch gets a copy (uint8's is one already).
+            d = d.astype(np.int32) if d.dtype == np.uint16 else d if d.flags.writeable else np.array(d)
+            out["depth"] = torch.as_tensor(d, device=dev)
         if done:
             term = col(r.terminated, torch.bool)
             trunc = col(r.truncated, torch.bool)

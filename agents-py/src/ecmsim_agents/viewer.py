@@ -10,11 +10,17 @@ World units are millimetres; cameras are OpenCV frames (x right, y down, z forwa
 
 from __future__ import annotations
 
+import atexit
+import ipaddress
+import os
+import shutil
 import socket
 import subprocess
 import tempfile
+import time
 import tomllib
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 
@@ -84,18 +90,94 @@ def read_tum(path: Path) -> np.ndarray:
     return rows[:, 1:]
 
 
-def check_port(port: int) -> None:
-    """Raises :class:`ViewerError` naming ``port`` when it cannot be listened on (in use)."""
-    with socket.socket() as s:
+LOOPBACK = "127.0.0.1"
+
+
+def _family(bind: str) -> socket.AddressFamily:
+    return socket.AF_INET6 if ":" in bind else socket.AF_INET
+
+
+def check_port(port: int, bind: str = LOOPBACK) -> None:
+    """Raises :class:`ViewerError` naming ``port`` when it cannot be listened on at ``bind`` (in use)."""
+    with socket.socket(_family(bind)) as s:
         try:
-            s.bind(("127.0.0.1", port))
+            s.bind((bind, port))
         except OSError as e:
-            raise ViewerError(f"port {port} on 127.0.0.1 is in use ({e.strerror}): give another with --port") from e
+            raise ViewerError(f"port {port} on {bind} is in use ({e.strerror}): give another with --port") from e
 
 
-def open_recording(name: str, save: Path | None, web_port: int | None):
-    """A rerun recording stream saved to ``save``, or served with rerun's bundled web viewer
-    on ``web_port`` (gRPC on the next port) on loopback; nothing is fetched at run time."""
+def _host(bind: str) -> str:
+    """The host a browser reaches ``bind`` by: the address itself, or this machine's name for a
+    wildcard (``0.0.0.0``, ``::``)."""
+    if bind in ("0.0.0.0", "::"):
+        return socket.gethostname()
+    return f"[{bind}]" if ":" in bind else bind
+
+
+def web_url(web_port: int, bind: str = LOOPBACK) -> str:
+    """The address that opens the served recording: the web viewer on ``web_port`` with the gRPC
+    proxy on the next port in its ``url`` query (the bare page shows rerun's welcome screen)."""
+    proxy = f"rerun+http://{_host(bind)}:{web_port + 1}/proxy"
+    return f"http://{_host(bind)}:{web_port}/?url={quote(proxy, safe='')}"
+
+
+_children: list[subprocess.Popen] = []
+
+
+@atexit.register
+def _end_children() -> None:
+    for p in _children:
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def _rerun_binary() -> str:
+    """The ``rerun`` binary rerun-sdk ships (its ``rerun_cli`` package), as ``rerun`` finds it."""
+    if os.environ.get("RERUN_CLI_PATH"):
+        return os.environ["RERUN_CLI_PATH"]
+    import rerun_cli
+
+    exe = Path(rerun_cli.__file__).parent / "rerun"
+    if not exe.is_file():
+        raise ViewerError(f"rerun-sdk's rerun binary is missing ({exe}): reinstall rerun-sdk")
+    return str(exe)
+
+
+def _serve_web_viewer(bind: str, port: int, proxy: str) -> None:
+    """Serves rerun's bundled web viewer on ``bind:port`` with the ``rerun`` binary: the SDK's own
+    ``serve_web_viewer`` binds every interface and takes no address, the binary takes ``--bind``.
+    The child ends with this process (at exit, or through ``setpriv --pdeathsig`` when it dies)."""
+    cmd = [_rerun_binary(), "--serve-web", "--bind", bind, "--web-viewer-port", str(port), proxy]
+    if setpriv := shutil.which("setpriv"):
+        cmd = [setpriv, "--pdeathsig", "TERM", "--", *cmd]
+    log = tempfile.TemporaryFile()
+    p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    _children.append(p)
+    probe = LOOPBACK if bind in ("0.0.0.0", "::") else bind
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            socket.create_connection((probe, port), timeout=1).close()
+            return
+        except OSError:
+            pass
+        if p.poll() is not None or time.monotonic() > deadline:
+            if p.poll() is None:
+                p.kill()
+            log.seek(0)
+            last = [line for line in log.read().decode(errors="replace").splitlines() if line.strip()][-1:]
+            raise ViewerError(f"rerun's web viewer did not start on {bind}:{port}: {' '.join(last) or 'no output'}")
+        time.sleep(0.1)
+
+
+def open_recording(name: str, save: Path | None, web_port: int | None, bind: str = LOOPBACK):
+    """A rerun recording stream saved to ``save``, or served with rerun's bundled web viewer on
+    ``web_port`` and gRPC on the next port, both bound to ``bind`` (loopback unless widened, e.g.
+    ``0.0.0.0``); :func:`web_url` opens it. Nothing is fetched at run time."""
     import rerun as rr
 
     rec = rr.RecordingStream("ecmsim", recording_id=name)
@@ -103,10 +185,17 @@ def open_recording(name: str, save: Path | None, web_port: int | None):
         save.parent.mkdir(parents=True, exist_ok=True)
         rec.save(save)
     elif web_port is not None:
-        check_port(web_port)
-        check_port(web_port + 1)
-        url = rec.serve_grpc(grpc_port=web_port + 1)
-        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
+        try:
+            ipaddress.ip_address(bind)
+        except ValueError:
+            raise ViewerError(f"--bind {bind}: give an IP address, e.g. 127.0.0.1 or 0.0.0.0") from None
+        check_port(web_port, bind)
+        check_port(web_port + 1, bind)
+        # The viewer's gRPC-web calls carry the page's origin; the server allows localhost's, and
+        # the web viewer's port on any host for a wider bind.
+        sink = rr.GrpcServerSink(bind_ip=bind, port=web_port + 1, cors_allow_origin=[f"http://*:{web_port}"])
+        rec.set_sinks(sink)
+        _serve_web_viewer(bind, web_port, f"rerun+http://{_host(bind)}:{web_port + 1}/proxy")
     else:
         raise ViewerError("give --save FILE.rrd or --web")
     return rec
