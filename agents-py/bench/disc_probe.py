@@ -2,8 +2,8 @@
 carry over to scenes it never saw?
 
 Offline, from one run's prior: expert transitions (demonstrations) and transitions of the prior's
-own stochastic rollouts, on three groups of scenes — ``fit`` (the discriminator trains there),
-``held`` (the run's held-out training scenes) and ``test`` (unseen). Each discriminator variant
+own stochastic rollouts, on three groups of scenes — ``fit`` (the training scenes: the
+discriminator trains there), ``held`` (the ``val`` split) and ``test`` (unseen). Each variant
 trains on ``fit`` for ``--steps`` minibatches and reports, on each group:
 - ``auc``: how well its logit ranks expert above policy transitions (0.5 = chance, < 0.5 = inverted);
 - ``corr``: the Spearman correlation, over the policy's transitions, of the reward ``log D`` with
@@ -27,7 +27,6 @@ from ecmsim_agents.client import Client
 from ecmsim_agents.demos import DemoDataset
 from ecmsim_agents.illc.adversarial import (
     AIRL,
-    PriorFeatureAIRL,
     Transitions,
     discriminator_loss,
     expert_transitions,
@@ -35,7 +34,7 @@ from ecmsim_agents.illc.adversarial import (
     rollout_transitions,
 )
 from ecmsim_agents.illc.ppo import collector_policy
-from ecmsim_agents.illc.train import load_policy, validation_split
+from ecmsim_agents.illc.train import load_policy
 from ecmsim_agents.torchrl_env import ECMSimTorchEnv
 
 
@@ -82,7 +81,7 @@ def main() -> None:
     ap.add_argument("--server", default="tcp/127.0.0.1:7452")
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--frames", type=int, default=4096, help="policy transitions on the fit scenes")
-    ap.add_argument("--variants", default="small-b0,small-b1,prior-b0")
+    ap.add_argument("--variants", default="small-b0,small-b1", help="small-bβ: AIRL's pixel nets with β·log π")
     ap.add_argument("--gp", type=float, default=10.0)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
@@ -93,12 +92,14 @@ def main() -> None:
     t0 = time.monotonic()
     train_demos = DemoDataset.from_server(client, split="train", rate=cfg.spta_rate, seed=cfg.seed, width=cfg.width,
                                           height=cfg.height, depth=d)  # fmt: skip
-    fit, held = validation_split(train_demos.scenes, cfg)
+    fit = train_demos.scenes
+    val_demos = DemoDataset.from_server(client, split="val", rate=4, seed=98, width=cfg.width, height=cfg.height,
+                                        depth=d)  # fmt: skip
     test_demos = DemoDataset.from_server(client, split="test", rate=4, seed=99, width=cfg.width, height=cfg.height,
                                          depth=d)  # fmt: skip
     groups = {
-        "fit": (train_demos.subset(fit), rollouts(client, net, cfg, fit, args.frames, 1)),
-        "held": (train_demos.subset(held), rollouts(client, net, cfg, held, 2048, 2)),
+        "fit": (train_demos, rollouts(client, net, cfg, fit, args.frames, 1)),
+        "held": (val_demos, rollouts(client, net, cfg, val_demos.scenes, 2048, 2)),
         "test": (test_demos, rollouts(client, net, cfg, test_demos.scenes, 2048, 3)),
     }
     print(f"data in {time.monotonic() - t0:.0f} s: " + ", ".join(
@@ -111,13 +112,9 @@ def main() -> None:
     results = {}
     for v in args.variants.split(","):
         kind, beta = v.rsplit("-b", 1)
-        disc = (
-            AIRL(d, cfg.gamma, (cfg.height, cfg.width), cfg.pool, float(beta))
-            if kind == "small"
-            else PriorFeatureAIRL(load_policy(args.run, "prior.pt")[0], cfg.gamma)
-        )
-        if kind != "small" and float(beta) != 0:
-            raise SystemExit("prior-feature variants are state-only (b0)")
+        if kind != "small":
+            raise SystemExit(f"unknown variant {v!r}: small-bβ")
+        disc = AIRL(d, cfg.gamma, (cfg.height, cfg.width), cfg.pool, float(beta))
         opt = torch.optim.Adam([p for p in disc.parameters() if p.requires_grad], lr=cfg.disc_lr)
         t1 = time.monotonic()
         rows = []

@@ -15,7 +15,21 @@ from ecmsim_agents.server import ServerProcess, find_ecmsim
 def scene_set(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("scenes")
     subprocess.run(
-        [str(find_ecmsim()), "scenes", "generate", "--count", "8", "--test", "2", "--seed", "7", "--out", str(out)],
+        [
+            str(find_ecmsim()),
+            "scenes",
+            "generate",
+            "--count",
+            "8",
+            "--test",
+            "2",
+            "--val",
+            "2",
+            "--seed",
+            "7",
+            "--out",
+            str(out),
+        ],
         check=True,
         capture_output=True,
     )

@@ -59,9 +59,9 @@ def test_jitter_changes_colour_only_within_range():
 
 def test_set_overrides_parse_and_reject():
     cfg = apply_sets(
-        preset("tiny"), ["pool=mean", "bc_mirror=true", "bc_jitter=0.1", "ppo_lr=1", "channels=[4,4,4,4,4,4]"]
+        preset("tiny"), ["pool=spatial", "bc_mirror=true", "bc_jitter=0.1", "ppo_lr=1", "channels=[4,4,4,4,4,4]"]
     )
-    assert (cfg.pool, cfg.bc_mirror, cfg.bc_jitter, cfg.ppo_lr, cfg.channels) == ("mean", True, 0.1, 1.0, [4] * 6)
+    assert (cfg.pool, cfg.bc_mirror, cfg.bc_jitter, cfg.ppo_lr, cfg.channels) == ("spatial", True, 0.1, 1.0, [4] * 6)
     for bad in ["nope=1", "bc_mirror=2", "iterations=abc", "pool"]:
         try:
             apply_sets(preset("tiny"), [bad])
@@ -98,14 +98,11 @@ def test_mirror_average_policy_is_equivariant_and_the_mean_of_both_views():
 def test_mirror_average_acts_where_the_config_says(tmp_path):
     from ecmsim_agents.illc.train import load_policy, make_net
 
-    # Training nets average only with "all"; a finished run's policy with "eval" too.
-    for where, training, deployed in (("none", False, False), ("eval", False, True), ("all", True, True)):
+    # Training nets never average; a finished run's policy does with "eval".
+    for where, training, deployed in (("none", False, False), ("eval", False, True)):
         cfg = preset("tiny", mirror_average=where)
         net = make_net(cfg)
         assert net.mirror_average is training
         torch.save({"config": cfg.to_dict(), "net": net.state_dict()}, tmp_path / "policy.pt")
         assert load_policy(tmp_path)[0].mirror_average is deployed
-    # Session 19's first runs saved a bool, which acted everywhere.
-    assert preset("tiny", mirror_average=True).mirror_average == "all"
-    assert preset("tiny", mirror_average=False).mirror_average == "none"
     assert preset("cpu").mirror_average == "eval"

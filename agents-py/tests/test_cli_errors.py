@@ -85,7 +85,7 @@ def test_training_with_no_server_promises_no_resume_and_says_how_to_start_one(tm
 
 def test_an_unknown_split_names_the_valid_ones(server):
     line = one_line(illc("eval", "--baseline", "expert", "--split", "nosuch", "--server", server.endpoint), "eval")
-    assert "--split nosuch" in line and line.endswith("give one of test, train"), line
+    assert "--split nosuch" in line and line.endswith("give one of test, train, val"), line
 
 
 @pytest.fixture

@@ -14,7 +14,8 @@ from ecmsim_agents.server import ServerProcess
 
 def test_info_and_a_group_lifecycle(client):
     info = client.info()
-    assert info["protocol_version"] == 1 and len(info["scenes"]) == 8
+    assert info["protocol_version"] == 1 and len(info["scenes"]) == 10
+    assert info["splits"]["val"] == ["val-000", "val-001"]
     with client.create_group(3, split="train", width=40, height=32, seed=2) as g:
         assert (g.num_envs, g.width, g.height, len(g.scenes)) == (3, 40, 32, 6)
         r = g.reset()

@@ -74,7 +74,7 @@ def test_files_and_protocol_give_the_same_demonstrations(scene_set, client, tmp_
     assert s["rgb"].shape == (16, 24, 32, 3) and s["next", "done"].shape == (16, 1)
     assert np.isin(s["action"].numpy(), files.action.numpy()).all()
 
-    # The discriminator's `disc_expert="paths"`: the expert's own path of each scene, no SPTA path.
+    # The expert's own path of each scene, no SPTA path.
     paths = files.expert_paths()
     assert len(paths) == int((files.demo == 0).sum()) > 0 and int(paths.done.sum()) == 2
     assert bool((paths.demo == 0).all()) and paths.scenes == files.scenes

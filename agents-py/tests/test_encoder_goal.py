@@ -12,7 +12,7 @@ from ecmsim_agents.demos import _goal_labels, goal_action
 from ecmsim_agents.illc.adversarial import AIRL, Transitions
 from ecmsim_agents.illc.augment import mirror_action
 from ecmsim_agents.illc.bc import bc_loss, goal_loss
-from ecmsim_agents.illc.nets import ActorCritic, SpatialSoftmax, coord_channels, fovea_views, freeze
+from ecmsim_agents.illc.nets import ActorCritic, SpatialSoftmax, coord_channels
 
 
 def obs(b=3, h=32, w=40):
@@ -21,7 +21,7 @@ def obs(b=3, h=32, w=40):
     return rgb, 40.0 + 20.0 * torch.rand(b, h, w, 1, generator=g)
 
 
-@pytest.mark.parametrize("pool", ["flatten", "mean", "spatial"])
+@pytest.mark.parametrize("pool", ["flatten", "spatial"])
 def test_encoder_shapes(pool):
     net = ActorCritic(True, [8, 8, 16, 16, 16, 16], 32, size=(32, 40), pool=pool, coord_conv=True,
                       strides=[2, 1, 1, 1, 1, 1], goal_head=True)  # fmt: skip
@@ -40,51 +40,6 @@ def test_encoder_shapes(pool):
     assert depth_only.encoder.conv[0].in_channels == 1 and depth_only(rgb, depth)[0].shape == (3, 6)
     # The discriminators' small nets pool the same way.
     assert AIRL(True, 0.9, size=(32, 40), pool=pool).f(Transitions(o, o, torch.zeros(3), None, None)).shape == (3,)
-
-
-def test_fovea_views_by_hand():
-    # Pixel (r, c) holds 100·r + c: the full view is each 2×2 block's mean, the centre view the
-    # middle half at full resolution.
-    h, w = 8, 12
-    x = (100 * torch.arange(h).view(h, 1) + torch.arange(w).view(1, w)).float().expand(2, 3, h, w)
-    full, centre = fovea_views(x)
-    assert full.shape == centre.shape == (2, 3, 4, 6)
-    assert full[0, 0, 0, 0].item() == pytest.approx((0 + 1 + 100 + 101) / 4)
-    assert full[1, 2, 3, 5].item() == pytest.approx((610 + 611 + 710 + 711) / 4)
-    assert centre[0, 0, 0, 0].item() == 203 and centre[0, 0, 3, 5].item() == 508
-    with pytest.raises(ValueError, match="divisible by 4"):
-        fovea_views(torch.zeros(1, 3, 6, 12))
-
-
-def test_foveated_encoder():
-    net = ActorCritic(True, [8, 8, 16, 16, 16, 16], 32, size=(64, 80), pool="spatial", coord_conv=True,
-                      strides=[2, 1, 2, 1, 1, 1], goal_head=True, fovea=True)  # fmt: skip
-    rgb, depth = obs(h=64, w=80)
-    mu, log_std, v = net(rgb, depth)
-    assert mu.shape == (3, 6) and v.shape == (3,)
-    # Two views, each with its keypoints (x, y, depth) and means of 16 channels.
-    assert net.encoder.mlp[0].in_features == 2 * 4 * 16
-    # Each view has a stack of its own: a pixel outside the centre reaches only the full view's.
-    seen: list = []
-
-    def hook(m, i, o):
-        seen.append((m, o.detach().clone()))
-
-    h_full = net.encoder.conv[0].register_forward_hook(hook)
-    h_centre = net.encoder.fovea_conv[0].register_forward_hook(hook)
-    net(rgb, depth)
-    corner = rgb.clone()
-    corner[:, 0, 0] = 255 - corner[:, 0, 0]
-    net(corner, depth)
-    h_full.remove(), h_centre.remove()
-    (_, f0), (_, c0), (_, f1), (_, c1) = seen
-    assert not torch.equal(f0, f1) and torch.equal(c0, c1)
-    # Freezing the conv stacks freezes both views'.
-    learning = {id(p) for p in freeze(net, "conv")}
-    assert all(id(p) not in learning for p in net.encoder.fovea_conv.parameters())
-    assert all(id(p) in learning for p in net.encoder.mlp.parameters())
-    with pytest.raises(ValueError, match="divisible by 4"):
-        ActorCritic(True, [8] * 6, 32, size=(30, 40), fovea=True)
 
 
 def test_strides_must_match_layers():
@@ -163,57 +118,3 @@ def test_goal_loss_and_what_it_trains():
     assert net.goal.weight.grad.abs().sum() > 0
     assert net.encoder.conv[0].weight.grad.abs().sum() > 0
     assert net.mu.weight.grad is None or net.mu.weight.grad.abs().sum() == 0
-
-
-def test_euler_matrix_round_trip_matches_scipy():
-    from ecmsim_agents.illc.augment import euler_to_matrix, matrix_to_euler
-
-    angles = torch.tensor([[0.1, -0.2, 0.3], [-0.5, 0.4, 2.0]], dtype=torch.float64)
-    r = euler_to_matrix(angles)
-    ref = Rotation.from_euler("ZYX", angles.numpy()[:, ::-1]).as_matrix()
-    assert np.allclose(r.numpy(), ref, atol=1e-12)
-    assert torch.allclose(matrix_to_euler(r), angles, atol=1e-12)
-
-
-def test_roll_moves_image_and_goal_label_together():
-    from ecmsim_agents.illc.augment import roll_goal, roll_images
-
-    # A bright pixel 3 px right of the centre of a 9×9 image; the goal straight at it (+x).
-    rgb = torch.zeros(1, 9, 9, 3)
-    rgb[0, 4, 7] = 255.0
-    depth = torch.full((1, 9, 9, 1), 40.0)
-    depth[0, 4, 7] = 30.0
-    theta = torch.tensor([math.pi / 2])
-    out, d = roll_images(rgb, depth, theta)
-    # The camera rolled by +90° about +z sees it 3 px above the centre (image y points down).
-    assert out[0, 1, 4, 0] == pytest.approx(255.0) and out[0, 4, 7, 0] == pytest.approx(0.0)
-    assert d[0, 1, 4, 0] == pytest.approx(30.0)
-    goal = torch.tensor([[2.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
-    rolled = roll_goal(goal, theta)
-    assert rolled[0, :3].tolist() == pytest.approx([0.0, -2.0, 1.0], abs=1e-6)
-    # The camera must turn back: −90° about z, 30 action units of 3°.
-    assert rolled[0, 3:].tolist() == pytest.approx([0.0, 0.0, -30.0], abs=1e-4)
-    # Rolling back restores both.
-    back = roll_goal(rolled, -theta)
-    assert back[0].tolist() == pytest.approx(goal[0].tolist(), abs=1e-5)
-    assert torch.allclose(roll_images(out, d, -theta)[0][0, 4, 7], rgb[0, 4, 7])
-
-
-@pytest.mark.parametrize("what", ["none", "conv", "encoder"])
-def test_freeze_keeps_the_prior_where_it_says(what):
-    from ecmsim_agents.illc.nets import freeze
-
-    net = ActorCritic(True, [8] * 6, 32, size=(32, 40), pool="spatial", strides=[2, 1, 1, 1, 1, 1])
-    before = {k: v.clone() for k, v in net.state_dict().items()}
-    opt = torch.optim.Adam(freeze(net, what), lr=1e-2)
-    rgb, depth = obs()
-    mu, _, v = net(rgb, depth)
-    (mu.square().sum() + v.square().sum()).backward()
-    opt.step()
-    moved = {k for k, t in net.state_dict().items() if not torch.equal(t, before[k])}
-    conv = {k for k in moved if k.startswith(("encoder.conv", "encoder.keypoints"))}
-    mlp = {k for k in moved if k.startswith("encoder.mlp")}
-    assert {k for k in moved if k.startswith("mu.")}  # the heads always learn
-    assert bool(conv) == (what == "none") and bool(mlp) == (what != "encoder")
-    with pytest.raises(ValueError, match="ppo_freeze"):
-        freeze(net, "all")

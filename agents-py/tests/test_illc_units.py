@@ -1,4 +1,3 @@
-import copy
 import math
 
 import pytest
@@ -9,7 +8,6 @@ from torch.distributions.transforms import TanhTransform
 from ecmsim_agents.illc.adversarial import (
     AIRL,
     GAIL,
-    PriorFeatureAIRL,
     Transitions,
     discriminator_loss,
     gradient_penalty,
@@ -50,37 +48,6 @@ def test_airl_logit_reward_and_terminal_masking():
     assert torch.allclose(reward, torch.log(d), atol=1e-5) and (reward <= 0).all()
     # A less likely action under π (lower log π) raises D and the reward: the entropy term.
     assert logits[2] > logits[0] + 1.9 and reward[2] > reward[0]
-
-
-def test_prior_feature_airl_trains_its_mlps_only_and_masks_terminals():
-    torch.manual_seed(0)
-    prior = ActorCritic(True, [4, 4, 4, 4, 4, 4], 8, size=(16, 16), pool="spatial", goal_head=True)
-    disc = PriorFeatureAIRL(prior, gamma=0.9)
-    s, s2 = obs(fill=10), obs(fill=200)
-    term = torch.tensor([0.0, 1.0, 0.0, 1.0])
-    batch = Transitions(s, s2, term, torch.zeros(4), torch.zeros(4, 6))
-    # Features: the encoder's 8 and the goal head's 6.
-    z, zn = disc.features(s), disc.features(s2)
-    assert z.shape == (4, 14)
-    logits = disc.logits(batch)
-    want = (disc.r_b(z) + 0.9 * (1 - term).unsqueeze(-1) * disc.h(zn) - disc.h(z)).squeeze(-1)
-    assert logits.shape == (4,) and torch.allclose(logits, want, atol=1e-6)
-    # It is a copy: the policy's later updates do not move it, and its own updates move only the MLPs.
-    frozen = {k: v.clone() for k, v in disc.prior.state_dict().items()}
-    with torch.no_grad():
-        prior.mu.weight.add_(1.0)
-    assert torch.equal(disc.prior.mu.weight, frozen["mu.weight"])
-    opt = torch.optim.Adam(disc.parameters(), lr=1e-2)
-    r_b0 = disc.r_b[0].weight.clone()
-    loss = discriminator_loss(disc.logits(batch), disc.logits(Transitions(s2, s, term, torch.zeros(4), batch.action)))
-    gp = gradient_penalty(disc, batch)
-    assert gp.item() > 0 and gp.requires_grad
-    opt.zero_grad()
-    (loss + gp).backward()
-    opt.step()
-    assert not torch.equal(disc.r_b[0].weight, r_b0)
-    assert all(torch.equal(v, frozen[k]) for k, v in disc.prior.state_dict().items())
-    assert (disc.reward(batch) <= 0).all()
 
 
 def test_discriminator_loss_signs():
@@ -225,95 +192,27 @@ def _tiny_demos(n: int = 32):
                        torch.rand(n, 6) * 2 - 1, z, z, z, z, ["s"])  # fmt: skip
 
 
-def test_bc_samples_bound_an_epoch_without_repeats():
-    from ecmsim_agents.illc.bc import train_bc
-
-    base = _tiny_demos()
-
-    class Counted(type(base)):
-        def __getitem__(self, i):
-            seen.append(int(i))
-            return super().__getitem__(i)
-
-    ds = copy.copy(base)
-    ds.__class__ = Counted
-
-    def run(samples):
-        seen.clear()
-        torch.manual_seed(0)
-        net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
-        torch.manual_seed(1)
-        return train_bc(net, ds, epochs=2, lr=1e-2, batch_size=4, samples=samples), list(seen)
-
-    seen: list[int] = []
-    _, visited = run(12)
-    assert len(visited) == 24  # 12 a pass, 2 passes
-    assert all(len(set(half)) == 12 for half in (visited[:12], visited[12:]))  # no repeats within one
-    assert set(visited[:12]) != set(visited[12:])  # each pass draws its own subset
-    # More samples than items is all of them, drawn as without `samples`: the same run.
-    assert run(100) == run(0)
-    assert sorted(run(0)[1][:32]) == list(range(32))
-
-
-def test_weight_averages_by_hand():
-    from ecmsim_agents.illc.bc import WeightAverages
+def test_round_average_by_hand():
+    from ecmsim_agents.illc.bc import RoundAverage
 
     net = torch.nn.Linear(1, 1, bias=False)
-    with torch.no_grad():
-        net.weight.fill_(0.0)
-    avg = WeightAverages(net, decay=0.9, epochs=3, swa_epochs=2)
-    for step, w in enumerate([1.0, 2.0, 4.0, 8.0], start=1):
+    avg = RoundAverage(total=4, last=2)
+    assert avg.first == 3 and avg.state() is None
+    for r, w in enumerate([1.0, 2.0, 4.0, 8.0], start=1):
         with torch.no_grad():
             net.weight.fill_(w)
-        avg.step(net)
-        if step % 2 == 0:
-            avg.epoch_end(net, step // 2)
-    # Decay min(0.9, (1+t)/(10+t)): 2/11, 3/12, 4/13, 5/14 for t = 1..4.
-    ema = 0.0
-    for t, w in enumerate([1.0, 2.0, 4.0, 8.0], start=1):
-        keep = min(0.9, (1 + t) / (10 + t))
-        ema = keep * ema + (1 - keep) * w
-    assert avg.state("ema")["weight"].item() == pytest.approx(ema, rel=1e-6)
-    # SWA over the last 2 of 3 epochs: epoch 1 (w = 2) is before it, epoch 2 (w = 8) is in it.
-    assert avg.state("swa")["weight"].item() == pytest.approx(8.0)
-    with torch.no_grad():
-        net.weight.fill_(4.0)
-    avg.epoch_end(net, 3)
-    assert avg.state("swa")["weight"].item() == pytest.approx(6.0)
-    with pytest.raises(ValueError, match="unknown weight average"):
-        avg.state("mean")
-    with pytest.raises(ValueError, match="decay"):
-        WeightAverages(net, decay=1.0, epochs=3, swa_epochs=2)
-
-
-def test_bc_averages_leave_the_trajectory_alone_and_can_be_kept():
-    from ecmsim_agents.illc.bc import train_bc
-
-    ds = _tiny_demos()
-
-    def run(**kw):
-        torch.manual_seed(0)
-        net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
-        torch.manual_seed(1)
-        last: dict = {}
-        hist = train_bc(net, ds, epochs=3, lr=1e-2, batch_size=8, last_state=last, **kw)
-        return net, hist, last
-
-    plain, hist, last = run()
-    averages: dict = {}
-    tracked, hist_t, last_t = run(averages=averages)
-    # Tracking the averages changes nothing about the run.
-    assert hist == hist_t
-    assert all(torch.equal(v, last[k]) for k, v in last_t.items())
-    assert set(averages) == {"ema", "swa"}
-    assert not all(torch.equal(v, last[k]) for k, v in averages["ema"].items())
-    # Keeping one: the net ends on it, and the last epoch is still reported.
-    kept, hist_k, last_k = run(average="swa", swa_epochs=2, averages=(both := {}))
-    assert hist_k == hist
-    assert all(torch.equal(v, both["swa"][k]) for k, v in kept.state_dict().items())
-    assert all(torch.equal(v, last[k]) for k, v in last_k.items())
-    with pytest.raises(ValueError, match="weight average"):
-        train_bc(plain, ds, epochs=1, lr=1e-2, batch_size=8, average="polyak")
+        avg.add(net, r)
+    # Rounds 3 and 4 (w = 4, 8): their mean; rounds before the last two are not in it.
+    assert avg.state()["weight"].item() == pytest.approx(6.0)
+    # More rounds averaged than run: all of them.
+    every = RoundAverage(total=2, last=5)
+    for r, w in enumerate([1.0, 3.0], start=1):
+        with torch.no_grad():
+            net.weight.fill_(w)
+        every.add(net, r)
+    assert every.first == 1 and every.state()["weight"].item() == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="rounds_average=0"):
+        RoundAverage(total=3, last=0)
 
 
 def test_bc_loss_terms_and_which_heads_they_train():
@@ -392,77 +291,33 @@ def test_reward_scale_stays_finite_when_d_is_constant():
         rs.scale("median")
 
 
-def test_cosine_schedule_by_hand_and_in_a_bc_run():
-    from ecmsim_agents.illc.bc import lr_schedule, train_bc
-
-    w = torch.nn.Parameter(torch.zeros(1))
-    opt = torch.optim.SGD([w], lr=0.4)
-    assert lr_schedule(opt, "constant", 4) is None
-    sched = lr_schedule(opt, "cosine", 4)
-    seen = []
-    for _ in range(5):
-        seen.append(opt.param_groups[0]["lr"])
-        opt.step()
-        sched.step()
-    # 0.4 (1 + cos(π t / 4)) / 2 for t = 0..4, then held at 0.
-    assert seen == pytest.approx([0.4, 0.4 * (1 + math.sqrt(0.5)) / 2, 0.2, 0.4 * (1 - math.sqrt(0.5)) / 2, 0.0])
-    with pytest.raises(ValueError, match="learning-rate schedule"):
-        lr_schedule(opt, "linear", 4)
-
-    ds = _tiny_demos()
-
-    def run(schedule):
-        torch.manual_seed(0)
-        net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
-        start = copy.deepcopy(net.state_dict())
-        torch.manual_seed(1)
-        hist = train_bc(net, ds, epochs=2, lr=1e-2, batch_size=8, schedule=schedule)
-        return net, start, hist
-
-    plain, start, _ = run("constant")
-    cosine, start_c, hist = run("cosine")
-    assert all(torch.equal(v, start_c[k]) for k, v in start.items())
-    # The same start and draws, other step sizes: the two runs end apart, and finite.
-    moved = [not torch.equal(v, cosine.state_dict()[k]) for k, v in plain.state_dict().items()]
-    assert any(moved)
-    assert all(math.isfinite(r["mse"]) for r in hist)
-    with pytest.raises(ValueError, match="learning-rate schedule"):
-        train_bc(plain, ds, epochs=1, lr=1e-2, batch_size=8, schedule="step")
-
-
-def test_demo_spta_rate_follows_whether_rounds_refine_the_prior():
+def test_demo_spta_rate_and_the_methods_configs():
     import argparse
     from dataclasses import replace
 
     from ecmsim_agents.illc.cli import _config
-    from ecmsim_agents.illc.presets import preset
-    from ecmsim_agents.illc.train import check_rounds
+    from ecmsim_agents.illc.presets import ALGOS, preset
+    from ecmsim_agents.illc.train import check_config
 
     cpu = preset("cpu")
-    assert (cpu.spta_rate, cpu.closed_loop_offline_spta, cpu.closed_loop_rounds) == (32, 0, 32)
+    assert ALGOS == ("bc", "gail", "illc", "closed-loop")
+    assert (cpu.spta_rate, cpu.closed_loop_offline_spta, cpu.dagger_rounds) == (32, 0, 32)
     assert (cpu.dagger_swa_rounds, preset("paper").dagger_swa_rounds) == (8, 0)
-    # ILLC refines its prior in closed loop: the expert's paths alone; BC and GAIL keep SPTA@32x.
-    assert replace(cpu, algo="illc").demo_spta_rate == 0
-    assert replace(cpu, algo="bc").demo_spta_rate == 32
-    assert replace(cpu, algo="gail").demo_spta_rate == 32
-    assert replace(cpu, algo="dagger").demo_spta_rate == 32, "DAgger alone has dagger_rounds, not these"
-    # A prior given to GAIL is refined too; without rounds, or with −1, spta_rate holds.
-    assert replace(cpu, algo="gail", prior="p.pt").demo_spta_rate == 0
-    assert replace(cpu, algo="illc", closed_loop_rounds=0).demo_spta_rate == 32
-    assert replace(cpu, algo="illc", closed_loop_offline_spta=-1).demo_spta_rate == 32
-    assert replace(cpu, algo="illc", closed_loop_offline_spta=8).demo_spta_rate == 8
-    # DART's states follow the offline augmentation: the rounds replace both.
-    assert (cpu.bc_dart_rollouts, cpu.bc_dart_noise, preset("paper").bc_dart_rollouts) == (64, 0.25, 0)
-    assert replace(cpu, algo="illc").demo_dart_rollouts == 0
-    assert replace(cpu, algo="bc").demo_dart_rollouts == cpu.bc_dart_rollouts
-    assert replace(cpu, algo="illc", closed_loop_offline_spta=-1).demo_dart_rollouts == cpu.bc_dart_rollouts
-    assert replace(cpu, algo="gail", prior="p.pt").demo_dart_rollouts == 0
+    # Closed-loop's prior learns from the expert's paths alone; the paper's three keep SPTA@32x.
+    assert replace(cpu, algo="closed-loop").demo_spta_rate == 0
+    for algo in ("bc", "gail", "illc"):
+        assert replace(cpu, algo=algo).demo_spta_rate == 32
+    assert replace(cpu, algo="closed-loop", closed_loop_offline_spta=-1).demo_spta_rate == 32
+    assert replace(cpu, algo="closed-loop", closed_loop_offline_spta=8).demo_spta_rate == 8
+    # The paper preset is the paper's: no BC term in PPO, no averaging, validation on `val`.
+    paper = preset("paper")
+    assert (paper.bc_coef, paper.val_split, paper.spta_rate, paper.ppo_lr) == (0.0, "val", 32, 1e-5)
     # `--spta-rate N` is the run's offline rate whatever it trains.
     args = argparse.Namespace(
         preset="cpu", seed=None, iterations=None, max_minutes=None, bc_epochs=None, spta_rate=4,
-        num_envs=None, algo="illc", prior=None, no_depth=False, set=[],
+        num_envs=None, algo="closed-loop", prior=None, no_depth=False, set=[],
     )  # fmt: skip
     assert _config(args).demo_spta_rate == 4
     assert _config(argparse.Namespace(**{**vars(args), "spta_rate": None})).demo_spta_rate == 0
     with pytest.raises(ValueError, match="closed_loop_offline_spta"):
-        check_rounds(replace(cpu, closed_loop_offline_spta=-2))
+        check_config(replace(cpu, closed_loop_offline_spta=-2))

@@ -20,7 +20,7 @@ BIN = os.environ.get("ECMSIM_BIN", str(ROOT / "target" / "release" / "ecmsim"))
 @pytest.fixture(scope="session")
 def scenes(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("scenes")
-    cmd = [BIN, "scenes", "generate", "--count", "8", "--test", "2", "--seed", "21", "--out", str(out)]
+    cmd = [BIN, "scenes", "generate", "--count", "8", "--test", "2", "--val", "2", "--seed", "21", "--out", str(out)]
     subprocess.run(cmd, check=True, capture_output=True)
     return out
 

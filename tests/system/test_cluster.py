@@ -106,7 +106,7 @@ def _train(cluster, out: Path, *extra: str) -> tuple[subprocess.Popen, list[str]
 def test_illc_train_waits_for_its_restarted_server_and_goes_on(cluster, tmp_path):
     cluster.serve("solo")
     run = tmp_path / "run"
-    val = ("--set", "val_scenes=1", "--set", "val_episodes=1", "--set", "val_every=5")
+    val = ("--set", "val_episodes=1", "--set", "val_every=5")
     p, err = _train(cluster, run, "--set", "iterations=60", "--grace", "60", *val)
     try:
         _until(lambda: any("[illc 3/60]" in line for line in err), "iteration 3", [p], timeout=240)

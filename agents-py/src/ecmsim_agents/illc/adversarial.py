@@ -29,7 +29,6 @@ rollout, and ``shaped_rewards`` that reward as PPO takes it (scaled, clipped, ab
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -38,7 +37,7 @@ from tensordict import TensorDict
 from torch import nn
 from torch.nn import functional as F
 
-from .nets import DEPTH_SCALE_MM, ActorCritic, SmallNet, obs_tensor
+from .nets import DEPTH_SCALE_MM, ActorCritic, SmallNet
 
 
 @dataclass
@@ -91,13 +90,7 @@ def gradient_penalty(disc: nn.Module, t: Transitions) -> torch.Tensor:
     """R1 (Mescheder et al. 2018): the mean over the batch of the squared norm of the logit's
     gradient with respect to the input images, in the units the nets see (RGB / 255, depth /
     100 mm), at expert transitions. Keeps the discriminator smooth where the expert is, so that
-    its reward does not jump at the first pixel that tells the two apart. For
-    ``PriorFeatureAIRL`` the gradient is taken with respect to its (frozen) features instead."""
-    if isinstance(disc, PriorFeatureAIRL):
-        z = disc.features(t.obs).requires_grad_(True)
-        zn = disc.features(t.next_obs).requires_grad_(True)
-        g, gn = torch.autograd.grad(disc.logits_of_features(z, zn, t).sum(), [z, zn], create_graph=True)
-        return (g.pow(2).sum(1) + gn.pow(2).sum(1)).mean()
+    its reward does not jump at the first pixel that tells the two apart."""
     leaves: list[torch.Tensor] = []
 
     def scaled(o: dict) -> dict:
@@ -273,51 +266,4 @@ class GAIL(nn.Module):
     @torch.no_grad()
     def reward(self, t: Transitions) -> torch.Tensor:
         """``log D(s, a)`` (≤ 0)."""
-        return policy_reward(self.logits(t))
-
-
-class PriorFeatureAIRL(nn.Module):
-    """State-only AIRL whose ``r_b`` and ``h`` are small MLPs over a *frozen copy* of the BC
-    prior's encoder features and its goal head's prediction: the representation that BC trained
-    to say where the goal is, which tells expert from policy on unseen scenes where the pixel
-    ``SmallNet`` pair barely learns (docs/results.md, "can a discriminator see what the expert
-    does?"). ``β`` (``logpi_weight``) as in ``AIRL``."""
-
-    def __init__(self, prior: ActorCritic, gamma: float, hidden: int = 64, logpi_weight: float = 0.0):
-        super().__init__()
-        self.prior = copy.deepcopy(prior).eval()
-        for p in self.prior.parameters():
-            p.requires_grad_(False)
-        n = self.prior.mu.in_features + (6 if self.prior.goal is not None else 0)
-        self.r_b = nn.Sequential(nn.Linear(n, hidden), nn.ReLU(), nn.Linear(hidden, 1))
-        self.h = nn.Sequential(nn.Linear(n, hidden), nn.ReLU(), nn.Linear(hidden, 1))
-        self.gamma = gamma
-        self.logpi_weight = logpi_weight
-
-    def train(self, mode: bool = True):
-        """The frozen prior stays in eval mode."""
-        super().train(mode)
-        self.prior.eval()
-        return self
-
-    def features(self, o: dict) -> torch.Tensor:
-        """The frozen prior's features of an observation, and its goal prediction."""
-        with torch.no_grad():
-            x = obs_tensor(o["rgb"], o.get("depth"), self.prior.use_depth, self.prior.use_rgb)
-            z = self.prior.encoder(x)
-            return torch.cat([z, self.prior.goal(z)], -1) if self.prior.goal is not None else z
-
-    def logits_of_features(self, z: torch.Tensor, zn: torch.Tensor, t: Transitions) -> torch.Tensor:
-        """``r_b(z) + γ (1 − terminated) h(z') − h(z) − β·log π`` of given features."""
-        keep = 1.0 - t.terminated.float().reshape(-1)
-        f = (self.r_b(z) + self.gamma * keep.unsqueeze(-1) * self.h(zn) - self.h(z)).squeeze(-1)
-        return f - self.logpi_weight * t.log_pi
-
-    def logits(self, t: Transitions) -> torch.Tensor:
-        """The logit on the prior's features of ``s`` and ``s'``."""
-        return self.logits_of_features(self.features(t.obs), self.features(t.next_obs), t)
-
-    @torch.no_grad()
-    def reward(self, t: Transitions) -> torch.Tensor:
-        """``log D`` (≤ 0)."""
         return policy_reward(self.logits(t))

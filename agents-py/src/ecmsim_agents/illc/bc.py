@@ -1,6 +1,6 @@
 """The prior policy: behaviour cloning on the (SPTA-augmented) demonstrations, with Adam,
-label-preserving augmentation (``augment``) and, optionally, the epoch chosen by a validation score
-or an average of the weights over the run (``WeightAverages``: EMA, or SWA over the last epochs).
+label-preserving augmentation (``augment``) and, optionally, the epoch chosen by a validation score.
+``RoundAverage``: the mean of the last rounds' weights, which the closed-loop rounds keep.
 
 Two losses (docs/decisions.md):
 
@@ -17,7 +17,6 @@ Two losses (docs/decisions.md):
 from __future__ import annotations
 
 import copy
-import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -25,7 +24,7 @@ import torch
 from torch.nn import functional as F
 
 from ..demos import DemoDataset
-from .augment import augment, roll_goal, roll_images
+from .augment import augment
 from .nets import ActorCritic
 from .progress import bar
 
@@ -54,7 +53,6 @@ def bc_loss(
     fit_std: bool = True,
     goal: torch.Tensor | None = None,
     goal_coef: float = 0.0,
-    action_rows: torch.Tensor | None = None,
 ) -> BCLoss:
     """``(objective, mse, nll, goal)`` of one batch of expert transitions under ``loss``.
 
@@ -62,13 +60,10 @@ def bc_loss(
     expert actions under the tanh-Gaussian. With ``loss="mse"`` the objective is the MSE plus, if
     ``fit_std``, the NLL of the std head on detached features and mean; with ``nll`` it is the NLL.
     With ``goal`` labels and a goal head, ``goal_coef`` × ``goal_loss`` is added (``goal`` is 0
-    otherwise). ``action_rows`` (bool ``[B]``): the rows whose action label holds (the others,
-    e.g. rolled images, train the goal head only).
+    otherwise).
     """
-    z_all = net.features(rgb, depth)
-    aux = goal_loss(net, z_all, goal) if goal is not None and net.goal is not None and goal_coef else torch.zeros(())
-    z = z_all if action_rows is None else z_all[action_rows]
-    action = action if action_rows is None else action[action_rows]
+    z = net.features(rgb, depth)
+    aux = goal_loss(net, z, goal) if goal is not None and net.goal is not None and goal_coef else torch.zeros(())
     mu = net.mu(z)
     u = net.u_of_action(action)
     mse = ((torch.tanh(mu) - action) ** 2).mean()
@@ -79,83 +74,37 @@ def bc_loss(
     return BCLoss((mse + nll if fit_std else mse) + goal_coef * aux, mse, nll, aux)
 
 
-class WeightAverages:
-    """Averages of a net's weights along a BC run, tracked beside it.
+class RoundAverage:
+    """The uniform mean of a net's weights at the ends of the last ``last`` of ``total`` rounds
+    (stochastic weight averaging at the rounds' own learning rate). It never feeds back into
+    training, and the nets have no batch-norm, so the mean needs no recomputed statistics. Integer
+    buffers are copied, not averaged."""
 
-    They never feed back into training, so a run that tracks them follows the same trajectory as
-    one that does not:
-
-    * ``ema``: an exponential moving average updated after every optimizer step, with decay
-      ``min(decay, (1 + t) / (10 + t))`` at step ``t`` so that the random initialization is
-      forgotten within the first few hundred steps;
-    * ``swa``: the uniform mean of the weights at the ends of the last ``swa_epochs`` epochs
-      (stochastic weight averaging at the run's own learning rate). The nets have no batch-norm,
-      so the average needs no recomputed statistics.
-
-    Integer buffers are copied, not averaged.
-    """
-
-    def __init__(self, net: torch.nn.Module, decay: float, epochs: int, swa_epochs: int):
-        if not 0.0 <= decay < 1.0:
-            raise ValueError(f"EMA decay {decay} outside [0, 1)")
-        if swa_epochs < 1:
-            raise ValueError(f"swa_epochs={swa_epochs}: expected ≥ 1")
-        self.decay, self.steps = decay, 0
-        self.swa_from = max(1, epochs - swa_epochs + 1)
-        self.ema = {k: v.detach().clone() for k, v in net.state_dict().items()}
-        self.swa: dict[str, torch.Tensor] | None = None
-        self.swa_count = 0
+    def __init__(self, total: int, last: int):
+        if last < 1:
+            raise ValueError(f"rounds_average={last}: expected ≥ 1")
+        self.first = max(1, total - last + 1)
+        self.mean: dict[str, torch.Tensor] | None = None
+        self.count = 0
 
     @torch.no_grad()
-    def step(self, net: torch.nn.Module) -> None:
-        """After an optimizer step: moves the EMA towards the current weights."""
-        self.steps += 1
-        keep = min(self.decay, (1 + self.steps) / (10 + self.steps))
+    def add(self, net: torch.nn.Module, index: int) -> None:
+        """At the end of round ``index`` (1-based): adds the weights once the last rounds have begun."""
+        if index < self.first:
+            return
+        self.count += 1
+        if self.mean is None:
+            self.mean = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            return
         for k, v in net.state_dict().items():
             if v.is_floating_point():
-                self.ema[k].lerp_(v, 1.0 - keep)
+                self.mean[k] += (v - self.mean[k]) / self.count
             else:
-                self.ema[k].copy_(v)
+                self.mean[k].copy_(v)
 
-    @torch.no_grad()
-    def epoch_end(self, net: torch.nn.Module, epoch: int) -> None:
-        """At the end of epoch ``epoch`` (1-based): adds the weights to the SWA mean once the last
-        ``swa_epochs`` epochs have begun."""
-        if epoch < self.swa_from:
-            return
-        state = net.state_dict()
-        if self.swa is None:
-            self.swa = {k: v.detach().clone() for k, v in state.items()}
-            self.swa_count = 1
-            return
-        self.swa_count += 1
-        for k, v in state.items():
-            if v.is_floating_point():
-                self.swa[k] += (v - self.swa[k]) / self.swa_count
-            else:
-                self.swa[k].copy_(v)
-
-    def state(self, which: str) -> dict[str, torch.Tensor]:
-        """A copy of the ``ema`` or ``swa`` weights (SWA before its first epoch: the EMA's)."""
-        if which not in ("ema", "swa"):
-            raise ValueError(f"unknown weight average {which!r} (ema, swa)")
-        chosen = self.swa if which == "swa" and self.swa is not None else self.ema
-        return copy.deepcopy(chosen)
-
-
-AVERAGES = ("none", "ema", "swa")
-SCHEDULES = ("constant", "cosine")
-
-
-def lr_schedule(opt: torch.optim.Optimizer, name: str, steps: int) -> torch.optim.lr_scheduler.LRScheduler | None:
-    """The per-step learning-rate schedule ``name`` of ``SCHEDULES`` over ``steps`` optimizer steps:
-    None for ``constant``; for ``cosine`` a factor ``(1 + cos(π t / steps)) / 2`` on the base rate,
-    1 at the first step and 0 after the last."""
-    if name not in SCHEDULES:
-        raise ValueError(f"unknown learning-rate schedule {name!r} ({', '.join(SCHEDULES)})")
-    if name == "constant":
-        return None
-    return torch.optim.lr_scheduler.LambdaLR(opt, lambda t: 0.5 * (1.0 + math.cos(math.pi * min(t, steps) / steps)))
+    def state(self) -> dict[str, torch.Tensor]:
+        """A copy of the mean (None before its first round)."""
+        return copy.deepcopy(self.mean)
 
 
 def train_bc(
@@ -171,40 +120,20 @@ def train_bc(
     loss: str = "mse",
     goal_coef: float = 0.0,
     weight_decay: float = 0.0,
-    roll_deg: float = 0.0,
     last_state: dict | None = None,
-    average: str = "none",
-    ema_decay: float = 0.999,
-    swa_epochs: int = 5,
-    averages: dict | None = None,
-    samples: int = 0,
-    schedule: str = "constant",
 ) -> list[dict]:
     """Fits the policy head and encoder to the expert actions with ``loss`` (``mse`` or ``nll``).
 
     ``validate(net)`` (higher is better) runs after every epoch; the best epoch's weights are kept.
     ``goal_coef`` weighs the auxiliary goal loss (the net needs a goal head, the demos goal labels);
-    ``weight_decay`` > 0 makes the optimizer AdamW. ``roll_deg`` > 0 (with the goal loss): half of
-    each minibatch is rolled by up to ± that many degrees (``augment.roll_images``), its goal label
-    rolled with it, and trains the goal head only. Returns one row per epoch: ``epoch``, ``nll``
+    ``weight_decay`` > 0 makes the optimizer AdamW. Returns one row per epoch: ``epoch``, ``nll``
     (of the expert actions under the tanh-Gaussian), ``mse`` (of the mean action) and ``goal`` (the
     auxiliary loss, 0 without it), averaged over the epoch, and ``val`` when validating.
     ``last_state``, when given, receives the last epoch's weights (whichever epoch is kept), so that
-    the selection rule can be judged without a second run. ``samples`` > 0 makes each epoch a pass
-    over that many items drawn uniformly without repeats (all of them when there are fewer).
-    ``schedule`` (``lr_schedule``): the learning rate over the run's steps, ``constant`` or ``cosine``.
-
-    ``average`` (``none``, ``ema`` or ``swa``; ``WeightAverages`` with ``ema_decay`` and
-    ``swa_epochs``): the net keeps that average of its weights instead of an epoch's (the
-    validation score is then only logged). ``averages``, when given, receives both averages as
-    ``{"ema": state, "swa": state}`` whichever is kept, for the same reason as ``last_state``.
+    the selection rule can be judged without a second run.
     """
     if loss not in ("mse", "nll"):
         raise ValueError(f"unknown BC loss {loss!r} (mse, nll)")
-    if schedule not in SCHEDULES:
-        raise ValueError(f"unknown learning-rate schedule {schedule!r} ({', '.join(SCHEDULES)})")
-    if average not in AVERAGES:
-        raise ValueError(f"unknown BC weight average {average!r} ({', '.join(AVERAGES)})")
     if epochs <= 0:
         return []
     use_goal = goal_coef > 0
@@ -217,17 +146,13 @@ def train_bc(
     )
     std_params = set(net.log_std.parameters()) if loss == "mse" else set()
     clipped = [p for p in net.parameters() if p not in std_params]
-    per_epoch = min(samples, len(demos)) if samples > 0 else len(demos)
-    # Without `num_samples` the sampler is the one `shuffle=True` makes: the same torch draws.
-    sampler = torch.utils.data.RandomSampler(demos, num_samples=per_epoch if per_epoch < len(demos) else None)
+    # The sampler `shuffle=True` makes, spelled out: runs keep the same torch draws as before.
+    sampler = torch.utils.data.RandomSampler(demos)
     loader = torch.utils.data.DataLoader(
-        demos, batch_size=batch_size, sampler=sampler, drop_last=per_epoch > batch_size
+        demos, batch_size=batch_size, sampler=sampler, drop_last=len(demos) > batch_size
     )
-    # The schedule draws nothing, so `constant` runs follow the same trajectory as before it existed.
-    scheduler = lr_schedule(opt, schedule, max(1, epochs * len(loader)))
     history: list[dict] = []
     best = (float("-inf"), None)
-    tracked = WeightAverages(net, ema_decay, epochs, swa_epochs) if average != "none" or averages is not None else None
     progress = bar(epochs * len(loader), "bc", "batch")
     for epoch in range(epochs):
         net.train()
@@ -238,15 +163,7 @@ def train_bc(
             labels = torch.cat([batch["action"], batch["goal"]], dim=1) if use_goal else batch["action"]
             rgb, depth, labels = augment(batch["rgb"], depth, labels, mirror=mirror, jitter=jitter)
             action, goal = labels[:, :6], (labels[:, 6:] if use_goal else None)
-            rows = None
-            if use_goal and roll_deg > 0:
-                rolled = torch.rand(len(action)) < 0.5
-                theta = torch.where(rolled, (2 * torch.rand(len(action)) - 1) * math.radians(roll_deg), 0.0)
-                rgb, depth = roll_images(rgb.float(), depth, theta)
-                goal, rows = roll_goal(goal, theta), ~rolled
-            objective, mse, nll, aux = bc_loss(
-                net, rgb, depth, action, loss, goal=goal, goal_coef=goal_coef, action_rows=rows
-            )
+            objective, mse, nll, aux = bc_loss(net, rgb, depth, action, loss, goal=goal, goal_coef=goal_coef)
             sums["goal"] += aux.item() * len(action)
             opt.zero_grad()
             objective.backward()
@@ -254,16 +171,10 @@ def train_bc(
             # so that they do not scale down the mean's.
             torch.nn.utils.clip_grad_norm_(clipped, 1.0)
             opt.step()
-            if scheduler is not None:
-                scheduler.step()
-            if tracked is not None:
-                tracked.step(net)
             sums["nll"] += nll.item() * len(action)
             sums["mse"] += mse.item() * len(action)
             n += len(action)
             progress.update()
-        if tracked is not None:
-            tracked.epoch_end(net, epoch + 1)
         row = {"epoch": epoch + 1, **{k: v / max(n, 1) for k, v in sums.items()}}
         msg = f"bc epoch {epoch + 1}/{epochs}: mse {row['mse']:.4f}, nll {row['nll']:.3f}"
         if use_goal:
@@ -272,7 +183,7 @@ def train_bc(
             net.eval()
             row["val"] = float(validate(net))
             msg += f", validation {row['val']:.2f}"
-            if row["val"] > best[0] and average == "none":
+            if row["val"] > best[0]:
                 best = (row["val"], copy.deepcopy(net.state_dict()))
         history.append(row)
         if log:
@@ -280,13 +191,7 @@ def train_bc(
     progress.close()
     if last_state is not None:
         last_state.update(copy.deepcopy(net.state_dict()))
-    if averages is not None and tracked is not None:
-        averages.update({"ema": tracked.state("ema"), "swa": tracked.state("swa")})
-    if tracked is not None and average != "none":
-        net.load_state_dict(tracked.state(average))
-        if log:
-            log(f"bc: kept the {average.upper()} of the weights")
-    elif best[1] is not None:
+    if best[1] is not None:
         net.load_state_dict(best[1])
         if log:
             log(f"bc: kept epoch {max(history, key=lambda r: r['val'])['epoch']} (validation {best[0]:.2f})")

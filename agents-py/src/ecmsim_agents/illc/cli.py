@@ -1,6 +1,6 @@
 """``illc``: train, evaluate and run the paper's experiments.
 
-illc train --algo {illc,bc,gail,ppo,dagger} --preset {cpu,paper,tiny} (--server ENDPOINT | --scenes DIR) --out RUN
+illc train --algo {bc,gail,illc,closed-loop} --preset {cpu,paper,tiny} (--server ENDPOINT | --scenes DIR) --out RUN
 illc eval --run RUN --split test --episodes 50 (--server ENDPOINT | --scenes DIR)
 illc eval --baseline {expert,random,servo} ...
 illc experiment {compare,ablation} --preset cpu (--server ENDPOINT | --scenes DIR) --out DIR
@@ -38,9 +38,9 @@ from .evaluate import (
     runs_row,
     write_eval,
 )
-from .presets import PRESETS, Config, preset
+from .presets import PRESETS, REMOVED_AT, REMOVED_FIELDS, Config, preset
 from .progress import log_line, plain_output
-from .train import CHOICES, check_choice, check_rounds, load_policy, load_prior, make_discriminator, train
+from .train import check_config, load_policy, load_prior, make_discriminator, train
 
 
 class _Parser(argparse.ArgumentParser):
@@ -136,7 +136,7 @@ def _overrides(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="override any config field (illc/presets.py), e.g. --set pool=mean --set bc_mirror=true",
+        help="override any config field (illc/presets.py), e.g. --set pool=spatial --set bc_mirror=true",
     )
 
 
@@ -151,7 +151,7 @@ def _config(args) -> Config:
         num_envs=args.num_envs,
     )
     if args.spta_rate is not None:
-        # `--spta-rate N` is this run's offline rate whatever it trains, rounds or not.
+        # `--spta-rate N` is this run's offline rate whatever it trains, closed-loop's too.
         cfg = replace(cfg, closed_loop_offline_spta=-1)
     if getattr(args, "algo", None):
         cfg = replace(cfg, algo=args.algo)
@@ -168,6 +168,8 @@ def apply_sets(cfg: Config, sets: list[str]) -> Config:
     changes = {}
     for item in sets:
         key, sep, raw = item.partition("=")
+        if sep and key in REMOVED_FIELDS:
+            raise SystemExit(f"--set {item!r}: {key} was removed ({REMOVED_AT}); fields: {', '.join(sorted(known))}")
         if not sep or key not in known:
             raise SystemExit(f"--set {item!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(known))}")
         try:
@@ -232,12 +234,12 @@ def _eval_run(
 
 def _disc_rewards(run: Path, net, cfg: Config):
     """``rewards(before, actions, after)``: the discriminator's reward of each env's transition,
-    from the run's last checkpoint (None when it has no discriminator: BC, DAgger)."""
+    from the run's last checkpoint (None when it has no discriminator: BC, closed-loop)."""
     ckpt = run / "checkpoint.pt"
     state = torch.load(ckpt, weights_only=False) if ckpt.exists() else {}
     if "disc" not in state:
         return None
-    disc = make_discriminator(cfg, net)
+    disc = make_discriminator(cfg)
     disc.load_state_dict(state["disc"])
     disc.eval()
 
@@ -290,7 +292,11 @@ def _main(argv: list[str] | None) -> int:
     p = _Parser(prog="illc", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train one algorithm")
-    t.add_argument("--algo", choices=["illc", "bc", "gail", "ppo", "dagger"], default="illc")
+    t.add_argument(
+        "--algo",
+        default="illc",
+        help="bc, gail, illc: the paper's methods; closed-loop: ours (closed-loop SPTA; docs/decisions.md)",
+    )
     t.add_argument("--preset", choices=list(PRESETS), default="cpu")
     t.add_argument("--out", required=True, type=Path)
     t.add_argument("--eval", action="store_true", help="evaluate on the test split afterwards")
@@ -298,8 +304,8 @@ def _main(argv: list[str] | None) -> int:
         "--prior",
         type=Path,
         metavar="PRIOR.pt",
-        help="start from this BC prior (a run's prior.pt) instead of training one: the adversarial phase "
-        "alone (illc, gail, ppo) or DAgger's rounds",
+        help="start from this BC prior (a bc run's prior.pt) instead of training one: ILLC's adversarial "
+        "phase alone, or closed-loop's rounds",
     )
     t.add_argument(
         "--logger",
@@ -329,17 +335,14 @@ def _main(argv: list[str] | None) -> int:
     e.add_argument(
         "--no-prior",
         action="store_true",
-        help="do not evaluate the run's BC prior (nor its closed-loop prior, closed_loop.pt) beside it (for "
-        "instance when it came from another run)",
+        help="do not evaluate the run's BC prior beside it (for instance when it came from another run)",
     )
     e.add_argument(
         "--weights",
         default="policy.pt",
         metavar="FILE",
-        help="which of the run's weights to evaluate (default policy.pt; e.g. prior.pt, prior_ema.pt, "
-        "prior_swa.pt, prior_last.pt, policy_last.pt (DAgger's last round, the adversarial phase's last iterate), "
-        "closed_loop_last.pt); results go to "
-        "eval-SPLIT-NAME",
+        help="which of the run's weights to evaluate (default policy.pt; e.g. prior.pt, prior_last.pt, "
+        "policy_last.pt (the adversarial phase's last iterate), policy_roundR.pt); results go to eval-SPLIT-NAME",
     )
     e.add_argument(
         "--baseline",
@@ -490,11 +493,14 @@ def _check_config(cfg: Config) -> None:
     """The settings ``train`` would refuse only after connecting (a wrong choice, rounds, the
     prior), refused now, as one line."""
     try:
-        for name in CHOICES:
-            check_choice(cfg, name)
-        check_rounds(cfg)
+        check_config(cfg)
     except ValueError as e:
-        raise SystemExit(f"{e} (fix it with --set FIELD=VALUE)") from None
+        hint = (
+            " (fix it with --algo)"
+            if e.args and str(e.args[0]).startswith("algo=")
+            else " (fix it with --set FIELD=VALUE)"
+        )
+        raise SystemExit(f"{e}{hint}") from None
     try:
         if cfg.prior:
             load_prior(cfg)
@@ -580,7 +586,7 @@ def _run(args, found: list[dict]) -> int:
                 # The BC prior of an ILLC run is evaluated beside it (a BC run's prior is its
                 # policy), and so is the prior its closed-loop rounds refined.
                 beside = args.weights == "policy.pt" and not args.no_prior
-                for file, label in (("prior.pt", "BC (prior)"), ("closed_loop.pt", "closed-loop SPTA")):
+                for file, label in (("prior.pt", "BC (prior)"),):
                     if (args.run / file).exists() and algo != "bc" and beside:
                         _eval_run(
                             client, args.run, args.split, args.episodes, label, file, args.head, args.out,
@@ -672,14 +678,14 @@ def experiment(args, client: Client) -> None:
             ("GAIL", replace(base, algo="gail")),
         ]
         rows.append(("ILLC", replace(base, algo="illc")))
+        rows.append(("Closed-loop SPTA (ours)", replace(base, algo="closed-loop")))
     else:
         rows = [
-            # The cpu preset's ILLC plans SPTA in closed loop alone; the paper's rows are its offline rates.
+            # The paper's Table III, of the paper's ILLC (SPTA@32x offline).
             ("ILLC", replace(base, algo="illc")),
-            ("offline SPTA@32x", replace(base, algo="illc", closed_loop_offline_spta=32)),
-            ("offline SPTA@8x", replace(base, algo="illc", closed_loop_offline_spta=8)),
-            ("w/o SPTA", replace(base, algo="illc", spta_rate=0, closed_loop_offline_spta=0, closed_loop_rounds=0)),
-            ("w/o prior policy", replace(base, algo="ppo", bc_epochs=0)),
+            ("SPTA@8x", replace(base, algo="illc", spta_rate=8)),
+            ("w/o SPTA", replace(base, algo="illc", spta_rate=0)),
+            ("w/o prior policy", replace(base, algo="illc", bc_epochs=0)),
             ("w/o depth", replace(base, algo="illc", use_depth=False)),
         ]
     results = {}

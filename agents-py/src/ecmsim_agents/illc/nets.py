@@ -38,7 +38,7 @@ def obs_tensor(
     return torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
 
 
-POOLS = ("flatten", "mean", "spatial")
+POOLS = ("flatten", "spatial")
 
 
 def _conv_stack(in_ch: int, channels: list[int], strides: list[int] | None = None) -> nn.Sequential:
@@ -97,15 +97,9 @@ def _pooled_size(conv: nn.Module, in_ch: int, size: tuple[int, int], pool: str) 
 
 
 def _pool(x: torch.Tensor, pool: str) -> torch.Tensor:
-    """``[B, C, h, w]`` conv features → ``[B, F]``.
-
-    ``flatten`` keeps where things are in the image; ``mean`` (global average pooling) keeps only
-    what is there — blind to the very thing the task is about (where the instruments are).
-    """
+    """``[B, C, h, w]`` conv features → ``[B, F]``: ``flatten`` keeps where things are in the image."""
     if pool == "flatten":
         return x.flatten(1)
-    if pool == "mean":
-        return x.mean(dim=(2, 3))
     raise ValueError(f"unknown pooling {pool!r} ({', '.join(POOLS)})")
 
 
@@ -124,26 +118,13 @@ def _pooled(
     return torch.cat([kp, h.mean(dim=(2, 3))], dim=-1)
 
 
-def fovea_views(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The two views of a foveated input ``[B, C, H, W]``: the whole image average-pooled to half
-    its size, and its centre half (``H/2 × W/2`` from ``H/4, W/4``) at full resolution. Both are
-    ``[B, C, H/2, W/2]``; the centre, where the instrument tips sit at the goal, is seen at twice
-    the pixel density for the cost of one more half-size image."""
-    _, _, h, w = x.shape
-    if h % 4 or w % 4:
-        raise ValueError(f"a foveated input needs a size divisible by 4, got {w}×{h}")
-    return nn.functional.avg_pool2d(x, 2), x[:, :, h // 4 : h // 4 + h // 2, w // 4 : w // 4 + w // 2]
-
-
 class Encoder(nn.Module):
     """The shared 6-layer CNN (paper Fig. 2b), its feature map pooled, then an MLP.
 
-    ``pool``: ``flatten`` (the map as it is: every image position has its own weights), ``mean``
-    (global average: position-blind) or ``spatial`` (``SpatialSoftmax`` keypoints with their depth,
-    and the channel means). ``coord_conv`` adds pixel-coordinate input channels; ``strides`` sets
-    each layer's stride (default 2, 1, 2, 1, 2, 1). ``fovea``: the input is split by
-    ``fovea_views`` and each view has a conv stack (and keypoints) of its own; their pooled
-    features are concatenated before the MLP.
+    ``pool``: ``flatten`` (the map as it is: every image position has its own weights) or
+    ``spatial`` (``SpatialSoftmax`` keypoints with their depth, and the channel means).
+    ``coord_conv`` adds pixel-coordinate input channels; ``strides`` sets each layer's stride
+    (default 2, 1, 2, 1, 2, 1).
     """
 
     def __init__(
@@ -156,7 +137,6 @@ class Encoder(nn.Module):
         coord_conv: bool = False,
         strides: list[int] | None = None,
         depth_channel: int | None = 3,
-        fovea: bool = False,
     ):
         super().__init__()
         assert len(channels) == 6, "the paper's encoder has 6 conv layers"
@@ -165,53 +145,16 @@ class Encoder(nn.Module):
             raise ValueError(f"unknown pooling {pool!r} ({', '.join(POOLS)})")
         self.pool = pool
         self.coord_conv = coord_conv
-        self.fovea = fovea
-        if fovea and (size[0] % 4 or size[1] % 4):
-            raise ValueError(f"a foveated input needs a size divisible by 4, got {size[1]}×{size[0]}")
-        view = (size[0] // 2, size[1] // 2) if fovea else size
         c0 = in_ch + (2 if coord_conv else 0)
         self.conv = _conv_stack(c0, channels, strides)
         self.keypoints = SpatialSoftmax() if pool == "spatial" else None
-        n = _pooled_size(self.conv, c0, view, pool)
-        # The centre view's own stack: its features are at twice the scale of the full view's.
-        self.fovea_conv = _conv_stack(c0, channels, strides) if fovea else None
-        self.fovea_keypoints = SpatialSoftmax() if fovea and pool == "spatial" else None
-        n *= 2 if fovea else 1
+        n = _pooled_size(self.conv, c0, size, pool)
         self.mlp = nn.Sequential(nn.Linear(n, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
-
-    def _view(self, x: torch.Tensor, conv: nn.Module, keypoints: SpatialSoftmax | None) -> torch.Tensor:
-        h = conv(coord_channels(x) if self.coord_conv else x)
-        return _pooled(h, x, self.pool, keypoints, self.depth_channel)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Features of a ``[B, C, H, W]`` input (depth, if any, is channel ``depth_channel``)."""
-        if not self.fovea:
-            return self.mlp(self._view(x, self.conv, self.keypoints))
-        full, centre = fovea_views(x)
-        z_full = self._view(full, self.conv, self.keypoints)
-        z_centre = self._view(centre, self.fovea_conv, self.fovea_keypoints)
-        return self.mlp(torch.cat([z_full, z_centre], -1))
-
-
-FREEZE = ("none", "conv", "encoder")
-
-
-def freeze(net: "ActorCritic", what: str) -> list[nn.Parameter]:
-    """Stops gradients into part of ``net``'s encoder (``FREEZE``: ``none``, ``conv`` — the conv
-    stack and keypoint temperature — or ``encoder``, all of it); returns what still learns."""
-    if what not in FREEZE:
-        raise ValueError(f"ppo_freeze={what!r}: expected one of {', '.join(FREEZE)}")
-    enc = net.encoder
-    frozen = {
-        "none": [],
-        "conv": [enc.conv, enc.keypoints, enc.fovea_conv, enc.fovea_keypoints],
-        "encoder": [enc],
-    }[what]
-    for m in frozen:
-        if m is not None:
-            for p in m.parameters():
-                p.requires_grad_(False)
-    return [p for p in net.parameters() if p.requires_grad]
+        h = self.conv(coord_channels(x) if self.coord_conv else x)
+        return self.mlp(_pooled(h, x, self.pool, self.keypoints, self.depth_channel))
 
 
 class ActorCritic(nn.Module):
@@ -233,7 +176,6 @@ class ActorCritic(nn.Module):
         strides: list[int] | None = None,
         goal_head: bool = False,
         use_rgb: bool = True,
-        fovea: bool = False,
         mirror_average: bool = False,
     ):
         super().__init__()
@@ -247,7 +189,7 @@ class ActorCritic(nn.Module):
         # overwrote it (rollout SR 46 % → 0 % in 3 value-only iterations when they flowed).
         self.detach_value = detach_value
         self.encoder = Encoder(
-            in_ch, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool, coord_conv, strides, depth_channel, fovea
+            in_ch, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool, coord_conv, strides, depth_channel
         )
         self.mu = nn.Linear(hidden, 6)
         self.log_std = nn.Linear(hidden, 6)
