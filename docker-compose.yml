@@ -25,7 +25,7 @@ services:
     # (deterministic per seed); later `up`s find it in the volume.
     entrypoint: ["sh", "-c"]
     command:
-      - "[ -f /scenes/benchmark/manifest.toml ] || ecmsim scenes generate --count 195 --test 15 --test-large 100 --seed 0 --out /scenes/benchmark"
+      - "[ -f /scenes/benchmark/manifest.toml ] || ecmsim scenes generate --count 195 --test 15 --test-large 100 --val 20 --seed 0 --out /scenes/benchmark"
     volumes: ["scenes:/scenes"]
 
   server-a: &server

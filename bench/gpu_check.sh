@@ -29,7 +29,7 @@ icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
 export XDG_RUNTIME_DIR=${XDG_RUNTIME_DIR:-$work/xdg}
 mkdir -p -m 700 "$XDG_RUNTIME_DIR"
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > "$out/gpu.txt" 2>&1 || true
-"$bin" scenes generate --count 8 --test 2 --seed 0 --out "$work/scenes" > /dev/null
+"$bin" scenes generate --count 8 --test 2 --val 2 --seed 0 --out "$work/scenes" > /dev/null
 "$bin" bench render --scenes "$work/scenes" --renderer wgpu --batch "${GPU_CHECK_BATCHES:-64,256,1024,4096}" \
   --detail exact,lod --seconds 3 --json --check-parity > "$out/wgpu.json"
 "$bin" bench render --scenes "$work/scenes" --renderer cpu --batch 64 --detail exact,lod --seconds 3 --json \

@@ -1,63 +1,62 @@
 #!/usr/bin/env bash
-# The Table III analogue on v2 (the paper's ablation), across training seeds: the cpu preset's
-# ILLC and one variant per thing taken away, each trained and evaluated by bench/v2_results.sh in a
-# root of its own, then summarized with each variant paired by seed against ILLC.
+# Table III of docs/results.md, the paper's ablation of the paper's ILLC, across training seeds:
+# the cpu preset's ILLC and one variant per thing taken away, each trained and evaluated by
+# bench/v2_results.sh in a root of its own (its BC prior, then ILLC from it), then summarized with
+# each variant paired by seed against ILLC.
 #
 #   bash bench/v2_table3.sh                                  # seeds 0 1 2 into out/v2-table3/
 #   T3_SEEDS="0 1 2 3 4" T3_VARIANTS="nodepth" V2_JOBS=2 OMP_NUM_THREADS=1 bash bench/v2_table3.sh
 #
 # Variants (T3_VARIANTS, all by default), as the paper's rows and `illc experiment ablation`:
-#   illc     the cpu preset (Table III's first row; T3_ILLC=DIR reuses the runs of a
-#            bench/v2_results.sh root instead, e.g. the Table II runs): SPTA planned in closed
-#            loop alone, the prior on the expert's paths (closed_loop_offline_spta=0)
-#   spta32   offline SPTA@32x: the prior on 32 SPTA paths per scene as well (the preset until
-#            session 23)
-#   spta8    offline SPTA@8x
-#   nospta   w/o SPTA: neither offline paths nor closed-loop rounds (spta_rate=0,
-#            closed_loop_rounds=0), the paper's row
-#   noprior  w/o prior policy: algo ppo, the adversarial phase from random weights (no BC, and so
-#            no closed-loop rounds either)
+#   illc     the cpu preset (SPTA@32x; T3_ILLC=DIR reuses the ILLC runs of a bench/v2_results.sh
+#            root instead, e.g. the Table II runs)
+#   spta8    SPTA@8x
+#   nospta   w/o SPTA: the expert's paths alone (spta_rate=0)
+#   noprior  w/o prior policy: bc_epochs=0, the adversarial phase from random weights
 #   nodepth  w/o depth: use_depth=false, the policy sees RGB alone
-# T3_ARGS: `illc train` arguments every variant gets (e.g. the preset's overrides under test).
-# V2_JOBS, V2_EPISODES_LARGE (20 here), OMP_NUM_THREADS: as bench/v2_results.sh. The expert, random
-# and servo baselines are evaluated once, in the first root, and linked into the others.
+# T3_ARGS: `illc train` arguments every variant gets. V2_JOBS, V2_SPLITS, V2_EPISODES_LARGE (20
+# here), OMP_NUM_THREADS, ECMSIM_SEED: as bench/v2_results.sh. The expert, random and servo
+# baselines are evaluated once, in the first root, and linked into the others.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=${T3_ROOT:-out/v2-table3}
 seeds=${T3_SEEDS:-0 1 2}
-variants=${T3_VARIANTS:-illc spta32 spta8 nospta noprior nodepth}
+variants=${T3_VARIANTS:-illc spta8 nospta noprior nodepth}
 export V2_EPISODES_LARGE=${V2_EPISODES_LARGE:-20}
-declare -A args=([illc]="" [spta32]="--set closed_loop_offline_spta=32" [spta8]="--set closed_loop_offline_spta=8"
-  [nospta]="--set spta_rate=0 --set closed_loop_rounds=0" [noprior]="--set bc_epochs=0" [nodepth]="--set use_depth=false")
-declare -A algo=([illc]=illc [spta32]=illc [spta8]=illc [nospta]=illc [noprior]=ppo [nodepth]=illc)
-declare -A name=([illc]="ILLC" [spta32]="offline SPTA@32x" [spta8]="offline SPTA@8x" [nospta]="w/o SPTA"
-  [noprior]="w/o prior policy" [nodepth]="w/o depth")
+declare -A args=([illc]="" [spta8]="--set spta_rate=8" [nospta]="--set spta_rate=0" [noprior]="--set bc_epochs=0"
+  [nodepth]="--set use_depth=false")
+declare -A algos=([illc]="bc illc" [spta8]="bc illc" [nospta]="bc illc" [noprior]=illc [nodepth]="bc illc")
+declare -A name=([illc]="ILLC" [spta8]="SPTA@8x" [nospta]="w/o SPTA" [noprior]="w/o prior policy"
+  [nodepth]="w/o depth")
 mkdir -p "$root"
 first=""
+read -r -a splits <<< "${V2_SPLITS:-test test-large}"
 for v in $variants; do
   [ -n "${args[$v]+x}" ] || { echo "error: unknown variant $v (have: ${!args[*]})" >&2; exit 2; }
   [ "$v" = illc ] && [ -n "${T3_ILLC:-}" ] && continue
   mkdir -p "$root/$v"
   if [ -n "$first" ]; then
     for b in expert random servo; do
-      for sp in test test-large; do [ -e "$root/$v/$b-$sp" ] || ln -s "../$first/$b-$sp" "$root/$v/$b-$sp"; done
+      for sp in "${splits[@]}"; do [ -e "$root/$v/$b-$sp" ] || ln -s "../$first/$b-$sp" "$root/$v/$b-$sp"; done
     done
   fi
   first=${first:-$v}
-  V2_ROOT="$root/$v" V2_SEEDS="$seeds" V2_ALGOS=${algo[$v]} V2_TRAIN_ARGS="${T3_ARGS:-} ${args[$v]}" \
-    bash bench/v2_results.sh > "$root/$v.md"
+  own=bc
+  [ "$v" = noprior ] && own=own
+  V2_ROOT="$root/$v" V2_SEEDS="$seeds" V2_ALGOS=${algos[$v]} V2_ILLC_PRIOR=$own \
+    V2_TRAIN_ARGS="${T3_ARGS:-} ${args[$v]}" bash bench/v2_results.sh > "$root/$v.md"
 done
 illc=${ECMSIM_VENV:-.venv}/bin/illc
 n_seeds=$(wc -w <<< "$seeds")
-for split in test test-large; do
+for split in "${splits[@]}"; do
   echo "### $split"
   rows=() compare=() complete=() complete_illc=""
-  for v in illc spta32 spta8 nospta noprior nodepth; do
+  for v in illc spta8 nospta noprior nodepth; do
     dir="$root/$v"
     [ "$v" = illc ] && [ -n "${T3_ILLC:-}" ] && dir=$T3_ILLC
     found=()
     for s in $seeds; do
-      [ -f "$dir/${algo[$v]}-s$s/eval-$split/eval.json" ] && found+=("$dir/${algo[$v]}-s$s/eval-$split")
+      [ -f "$dir/illc-s$s/eval-$split/eval.json" ] && found+=("$dir/illc-s$s/eval-$split")
     done
     [ ${#found[@]} -gt 0 ] || continue
     rows+=("${name[$v]}=$(IFS=,; echo "${found[*]}")")

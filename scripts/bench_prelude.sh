@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Sourced by the bench scripts that train or evaluate on the benchmark, from the repository root:
 # the environment (setup.sh, setup_python.sh, server.sh), the release build, and `bin`, `illc`,
-# `out` and `bench`, the v2 benchmark (generated when it is missing or of an older format).
+# `out` and `bench`, the v2 benchmark of seed ECMSIM_SEED (0 by default; another seed in a folder
+# of its own), generated when it is missing, of an older format or without its `val` split.
 source scripts/setup.sh
 source scripts/setup_python.sh
 source scripts/server.sh
@@ -9,6 +10,10 @@ cargo build --release -p ecmsim
 bin=target/release/ecmsim
 illc="$ECMSIM_VENV/bin/illc"
 out=${ECMSIM_OUT:-out}
+bench_seed=${ECMSIM_SEED:-0}
 bench="$out/benchmark"
-grep -q '^format = 2$' "$bench/manifest.toml" 2>/dev/null \
-  || "$bin" scenes generate --count 195 --test 15 --test-large 100 --seed 0 --out "$bench"
+[ "$bench_seed" = 0 ] || bench="$out/benchmark-seed$bench_seed"
+if ! grep -q '^format = 2$' "$bench/manifest.toml" 2>/dev/null || ! grep -q '^val = ' "$bench/manifest.toml"; then
+  rm -rf "$bench"
+  "$bin" scenes generate --count 195 --test 15 --test-large 100 --val 20 --seed "$bench_seed" --out "$bench"
+fi
