@@ -51,7 +51,9 @@ class Socket:
         data = json.dumps({"id": self.n, "method": method, "params": params}).encode()
         mask = os.urandom(4)
         n = len(data)
-        head = bytes([0x81]) + (bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + n.to_bytes(2, "big"))
+        head = bytes([0x81]) + (
+            bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + n.to_bytes(2, "big")
+        )
         self.s.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
         while True:
             b0, b1 = self._read(2)
@@ -69,37 +71,54 @@ class Socket:
                     return msg["result"]
 
 
+def open_chromium(
+    port: int, size: tuple[int, int], profile: str, timeout: float = 30.0
+):
+    """Headless Chromium on a blank page with its DevTools on ``port``: ``(process, Socket)`` to the
+    page, once DevTools answers (SystemExit after ``timeout`` s). The caller ends the process."""
+    chrome = subprocess.Popen(
+        ["chromium", "--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+         "--ignore-gpu-blocklist", f"--window-size={size[0]},{size[1]}", f"--remote-debugging-port={port}",
+         f"--user-data-dir={profile}", "about:blank"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            pages = json.load(
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=2)
+            )
+            page = next(p for p in pages if p["type"] == "page")
+            return chrome, Socket(page["webSocketDebuggerUrl"])
+        except (OSError, StopIteration):
+            if time.monotonic() > deadline:
+                chrome.kill()
+                raise SystemExit("chromium's DevTools never answered") from None
+            time.sleep(0.3)
+
+
 def main() -> None:
     """Opens the page, waits, writes the screenshot."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("url")
     ap.add_argument("out")
-    ap.add_argument("--wait", type=float, default=40.0, help="seconds to wait after loading")
+    ap.add_argument(
+        "--wait", type=float, default=40.0, help="seconds to wait after loading"
+    )
     ap.add_argument("--size", default="1400x900")
     ap.add_argument("--port", type=int, default=9333)
     a = ap.parse_args()
     w, h = (int(x) for x in a.size.split("x"))
-    profile = tempfile.mkdtemp()
-    chrome = subprocess.Popen(
-        ["chromium", "--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-         "--ignore-gpu-blocklist", f"--window-size={w},{h}", f"--remote-debugging-port={a.port}",
-         f"--user-data-dir={profile}", "about:blank"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+    chrome, ws = open_chromium(a.port, (w, h), tempfile.mkdtemp())
     try:
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                pages = json.load(urllib.request.urlopen(f"http://127.0.0.1:{a.port}/json/list", timeout=2))
-                page = next(p for p in pages if p["type"] == "page")
-                break
-            except (OSError, StopIteration):
-                if time.monotonic() > deadline:
-                    raise SystemExit("chromium's DevTools never answered") from None
-                time.sleep(0.3)
-        ws = Socket(page["webSocketDebuggerUrl"])
         ws.call("Page.enable")
-        ws.call("Emulation.setDeviceMetricsOverride", width=w, height=h, deviceScaleFactor=1, mobile=False)
+        ws.call(
+            "Emulation.setDeviceMetricsOverride",
+            width=w,
+            height=h,
+            deviceScaleFactor=1,
+            mobile=False,
+        )
         ws.call("Page.navigate", url=a.url)
         time.sleep(a.wait)
         shot = ws.call("Page.captureScreenshot", format="png")

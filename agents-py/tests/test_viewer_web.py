@@ -4,7 +4,6 @@ own viewer; both ports listen on loopback unless widened."""
 
 import base64
 import importlib.util
-import json
 import os
 import re
 import shutil
@@ -13,7 +12,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from pathlib import Path
 
 import psutil
@@ -87,25 +85,9 @@ def _recording_in_browser(url: str, timeout: float) -> dict[str, int]:
     """Opens ``url`` in headless Chromium and returns the entities (rows per path) of the recording
     its viewer holds, once it holds the scene's, or the last seen when ``timeout`` passes."""
     assert shutil.which("chromium"), "chromium is missing: scripts/setup.sh installs it"
-    port = free_port()
     with tempfile.TemporaryDirectory() as profile, tempfile.TemporaryDirectory() as tmp:
-        chrome = subprocess.Popen(
-            ["chromium", "--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-             "--ignore-gpu-blocklist", "--window-size=1200,800", f"--remote-debugging-port={port}",
-             f"--user-data-dir={profile}", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )  # fmt: skip
+        chrome, ws = viewer_screenshot.open_chromium(free_port(), (1200, 800), profile, timeout=60)
         try:
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    pages = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=2))
-                    page = next(p for p in pages if p["type"] == "page")
-                    break
-                except (OSError, StopIteration):
-                    assert time.monotonic() < deadline, "chromium's DevTools never answered"
-                    time.sleep(0.3)
-            ws = viewer_screenshot.Socket(page["webSocketDebuggerUrl"])
             ws.call("Page.enable")
             ws.call("Page.navigate", url=url)
             # A readiness wait: the WebAssembly viewer loads and streams in seconds alone, far more

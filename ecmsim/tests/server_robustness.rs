@@ -39,6 +39,16 @@ fn small_group(c: &Client, envs: u64) -> u64 {
     g
 }
 
+/// The error code of a one-env `create` that `f` changes.
+fn create_code(c: &Client, f: &dyn Fn(&mut CreateGroup)) -> ErrorCode {
+    let mut req = CreateGroup {
+        num_envs: 1,
+        ..Default::default()
+    };
+    f(&mut req);
+    code(c.create(&req))
+}
+
 fn poses(c: &Client, g: u64) -> Vec<f64> {
     // A reset whose mask is all false moves nothing and reports every env's state.
     let p = c
@@ -109,14 +119,7 @@ fn every_bad_input_gets_a_typed_error() {
 
     assert_eq!(code(c.step(12345, &[0.0; 12])), ErrorCode::UnknownGroup);
     assert_eq!(code(c.expert(12345)), ErrorCode::UnknownGroup);
-    let create = |f: &dyn Fn(&mut CreateGroup)| {
-        let mut req = CreateGroup {
-            num_envs: 1,
-            ..Default::default()
-        };
-        f(&mut req);
-        code(c.create(&req))
-    };
+    let create = |f: &dyn Fn(&mut CreateGroup)| create_code(&c, f);
     assert_eq!(
         create(&|r| r.scenes = Some(vec!["nope".into()])),
         ErrorCode::UnknownScene
@@ -276,14 +279,7 @@ fn positional_tensors_and_integers_at_any_value_get_the_spec_codes() {
             "{start}: {r:?}"
         );
     }
-    let create = |f: &dyn Fn(&mut CreateGroup)| {
-        let mut req = CreateGroup {
-            num_envs: 1,
-            ..Default::default()
-        };
-        f(&mut req);
-        code(c.create(&req))
-    };
+    let create = |f: &dyn Fn(&mut CreateGroup)| create_code(&c, f);
     assert_eq!(create(&|r| r.num_envs = u64::MAX), ErrorCode::LimitExceeded);
     assert_eq!(create(&|r| r.width = Some(u64::MAX)), ErrorCode::BadRequest);
     assert_eq!(create(&|r| r.max_steps = Some(u64::MAX)), ErrorCode::BadRequest);
