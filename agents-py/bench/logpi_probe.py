@@ -2,7 +2,7 @@
 policy's own samples, under trained weights, on the expert's paths of the training scenes.
 
 AIRL's logit is ``f − log π``; where both classes have the same log π, only ``f`` can separate
-them. Usage (docs/results.md, session 18)::
+them. Usage (docs/results.md, "the adversarial phase from the closed-loop prior: what its discriminator sees")::
 
     python agents-py/bench/logpi_probe.py tcp/127.0.0.1:7447 RUN:closed_loop.pt OTHER_RUN:policy.pt
 """

@@ -2,7 +2,7 @@
 error of the network alone, of the mirrored view's action mirrored back, and of their mean, with
 how far the two views disagree. If the two views' errors were the same, the mean would not help;
 the less they are correlated, the closer the mean's squared error comes to half of one view's.
-Usage (docs/results.md, session 19)::
+Usage (docs/results.md, "the policy averaged with its mirrored view")::
 
     python agents-py/bench/mirror_probe.py tcp/127.0.0.1:7447 RUN:prior.pt RUN:closed_loop.pt --split test-large
 """
