@@ -146,11 +146,7 @@ def train_bc(
     )
     std_params = set(net.log_std.parameters()) if loss == "mse" else set()
     clipped = [p for p in net.parameters() if p not in std_params]
-    # The sampler `shuffle=True` makes, spelled out: runs keep the same torch draws as before.
-    sampler = torch.utils.data.RandomSampler(demos)
-    loader = torch.utils.data.DataLoader(
-        demos, batch_size=batch_size, sampler=sampler, drop_last=len(demos) > batch_size
-    )
+    loader = torch.utils.data.DataLoader(demos, batch_size=batch_size, shuffle=True, drop_last=len(demos) > batch_size)
     history: list[dict] = []
     best = (float("-inf"), None)
     progress = bar(epochs * len(loader), "bc", "batch")
