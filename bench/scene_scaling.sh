@@ -6,7 +6,7 @@
 #
 #   bash bench/scene_scaling.sh 160 320     # one BC run per N into out/scaling/nN/bc-seedS; a table row each
 #   ECMSIM_SEED=1 bash bench/scene_scaling.sh 640   # another training seed (the scenes stay the same)
-#   SCALING_ARGS="--set bc_loss=nll" bash bench/scene_scaling.sh 80   # extra `illc train` arguments
+#   SCALING_ARGS="--set bc.loss=nll" bash bench/scene_scaling.sh 80   # extra `illc train` arguments
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/bench_prelude.sh

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Table III of docs/results.md, the paper's ablation of the paper's ILLC, across training seeds:
+# Table III (docs/results.md, "How to reproduce"), the paper's ablation of the paper's ILLC, across training seeds:
 # the cpu preset's ILLC and one variant per thing taken away, each trained and evaluated by
 # bench/v2_results.sh in a root of its own (its BC prior, then ILLC from it), then summarized with
 # each variant paired by seed against ILLC.
@@ -23,8 +23,8 @@ root=${T3_ROOT:-out/v2-table3}
 seeds=${T3_SEEDS:-0 1 2}
 variants=${T3_VARIANTS:-illc spta8 nospta noprior nodepth}
 export V2_EPISODES_LARGE=${V2_EPISODES_LARGE:-20}
-declare -A args=([illc]="" [spta8]="--set spta_rate=8" [nospta]="--set spta_rate=0" [noprior]="--set bc_epochs=0"
-  [nodepth]="--set use_depth=false")
+declare -A args=([illc]="" [spta8]="--set bc.spta_rate=8" [nospta]="--set bc.spta_rate=0" [noprior]="--set bc.epochs=0"
+  [nodepth]="--set net.use_depth=false")
 declare -A algos=([illc]="bc illc" [spta8]="bc illc" [nospta]="bc illc" [noprior]=illc [nodepth]="bc illc")
 declare -A name=([illc]="ILLC" [spta8]="SPTA@8x" [nospta]="w/o SPTA" [noprior]="w/o prior policy"
   [nodepth]="w/o depth")

@@ -15,6 +15,8 @@ def policies_on_demos(client, specs: list[str], split: str = "train", rate: int 
         run, file = spec.split(":")
         net, cfg = load_policy(Path(run), file)
         if td is None:
-            d = DemoDataset.from_server(client, split=split, rate=rate, width=cfg.width, height=cfg.height, depth=True)
+            d = DemoDataset.from_server(
+                client, split=split, rate=rate, width=cfg.net.width, height=cfg.net.height, depth=True
+            )
             td = d.as_tensordict()
         yield spec, net, cfg, td

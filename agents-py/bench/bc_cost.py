@@ -1,12 +1,12 @@
 """Where a BC minibatch's time goes, with the cpu preset's net: the loader, the augmentation, and
 the forward, backward and optimizer step, in torch's default memory layout and in channels-last.
 
-Every closed-loop round and BC epoch is a pass of such minibatches (docs/results.md, "a bounded
-refit per closed-loop round"), so this says which part a faster preset must cut. Synthetic data of
-the preset's shapes; no server needed. Medians of ``--repeats`` timings, in ms per minibatch.
+Every closed-loop round and BC epoch is a pass of such minibatches
+(docs/experiments/2026-12-18-bounded-refit.md), so this says which part a faster preset must cut.
+Synthetic data of the preset's shapes; no server needed. Medians of ``--repeats`` timings, in ms per minibatch.
 
     python agents-py/bench/bc_cost.py [--batches 20 --repeats 5 --json out.json]
-    python agents-py/bench/bc_cost.py --set 'channels=[16,16,32,32,32,32]'   # another net
+    python agents-py/bench/bc_cost.py --set 'net.channels=[16,16,32,32,32,32]'   # another net
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import torch
 from ecmsim_agents.demos import DemoDataset
 from ecmsim_agents.illc.augment import augment
 from ecmsim_agents.illc.bc import bc_loss
-from ecmsim_agents.illc.cli import apply_sets
+from ecmsim_agents.illc.commands.common import apply_sets
 from ecmsim_agents.illc.presets import preset
 from ecmsim_agents.illc.train import make_net
 
@@ -65,15 +65,15 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a cpu preset field")
     args = ap.parse_args()
     cfg = apply_sets(preset("cpu"), args.set)
-    data = demos(cfg.batch_size * args.batches, cfg.width, cfg.height)
+    data = demos(cfg.batch_size * args.batches, cfg.net.width, cfg.net.height)
     loader = torch.utils.data.DataLoader(data, batch_size=cfg.batch_size, shuffle=True)
     torch.manual_seed(0)
     batch = next(iter(loader))
     labels = torch.cat([batch["action"], batch["goal"]], dim=1)
-    rgb, depth, labels = augment(batch["rgb"], batch["depth"], labels, mirror=True, jitter=cfg.bc_jitter)
+    rgb, depth, labels = augment(batch["rgb"], batch["depth"], labels, mirror=True, jitter=cfg.bc.jitter)
 
     def step_of(net):
-        opt = torch.optim.AdamW(net.parameters(), lr=cfg.bc_lr, weight_decay=cfg.bc_weight_decay)
+        opt = torch.optim.AdamW(net.parameters(), lr=cfg.bc.lr, weight_decay=cfg.bc.weight_decay)
         net.train()
 
         def step():
@@ -89,11 +89,11 @@ def main() -> None:
     rows = {
         "threads": torch.get_num_threads(),
         "batch_size": cfg.batch_size,
-        "image": f"{cfg.width}x{cfg.height}",
-        "channels": list(cfg.channels),
+        "image": f"{cfg.net.width}x{cfg.net.height}",
+        "channels": list(cfg.net.channels),
         "loader_ms": median_ms(lambda: [None for _ in loader], 1, args.repeats) / args.batches,
         "augment_ms": median_ms(
-            lambda: augment(batch["rgb"], batch["depth"], labels, mirror=True, jitter=cfg.bc_jitter),
+            lambda: augment(batch["rgb"], batch["depth"], labels, mirror=True, jitter=cfg.bc.jitter),
             args.batches,
             args.repeats,
         ),

@@ -1,7 +1,7 @@
 """Where does a trained policy fail? Runs it on a split and reports, for the failed episodes, the
 position and rotation errors at the start, at their best point and at the end; optionally hands
 the rotation (or the translation) part of every action to the expert, which shows which half of
-the motion the policy has not learned (docs/results.md, "Diagnostics").
+the motion the policy has not learned (docs/experiments/2026-12-15-benchmark-v1.md, "Diagnostics").
 
     python agents-py/bench/diagnose.py --server tcp/127.0.0.1:7447 --run out/runs/illc-cpu-seed0 \
         --file prior.pt --split test --episodes 20 [--hybrid expert_rotation|expert_translation]
@@ -25,7 +25,7 @@ def run(client: Client, policy, names: list[str], episodes: int, cfg, hybrid: st
     rows = []
     n = min(64, len(names) * episodes)
     with client.create_group(
-        n, scenes=names, width=cfg.width, height=cfg.height, depth="float32" if cfg.use_depth else "none"
+        n, scenes=names, width=cfg.net.width, height=cfg.net.height, depth="float32" if cfg.net.use_depth else "none"
     ) as g:
         for wave in range(-(-len(names) * episodes // n)):
             scenes = [names[(wave * n + i) % len(names)] for i in range(n)]

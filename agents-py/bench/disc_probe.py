@@ -40,10 +40,10 @@ from ecmsim_agents.torchrl_env import ECMSimTorchEnv
 
 def rollouts(client, net, cfg, scenes, frames, seed):
     """``frames`` transitions of the prior's stochastic policy on ``scenes`` (flattened)."""
-    n = cfg.num_envs
-    env = ECMSimTorchEnv(n, client=client, split=None, scenes=scenes, width=cfg.width, height=cfg.height,
-                         depth=cfg.use_depth, seed=seed)  # fmt: skip
-    col = Collector(env, collector_policy(net), frames_per_batch=n * cfg.rollout_steps, total_frames=frames,
+    n = cfg.rollout.num_envs
+    env = ECMSimTorchEnv(n, client=client, split=None, scenes=scenes, width=cfg.net.width, height=cfg.net.height,
+                         depth=cfg.net.use_depth, seed=seed)  # fmt: skip
+    col = Collector(env, collector_policy(net), frames_per_batch=n * cfg.rollout.steps, total_frames=frames,
                     auto_register_policy_transforms=False)  # fmt: skip
     out = [td.reshape(-1) for td in col]
     col.shutdown()
@@ -88,15 +88,18 @@ def main() -> None:
     torch.manual_seed(0)
     client = Client(args.server)
     net, cfg = load_policy(args.run, "prior.pt")
-    d = cfg.use_depth
+    d = cfg.net.use_depth
     t0 = time.monotonic()
-    train_demos = DemoDataset.from_server(client, split="train", rate=cfg.spta_rate, seed=cfg.seed, width=cfg.width,
-                                          height=cfg.height, depth=d)  # fmt: skip
+    train_demos = DemoDataset.from_server(
+        client, split="train", rate=cfg.bc.spta_rate, seed=cfg.seed, width=cfg.net.width, height=cfg.net.height, depth=d
+    )
     fit = train_demos.scenes
-    val_demos = DemoDataset.from_server(client, split="val", rate=4, seed=98, width=cfg.width, height=cfg.height,
-                                        depth=d)  # fmt: skip
-    test_demos = DemoDataset.from_server(client, split="test", rate=4, seed=99, width=cfg.width, height=cfg.height,
-                                         depth=d)  # fmt: skip
+    val_demos = DemoDataset.from_server(
+        client, split="val", rate=4, seed=98, width=cfg.net.width, height=cfg.net.height, depth=d
+    )
+    test_demos = DemoDataset.from_server(
+        client, split="test", rate=4, seed=99, width=cfg.net.width, height=cfg.net.height, depth=d
+    )
     groups = {
         "fit": (train_demos, rollouts(client, net, cfg, fit, args.frames, 1)),
         "held": (val_demos, rollouts(client, net, cfg, val_demos.scenes, 2048, 2)),
@@ -114,8 +117,8 @@ def main() -> None:
         kind, beta = v.rsplit("-b", 1)
         if kind != "small":
             raise SystemExit(f"unknown variant {v!r}: small-bβ")
-        disc = AIRL(d, cfg.gamma, (cfg.height, cfg.width), cfg.pool, float(beta))
-        opt = torch.optim.Adam([p for p in disc.parameters() if p.requires_grad], lr=cfg.disc_lr)
+        disc = AIRL(d, cfg.ppo.gamma, (cfg.net.height, cfg.net.width), cfg.net.pool, float(beta))
+        opt = torch.optim.Adam([p for p in disc.parameters() if p.requires_grad], lr=cfg.adversarial.disc_lr)
         t1 = time.monotonic()
         rows = []
         for step in range(1, args.steps + 1):

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -34,7 +33,7 @@ def main() -> None:
     args = p.parse_args()
     net, cfg = load_policy(args.run, args.file)
     # The expert's own paths (rate 1): enough states, a fraction of the rendering.
-    demos = load_demos(Client(args.server), replace(cfg, spta_rate=1))
+    demos = load_demos(Client(args.server), cfg.updated({"bc.spta_rate": 1}))
     params = [p for name, p in net.named_parameters() if not name.startswith("value")]
     torch.manual_seed(args.seed)
 
@@ -46,7 +45,7 @@ def main() -> None:
     norms: dict[str, list[float]] = {"ppo surrogate": [], "bc mse": [], "bc nll": []}
     for _ in range(args.batches):
         b = demos[torch.randint(len(demos), (cfg.batch_size,))]
-        rgb, depth, action = b["rgb"], b.get("depth") if cfg.use_depth else None, b["action"]
+        rgb, depth, action = b["rgb"], b.get("depth") if cfg.net.use_depth else None, b["action"]
         with torch.no_grad():
             _, u, logp_old, value = net.act(rgb, depth)
         n = len(u)
@@ -56,7 +55,7 @@ def main() -> None:
         )
         if depth is not None:
             batch["depth"] = depth
-        norms["ppo surrogate"].append(norm(ppo_loss(net, batch, cfg, cfg.use_depth)[0]))
+        norms["ppo surrogate"].append(norm(ppo_loss(net, batch, cfg, cfg.net.use_depth)[0]))
         norms["bc mse"].append(norm(bc_loss(net, rgb, depth, action, "mse", fit_std=False)[0]))
         norms["bc nll"].append(norm(bc_loss(net, rgb, depth, action, "nll")[0]))
     base = statistics.median(norms["ppo surrogate"])

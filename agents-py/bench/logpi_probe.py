@@ -2,7 +2,7 @@
 policy's own samples, under trained weights, on the expert's paths of the training scenes.
 
 AIRL's logit is ``f − log π``; where both classes have the same log π, only ``f`` can separate
-them. Usage (docs/results.md, "the adversarial phase from the closed-loop prior: what its discriminator sees")::
+them. Usage (docs/experiments/2026-12-18-phase-discriminator-guard.md)::
 
     python agents-py/bench/logpi_probe.py tcp/127.0.0.1:7447 RUN:closed_loop.pt OTHER_RUN:policy.pt
 """
@@ -25,7 +25,7 @@ def main() -> None:
     torch.manual_seed(args.seed)
     client = Client(args.endpoint)
     for spec, net, cfg, td in policies_on_demos(client, args.weights):
-        depth = td["depth"] if cfg.use_depth else None
+        depth = td["depth"] if cfg.net.use_depth else None
         with torch.no_grad():
             mu, log_std, _ = net(td["rgb"], depth)
             expert = net.log_prob(td["rgb"], depth, td["action"])

@@ -2,7 +2,7 @@
 error of the network alone, of the mirrored view's action mirrored back, and of their mean, with
 how far the two views disagree. If the two views' errors were the same, the mean would not help;
 the less they are correlated, the closer the mean's squared error comes to half of one view's.
-Usage (docs/results.md, "the policy averaged with its mirrored view")::
+Usage (docs/experiments/2026-12-18-mirror-average.md)::
 
     python agents-py/bench/mirror_probe.py tcp/127.0.0.1:7447 RUN:prior.pt RUN:closed_loop.pt --split test-large
 """
@@ -27,7 +27,7 @@ def main() -> None:
     args = ap.parse_args()
     client = Client(args.endpoint)
     for spec, net, cfg, td in policies_on_demos(client, args.weights, args.split, args.rate):
-        rgb, depth, expert = td["rgb"], td["depth"] if cfg.use_depth else None, td["action"]
+        rgb, depth, expert = td["rgb"], td["depth"] if cfg.net.use_depth else None, td["action"]
         with torch.no_grad():
             a = torch.tanh(net(rgb, depth)[0])
             b = mirror_action(torch.tanh(net(rgb.flip(2), None if depth is None else depth.flip(2))[0]))

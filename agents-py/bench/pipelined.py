@@ -47,7 +47,9 @@ def main() -> None:
     net = make_net(cfg).eval()
     act = net_policy(net)
     policy = lambda r: act(r, None)  # noqa: E731
-    opts = dict(split="train", width=cfg.width, height=cfg.height, depth="float32", seed=1, autoreset="next_step")
+    opts = dict(
+        split="train", width=cfg.net.width, height=cfg.net.height, depth="float32", seed=1, autoreset="next_step"
+    )
     out: dict[str, list[float]] = {"lock step": [], "ping-pong": []}
     # The server on its own core; the client (this process) on another.
     with ServerProcess(args.scenes, args=("--renderer", "cpu"), prefix=("taskset", "-c", str(cores[1]))) as server:

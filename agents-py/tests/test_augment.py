@@ -4,7 +4,7 @@ import numpy as np
 import torch
 
 from ecmsim_agents.illc.augment import augment, mirror_action
-from ecmsim_agents.illc.cli import apply_sets
+from ecmsim_agents.illc.commands.common import apply_sets
 from ecmsim_agents.illc.presets import preset
 
 
@@ -59,10 +59,17 @@ def test_jitter_changes_colour_only_within_range():
 
 def test_set_overrides_parse_and_reject():
     cfg = apply_sets(
-        preset("tiny"), ["pool=spatial", "bc_mirror=true", "bc_jitter=0.1", "ppo_lr=1", "channels=[4,4,4,4,4,4]"]
+        preset("tiny"),
+        ["net.pool=spatial", "bc.mirror=true", "bc.jitter=0.1", "ppo.lr=1", "net.channels=[4,4,4,4,4,4]"],
     )
-    assert (cfg.pool, cfg.bc_mirror, cfg.bc_jitter, cfg.ppo_lr, cfg.channels) == ("spatial", True, 0.1, 1.0, [4] * 6)
-    for bad in ["nope=1", "bc_mirror=2", "iterations=abc", "pool"]:
+    assert (cfg.net.pool, cfg.bc.mirror, cfg.bc.jitter, cfg.ppo.lr, cfg.net.channels) == (
+        "spatial",
+        True,
+        0.1,
+        1.0,
+        [4] * 6,
+    )
+    for bad in ["nope=1", "bc.mirror=2", "adversarial.iterations=abc", "net.pool", "net=1", "bc_mirror=true"]:
         try:
             apply_sets(preset("tiny"), [bad])
         except SystemExit as e:
@@ -75,7 +82,7 @@ def test_mirror_average_policy_is_equivariant_and_the_mean_of_both_views():
     from ecmsim_agents.illc.train import make_net
 
     torch.manual_seed(0)
-    cfg = preset("tiny", width=16, height=16)
+    cfg = preset("tiny", {"net.width": 16, "net.height": 16})
     net = make_net(cfg)
     rgb = torch.randint(0, 256, (5, 16, 16, 3), dtype=torch.uint8)
     depth = 40 + 10 * torch.rand(5, 16, 16, 1)
@@ -100,9 +107,9 @@ def test_mirror_average_acts_where_the_config_says(tmp_path):
 
     # Training nets never average; a finished run's policy does with "eval".
     for where, training, deployed in (("none", False, False), ("eval", False, True)):
-        cfg = preset("tiny", mirror_average=where)
+        cfg = preset("tiny", {"eval.mirror_average": where})
         net = make_net(cfg)
         assert net.mirror_average is training
         torch.save({"config": cfg.to_dict(), "net": net.state_dict()}, tmp_path / "policy.pt")
         assert load_policy(tmp_path)[0].mirror_average is deployed
-    assert preset("cpu").mirror_average == "eval"
+    assert preset("cpu").eval.mirror_average == "eval"

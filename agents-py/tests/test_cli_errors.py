@@ -49,7 +49,7 @@ def test_a_server_killed_during_training_ends_it_with_one_line_and_a_resume_hint
         run = tmp_path / "run"
         p = subprocess.Popen(
             [sys.executable, "-m", "ecmsim_agents.illc.cli", "train", "--algo", "gail", "--preset", "tiny"]
-            + ["--set", "iterations=1000", "--server", s.endpoint, "--out", str(run)],
+            + ["--set", "adversarial.iterations=1000", "--server", s.endpoint, "--out", str(run)],
             stderr=subprocess.PIPE,
             text=True,
         )
@@ -109,8 +109,8 @@ def bad_inputs(tmp_path, scene_set, server):
         (["eval", "--run", str(tmp_path / "run"), "--weights", "x.pt", "--server", ep], "give --weights"),
         (["eval", "--baseline", "expert", "--server", ep], None),  # the control: this one works
         (["train", "--preset", "tiny", "--scenes", scenes, "--out", str(tmp_path / "file")], "give a folder"),
-        (["train", "--preset", "tiny", "--scenes", scenes, "--out", out, "--set", "bc_select=x"], "--set"),
-        (["train", "--preset", "tiny", "--scenes", scenes, "--out", out, "--set", "nosuch=1"], "FIELD one of"),
+        (["train", "--preset", "tiny", "--scenes", scenes, "--out", out, "--set", "bc.select=x"], "--set"),
+        (["train", "--preset", "tiny", "--scenes", scenes, "--out", out, "--set", "nosuch=1"], "PATH one of"),
         (["train", "--preset", "tiny", "--scenes", scenes, "--out", out, "--prior", out + ".pt"], "prior.pt"),
         (["train", "--preset", "tiny", "--scenes", scenes, "--out", out, "--num-envs", "0"], "≥ 1"),
         (["plots", "--run", str(tmp_path / "run"), "--server", ep, "--scene", "nosuch"], "give one of"),
@@ -146,8 +146,19 @@ def test_zenoh_messages_lose_their_source_paths():
 def test_piped_training_output_has_no_escape_codes(server, tmp_path):
     # TorchRL's logger colours its lines green whatever the stream is; gail's first rollout
     # storage logs one ("Initialized LazyTensorStorage").
-    p = illc("train", "--algo", "gail", "--preset", "tiny", "--set", "iterations=1", "--server", server.endpoint,
-             "--out", str(tmp_path / "run"))  # fmt: skip
+    p = illc(
+        "train",
+        "--algo",
+        "gail",
+        "--preset",
+        "tiny",
+        "--set",
+        "adversarial.iterations=1",
+        "--server",
+        server.endpoint,
+        "--out",
+        str(tmp_path / "run"),
+    )
     assert p.returncode == 0, p.stderr
     both = p.stdout + p.stderr
     assert "[torchrl][INFO]" in both and "\x1b" not in both, both

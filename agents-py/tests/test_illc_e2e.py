@@ -1,5 +1,4 @@
 import csv
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -8,13 +7,13 @@ import torch
 from ecmsim_agents.demos import DemoDataset, goal_action
 from ecmsim_agents.illc.cli import main
 from ecmsim_agents.illc.evaluate import evaluate, expert_policy, net_policy, random_policy_factory
-from ecmsim_agents.illc.presets import Config, preset
-from ecmsim_agents.illc.train import load_policy, train
+from ecmsim_agents.illc.presets import FLAT_NAMES, Config, field_paths, preset
+from ecmsim_agents.illc.train import load_policy, make_net, train
 
 
 @pytest.mark.parametrize("algo", ["illc", "bc", "gail", "closed-loop"])
 def test_every_algorithm_trains_and_evaluates(client, tmp_path, algo):
-    cfg = replace(preset("tiny"), algo=algo)
+    cfg = preset("tiny").updated({"algo": algo})
     train(cfg, client, tmp_path / algo)
     net, saved = load_policy(tmp_path / algo)
     assert saved.algo == algo
@@ -27,21 +26,21 @@ def test_every_algorithm_trains_and_evaluates(client, tmp_path, algo):
 
 
 def test_bc_term_during_ppo_is_logged(client, tmp_path):
-    cfg = replace(preset("tiny"), bc_coef=1.0, iterations=3)
+    cfg = preset("tiny").updated({"adversarial.bc_coef": 1.0, "adversarial.iterations": 3})
     train(cfg, client, tmp_path / "run")
     rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
     # Value warm-up iterations leave the policy alone, so the term starts after them.
-    assert [r["bc_mse"] for r in rows[: cfg.value_warmup]] == [""] * cfg.value_warmup
-    assert all(0 <= float(r["bc_mse"]) < 1 for r in rows[cfg.value_warmup :])
+    assert [r["bc_mse"] for r in rows[: cfg.adversarial.value_warmup]] == [""] * cfg.adversarial.value_warmup
+    assert all(0 <= float(r["bc_mse"]) < 1 for r in rows[cfg.adversarial.value_warmup :])
     # The paper's GAIL has no prior to keep: no BC term, whatever bc_coef says.
-    train(replace(cfg, algo="gail"), client, tmp_path / "gail")
+    train(cfg.updated({"algo": "gail"}), client, tmp_path / "gail")
     assert all(r["bc_mse"] == "" for r in csv.DictReader(open(tmp_path / "gail" / "log.csv")))
 
 
 def test_tensorboard_scalars_beside_the_csv_logs(client, tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    cfg = replace(preset("tiny"), iterations=3, bc_epochs=2)
+    cfg = preset("tiny").updated({"adversarial.iterations": 3, "bc.epochs": 2})
     train(cfg, client, tmp_path / "run", logger="tensorboard")
     events = EventAccumulator(str(tmp_path / "run" / "tensorboard"))
     events.Reload()
@@ -61,22 +60,32 @@ def test_tensorboard_scalars_beside_the_csv_logs(client, tmp_path):
 
 def test_validation_reads_the_val_split_and_keeps_the_best(client, tmp_path):
     # The position-aware encoder, the goal head, the adversarial levers and validation together.
-    cfg = replace(
-        preset("tiny"), iterations=4, val_episodes=2, val_every=2, pool="spatial", coord_conv=True,
-        bc_goal_coef=1.0, bc_weight_decay=0.01, disc_gp=1.0, target_kl=0.01, bc_coef=1.0,
-    )  # fmt: skip
+    cfg = preset("tiny").updated(
+        {
+            "adversarial.iterations": 4,
+            "val.episodes": 2,
+            "val.every": 2,
+            "net.pool": "spatial",
+            "net.coord_conv": True,
+            "bc.goal_coef": 1.0,
+            "bc.weight_decay": 0.01,
+            "adversarial.disc_gp": 1.0,
+            "ppo.target_kl": 0.01,
+            "adversarial.bc_coef": 1.0,
+        }
+    )
     run = tmp_path / "run"
     lines: list[str] = []
     train(cfg, client, run, log=lines.append)
     val = client.info()["splits"]["val"]
     assert f"validation: the 'val' split, {len(val)} scenes × 2 episodes" in "\n".join(lines)
     # Every training scene is trained on: none is held out.
-    demos = DemoDataset.from_server(client, split="train", rate=cfg.spta_rate, width=16, height=16)
+    demos = DemoDataset.from_server(client, split="train", rate=cfg.bc.spta_rate, width=16, height=16)
     assert f"{len(demos)} demonstration transitions from {len(demos.scenes)} scenes" in "\n".join(lines)
     rows = list(csv.DictReader(open(run / "log.csv")))
     assert [r["val_sr"] != "" for r in rows] == [False, True, False, True]
     assert all(float(r["grad_penalty"]) >= 0 for r in rows)
-    assert all(1 <= int(r["ppo_epochs_run"]) <= cfg.ppo_epochs for r in rows)
+    assert all(1 <= int(r["ppo_epochs_run"]) <= cfg.ppo.epochs for r in rows)
     bc = list(csv.DictReader(open(run / "bc_log.csv")))
     assert all("val" in r and float(r["goal"]) > 0 for r in bc)
     # The last BC epoch is kept beside the validated one, loadable as a policy of its own.
@@ -95,23 +104,29 @@ def test_validation_reads_the_val_split_and_keeps_the_best(client, tmp_path):
     assert all(torch.equal(checkpoint["net"][k], v) for k, v in last["net"].items())
     # Choices never read a test split, and a scene set without `val` says how to get one.
     with pytest.raises(ValueError, match="never a training or test split"):
-        train(replace(cfg, val_split="test"), client, tmp_path / "bad")
+        train(cfg.updated({"val.split": "test"}), client, tmp_path / "bad")
     with pytest.raises(ValueError, match=r"no 'nosuch' split .*--val 20"):
-        train(replace(cfg, val_split="nosuch"), client, tmp_path / "bad")
+        train(cfg.updated({"val.split": "nosuch"}), client, tmp_path / "bad")
     assert not (tmp_path / "bad").exists()
 
 
 def test_closed_loop_adds_expert_labelled_states_each_round(client, tmp_path):
     # No validation, so the last round is kept (with it, a tie keeps the prior).
-    cfg = replace(
-        preset("tiny"), algo="closed-loop", dagger_rounds=2, val_split="", bc_goal_coef=1.0, dagger_snapshots=[1],
-        closed_loop_offline_spta=0,
-    )  # fmt: skip
+    cfg = preset("tiny").updated(
+        {
+            "algo": "closed-loop",
+            "rounds.count": 2,
+            "val.split": "",
+            "bc.goal_coef": 1.0,
+            "rounds.snapshots": [1],
+            "rounds.offline_spta": 0,
+        }
+    )
     run = tmp_path / "run"
     lines: list[str] = []
     train(cfg, client, run, log=lines.append)
     rows = list(csv.DictReader(open(run / "rounds_log.csv")))
-    per_round = cfg.num_envs * cfg.rollout_steps
+    per_round = cfg.rollout.num_envs * cfg.rollout.steps
     assert [int(r["states"]) for r in rows] == [per_round, 2 * per_round]
     assert all(float(r["expert_gap"]) >= 0 for r in rows)
     # The prior learns from the expert's paths alone (closed_loop_offline_spta=0), and is saved as
@@ -134,13 +149,15 @@ def test_closed_loop_can_keep_the_mean_of_the_last_rounds(client, tmp_path):
     # Rounds 1 and 2 of the same prior: the average is their mean, tracked beside rounds whose
     # rollouts it never touches (the run without it ends at the same round 2). The rounds are not
     # validated one by one then; the mean is, once.
-    base = replace(preset("tiny"), val_split="", algo="closed-loop")
-    train(replace(base, algo="bc"), client, tmp_path / "bc")
+    base = preset("tiny").updated({"val.split": "", "algo": "closed-loop"})
+    train(base.updated({"algo": "bc"}), client, tmp_path / "bc")
     prior = str(tmp_path / "bc" / "prior.pt")
-    train(replace(base, dagger_rounds=1, prior=prior), client, tmp_path / "one")
-    train(replace(base, dagger_rounds=2, prior=prior), client, tmp_path / "two")
+    train(base.updated({"rounds.count": 1, "prior": prior}), client, tmp_path / "one")
+    train(base.updated({"rounds.count": 2, "prior": prior}), client, tmp_path / "two")
     lines: list[str] = []
-    validated = replace(base, val_split="val", val_episodes=1, dagger_rounds=2, dagger_swa_rounds=5, prior=prior)
+    validated = base.updated(
+        {"val.split": "val", "val.episodes": 1, "rounds.count": 2, "rounds.average_last": 5, "prior": prior}
+    )
     train(validated, client, tmp_path / "swa", log=lines.append)
     one, two = (load_policy(tmp_path / d)[0].state_dict() for d in ("one", "two"))
     swa, _ = load_policy(tmp_path / "swa")
@@ -150,6 +167,15 @@ def test_closed_loop_can_keep_the_mean_of_the_last_rounds(client, tmp_path):
     assert "keeping the mean of rounds 1–2 (validation SR" in "\n".join(lines)
     rows = list(csv.DictReader(open(tmp_path / "swa" / "rounds_log.csv")))
     assert [r["round"] for r in rows] == ["1", "2", "mean"] and [r["val"] != "" for r in rows] == [False, False, True]
+    # A snapshot under the average is what a run of that many rounds keeps: three rounds with the
+    # mean of the last two give round 2's snapshot equal, to the bit, to a two-round run's mean.
+    window = {"rounds.average_last": 2, "prior": prior}
+    train(base.updated({**window, "rounds.count": 2}), client, tmp_path / "mean2")
+    train(base.updated({**window, "rounds.count": 3, "rounds.snapshots": [1, 2]}), client, tmp_path / "mean3")
+    mean2 = load_policy(tmp_path / "mean2")[0].state_dict()
+    for r, want in ((1, one), (2, mean2)):
+        got = load_policy(tmp_path / "mean3", f"policy_round{r}.pt")[0].state_dict()
+        assert all(torch.equal(v, want[k]) for k, v in got.items()), r
 
 
 def test_dagger_goal_labels_match_the_demonstrations(client):
@@ -168,26 +194,30 @@ def test_dagger_goal_labels_match_the_demonstrations(client):
 
 
 def test_bc_can_keep_its_last_epoch(client, tmp_path):
-    cfg = replace(preset("tiny"), algo="bc", bc_epochs=2, val_episodes=1, bc_select="last")
+    cfg = preset("tiny").updated({"algo": "bc", "bc.epochs": 2, "val.episodes": 1, "bc.select": "last"})
     train(cfg, client, tmp_path / "run")
     rows = list(csv.DictReader(open(tmp_path / "run" / "bc_log.csv")))
     assert len(rows) == 2 and all(r.get("val", "") == "" for r in rows), "no validation picks the epoch"
-    with pytest.raises(ValueError, match="bc_select"):
-        train(replace(cfg, bc_select="best"), client, tmp_path / "bad")
-    with pytest.raises(ValueError, match="mirror_average='all'"):
-        train(replace(cfg, mirror_average="all"), client, tmp_path / "bad")
+    with pytest.raises(ValueError, match="bc.select=.best."):
+        train(cfg.updated({"bc.select": "best"}), client, tmp_path / "bad")
+    with pytest.raises(ValueError, match="eval.mirror_average=.all."):
+        train(cfg.updated({"eval.mirror_average": "all"}), client, tmp_path / "bad")
     # Removed methods name what replaced them; unknown ones name the current ones.
     with pytest.raises(ValueError, match="algo='dagger' was removed: use closed-loop"):
-        train(replace(cfg, algo="dagger"), client, tmp_path / "bad")
+        train(cfg.updated({"algo": "dagger"}), client, tmp_path / "bad")
     with pytest.raises(ValueError, match="expected one of bc, gail, illc, closed-loop"):
-        train(replace(cfg, algo="sac"), client, tmp_path / "bad")
+        train(cfg.updated({"algo": "sac"}), client, tmp_path / "bad")
     # Closed-loop settings that could only fail after BC are refused before it.
     with pytest.raises(ValueError, match=r"rounds \[3\] are not among this run's 1..2"):
-        train(replace(cfg, algo="closed-loop", dagger_rounds=2, dagger_snapshots=[1, 3]), client, tmp_path / "bad")
-    with pytest.raises(ValueError, match="dagger_swa_rounds=-1"):
-        train(replace(cfg, algo="closed-loop", dagger_swa_rounds=-1), client, tmp_path / "bad")
-    with pytest.raises(ValueError, match="closed_loop_offline_spta"):
-        train(replace(cfg, closed_loop_offline_spta=-2), client, tmp_path / "bad")
+        train(
+            cfg.updated({"algo": "closed-loop", "rounds.count": 2, "rounds.snapshots": [1, 3]}),
+            client,
+            tmp_path / "bad",
+        )
+    with pytest.raises(ValueError, match="rounds.average_last=-1"):
+        train(cfg.updated({"algo": "closed-loop", "rounds.average_last": -1}), client, tmp_path / "bad")
+    with pytest.raises(ValueError, match="rounds.offline_spta=-2"):
+        train(cfg.updated({"rounds.offline_spta": -2}), client, tmp_path / "bad")
     assert not (tmp_path / "bad").exists()
 
 
@@ -201,8 +231,18 @@ def test_a_run_of_an_older_version_is_refused_not_misread(tmp_path):
     with pytest.raises(ValueError, match="algo=dagger"):
         Config.from_dict(preset("tiny").to_dict() | {"algo": "dagger"})
     # Fields added since take their defaults.
-    older = {k: v for k, v in preset("tiny").to_dict().items() if k != "val_split"}
-    assert Config.from_dict(older).val_split == "val"
+    older = preset("tiny").to_dict()
+    del older["val"]["split"]
+    assert Config.from_dict(older).val.split == "val"
+    # A flat config of the versions before the sections loads as the same config.
+    flat_name = {path: flat for flat, path in FLAT_NAMES.items()}
+    flat = {flat_name.get(p, p): preset("cpu").get(p) for p in field_paths()}
+    assert "bc_epochs" in flat and Config.from_dict(flat) == preset("cpu")
+    torch.save({"config": flat, "net": make_net(preset("cpu")).state_dict()}, run / "policy.pt")
+    assert load_policy(run)[1] == preset("cpu")
+    # A field nobody knows is refused, not dropped.
+    with pytest.raises(ValueError, match="unknown config fields bc.nosuch"):
+        Config.from_dict(preset("tiny").to_dict() | {"bc": {"nosuch": 1}})
 
 
 def test_baselines_and_policy_independent_starts(client):
@@ -213,15 +253,15 @@ def test_baselines_and_policy_independent_starts(client):
 
 
 def test_interrupted_runs_resume(client, tmp_path):
-    cfg = replace(preset("tiny"), iterations=1)
+    cfg = preset("tiny").updated({"adversarial.iterations": 1})
     train(cfg, client, tmp_path / "run")
-    train(replace(cfg, iterations=3), client, tmp_path / "run")
+    train(cfg.updated({"adversarial.iterations": 3}), client, tmp_path / "run")
     rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
     assert [int(x["iteration"]) for x in rows] == [1, 2, 3]
     # Killed after BC, before the first adversarial iteration: the checkpoint holds the prior
     # alone, and the run resumes from it.
     early = tmp_path / "early"
-    train(replace(cfg, algo="bc"), client, early)
+    train(cfg.updated({"algo": "bc"}), client, early)
     prior = torch.load(early / "prior.pt", weights_only=False)
     torch.save({"phase": "adversarial", "net": prior["net"], "iteration": 0}, early / "checkpoint.pt")
     train(cfg, client, early)
@@ -233,34 +273,34 @@ def test_interrupted_runs_resume(client, tmp_path):
 
 
 def test_a_run_starts_from_another_runs_prior(client, tmp_path):
-    cfg = replace(preset("tiny"), iterations=1)
-    bc = train(replace(cfg, algo="bc"), client, tmp_path / "bc").parent
+    cfg = preset("tiny").updated({"adversarial.iterations": 1})
+    bc = train(cfg.updated({"algo": "bc"}), client, tmp_path / "bc").parent
     prior = torch.load(bc / "prior.pt", weights_only=False)
     # ILLC from the BC baseline's prior: no BC here, the prior is the run's own prior.pt.
     run = tmp_path / "illc"
-    train(replace(cfg, algo="illc", prior=str(bc / "prior.pt")), client, run)
+    train(cfg.updated({"algo": "illc", "prior": str(bc / "prior.pt")}), client, run)
     assert not (run / "bc_log.csv").exists() and len(list(csv.DictReader(open(run / "log.csv")))) == 1
     mine = torch.load(run / "prior.pt", weights_only=False)
     assert mine["config"] == prior["config"]
     assert all(torch.equal(v, prior["net"][k]) for k, v in mine["net"].items())
     # A prior of another shape is refused before anything runs; BC and GAIL take none.
-    with pytest.raises(ValueError, match=r"does not fit this run: its width=\d+ \(this run: 24\)"):
-        train(replace(cfg, prior=str(bc / "prior.pt"), width=24), client, tmp_path / "w")
+    with pytest.raises(ValueError, match=r"does not fit this run: its net.width=\d+ \(this run: 24\)"):
+        train(cfg.updated({"prior": str(bc / "prior.pt"), "net.width": 24}), client, tmp_path / "w")
     with pytest.raises(ValueError, match="with algo=bc"):
-        train(replace(cfg, algo="bc", prior=str(bc / "prior.pt")), client, tmp_path / "b")
+        train(cfg.updated({"algo": "bc", "prior": str(bc / "prior.pt")}), client, tmp_path / "b")
     with pytest.raises(ValueError, match="GAIL starts from random weights"):
-        train(replace(cfg, algo="gail", prior=str(bc / "prior.pt")), client, tmp_path / "g")
+        train(cfg.updated({"algo": "gail", "prior": str(bc / "prior.pt")}), client, tmp_path / "g")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a saved prior"):
-        train(replace(cfg, prior=str(tmp_path / "junk.pt")), client, tmp_path / "j")
+        train(cfg.updated({"prior": str(tmp_path / "junk.pt")}), client, tmp_path / "j")
     assert not (tmp_path / "w" / "checkpoint.pt").exists()
 
 
 def test_init_seed_moves_the_initialization_not_the_data(client, tmp_path):
-    cfg = replace(preset("tiny"), algo="bc", seed=3, val_episodes=1)
+    cfg = preset("tiny").updated({"algo": "bc", "seed": 3, "val.episodes": 1})
 
     def prior(**kw):
-        run = train(replace(cfg, **kw), client, tmp_path / f"run{len(list(tmp_path.iterdir()))}").parent
+        run = train(cfg.updated(kw), client, tmp_path / f"run{len(list(tmp_path.iterdir()))}").parent
         return torch.load(run / "prior.pt", weights_only=False)["net"]
 
     same, default, other = prior(init_seed=3), prior(), prior(init_seed=4)

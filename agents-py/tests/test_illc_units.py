@@ -293,25 +293,24 @@ def test_reward_scale_stays_finite_when_d_is_constant():
 
 def test_demo_spta_rate_and_the_methods_configs():
     import argparse
-    from dataclasses import replace
 
-    from ecmsim_agents.illc.cli import _config
+    from ecmsim_agents.illc.commands.common import config_from_args as _config
     from ecmsim_agents.illc.presets import ALGOS, preset
     from ecmsim_agents.illc.train import check_config
 
     cpu = preset("cpu")
     assert ALGOS == ("bc", "gail", "illc", "closed-loop")
-    assert (cpu.spta_rate, cpu.closed_loop_offline_spta, cpu.dagger_rounds) == (32, 0, 32)
-    assert (cpu.dagger_swa_rounds, preset("paper").dagger_swa_rounds) == (8, 0)
+    assert (cpu.bc.spta_rate, cpu.rounds.offline_spta, cpu.rounds.count) == (32, 0, 32)
+    assert (cpu.rounds.average_last, preset("paper").rounds.average_last) == (8, 0)
     # Closed-loop's prior learns from the expert's paths alone; the paper's three keep SPTA@32x.
-    assert replace(cpu, algo="closed-loop").demo_spta_rate == 0
+    assert cpu.updated({"algo": "closed-loop"}).demo_spta_rate == 0
     for algo in ("bc", "gail", "illc"):
-        assert replace(cpu, algo=algo).demo_spta_rate == 32
-    assert replace(cpu, algo="closed-loop", closed_loop_offline_spta=-1).demo_spta_rate == 32
-    assert replace(cpu, algo="closed-loop", closed_loop_offline_spta=8).demo_spta_rate == 8
+        assert cpu.updated({"algo": algo}).demo_spta_rate == 32
+    assert cpu.updated({"algo": "closed-loop", "rounds.offline_spta": -1}).demo_spta_rate == 32
+    assert cpu.updated({"algo": "closed-loop", "rounds.offline_spta": 8}).demo_spta_rate == 8
     # The paper preset is the paper's: no BC term in PPO, no averaging, validation on `val`.
     paper = preset("paper")
-    assert (paper.bc_coef, paper.val_split, paper.spta_rate, paper.ppo_lr) == (0.0, "val", 32, 1e-5)
+    assert (paper.adversarial.bc_coef, paper.val.split, paper.bc.spta_rate, paper.ppo.lr) == (0.0, "val", 32, 1e-5)
     # `--spta-rate N` is the run's offline rate whatever it trains.
     args = argparse.Namespace(
         preset="cpu", seed=None, iterations=None, max_minutes=None, bc_epochs=None, spta_rate=4,
@@ -319,5 +318,5 @@ def test_demo_spta_rate_and_the_methods_configs():
     )  # fmt: skip
     assert _config(args).demo_spta_rate == 4
     assert _config(argparse.Namespace(**{**vars(args), "spta_rate": None})).demo_spta_rate == 0
-    with pytest.raises(ValueError, match="closed_loop_offline_spta"):
-        check_config(replace(cpu, closed_loop_offline_spta=-2))
+    with pytest.raises(ValueError, match="rounds.offline_spta"):
+        check_config(cpu.updated({"rounds.offline_spta": -2}))

@@ -119,7 +119,7 @@ def test_illc_train_over_a_router_rolls_out_on_every_server(two_servers, router,
 
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "ecmsim_agents.illc.cli", "train", "--algo", "illc", "--preset", "tiny",
-           "--server", router, "--out", str(out), "--set", "val_episodes=1"]  # fmt: skip
+           "--server", router, "--out", str(out), "--set", "val.episodes=1"]  # fmt: skip
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "TQDM_DISABLE": "1"})
     assert r.returncode == 0, r.stderr[-3000:]
     assert "2 servers host the training scenes" in r.stderr

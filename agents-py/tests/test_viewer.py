@@ -101,13 +101,12 @@ def test_view_serves_the_bundled_web_viewer(scene_set):
 
 
 def test_an_illc_run_records_its_value_and_discriminator_reward(client, server, tmp_path):
-    from dataclasses import replace
 
     from ecmsim_agents.illc.presets import preset
     from ecmsim_agents.illc.train import train
 
     run = tmp_path / "run"
-    train(replace(preset("tiny"), algo="illc"), client, run)
+    train(preset("tiny").updated({"algo": "illc"}), client, run)
     out = tmp_path / "illc.rrd"
     argv = ["eval", "--run", str(run), "--split", "test", "--episodes", "1", "--server", server.endpoint,
             "--record", str(out), "--record-episodes", "1"]  # fmt: skip

@@ -106,8 +106,8 @@ def _train(cluster, out: Path, *extra: str) -> tuple[subprocess.Popen, list[str]
 def test_illc_train_waits_for_its_restarted_server_and_goes_on(cluster, tmp_path):
     cluster.serve("solo")
     run = tmp_path / "run"
-    val = ("--set", "val_episodes=1", "--set", "val_every=5")
-    p, err = _train(cluster, run, "--set", "iterations=60", "--grace", "60", *val)
+    val = ("--set", "val.episodes=1", "--set", "val.every=5")
+    p, err = _train(cluster, run, "--set", "adversarial.iterations=60", "--grace", "60", *val)
     try:
         _until(lambda: any("[illc 3/60]" in line for line in err), "iteration 3", [p], timeout=240)
         cluster.kill("solo")
@@ -125,7 +125,7 @@ def test_illc_train_waits_for_its_restarted_server_and_goes_on(cluster, tmp_path
 
 def test_illc_train_ends_with_one_line_when_its_server_stays_away(cluster, tmp_path):
     cluster.serve("gone")
-    p, err = _train(cluster, tmp_path / "run", "--set", "iterations=1000", "--grace", "2")
+    p, err = _train(cluster, tmp_path / "run", "--set", "adversarial.iterations=1000", "--grace", "2")
     try:
         _until(lambda: any("[illc 2/1000]" in line for line in err), "iteration 2", [p], timeout=240)
         cluster.kill("gone")

@@ -181,7 +181,7 @@ class RunningStd:
     def scale(self, norm: str) -> float:
         """What rewards are divided by: ``std``, or ``std_or_mean`` = max(std, |mean|), which stays
         finite when D is nearly constant (then ``log D`` / std sat at the clip on every step and
-        the clip hid whatever D learned later; docs/results.md, the β = 0 probe)."""
+        the clip hid whatever D learned later; docs/experiments/2026-12-15-dagger-upper-bound.md, the β = 0 probe)."""
         if norm == "std":
             return self.std
         if norm == "std_or_mean":

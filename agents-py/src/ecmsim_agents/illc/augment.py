@@ -1,8 +1,8 @@
 """Label-preserving augmentation of demonstration minibatches (behaviour cloning).
 
 With 80 training scenes a CNN memorizes each scene's look instead of learning where the goal view
-is (docs/results.md: with the NLL loss, 85 % success on training scenes, 5–7 % on unseen ones). Two augmentations keep
-the expert's action exactly right:
+is (docs/experiments/2026-12-15-benchmark-v1.md: with the NLL loss, 85 % success on training
+scenes, 5–7 % on unseen ones). Two augmentations keep the expert's action exactly right:
 
 * **Mirror** (left–right): the generator is symmetric under x → −x (instruments enter from either
   side, tips and tissue are placed symmetrically), and reflecting the image reflects the camera's

@@ -8,7 +8,7 @@ Two losses (docs/decisions.md):
   Eq. 5). With a state-dependent σ the likelihood of any training point the network fits grows
   without bound as its σ shrinks, so the fit pays most for memorizing (NLL −7 to −10 after 10
   epochs; on the benchmark 7–8 % success on unseen scenes against 12–14 % for ``mse``, cpu preset;
-  equal on another set of 80 scenes, docs/results.md).
+  equal on another set of 80 scenes, docs/experiments/2026-12-15-benchmark-v1.md).
 * ``mse`` (default): the mean action ``tanh(μ)`` regresses the expert action (squared error), and
   the log-std head is then fitted by maximum likelihood around that mean on the same features
   without training them, so that the prior is still a calibrated stochastic policy for PPO.
@@ -105,6 +105,20 @@ class RoundAverage:
     def state(self) -> dict[str, torch.Tensor]:
         """A copy of the mean (None before its first round)."""
         return copy.deepcopy(self.mean)
+
+
+@torch.no_grad()
+def mean_state(states: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """The uniform mean of weight dicts, accumulated in order as :class:`RoundAverage` does (so
+    the mean of the same rounds is the same to the bit); integer buffers are the last one's."""
+    mean = {k: v.detach().clone() for k, v in states[0].items()}
+    for count, state in enumerate(states[1:], start=2):
+        for k, v in state.items():
+            if v.is_floating_point():
+                mean[k] += (v - mean[k]) / count
+            else:
+                mean[k].copy_(v)
+    return mean
 
 
 def train_bc(

@@ -13,27 +13,28 @@ already stands for DAgger's expert-only first round), labels every visited state
 server's expert action (``expert``) and, when the net has a goal head, with the goal relative to
 the camera (``demos.goal_action``), adds them to the data and refits on all of it. With a
 validation function the best round is kept (the prior counts as round 0); with
-``dagger_swa_rounds`` the mean of the last rounds' weights is kept instead.
+``rounds.average_last`` the mean of the last rounds' weights is kept instead.
 """
 
 from __future__ import annotations
 
 import copy
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 
 from ..client import Client
 from ..demos import DemoDataset, goal_action
-from .bc import RoundAverage, train_bc
+from .bc import RoundAverage, mean_state, train_bc
 from .evaluate import net_policy
 from .nets import ActorCritic
 from .presets import Config
 
 
 def collect_size(cfg: Config) -> int:
-    """How many states one :func:`collect` returns: ``cfg.num_envs × cfg.rollout_steps``."""
-    return cfg.num_envs * cfg.rollout_steps
+    """How many states one :func:`collect` returns: ``cfg.rollout.num_envs × cfg.rollout.steps``."""
+    return cfg.rollout.num_envs * cfg.rollout.steps
 
 
 def collect(
@@ -51,16 +52,23 @@ def collect(
     policy = net_policy(net)
     rgb, depth, action, acted, names, goal = [], [], [], [], [], []
     with client.env_group(
-        cfg.num_envs, split=None, scenes=scenes, width=cfg.width, height=cfg.height, depth=cfg.use_depth,
-        max_steps=None, autoreset="next_step", seed=seed,
-    ) as group:  # fmt: skip
+        cfg.rollout.num_envs,
+        split=None,
+        scenes=scenes,
+        width=cfg.net.width,
+        height=cfg.net.height,
+        depth=cfg.net.use_depth,
+        max_steps=None,
+        autoreset="next_step",
+        seed=seed,
+    ) as group:
         result = group.reset()
-        for _ in range(cfg.rollout_steps):
+        for _ in range(cfg.rollout.steps):
             # Envs that ended on the last step restart on this one and ignore its action; their
             # frame is still a state the policy reached, and the expert labels it.
             expert = group.expert()
             rgb.append(np.array(result.rgb))
-            if cfg.use_depth:
+            if cfg.net.use_depth:
                 depth.append(np.array(result.depth))
             action.append(expert)
             here = [group.scenes[int(k)] for k in result.info["scene"]]
@@ -74,7 +82,7 @@ def collect(
             result = group.step(acted[-1])
     return {
         "rgb": np.concatenate(rgb),
-        "depth": np.concatenate(depth) if cfg.use_depth else None,
+        "depth": np.concatenate(depth) if cfg.net.use_depth else None,
         "action": np.concatenate(action).astype(np.float32),
         "policy_action": np.concatenate(acted),
         "scene": names,
@@ -83,17 +91,17 @@ def collect(
 
 
 def check_settings(cfg: Config, rounds: int) -> None:
-    """Refuses closed-loop settings that cannot run: negative ``rounds``, ``dagger_epochs`` < 1, a
-    negative ``dagger_swa_rounds``, or ``dagger_snapshots`` outside 1..``rounds``. ``illc train``
+    """Refuses closed-loop settings that cannot run: negative ``rounds``, ``rounds.epochs`` < 1, a
+    negative ``rounds.average_last``, or ``rounds.snapshots`` outside 1..``rounds``. ``illc train``
     calls it before BC, so that a bad value fails in seconds, not after the prior is trained."""
-    if rounds < 0 or cfg.dagger_epochs < 1:
-        raise ValueError(f"dagger_rounds={rounds}, dagger_epochs={cfg.dagger_epochs}: need ≥ 0 and ≥ 1")
-    if cfg.dagger_swa_rounds < 0:
-        raise ValueError(f"dagger_swa_rounds={cfg.dagger_swa_rounds}: need ≥ 0 (0 = keep the best validated round)")
-    outside = [r for r in cfg.dagger_snapshots if not 1 <= r <= rounds]
+    if rounds < 0 or cfg.rounds.epochs < 1:
+        raise ValueError(f"rounds.count={rounds}, rounds.epochs={cfg.rounds.epochs}: need ≥ 0 and ≥ 1")
+    if cfg.rounds.average_last < 0:
+        raise ValueError(f"rounds.average_last={cfg.rounds.average_last}: need ≥ 0 (0 = keep the best validated round)")
+    outside = [r for r in cfg.rounds.snapshots if not 1 <= r <= rounds]
     if outside:
         raise ValueError(
-            f"dagger_snapshots={cfg.dagger_snapshots}: rounds {outside} are not among this run's 1..{rounds}"
+            f"rounds.snapshots={cfg.rounds.snapshots}: rounds {outside} are not among this run's 1..{rounds}"
         )
 
 
@@ -107,21 +115,23 @@ def train_dagger(
     log=None,
     snapshots: dict[int, dict] | None = None,
 ) -> list[dict]:
-    """``cfg.dagger_rounds`` rounds of collect, aggregate and refit (``cfg.dagger_epochs`` epochs
+    """``cfg.rounds.count`` rounds of collect, aggregate and refit (``cfg.rounds.epochs`` epochs
     over all the data, the BC settings of ``cfg``). Returns one row per round: ``round``,
     ``states`` (added in all), ``expert_gap`` (mean |policy − expert| action difference in the
     round's new states, before refitting), ``mse`` (of the refit) and ``val`` when the rounds are
     validated. ``snapshots``, when given, maps rounds to the weights that would be kept had the run
-    stopped there (filled in for the keys ``cfg.dagger_snapshots`` names).
+    stopped there (filled in for the keys ``cfg.rounds.snapshots`` names): with the average, the
+    mean of the last ``rounds.average_last`` rounds up to there, which is what a run of that many
+    rounds keeps, since no round depends on how many follow it.
 
-    With ``cfg.dagger_swa_rounds`` > 0 the net ends as the mean of the last rounds' weights (all
+    With ``cfg.rounds.average_last`` > 0 the net ends as the mean of the last rounds' weights (all
     of them when there are fewer), which no validation chooses: the rounds are not validated, and
     ``validate`` scores the mean once, at the end (a last row, ``round`` = ``"mean"``). Otherwise
     the best validated round is kept (the prior counting as round 0; the last without
     ``validate``)."""
-    rounds = cfg.dagger_rounds
+    rounds = cfg.rounds.count
     check_settings(cfg, rounds)
-    use_goal = cfg.bc_goal_coef > 0
+    use_goal = cfg.bc.goal_coef > 0
     if use_goal and demos.goal_pose is None:
         raise ValueError("DAgger with the goal head needs the scenes' goal poses (demonstrations from a server)")
     data = demos
@@ -130,7 +140,9 @@ def train_dagger(
         data.goal = None
     rows: list[dict] = []
     # The average is tracked beside the rounds; their rollouts always use the current weights.
-    swa = RoundAverage(rounds, cfg.dagger_swa_rounds) if cfg.dagger_swa_rounds > 0 else None
+    swa = RoundAverage(rounds, cfg.rounds.average_last) if cfg.rounds.average_last > 0 else None
+    # The last rounds' weights, for the snapshots of shorter runs' averages.
+    recent: deque[dict] = deque(maxlen=max(cfg.rounds.average_last, 1))
     per_round = validate if swa is None else None
     best = (per_round(net), copy.deepcopy(net.state_dict()), 0) if per_round else None
     if best and log:
@@ -142,8 +154,8 @@ def train_dagger(
             new["rgb"], new["depth"], new["action"], new["scene"], new["goal"] if use_goal else None
         )
         hist = train_bc(
-            net, data, cfg.dagger_epochs, cfg.bc_lr, cfg.batch_size, None, mirror=cfg.bc_mirror, jitter=cfg.bc_jitter,
-            loss=cfg.bc_loss, goal_coef=cfg.bc_goal_coef, weight_decay=cfg.bc_weight_decay,
+            net, data, cfg.rounds.epochs, cfg.bc.lr, cfg.batch_size, None, mirror=cfg.bc.mirror, jitter=cfg.bc.jitter,
+            loss=cfg.bc.loss, goal_coef=cfg.bc.goal_coef, weight_decay=cfg.bc.weight_decay,
         )  # fmt: skip
         if swa is not None:
             swa.add(net, r)
@@ -154,8 +166,13 @@ def train_dagger(
             if val > best[0]:
                 best = (val, copy.deepcopy(net.state_dict()), r)
         rows.append(row)
-        if snapshots is not None and r in cfg.dagger_snapshots:
-            snapshots[r] = copy.deepcopy(best[1] if best else net.state_dict())
+        if swa is not None and snapshots is not None and cfg.rounds.snapshots:
+            recent.append(copy.deepcopy(net.state_dict()))
+        if snapshots is not None and r in cfg.rounds.snapshots:
+            if swa is not None:
+                snapshots[r] = mean_state(list(recent))
+            else:
+                snapshots[r] = copy.deepcopy(best[1] if best else net.state_dict())
         if log:
             log(
                 f"[closed-loop {r}/{rounds}] {row['states']} expert-labelled states, policy–expert gap "

@@ -44,7 +44,7 @@ def goal_head_policy(net: ActorCritic) -> Policy:
     head has learned; the Euler angles are scaled linearly, which for 3° steps is the servo's
     rotation-vector scaling to within a small fraction of a degree."""
     if net.goal is None:
-        raise ValueError("the network has no goal head (train with bc_goal_coef > 0)")
+        raise ValueError("the network has no goal head (train with bc.goal_coef > 0)")
 
     def act(result, group) -> np.ndarray:
         rgb = torch.as_tensor(np.array(result.rgb))

@@ -59,7 +59,7 @@ def learning_curves(run: Path, out: Path) -> Path:
 def rollout(client: Client, policy, scene: str, cfg, seed: int, net: ActorCritic | None = None) -> dict:
     """One episode from the start fixed by ``seed``: poses, frames, values (of ``net``), success."""
     with client.create_group(
-        1, scenes=[scene], width=cfg.width, height=cfg.height, depth="float32", autoreset="disabled"
+        1, scenes=[scene], width=cfg.net.width, height=cfg.net.height, depth="float32", autoreset="disabled"
     ) as g:
         r = g.reset(seed=seed)
         poses, frames, depths = [np.array(r.info["pose"][0])], [np.array(r.rgb[0])], [np.array(r.depth[0])]

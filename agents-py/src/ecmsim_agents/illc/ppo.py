@@ -95,18 +95,18 @@ def ppo_loss(net: ActorCritic, batch: TensorDict, cfg, use_depth: bool, value_on
     ratio = torch.exp(logp - batch["sample_log_prob"])
     adv = batch["advantage"]
     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-    surrogate = torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
+    surrogate = torch.min(ratio * adv, ratio.clamp(1 - cfg.ppo.clip, 1 + cfg.ppo.clip) * adv).mean()
     value_loss = 0.5 * ((v - batch["value_target"]) ** 2).mean()
     # A sample-based entropy estimate (the tanh-Gaussian has no closed form).
     entropy = -logp.mean()
-    loss = cfg.value_coef * value_loss
+    loss = cfg.ppo.value_coef * value_loss
     if not value_only:
-        loss = loss - surrogate - cfg.entropy_coef * entropy
+        loss = loss - surrogate - cfg.ppo.entropy_coef * entropy
     with torch.no_grad():
         stats = {
             "value_loss": float(value_loss),
             "approx_kl": float((batch["sample_log_prob"] - logp).mean()),
-            "clip_frac": float(((ratio - 1).abs() > cfg.clip).float().mean()),
+            "clip_frac": float(((ratio - 1).abs() > cfg.ppo.clip).float().mean()),
         }
     return loss, stats
 
@@ -120,14 +120,14 @@ def ppo_update(
     value_only: bool = False,
     extra_loss: Callable[[], tuple[torch.Tensor, dict]] | None = None,
 ) -> dict:
-    """``cfg.ppo_epochs`` epochs of minibatches over a rollout with ``advantage`` and
+    """``cfg.ppo.epochs`` epochs of minibatches over a rollout with ``advantage`` and
     ``value_target``; ``extra_loss()`` (e.g. the BC term) is added to every minibatch's loss when
-    the policy trains. With ``cfg.target_kl`` > 0 the epochs stop once an epoch's mean approximate
+    the policy trains. With ``cfg.ppo.target_kl`` > 0 the epochs stop once an epoch's mean approximate
     KL exceeds 1.5 × the target (the policy has moved far enough on this data). Returns the mean
     of each statistic and ``ppo_epochs_run``."""
     sums: dict[str, float] = {}
     batches = epochs_run = 0
-    for _ in range(cfg.ppo_epochs):
+    for _ in range(cfg.ppo.epochs):
         kl_sum, kl_n = 0.0, 0
         for idx in torch.randperm(len(flat)).split(cfg.batch_size):
             loss, stats = ppo_loss(net, flat[idx], cfg, use_depth, value_only=value_only)
@@ -137,14 +137,14 @@ def ppo_update(
                 stats.update(extra_stats)
             opt.zero_grad()
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.ppo.max_grad_norm)
             opt.step()
             for k, v in stats.items():
                 sums[k] = sums.get(k, 0.0) + v
             batches += 1
             kl_sum, kl_n = kl_sum + stats["approx_kl"], kl_n + 1
         epochs_run += 1
-        if cfg.target_kl > 0 and not value_only and kl_sum / max(kl_n, 1) > 1.5 * cfg.target_kl:
+        if cfg.ppo.target_kl > 0 and not value_only and kl_sum / max(kl_n, 1) > 1.5 * cfg.ppo.target_kl:
             break
     out = {k: v / max(batches, 1) for k, v in sums.items()}
     out["ppo_epochs_run"] = epochs_run

@@ -1,9 +1,9 @@
 """A run's scalars for TensorBoard, through TorchRL's loggers, beside the CSV logs.
 
 ``illc train --logger csv`` (the default) writes the CSV files alone (``bc_log.csv``,
-``log.csv``, ``dagger_log.csv``, ``closed_loop_log.csv``). ``--logger tensorboard`` also writes their numeric columns as
+``rounds_log.csv``, ``log.csv``). ``--logger tensorboard`` also writes their numeric columns as
 TensorBoard scalars into ``RUN/tensorboard`` (``tensorboard --logdir RUN``): ``bc/…`` by epoch,
-``adversarial/…``, ``dagger/…`` and ``closed_loop/…`` by iteration or round, plus each iteration's wall time.
+``rounds/…`` by round and ``adversarial/…`` by iteration, with each iteration's wall time.
 """
 
 from __future__ import annotations

@@ -1,0 +1,1 @@
+"""The ``illc`` subcommands, one module each (dispatched by illc/cli.py)."""
