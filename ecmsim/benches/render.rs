@@ -68,7 +68,7 @@ fn bench(c: &mut Criterion) {
 /// An env step (actions, render, errors, out-of-scene checks, reward) against the render alone,
 /// for 64 envs over 4 scenes: the step must cost at most a few percent more.
 fn bench_episode(c: &mut Criterion) {
-    use ecmsim::episode::{EnvBatch, EpisodeConfig, Task};
+    use ecmsim::episode::{EnvBatch, EnvReset, EpisodeConfig, Task};
     use std::sync::Arc;
     use std::time::{Duration, Instant};
     let set = scenes(4);
@@ -91,7 +91,7 @@ fn bench_episode(c: &mut Criterion) {
     group.throughput(Throughput::Elements(64));
     group.sample_size(20);
     let mut envs = make();
-    envs.reset(&(0..64).map(|i| (i, i as u64, None)).collect::<Vec<_>>())
+    envs.reset(&(0..64).map(|i| EnvReset::new(i, i as u64)).collect::<Vec<_>>())
         .unwrap();
     // The same poses the envs are at, rendered directly.
     let mut renderer = CpuRenderer::new(w, h);
@@ -109,12 +109,12 @@ fn bench_episode(c: &mut Criterion) {
             let mut total = Duration::ZERO;
             for i in 0..iters {
                 // Small moves keep the envs alive; finished episodes restart outside the clock.
-                let done: Vec<(usize, u64, Option<usize>)> = envs
+                let done: Vec<EnvReset> = envs
                     .envs()
                     .iter()
                     .enumerate()
                     .filter(|(_, e)| e.done)
-                    .map(|(k, _)| (k, i, None))
+                    .map(|(k, _)| EnvReset::new(k, i))
                     .collect();
                 if !done.is_empty() {
                     envs.reset(&done).unwrap();

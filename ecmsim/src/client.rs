@@ -12,6 +12,7 @@ use zenoh::Wait;
 use zenoh::bytes::ZBytes;
 use zenoh::liveliness::LivelinessToken;
 
+use crate::episode::mix;
 use crate::net::{Mode, ZenohArgs};
 
 /// Why a call failed.
@@ -109,7 +110,7 @@ impl Client {
             .map_or(0, |d| d.as_nanos() as u64);
         let id = format!(
             "rs-{:016x}",
-            crate::server::mix(
+            mix(
                 nanos,
                 u64::from(std::process::id()) ^ (&session as *const _ as u64)
             )

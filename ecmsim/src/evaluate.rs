@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use crate::episode::{EnvBatch, EpisodeConfig, EpisodeError, Task, eval_start_seed};
+use crate::episode::{EnvBatch, EnvReset, EpisodeConfig, EpisodeError, Task, eval_start_seed};
 use crate::metrics::{EpisodeRecord, Metrics, Summary, metrics, summarize};
 use crate::render::{RenderError, RendererKind, create};
 use crate::scene::{Scene, SceneSet};
@@ -131,10 +131,10 @@ pub fn evaluate(set: &SceneSet, split: &str, cfg: &EvalConfig) -> Result<Evaluat
         .flat_map(|t| std::iter::repeat_n(t, episodes))
         .collect();
     let mut envs = EnvBatch::new(renderer, tasks, slots, &env_tasks, cfg.episode)?;
-    let resets: Vec<(usize, u64, Option<usize>)> = (0..env_tasks.len())
+    let resets: Vec<EnvReset> = (0..env_tasks.len())
         .map(|e| {
             let name = &scenes[e / episodes].name;
-            (e, eval_start_seed(cfg.seed, name, (e % episodes) as u64), None)
+            EnvReset::new(e, eval_start_seed(cfg.seed, name, (e % episodes) as u64))
         })
         .collect();
     envs.reset(&resets)?;

@@ -2,14 +2,45 @@
 //! TUM files (`timestamp tx ty tz qx qy qz qw`, mm).
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::pose::{Pose, pose_from_tum, pose_to_tum};
-use crate::scene::SceneError;
 
 /// A quaternion whose norm is further than this from 1 is taken for a corrupt row rather than
 /// rounding (TUM files carry 4–7 significant digits).
 pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-3;
+
+/// Why a TUM file cannot be read; `scene` and `rgbd` wrap it in their own errors, so this
+/// module depends on neither.
+#[derive(Debug, thiserror::Error)]
+pub enum TrajectoryError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A line cannot be parsed.
+    #[error("{path}:{line}: {message}")]
+    Line {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// A trajectory needs at least two poses.
+    #[error("{path}: a trajectory needs at least 2 poses, found {count}")]
+    TooFewPoses {
+        /// The file.
+        path: PathBuf,
+        /// Poses found.
+        count: usize,
+    },
+}
 
 /// A timestamped camera path.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,7 +86,7 @@ impl Trajectory {
     }
 
     /// Parses TUM text; `path` only names the source in errors.
-    pub fn parse_tum(text: &str, path: &Path) -> Result<Trajectory, SceneError> {
+    pub fn parse_tum(text: &str, path: &Path) -> Result<Trajectory, TrajectoryError> {
         let mut t = Trajectory {
             timestamps: Vec::new(),
             poses: Vec::new(),
@@ -65,7 +96,7 @@ impl Trajectory {
             if line.is_empty() || line.starts_with('#') {
                 continue;
             }
-            let err = |message: String| SceneError::Trajectory {
+            let err = |message: String| TrajectoryError::Line {
                 path: path.to_owned(),
                 line: i + 1,
                 message,
@@ -103,7 +134,7 @@ impl Trajectory {
             t.poses.push(pose);
         }
         if t.len() < 2 {
-            return Err(SceneError::TooFewPoses {
+            return Err(TrajectoryError::TooFewPoses {
                 path: path.to_owned(),
                 count: t.len(),
             });
@@ -112,8 +143,11 @@ impl Trajectory {
     }
 
     /// Reads a TUM file.
-    pub fn read_tum(path: &Path) -> Result<Trajectory, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SceneError::io(path, e))?;
+    pub fn read_tum(path: &Path) -> Result<Trajectory, TrajectoryError> {
+        let text = std::fs::read_to_string(path).map_err(|source| TrajectoryError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
         Self::parse_tum(&text, path)
     }
 
@@ -147,10 +181,10 @@ mod tests {
         assert!((t.duration() - 0.1).abs() < 1e-12);
 
         let e = Trajectory::parse_tum("0 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0 1.5\n", p).unwrap_err();
-        assert!(matches!(e, SceneError::Trajectory { line: 2, .. }), "{e}");
+        assert!(matches!(e, TrajectoryError::Line { line: 2, .. }), "{e}");
         assert!(e.to_string().contains("norm"), "{e}");
         let e = Trajectory::parse_tum("0 0 0 0 0 0 0 1\n", p).unwrap_err();
-        assert!(matches!(e, SceneError::TooFewPoses { count: 1, .. }));
+        assert!(matches!(e, TrajectoryError::TooFewPoses { count: 1, .. }));
         let e = Trajectory::parse_tum("0 0 0 0 0 0 0 1\n0.1 0 x 0 0 0 0 1\n", p).unwrap_err();
         assert!(e.to_string().contains("t.txt:2"), "{e}");
         let e = Trajectory::parse_tum("0 0 0 0 0 0 0 1\n0 0 0 0 0 0 0 1\n", p).unwrap_err();

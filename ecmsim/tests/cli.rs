@@ -23,10 +23,50 @@ fn ok(args: &[&str]) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
-fn is_png(path: &Path) -> bool {
-    std::fs::read(path)
-        .map(|b| b.starts_with(b"\x89PNG\r\n\x1a\n"))
-        .unwrap_or(false)
+/// A PNG the binary wrote, decoded as stored (16-bit samples big-endian).
+struct Png {
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    data: Vec<u8>,
+}
+
+fn read_png(path: &Path) -> Png {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
+    decoder.set_transformations(png::Transformations::IDENTITY);
+    let mut reader = decoder
+        .read_info()
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut data = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader
+        .next_frame(&mut data)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    data.truncate(info.buffer_size());
+    Png {
+        width: info.width,
+        height: info.height,
+        color: info.color_type,
+        depth: info.bit_depth,
+        data,
+    }
+}
+
+/// The pixels of an 8-bit RGB PNG of `width`×`height` that is not one flat colour (a blank or
+/// background-only image fails).
+fn rendered_rgb(path: &Path, width: u32, height: u32) -> Vec<[u8; 3]> {
+    let png = read_png(path);
+    let name = path.display();
+    assert_eq!((png.width, png.height), (width, height), "{name}");
+    assert_eq!(
+        (png.color, png.depth),
+        (png::ColorType::Rgb, png::BitDepth::Eight),
+        "{name}"
+    );
+    let pixels: Vec<[u8; 3]> = png.data.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+    assert!(pixels.iter().any(|p| *p != pixels[0]), "{name}: one flat colour");
+    pixels
 }
 
 #[test]
@@ -61,7 +101,15 @@ fn generate_stats_render_expert_bench() {
         "--renderer",
         "cpu",
     ]);
-    assert!(is_png(&png) && is_png(&dir.path().join("pics/final_depth.png")));
+    rendered_rgb(&png, 160, 128);
+    // The expert's final view looks at the tissue: most pixels have a depth (black: none).
+    let depth = rendered_rgb(&dir.path().join("pics/final_depth.png"), 160, 128);
+    let seen = depth.iter().filter(|p| **p != [0, 0, 0]).count();
+    assert!(
+        seen > depth.len() / 2,
+        "{seen} of {} pixels have a depth",
+        depth.len()
+    );
     let frames = dir.path().join("frames");
     ok(&[
         "render",
@@ -73,7 +121,22 @@ fn generate_stats_render_expert_bench() {
         "--renderer",
         "cpu",
     ]);
-    assert!(is_png(&frames.join("contact_sheet.png")) && is_png(&frames.join("frame_000.png")));
+    let n = ecmsim::scene::Scene::load(&scene).unwrap().trajectory.len();
+    for f in [0, n - 1] {
+        rendered_rgb(&frames.join(format!("frame_{f:03}.png")), 160, 128);
+        rendered_rgb(&frames.join(format!("frame_{f:03}_depth.png")), 160, 128);
+    }
+    assert!(!frames.join(format!("frame_{n:03}.png")).exists());
+    // Eight frames a row, each RGB above depth.
+    let sheet = read_png(&frames.join("contact_sheet.png"));
+    let (columns, rows) = (n.min(8) as u32, n.div_ceil(8) as u32);
+    assert!(
+        sheet.width >= columns * 160 && sheet.height >= rows * 2 * 128,
+        "{n} frames on a {}x{} sheet",
+        sheet.width,
+        sheet.height
+    );
+    rendered_rgb(&frames.join("contact_sheet.png"), sheet.width, sheet.height);
     let pose = dir.path().join("pose.png");
     ok(&[
         "render",
@@ -83,10 +146,15 @@ fn generate_stats_render_expert_bench() {
         "0 0 60 1 0 0 0",
         "--out",
         pose.to_str().unwrap(),
+        "--width",
+        "96",
+        "--height",
+        "72",
         "--renderer",
         "cpu",
     ]);
-    assert!(is_png(&pose));
+    rendered_rgb(&pose, 96, 72);
+    rendered_rgb(&dir.path().join("pose_depth.png"), 96, 72);
 
     let plot = dir.path().join("plot.png");
     ok(&[
@@ -98,7 +166,16 @@ fn generate_stats_render_expert_bench() {
         "--out",
         plot.to_str().unwrap(),
     ]);
-    assert!(is_png(&plot));
+    // The cloud dimmed to 60 % under the paths in full colour: the expert's waypoints (drawn
+    // last) and the augmented paths.
+    let plot = rendered_rgb(&plot, 960, 768);
+    assert!(
+        plot.iter().any(|p| p.iter().all(|&c| c > 0 && c <= 153)),
+        "no dimmed cloud"
+    );
+    for colour in [[40, 230, 60], [70, 140, 255]] {
+        assert!(plot.contains(&colour), "no path drawn in {colour:?}");
+    }
     let demos = dir.path().join("demos");
     ok(&[
         "demos",
@@ -291,8 +368,35 @@ fn render_a_tum_rgbd_clip_and_reconstruct_it() {
     };
     assert_eq!(sr(set2.to_str().unwrap(), "test"), 100.0);
     assert_eq!(sr(&p("set"), "all"), 100.0);
-    // A frame without depth is skipped and named; too many of them, and no scene is written.
     let clean = ecmsim::rgbd::RgbdClip::open(&dir.path().join("clean"), None).unwrap();
+    // The depth PNGs: 16-bit grey at the clip's scale, within the scene's clipping range.
+    rendered_rgb(&clean.frames[0].rgb, 320, 256);
+    let depth = read_png(&clean.frames[0].depth);
+    assert_eq!((depth.width, depth.height), (320, 256));
+    assert_eq!(
+        (depth.color, depth.depth),
+        (png::ColorType::Grayscale, png::BitDepth::Sixteen)
+    );
+    let meta = ecmsim::scene::Scene::load(Path::new(&scene)).unwrap().meta;
+    let units = clean.camera.depth_units_per_mm;
+    let range = (meta.near * units).floor() as u16..=(meta.far * units).ceil() as u16;
+    let values: Vec<u16> = depth
+        .data
+        .chunks_exact(2)
+        .map(|b| u16::from_be_bytes([b[0], b[1]]))
+        .filter(|&v| v > 0)
+        .collect();
+    assert!(
+        values.len() > 320 * 256 / 2,
+        "{} pixels have a depth",
+        values.len()
+    );
+    assert!(
+        values.iter().all(|v| range.contains(v)),
+        "depths outside {range:?}"
+    );
+    assert!(values.iter().any(|&v| v != values[0]), "one flat depth");
+    // A frame without depth is skipped and named; too many of them, and no scene is written.
     let blank = |frame: usize| {
         let file = std::io::BufWriter::new(std::fs::File::create(&clean.frames[frame].depth).unwrap());
         let mut enc = png::Encoder::new(file, 320, 256);

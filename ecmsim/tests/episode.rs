@@ -5,7 +5,7 @@
 use std::sync::Arc;
 
 use ecmsim::augment::spta;
-use ecmsim::episode::{EnvBatch, EpisodeConfig, EpisodeError, StepInfo, Task, expert_action};
+use ecmsim::episode::{EnvBatch, EnvReset, EpisodeConfig, EpisodeError, StepInfo, Task, expert_action};
 use ecmsim::generate::{GenerateConfig, generate_scene};
 use ecmsim::points::PointCloud;
 use ecmsim::pose::{apply_action, position_error, rotation_error};
@@ -89,7 +89,8 @@ fn rendered_batch_follows_the_episode_rules() {
     ));
 
     // Reset is deterministic per seed and independent of the other envs.
-    b.reset(&[(0, 5, None), (1, 6, None), (2, 5, None)]).unwrap();
+    b.reset(&[EnvReset::new(0, 5), EnvReset::new(1, 6), EnvReset::new(2, 5)])
+        .unwrap();
     assert_eq!(b.envs()[0].start, b.envs()[2].start);
     assert_eq!(b.observation().rgb_frame(0), b.observation().rgb_frame(2));
     assert_ne!(b.envs()[0].start, b.envs()[1].start);
@@ -125,7 +126,8 @@ fn rendered_batch_follows_the_episode_rules() {
     assert!((moved - 1.5).abs() < 1e-9, "clipped to one full step: {moved}");
 
     // The expert policy terminates with success; zero actions truncate at 16 steps.
-    b.reset(&[(0, 1, None), (1, 2, None), (2, 3, None)]).unwrap();
+    b.reset(&[EnvReset::new(0, 1), EnvReset::new(1, 2), EnvReset::new(2, 3)])
+        .unwrap();
     let mut done = [false; 3];
     let mut last = Vec::new();
     for _ in 0..16 {
@@ -166,7 +168,7 @@ fn rendered_batch_follows_the_episode_rules() {
 /// steps pass), returning how each ended.
 fn drive_apart(b: &mut EnvBatch, steps: usize) -> [Option<StepInfo>; 2] {
     let (forward, backward) = ([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0, 0.0, 0.0]);
-    b.reset(&[(0, 0, None), (1, 0, None)]).unwrap();
+    b.reset(&[EnvReset::new(0, 0), EnvReset::new(1, 0)]).unwrap();
     let mut ended = [None, None];
     for _ in 0..steps {
         let active: Vec<usize> = (0..2).filter(|&i| ended[i].is_none()).collect();

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use ecmsim::camera::Intrinsics;
 use ecmsim::pose::look_at;
 use ecmsim::scene::{Manifest, PlyPoints, Provenance, Scene, SceneError, SceneMeta, SceneSet, read_ply};
-use ecmsim::trajectory::Trajectory;
+use ecmsim::trajectory::{Trajectory, TrajectoryError};
 use nalgebra::Vector3;
 
 fn fixture(name: &str) -> PathBuf {
@@ -209,14 +209,17 @@ fn bad_scene_metadata_and_trajectories_name_the_field_or_line() {
     lines[2] = f.join(" ");
     std::fs::write(&t, lines.join("\n")).unwrap();
     let e = Scene::load(&s).unwrap_err();
-    assert!(matches!(e, SceneError::Trajectory { line: 3, .. }), "{e:?}");
+    assert!(
+        matches!(e, SceneError::Trajectory(TrajectoryError::Line { line: 3, .. })),
+        "{e:?}"
+    );
     assert!(e.to_string().contains("trajectory.txt:3"), "{e}");
 
     write_scene(&s);
     std::fs::write(&t, "0.0 0 0 50 0 0 0 1\n").unwrap();
     assert!(matches!(
         Scene::load(&s).unwrap_err(),
-        SceneError::TooFewPoses { count: 1, .. }
+        SceneError::Trajectory(TrajectoryError::TooFewPoses { count: 1, .. })
     ));
 
     write_scene(&s);

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::Result;
-use ecmsim::episode::{EnvBatch, EpisodeConfig, Task};
+use ecmsim::episode::{EnvBatch, EnvReset, EpisodeConfig, Task};
 use ecmsim::render::{Renderer, RgbdBatch};
 use ecmsim::scene::{Scene, SceneSet};
 
@@ -44,12 +44,12 @@ pub fn bench_episode(args: &BenchEpisodeArgs) -> Result<()> {
     let mut out = RgbdBatch::default();
     let (mut t_render, mut t_step) = (Vec::new(), Vec::new());
     for i in 0..repeats + 1 {
-        let done: Vec<(usize, u64, Option<usize>)> = envs
+        let done: Vec<EnvReset> = envs
             .envs()
             .iter()
             .enumerate()
             .filter(|(_, e)| e.done)
-            .map(|(k, _)| (k, i as u64, None))
+            .map(|(k, _)| EnvReset::new(k, i as u64))
             .collect();
         if !done.is_empty() {
             envs.reset(&done)?;

@@ -27,6 +27,28 @@ pub struct EnvSlot {
     pub done: bool,
 }
 
+/// One env's reset, as [`EnvBatch::reset`] and [`EnvBatch::advance`] take it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EnvReset {
+    /// The env (index into the batch).
+    pub env: usize,
+    /// The seed of the start's draw: the same seed in the same task gives the same start.
+    pub seed: u64,
+    /// The task the env moves to; None keeps its current one.
+    pub task: Option<usize>,
+}
+
+impl EnvReset {
+    /// Env `env` restarted in its current task.
+    pub fn new(env: usize, seed: u64) -> EnvReset {
+        EnvReset {
+            env,
+            seed,
+            task: None,
+        }
+    }
+}
+
 /// Per-env result of a reset or step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct StepInfo {
@@ -140,7 +162,7 @@ impl EnvBatch {
     /// Resets the given envs with their seeds (and optionally a new task each), renders them,
     /// and returns their infos. The start is sampled as in SPTA: uniformly in the workspace
     /// cube of the expert's first waypoints, orientation within `cfg.start.start_rotation_rad`.
-    pub fn reset(&mut self, resets: &[(usize, u64, Option<usize>)]) -> Result<Vec<StepInfo>, EpisodeError> {
+    pub fn reset(&mut self, resets: &[EnvReset]) -> Result<Vec<StepInfo>, EpisodeError> {
         Ok(self.advance(resets, &[], &[])?.0)
     }
 
@@ -161,20 +183,20 @@ impl EnvBatch {
     /// error no env has moved.
     pub fn advance(
         &mut self,
-        resets: &[(usize, u64, Option<usize>)],
+        resets: &[EnvReset],
         envs: &[usize],
         actions: &[[f64; 6]],
     ) -> Result<(Vec<StepInfo>, Vec<StepInfo>), EpisodeError> {
         self.check_resets(resets)?;
         self.check_steps(envs, actions)?;
         let mut seen = vec![false; self.envs.len()];
-        for env in resets.iter().map(|r| r.0).chain(envs.iter().copied()) {
+        for env in resets.iter().map(|r| r.env).chain(envs.iter().copied()) {
             if std::mem::replace(&mut seen[env], true) {
                 return Err(EpisodeError::DuplicateEnv { env });
             }
         }
         let mut starts = Vec::with_capacity(resets.len());
-        for &(env, seed, task) in resets {
+        for &EnvReset { env, seed, task } in resets {
             let t = &self.tasks[task.unwrap_or(self.envs[env].task)];
             let start = spta(&t.expert.waypoints, &self.cfg.limits, &self.cfg.start, seed)
                 .map_err(|source| EpisodeError::Augment {
@@ -184,7 +206,7 @@ impl EnvBatch {
                 .start;
             starts.push(start);
         }
-        for (&(env, _, task), start) in resets.iter().zip(starts) {
+        for (&EnvReset { env, task, .. }, start) in resets.iter().zip(starts) {
             let slot = &mut self.envs[env];
             *slot = EnvSlot {
                 task: task.unwrap_or(slot.task),
@@ -205,7 +227,7 @@ impl EnvBatch {
             slot.pose = apply_action(&slot.pose, &c, &self.cfg.limits);
             slot.steps += 1;
         }
-        let touched: Vec<usize> = resets.iter().map(|r| r.0).chain(envs.iter().copied()).collect();
+        let touched: Vec<usize> = resets.iter().map(|r| r.env).chain(envs.iter().copied()).collect();
         // The stepped envs' frames are checked as the renderer draws them (`render_inspect`).
         let distances: Vec<f64> = envs
             .iter()
@@ -225,7 +247,7 @@ impl EnvBatch {
         })?;
         let reset_infos = resets
             .iter()
-            .map(|r| self.info(r.0, 0.0, false, None).0)
+            .map(|r| self.info(r.env, 0.0, false, None).0)
             .collect();
         let mut infos = Vec::with_capacity(envs.len());
         for (k, &env) in envs.iter().enumerate() {
@@ -244,8 +266,8 @@ impl EnvBatch {
         self.info(env, 0.0, false, None).0
     }
 
-    fn check_resets(&self, resets: &[(usize, u64, Option<usize>)]) -> Result<(), EpisodeError> {
-        for &(env, _, task) in resets {
+    fn check_resets(&self, resets: &[EnvReset]) -> Result<(), EpisodeError> {
+        for &EnvReset { env, task, .. } in resets {
             self.check_env(env)?;
             if let Some(t) = task
                 && t >= self.tasks.len()

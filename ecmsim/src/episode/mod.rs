@@ -16,7 +16,7 @@ mod reward;
 mod seeding;
 mod task;
 
-pub use batch::{EnvBatch, EnvSlot, StepInfo};
+pub use batch::{EnvBatch, EnvReset, EnvSlot, StepInfo};
 pub use expert::{expert_action, expert_path_from};
 pub use reward::{RewardConfig, task_reward};
 pub use seeding::{eval_start_seed, mix};

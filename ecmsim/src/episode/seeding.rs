@@ -1,5 +1,8 @@
 //! Seeds of episode starts: one definition for training draws and for evaluation, shared by the
 //! server, `ecmsim expert` and every client (which ask the server rather than recompute it).
+//! [`mix`] draws the training episodes' seeds (`server::group`, as PROTOCOL.md specifies them)
+//! and splits the other seeded streams off one value: the server's and the Rust client's ids
+//! (`server`, `client`) and each frame's depth noise (`rgbd::noise`).
 
 /// splitmix64 of `a` combined with `b`: independent streams from one seed.
 pub fn mix(a: u64, b: u64) -> u64 {

@@ -2,34 +2,12 @@
 //! normal over every frame that saw a voxel, coarsened to a point budget, then statistical
 //! outlier removal.
 
-use std::collections::HashMap;
-use std::hash::{BuildHasherDefault, Hasher};
-
-use super::neighbours::mean_neighbour_distances;
 use nalgebra::Vector3;
 
-/// FxHash's multiply-rotate over the key's bytes: several times cheaper than the default SipHash
-/// for 12-byte voxel keys (which no adversary chooses), and the same on every run, so that
-/// `coarsened`'s sums are added in the same order each time (the default hasher is seeded per
-/// process).
-#[derive(Default)]
-pub(crate) struct VoxelHasher(u64);
+use super::neighbours::mean_neighbour_distances;
+use super::voxel::{VoxelMap, floor_i32};
 
-impl Hasher for VoxelHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-
-    fn write(&mut self, bytes: &[u8]) {
-        for chunk in bytes.chunks(8) {
-            let mut word = [0u8; 8];
-            word[..chunk.len()].copy_from_slice(chunk);
-            self.0 = (self.0.rotate_left(5) ^ u64::from_le_bytes(word)).wrapping_mul(0x517c_c1b7_2722_0a95);
-        }
-    }
-}
-
-type Cells = HashMap<[i32; 3], Cell, BuildHasherDefault<VoxelHasher>>;
+type Cells = VoxelMap<Cell>;
 
 /// Sums of the points that fell in one voxel (coarsened voxels, in f64).
 #[derive(Debug, Clone, Copy, Default)]
@@ -87,19 +65,12 @@ pub struct VoxelGrid {
     voxel_mm: f64,
     carries: Carries,
     inv_voxel: f64,
-    index: HashMap<[i32; 3], u32, BuildHasherDefault<VoxelHasher>>,
+    index: VoxelMap<u32>,
     keys: Vec<[i32; 3]>,
     blocks: Vec<[Voxel; PER_BLOCK]>,
     filled: usize,
     /// The block of the last point added (key, slot, corner): the next point is usually in it too.
     last: Option<([i32; 3], u32, Vector3<f64>)>,
-}
-
-/// `floor(v)` as an integer without a libm call (x86-64's baseline has no `roundsd`).
-#[inline]
-pub(crate) fn floor_i32(v: f64) -> i32 {
-    let t = v as i32;
-    t - i32::from(f64::from(t) > v)
 }
 
 /// A fused cloud: positions, and colours or unit normals (what its grid carries).
@@ -120,7 +91,7 @@ impl VoxelGrid {
             voxel_mm,
             carries,
             inv_voxel: 1.0 / voxel_mm,
-            index: HashMap::default(),
+            index: VoxelMap::default(),
             keys: Vec::new(),
             blocks: Vec::new(),
             filled: 0,
@@ -345,6 +316,8 @@ fn filter<T: Copy>(items: &[T], mean_d: &[f64], limit: f64) -> Vec<T> {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::HashMap;
+
     use super::*;
 
     #[test]
@@ -450,13 +423,6 @@ mod tests {
         // The budget takes the smallest factor that fits, through either path.
         let (fused, voxel) = g.to_budget(g.len() / 5);
         assert!(fused.positions.len() <= g.len() / 5 && voxel > 0.25);
-    }
-
-    #[test]
-    fn floor_matches_the_library() {
-        for v in [-2.5, -2.0, -1e-12, 0.0, 1e-12, 0.999_999, 1.0, 7.25, -7.25] {
-            assert_eq!(floor_i32(v), v.floor() as i32, "{v}");
-        }
     }
 
     #[test]

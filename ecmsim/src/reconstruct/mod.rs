@@ -7,6 +7,7 @@
 //! - `icp`: the alignment, coarse to fine, Huber-weighted, against a k-d tree of the model;
 //! - `fusion`: voxel averaging to a point budget, statistical outlier removal;
 //! - `neighbours`: the outlier test's k-nearest-neighbour distances, from a grid of cells;
+//! - `voxel`: the cell keys and their hasher, which `fusion` and `neighbours` share;
 //! - `eval`: ATE/RPE against ground truth, chamfer distance between clouds.
 
 pub mod checks;
@@ -15,6 +16,7 @@ pub mod frame;
 pub mod fusion;
 pub mod icp;
 pub mod neighbours;
+mod voxel;
 
 use nalgebra::Vector3;
 

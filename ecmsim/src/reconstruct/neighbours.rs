@@ -8,14 +8,11 @@
 //! answered by a k-d tree. A k-d tree query for every point cost 75–275 ms at the end of a
 //! reconstruction (docs/benchmarks.md).
 
-use std::collections::HashMap;
-use std::hash::BuildHasherDefault;
-
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use super::fusion::{VoxelHasher, floor_i32};
+use super::voxel::{VoxelMap, floor_i32};
 
 /// `Σ √d² / k` over the `k` smallest `d²` of `nearest` (which holds the point itself at 0), in
 /// ascending order so that the sum is the same however the candidates came.
@@ -33,7 +30,7 @@ pub fn mean_neighbour_distances(points: &[Vector3<f64>], k: usize, cell_mm: f64)
     let inv = 1.0 / cell_mm;
     let key = |p: &Vector3<f64>| [floor_i32(p.x * inv), floor_i32(p.y * inv), floor_i32(p.z * inv)];
     // Cells in first-seen order, their members contiguous (counting sort).
-    let mut ids: HashMap<[i32; 3], u32, BuildHasherDefault<VoxelHasher>> = HashMap::default();
+    let mut ids: VoxelMap<u32> = VoxelMap::default();
     let mut cell_of = Vec::with_capacity(n);
     let mut keys = Vec::new();
     for p in points {

@@ -6,8 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::png16;
 use crate::camera::{Intrinsics, IntrinsicsError};
-use crate::scene::SceneError;
-use crate::trajectory::Trajectory;
+use crate::trajectory::{Trajectory, TrajectoryError};
 
 /// TUM's depth scale: 5000 per metre.
 pub const TUM_DEPTH_UNITS_PER_MM: f64 = 5.0;
@@ -81,7 +80,7 @@ pub enum RgbdError {
     },
     /// The ground-truth trajectory is malformed.
     #[error(transparent)]
-    Trajectory(#[from] SceneError),
+    Trajectory(#[from] TrajectoryError),
 }
 
 impl RgbdError {

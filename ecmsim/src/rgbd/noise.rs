@@ -16,6 +16,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
 use crate::camera::Intrinsics;
+use crate::episode::mix;
 
 /// Parameters of the noise model (defaults: a 5 mm-baseline stereo laparoscope with a
 /// subpixel matcher).
@@ -116,7 +117,7 @@ impl DepthNoise {
                 }
             }
         }
-        let mut rng = Pcg64::seed_from_u64(crate::server::mix(self.seed, frame));
+        let mut rng = Pcg64::seed_from_u64(mix(self.seed, frame));
         let f = 0.5 * (k.fx + k.fy);
         depth
             .iter()

@@ -63,24 +63,9 @@ pub enum SceneError {
         /// The file.
         path: PathBuf,
     },
-    /// A trajectory line cannot be parsed.
-    #[error("{path}:{line}: {message}")]
-    Trajectory {
-        /// The file.
-        path: PathBuf,
-        /// 1-based line number.
-        line: usize,
-        /// What is wrong.
-        message: String,
-    },
-    /// A trajectory needs at least two poses.
-    #[error("{path}: a trajectory needs at least 2 poses, found {count}")]
-    TooFewPoses {
-        /// The file.
-        path: PathBuf,
-        /// Poses found.
-        count: usize,
-    },
+    /// `trajectory.txt` cannot be read or parsed.
+    #[error(transparent)]
+    Trajectory(#[from] crate::trajectory::TrajectoryError),
     /// `scene.toml` or `manifest.toml` is not valid TOML of the expected shape.
     #[error("{path}: {message}")]
     Toml {

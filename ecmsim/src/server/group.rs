@@ -12,31 +12,31 @@ use protocol::{
 use rayon::prelude::*;
 
 use super::catalog::Catalog;
-pub use crate::episode::mix;
-use crate::episode::{EnvBatch, EpisodeConfig, EpisodeError, OutOfScene, StepInfo, eval_start_seed};
+use crate::episode::{
+    EnvBatch, EnvReset, EpisodeConfig, EpisodeError, OutOfScene, StepInfo, eval_start_seed, mix,
+};
 use crate::render::RgbdBatch;
 
 /// Salt that separates an episode's scene draw from its start draw.
 const SCENE_SALT: u64 = 0x5CE7_E5A1_7000_0001;
 
-/// What a group was created with (validated).
+/// What a group was created with (validated by the `create` handler against the limits).
 #[derive(Debug, Clone)]
 pub struct GroupSpec {
-    /// Catalog indices of the group's scenes.
+    /// Catalog indices of the group's scenes; [`Group::reset`]'s `scenes` and the reply's
+    /// `info.scene` are positions in this list, not catalog indices.
     pub scenes: Vec<usize>,
-    /// Envs.
+    /// 1..=`max_envs_per_group`, counted against the server's `max_envs_total` while the group
+    /// lives.
     pub num_envs: usize,
-    /// Image size.
+    /// The frame's width (and `height`) in pixels: each side 8..=4096, width × height at most
+    /// `max_pixels`.
     pub width: u32,
-    /// Image size.
     pub height: u32,
-    /// Depth on the wire.
     pub depth: DepthEncoding,
-    /// Episode rules.
     pub episode: EpisodeConfig,
-    /// Seed.
+    /// The seed at creation; a reset with a seed replaces the group's current one, not this.
     pub seed: u64,
-    /// Autoreset mode.
     pub autoreset: Autoreset,
     /// Env `i` is seeded as env `env_offset + i` (a vector env spread over groups).
     pub env_offset: u64,
@@ -46,6 +46,7 @@ pub struct GroupSpec {
 pub struct Group {
     spec: GroupSpec,
     batch: EnvBatch,
+    /// Episode seeds are drawn from this: the spec's seed until a reset gives another.
     seed: u64,
     /// Episodes started per env since the last reseed (the episode seed's counter).
     episodes: Vec<u64>,
@@ -99,20 +100,23 @@ impl Group {
         &self.spec
     }
 
-    /// Number of envs.
     pub fn len(&self) -> usize {
         self.spec.num_envs
     }
 
-    /// The reset tuple of env `env`'s next episode: its seed and (drawn or given) task.
-    fn next_episode(&mut self, env: usize, task: Option<usize>) -> (usize, u64, Option<usize>) {
+    /// The reset of env `env`'s next episode: its seed and (drawn or given) task.
+    fn next_episode(&mut self, env: usize, task: Option<usize>) -> EnvReset {
         let seed = mix(
             mix(self.seed, self.spec.env_offset.wrapping_add(env as u64)),
             self.episodes[env],
         );
         self.episodes[env] += 1;
         let task = task.unwrap_or_else(|| (mix(seed, SCENE_SALT) % self.spec.scenes.len() as u64) as usize);
-        (env, seed, Some(task))
+        EnvReset {
+            env,
+            seed,
+            task: Some(task),
+        }
     }
 
     /// `reset`: the masked envs (all without a mask) start new episodes. With `episodes` (which
@@ -169,7 +173,11 @@ impl Group {
                 .enumerate()
                 .map(|(k, &e)| {
                     let name = &self.batch.tasks()[sc[k]].name;
-                    (e, eval_start_seed(self.seed, name, ep[k]), Some(sc[k]))
+                    EnvReset {
+                        env: e,
+                        seed: eval_start_seed(self.seed, name, ep[k]),
+                        task: Some(sc[k]),
+                    }
                 })
                 .collect(),
             _ => envs
@@ -416,12 +424,10 @@ fn le_bytes<T: bytemuck::Pod>(values: &[T]) -> Cow<'_, [u8]> {
     Cow::Borrowed(bytemuck::cast_slice(values))
 }
 
-/// A bad-request reply.
 pub fn bad(message: impl Into<String>) -> ErrorReply {
     ErrorReply::new(ErrorCode::BadRequest, message)
 }
 
-/// The reply for an episode error.
 pub fn episode_error(e: EpisodeError) -> ErrorReply {
     let code = match &e {
         EpisodeError::NonFiniteAction { .. } => ErrorCode::NonFiniteAction,

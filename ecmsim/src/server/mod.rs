@@ -24,9 +24,9 @@ use zenoh::Wait;
 use zenoh::sample::SampleKind;
 
 pub use catalog::Catalog;
-pub use group::mix;
 pub use handlers::{Encoder, VecEncoder, handle};
 
+use crate::episode::mix;
 use crate::render::{Detail, RendererKind};
 use crate::scene::SceneSet;
 use registry::Registry;
