@@ -17,7 +17,7 @@
 # V2_SPLITS (test test-large); V2_JOBS: runs trained at once (1; with more, set OMP_NUM_THREADS=1:
 # two jobs of two torch threads each on two cores ran 3.4 times slower than one); V2_TRAIN_ARGS:
 # extra `illc train` arguments; V2_EPISODES_LARGE: episodes per test-large scene (50);
-# V2_ILLC_PRIOR: `bc` (the bc run's prior) or `own` (ILLC trains its own, e.g. with bc_epochs=0:
+# V2_ILLC_PRIOR: `bc` (the bc run's prior) or `own` (ILLC trains its own, e.g. with bc.epochs=0:
 # Table III's w/o prior); ECMSIM_SEED: the benchmark's seed (bench_prelude.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
