@@ -6,7 +6,7 @@
 # random and image-only servo baselines on both unseen test splits, and print the tables.
 #
 # One seed is an anecdote: the 5-seed tables of docs/results.md come from bench/v2_results.sh
-# (≈ 2.5 h a seed on 2 cores). MAIN_EPISODES / MAIN_EPISODES_LARGE: evaluation episodes per
+# (≈ 1 h a seed on 2 cores, evaluations included). MAIN_EPISODES / MAIN_EPISODES_LARGE: evaluation episodes per
 # `test` / `test-large` scene (20 / 5 here, where the tables use 50, so that the job fits in 40
 # minutes from a fresh clone).
 set -euo pipefail
