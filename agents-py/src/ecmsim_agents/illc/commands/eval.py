@@ -230,6 +230,6 @@ def recorder(args):
     """The rerun recorder ``illc eval --record`` asks for, or None."""
     if not getattr(args, "record", None):
         return None
-    from ..viewer import EpisodeRecorder, open_recording
+    from ...viewer import EpisodeRecorder, open_recording
 
     return EpisodeRecorder(open_recording(args.record.stem, args.record, None), args.record_episodes)
