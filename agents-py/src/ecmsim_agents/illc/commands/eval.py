@@ -69,7 +69,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "--mirror-average",
         choices=["on", "off"],
         help="on: act with the mean of each action and the mirrored view's, mirrored back (the config's "
-        "mirror_average); off: with the network's own action. Default: as the run's config says. Where "
+        "eval.mirror_average); off: with the network's own action. Default: as the run's config says. Where "
         "this differs from the run's config, results go to eval-SPLIT[-NAME]-mirror or -nomirror",
     )
     e.add_argument(

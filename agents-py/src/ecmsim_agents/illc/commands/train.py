@@ -9,6 +9,7 @@ from ...client import Client
 from ..evaluate import TABLE_HEADER, markdown_row
 from ..presets import PRESETS
 from ..progress import log_line
+from ..scalars import LOGGERS
 from ..train import train
 from .common import config_from_args, overrides, server_args
 from .eval import eval_run
@@ -34,7 +35,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     )
     t.add_argument(
         "--logger",
-        choices=["csv", "tensorboard"],
+        choices=list(LOGGERS),
         default="csv",
         help="csv: the CSV logs (default); tensorboard: also TensorBoard scalars in OUT/tensorboard",
     )
