@@ -25,7 +25,9 @@ def test_reconstruction_ate_agrees_with_evo(tmp_path, noise):
     ours_ate = ours["trajectory_error"]["ate_rmse_mm"]
     assert ours_ate <= (2.0 if noise else 0.5)
 
+    # groundtruth.txt is in metres, as TUM defines it; a scene's trajectory.txt is in mm.
     ref = file_interface.read_tum_trajectory_file(str(clip / "groundtruth.txt"))
+    ref.scale(1000.0)
     est = file_interface.read_tum_trajectory_file(str(scene / "trajectory.txt"))
     assert est.num_poses == ref.num_poses
     est.align(ref, correct_scale=False)  # Umeyama, as `evo_ape tum … --align`

@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use ecmsim::reconstruct::checks::FrameChecks;
 use ecmsim::reconstruct::eval::trajectory_error;
 use ecmsim::reconstruct::{ReconstructConfig, reconstruct as run};
-use ecmsim::rgbd::RgbdClip;
+use ecmsim::rgbd::{MAX_ASSOCIATION_GAP_S, RgbdClip, associate};
 use ecmsim::scene::{PlyPoints, Provenance, Scene, SceneMeta};
 
 /// Arguments of `ecmsim reconstruct`.
@@ -49,7 +49,8 @@ pub struct ReconstructArgs {
 }
 
 /// Reconstructs the clip and writes the scene; prints a summary (and, when the clip has a
-/// groundtruth.txt, the trajectory error against it).
+/// groundtruth.txt, the trajectory error against it, on the frames with a ground-truth pose within
+/// 20 ms of their timestamp, as TUM's associate.py pairs them).
 pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
     anyhow::ensure!(args.points > 0, "--points must be positive");
     anyhow::ensure!(args.model_every > 0, "--model-every must be positive");
@@ -142,14 +143,18 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
     let median = residuals.get(residuals.len() / 2).copied().unwrap_or(0.0);
     let worst = residuals.last().copied().unwrap_or(0.0);
     let min_inliers = tracked.iter().map(|f| f.inlier_ratio).fold(1.0, f64::min);
-    let error = clip
-        .groundtruth
+    // Ground truth by time, not by index: TUM's poses come at 100 Hz, its frames at 30 Hz.
+    let paired = clip.groundtruth.as_ref().map(|gt| {
+        let pairs = associate(&r.trajectory.timestamps, &gt.timestamps, MAX_ASSOCIATION_GAP_S);
+        let estimate: Vec<_> = pairs.iter().map(|&(e, _)| r.trajectory.poses[e]).collect();
+        let truth: Vec<_> = pairs.iter().map(|&(_, g)| gt.poses[g]).collect();
+        (estimate, truth)
+    });
+    let error = paired
         .as_ref()
-        .filter(|gt| gt.len() == r.frames.len())
-        .map(|gt| {
-            let truth: Vec<_> = r.kept.iter().map(|&i| gt.poses[i]).collect();
-            trajectory_error(&r.trajectory.poses, &truth)
-        });
+        .filter(|(estimate, _)| estimate.len() >= 2)
+        .map(|(estimate, truth)| trajectory_error(estimate, truth));
+    let paired_count = paired.as_ref().map(|(estimate, _)| estimate.len());
     let skipped = r.frames.len() - r.kept.len();
     eprintln!(
         "reconstructed {} frames ({skipped} skipped) in {seconds:.1} s ({:.1} frames/s): ICP residual median \
@@ -163,11 +168,35 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
         r.outliers_removed,
         args.out.display()
     );
-    if let Some(e) = &error {
-        eprintln!(
-            "against groundtruth.txt: ATE RMSE {:.3} mm (max {:.3}), RPE {:.3} mm / {:.3}° per frame",
-            e.ate_rmse_mm, e.ate_max_mm, e.rpe_rmse_mm, e.rpe_rmse_deg
+    if let Some(count) = paired_count {
+        let pairing = format!(
+            "{count} of {} kept frames paired with a groundtruth.txt pose within {:.0} ms",
+            r.kept.len(),
+            MAX_ASSOCIATION_GAP_S * 1e3
         );
+        match &error {
+            Some(e) => eprintln!(
+                "against groundtruth.txt ({pairing}): ATE RMSE {:.3} mm (max {:.3}), RPE {:.3} mm / {:.3}° per \
+                 frame",
+                e.ate_rmse_mm, e.ate_max_mm, e.rpe_rmse_mm, e.rpe_rmse_deg
+            ),
+            None => eprintln!("no trajectory error: {pairing}, and it takes two"),
+        }
+        if let Some((estimate, truth)) = &paired {
+            let length = |p: &[ecmsim::pose::Pose]| -> f64 {
+                p.windows(2)
+                    .map(|w| (w[1].translation.vector - w[0].translation.vector).norm())
+                    .sum()
+            };
+            let (ours, theirs) = (length(estimate), length(truth));
+            if ours > 0.01 && theirs > 100.0 * ours {
+                eprintln!(
+                    "warning: groundtruth.txt's path ({theirs:.1} mm read as metres) is {:.0}× the reconstructed \
+                     one ({ours:.1} mm): is the file in millimetres? TUM's groundtruth.txt is in metres",
+                    theirs / ours
+                );
+            }
+        }
     }
     if args.json {
         let summary = serde_json::json!({
@@ -178,6 +207,7 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
             "outliers_removed": r.outliers_removed,
             "seconds": seconds,
             "trajectory_error": error,
+            "groundtruth_paired": paired_count,
         });
         println!("{}", serde_json::to_string_pretty(&summary)?);
     }

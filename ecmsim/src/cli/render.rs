@@ -39,8 +39,8 @@ pub struct RenderArgs {
     #[arg(long, value_enum, default_value_t = RendererKind::Auto)]
     pub renderer: RendererKind,
     /// What `--trajectory` writes: PNG pictures, or the clip in the TUM RGB-D layout (16-bit
-    /// depth, rgb.txt, depth.txt, groundtruth.txt, intrinsics.toml; docs/rgbd.md), which
-    /// `ecmsim reconstruct` reads.
+    /// depth, rgb.txt, depth.txt, groundtruth.txt in metres as TUM defines it, intrinsics.toml;
+    /// docs/rgbd.md), which `ecmsim reconstruct` reads.
     #[arg(long, value_enum, default_value_t = RenderFormat::Png)]
     pub format: RenderFormat,
     /// With `--format tum-rgbd`: add stereo-depth noise (depth² error, holes at grazing angles and

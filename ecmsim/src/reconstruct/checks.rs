@@ -1,9 +1,11 @@
 //! Which frames a reconstruction may trust: a depth map with too few measurements, one whose
 //! depths are mostly out of range (a depth-scale mistake when it is the first), and an alignment
 //! that ended far from what the clip's other frames give (ICP diverged, or the frame does not
-//! show what the others do) are skipped rather than fused into the scene.
+//! show what the others do) are skipped rather than fused into the scene; so is a frame whose
+//! images cannot be read (a corrupt PNG, another size, depth that is not 16-bit grey).
 
 use std::fmt;
+use std::path::PathBuf;
 
 /// Thresholds of the checks; `ReconstructConfig` holds them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -44,9 +46,17 @@ impl Default for FrameChecks {
 }
 
 /// Why a frame was left out of the scene and its trajectory.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 #[serde(tag = "reason", rename_all = "snake_case")]
 pub enum Skip {
+    /// One of the frame's images (RGB, depth or mask) cannot be used: not a PNG, truncated or
+    /// corrupt, of another size than the clip's intrinsics, or depth that is not 16-bit grey.
+    Image {
+        /// The image.
+        file: PathBuf,
+        /// What is wrong with it.
+        message: String,
+    },
     /// Too few pixels with depth in `[near, far]`: an all-zero or NaN depth map, a covered lens,
     /// or (with most measured depths out of range) a frame too close to or far from the tissue.
     Depth {
@@ -71,6 +81,10 @@ pub enum Skip {
 impl fmt::Display for Skip {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
+            Skip::Image {
+                ref file,
+                ref message,
+            } => write!(f, "unusable image {}: {message}", file.display()),
             Skip::Depth {
                 measured_fraction: 0.0,
                 ..

@@ -75,7 +75,7 @@ impl Default for ReconstructConfig {
 }
 
 /// How one frame went.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct FrameReport {
     /// Why the frame was left out of the scene and the trajectory (`None`: it is in both).
     pub skipped: Option<Skip>,
@@ -198,7 +198,7 @@ fn skipped_error(clip: &RgbdClip, reports: &[FrameReport], cfg: &ReconstructConf
         .iter()
         .take(5)
         .map(|r| {
-            let reason = r.skipped.expect("a skipped frame");
+            let reason = r.skipped.as_ref().expect("a skipped frame");
             format!(
                 "frame {} ({}): {reason}",
                 r.frame,
@@ -235,8 +235,16 @@ pub fn reconstruct(
     mut progress: impl FnMut(&FrameReport),
 ) -> Result<Reconstruction, RgbdError> {
     let k = clip.camera.intrinsics;
-    let load = |i: usize| -> Result<Loaded, RgbdError> {
-        let images = clip.read_frame(i)?;
+    // A frame whose images cannot be read (a corrupt PNG, another size, depth that is not 16-bit
+    // grey, a missing file) is skipped with the file and the reason, like any untrusted frame.
+    let load = |i: usize| -> Result<Loaded, Skip> {
+        let images = clip.read_frame(i).map_err(|e| {
+            let (file, message) = e
+                .frame_file_problem()
+                .map(|(p, m)| (p.to_owned(), m))
+                .unwrap_or_else(|| (clip.frames[i].depth.clone(), e.to_string()));
+            Skip::Image { file, message }
+        })?;
         let depth = DepthStats::of(&images.depth_mm, cfg.near_mm, cfg.far_mm, &cfg.checks);
         let points = back_project(
             &k,
@@ -262,7 +270,28 @@ pub fn reconstruct(
     // A frame fused into the scene's grid while the next one is aligned: ICP needs only the model.
     let mut pending: Option<(Pose, frame::FramePoints)> = None;
     for i in 0..n {
-        let Loaded { points, depth } = next.take().expect("frame i was loaded")?;
+        let Loaded { points, depth } = match next.take().expect("frame i was loaded") {
+            Ok(loaded) => loaded,
+            Err(skip) => {
+                let report = FrameReport {
+                    skipped: Some(skip),
+                    frame: i,
+                    time: clip.frames[i].depth_time,
+                    points: 0,
+                    residual_mm: 0.0,
+                    inlier_ratio: 0.0,
+                    iterations: 0,
+                };
+                // The read of the next frame is not overlapped with an alignment here.
+                if let Some((pose, last)) = pending.take() {
+                    add_frame(&mut fusion_grid, &pose, &last);
+                }
+                next = (i + 1 < n).then(|| load(i + 1));
+                progress(&report);
+                reports.push(report);
+                continue;
+            }
+        };
         if !scale_checked && depth.has_measurements(&cfg.checks) {
             if !depth.plausible(&cfg.checks) {
                 return Err(depth_scale_error(clip, i, &depth, cfg));
@@ -293,7 +322,9 @@ pub fn reconstruct(
                     return None;
                 }
                 let r = model.as_ref().map(|(m, _)| align(&points, m, guess, &cfg.icp));
-                let skip = r.and_then(|r| alignments.check(r.inlier_ratio, r.residual_mm, &cfg.checks));
+                let skip = r
+                    .as_ref()
+                    .and_then(|r| alignments.check(r.inlier_ratio, r.residual_mm, &cfg.checks));
                 if skip.is_none() {
                     let pose = r.map_or(Pose::identity(), |r| r.pose);
                     // The model's voxels are coarser than two pixels: every other pixel fills them.
@@ -321,8 +352,9 @@ pub fn reconstruct(
                 report.inlier_ratio = r.inlier_ratio;
                 report.iterations = r.iterations;
             }
+            let keep = skip.is_none();
             report.skipped = skip;
-            if skip.is_none() {
+            if keep {
                 let pose = r.map_or(Pose::identity(), |r| r.pose);
                 if r.is_some() {
                     alignments.keep(report.inlier_ratio, report.residual_mm);

@@ -11,8 +11,18 @@ use crate::trajectory::{Trajectory, TrajectoryError};
 /// TUM's depth scale: 5000 per metre.
 pub const TUM_DEPTH_UNITS_PER_MM: f64 = 5.0;
 
-/// Pairs an RGB and a depth frame at most this far apart in time (s) (associate.py's default).
+/// Pairs an RGB and a depth frame, or a frame and a ground-truth pose, at most this far apart in
+/// time (s) (associate.py's default `--max_difference`).
 pub const MAX_ASSOCIATION_GAP_S: f64 = 0.02;
+
+/// Millimetres (the project's unit) per metre (`groundtruth.txt`'s unit, as TUM defines it).
+pub const MM_PER_M: f64 = 1000.0;
+
+/// A `groundtruth.txt` with a position farther than this from the world origin, or a path whose
+/// bounding box is longer than this on a side (m), is refused: every TUM RGB-D sequence stays
+/// within a few metres of its motion-capture origin, and a file in millimetres (what ecmsim
+/// wrote before it followed TUM) read as metres puts a laparoscope 50 mm from the tissue 50 m away.
+pub const MAX_GROUNDTRUTH_EXTENT_M: f64 = 10.0;
 
 /// Why a clip cannot be read or written.
 #[derive(Debug, thiserror::Error)]
@@ -81,6 +91,14 @@ pub enum RgbdError {
     /// The ground-truth trajectory is malformed.
     #[error(transparent)]
     Trajectory(#[from] TrajectoryError),
+    /// `groundtruth.txt` parses, but not as metres: its positions are implausibly far apart.
+    #[error("{path}: {message}")]
+    GroundtruthUnits {
+        /// The file.
+        path: PathBuf,
+        /// What was found, and what to check.
+        message: String,
+    },
 }
 
 impl RgbdError {
@@ -88,6 +106,16 @@ impl RgbdError {
         RgbdError::Io {
             path: path.to_owned(),
             source,
+        }
+    }
+
+    /// The file an image or I/O error is about, and what is wrong with it: what a skipped
+    /// frame's report names. `None` for the errors that are about the clip, not a frame's file.
+    pub fn frame_file_problem(&self) -> Option<(&Path, String)> {
+        match self {
+            RgbdError::Io { path, source } => Some((path, source.to_string())),
+            RgbdError::Image { path, message } => Some((path, message.clone())),
+            _ => None,
         }
     }
 }
@@ -166,7 +194,7 @@ pub struct RgbdClip {
     pub camera: RgbdIntrinsics,
     /// Associated frames, by time.
     pub frames: Vec<ClipFrame>,
-    /// `groundtruth.txt`, when the clip has one.
+    /// `groundtruth.txt`, when the clip has one, converted to mm (the file is in metres).
     pub groundtruth: Option<Trajectory>,
 }
 
@@ -205,30 +233,90 @@ fn time(s: &str) -> f64 {
     s.parse().expect("checked by read_list")
 }
 
-/// Pairs each depth frame with the nearest unused RGB frame within `MAX_ASSOCIATION_GAP_S`.
-fn associate(rgb: &[(f64, String)], depth: &[(f64, String)]) -> Vec<(usize, usize)> {
+/// Pairs timestamps of `first` with timestamps of `second` as TUM's associate.py does: the
+/// candidate pairs at most `max_difference` (s) apart, closest first, each stamp used once.
+/// Returns `(index in first, index in second)`, by `first`'s time. Neither list needs to be sorted.
+pub fn associate(first: &[f64], second: &[f64], max_difference: f64) -> Vec<(usize, usize)> {
+    let mut order: Vec<usize> = (0..second.len()).collect();
+    order.sort_by(|&a, &b| second[a].total_cmp(&second[b]));
+    let sorted: Vec<f64> = order.iter().map(|&j| second[j]).collect();
     let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
-    for (d, (td, _)) in depth.iter().enumerate() {
-        for (r, (tr, _)) in rgb.iter().enumerate() {
-            let gap = (td - tr).abs();
-            if gap <= MAX_ASSOCIATION_GAP_S {
-                candidates.push((gap, r, d));
+    for (i, &t) in first.iter().enumerate() {
+        let from = sorted.partition_point(|&s| s < t - max_difference);
+        for (k, &s) in sorted.iter().enumerate().skip(from) {
+            if s > t + max_difference {
+                break;
             }
+            candidates.push(((t - s).abs(), i, order[k]));
         }
     }
-    // Closest pairs first, each frame used once (associate.py's rule).
-    candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let (mut used_r, mut used_d) = (vec![false; rgb.len()], vec![false; depth.len()]);
+    // Closest pairs first, each stamp used once; ties by position, so the result is deterministic.
+    candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    let (mut used_a, mut used_b) = (vec![false; first.len()], vec![false; second.len()]);
     let mut pairs = Vec::new();
-    for (_, r, d) in candidates {
-        if !used_r[r] && !used_d[d] {
-            used_r[r] = true;
-            used_d[d] = true;
-            pairs.push((r, d));
+    for (_, a, b) in candidates {
+        if !used_a[a] && !used_b[b] {
+            used_a[a] = true;
+            used_b[b] = true;
+            pairs.push((a, b));
         }
     }
-    pairs.sort_by(|a, b| depth[a.1].0.total_cmp(&depth[b.1].0));
+    pairs.sort_by(|x, y| first[x.0].total_cmp(&first[y.0]).then(x.0.cmp(&y.0)));
     pairs
+}
+
+/// Reads a `groundtruth.txt` as TUM defines it (`timestamp tx ty tz qx qy qz qw`,
+/// world_from_camera, translation in metres) into mm. A file whose positions are implausible in
+/// metres (`MAX_GROUNDTRUTH_EXTENT_M`) is refused: it is likely in mm, as ecmsim once wrote it.
+pub fn read_groundtruth(path: &Path) -> Result<Trajectory, RgbdError> {
+    let mut t = Trajectory::read_tum(path)?;
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    let mut farthest: f64 = 0.0;
+    for p in &t.poses {
+        let v = p.translation.vector;
+        farthest = farthest.max(v.norm());
+        for k in 0..3 {
+            lo[k] = lo[k].min(v[k]);
+            hi[k] = hi[k].max(v[k]);
+        }
+    }
+    let span = (0..3).map(|k| hi[k] - lo[k]).fold(0.0, f64::max);
+    if farthest > MAX_GROUNDTRUTH_EXTENT_M || span > MAX_GROUNDTRUTH_EXTENT_M {
+        return Err(RgbdError::GroundtruthUnits {
+            path: path.to_owned(),
+            message: format!(
+                "read in metres, as TUM defines groundtruth.txt, the camera is up to {farthest:.1} m from the \
+                 origin and its path spans {span:.1} m (more than {MAX_GROUNDTRUTH_EXTENT_M} m): the file is \
+                 likely in millimetres (ecmsim's `render --format tum-rgbd` wrote mm before it followed TUM); \
+                 divide its tx ty tz by 1000, or render the clip again"
+            ),
+        });
+    }
+    for p in &mut t.poses {
+        p.translation.vector *= MM_PER_M;
+    }
+    Ok(t)
+}
+
+/// Writes `trajectory` (mm) as a `groundtruth.txt` as TUM defines it: translation in metres.
+pub fn write_groundtruth(path: &Path, trajectory: &Trajectory) -> Result<(), RgbdError> {
+    use std::fmt::Write as _;
+    let mut text = String::from(
+        "# ground truth trajectory\n# timestamp tx ty tz qx qy qz qw (world_from_camera; tx ty tz in metres, as TUM \
+         defines it)\n",
+    );
+    for (ts, p) in trajectory.timestamps.iter().zip(&trajectory.poses) {
+        let (t, q) = crate::pose::pose_to_tum(p);
+        let m = t.map(|c| c / MM_PER_M);
+        // 12 decimals of a metre: a picometre, below the 9 decimals of a millimetre of a scene.
+        writeln!(
+            text,
+            "{ts:.6} {:.12} {:.12} {:.12} {:.9} {:.9} {:.9} {:.9}",
+            m[0], m[1], m[2], q[0], q[1], q[2], q[3]
+        )
+        .expect("writing to a String");
+    }
+    std::fs::write(path, text).map_err(|e| RgbdError::io(path, e))
 }
 
 impl RgbdClip {
@@ -258,8 +346,10 @@ impl RgbdClip {
             };
             let rgb = as_pairs(read_list(&dir.join("rgb.txt"), 2)?);
             let depth = as_pairs(read_list(&dir.join("depth.txt"), 2)?);
-            associate(&rgb, &depth)
+            let times = |v: &[(f64, String)]| v.iter().map(|(t, _)| *t).collect::<Vec<f64>>();
+            associate(&times(&depth), &times(&rgb), MAX_ASSOCIATION_GAP_S)
                 .into_iter()
+                .map(|(d, r)| (r, d))
                 .map(|(r, d)| (rgb[r].0, rgb[r].1.clone(), depth[d].0, depth[d].1.clone()))
                 .collect()
         };
@@ -292,7 +382,7 @@ impl RgbdClip {
             .collect();
         let gt = dir.join("groundtruth.txt");
         let groundtruth = if gt.exists() {
-            Some(Trajectory::read_tum(&gt)?)
+            Some(read_groundtruth(&gt)?)
         } else {
             None
         };
@@ -341,7 +431,8 @@ impl RgbdClip {
 }
 
 /// Writes a clip: frame `i` at `trajectory.timestamps[i]` with `rgb[i]` and `depth_mm[i]`
-/// (`intrinsics`' size), the trajectory as `groundtruth.txt`, and `intrinsics.toml`. Depth is
+/// (`intrinsics`' size), the trajectory as `groundtruth.txt` (in metres, as TUM defines it), and
+/// `intrinsics.toml`. Depth is
 /// rounded to `depth_units_per_mm`; depths beyond 16 bits are written as 0 (no measurement).
 pub fn write_clip(
     dir: &Path,
@@ -382,7 +473,7 @@ pub fn write_clip(
         std::fs::write(&p, text).map_err(|e| RgbdError::io(&p, e))?;
     }
     let gt = dir.join("groundtruth.txt");
-    trajectory.write_tum(&gt).map_err(|e| RgbdError::io(&gt, e))?;
+    write_groundtruth(&gt, trajectory)?;
     camera.write(&dir.join("intrinsics.toml"))
 }
 
@@ -402,6 +493,15 @@ mod tests {
             .collect();
         // 0.030 and 0.040 both want rgb 0.033: the closer one (0.030) gets it; 0.040 has no other
         // frame within 20 ms, and neither has 0.2.
-        assert_eq!(associate(&rgb, &depth), vec![(0, 0), (1, 1)]);
+        let times = |v: &[(f64, String)]| v.iter().map(|(t, _)| *t).collect::<Vec<f64>>();
+        assert_eq!(
+            associate(&times(&depth), &times(&rgb), MAX_ASSOCIATION_GAP_S),
+            vec![(0, 0), (1, 1)]
+        );
+        // Unsorted input, 100 Hz against 30 Hz: each frame gets its nearest stamp.
+        let gt: Vec<f64> = (0..10).rev().map(|k| 0.004 + 0.01 * k as f64).collect();
+        let frames = [0.0, 1.0 / 30.0, 2.0 / 30.0, 0.2];
+        // 0.0 → 0.004 (index 9), 0.0333 → 0.034 (6), 0.0667 → 0.064 (3), 0.2: none within 20 ms.
+        assert_eq!(associate(&frames, &gt, 0.02), vec![(0, 9), (1, 6), (2, 3)]);
     }
 }

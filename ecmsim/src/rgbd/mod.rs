@@ -7,13 +7,15 @@
 //! DIR/rgb.txt            "timestamp rgb/<t>.png" per line, `#` comments (TUM's header)
 //! DIR/depth.txt          "timestamp depth/<t>.png"
 //! DIR/associations.txt   optional: "t_rgb rgb/… t_depth depth/…" (TUM's associate.py output)
-//! DIR/groundtruth.txt    optional: the camera path, TUM trajectory (world_from_camera, mm)
+//! DIR/groundtruth.txt    optional: the camera path, TUM trajectory (world_from_camera, metres)
 //! DIR/intrinsics.toml    the `[intrinsics]` table of scene.toml and `depth_units_per_mm`
 //! DIR/mask/<t>.png       optional, per RGB frame (same file name): non-zero = ignore the pixel
 //! ```
 //!
 //! Without an associations file, each depth frame is paired with the RGB frame nearest in time,
-//! within 20 ms (associate.py's default), each RGB frame used once.
+//! within 20 ms (associate.py's default), each RGB frame used once. Ground-truth poses are paired
+//! with frames the same way (`associate`), by time, not by index. `groundtruth.txt` is in metres,
+//! as TUM defines it; the clip holds it in mm, the project's unit.
 
 pub mod layout;
 pub mod noise;
@@ -21,7 +23,8 @@ mod png16;
 pub mod render;
 
 pub use layout::{
-    ClipFrame, FrameImages, RgbdClip, RgbdError, RgbdIntrinsics, TUM_DEPTH_UNITS_PER_MM, write_clip,
+    ClipFrame, FrameImages, MAX_ASSOCIATION_GAP_S, MAX_GROUNDTRUTH_EXTENT_M, MM_PER_M, RgbdClip, RgbdError,
+    RgbdIntrinsics, TUM_DEPTH_UNITS_PER_MM, associate, read_groundtruth, write_clip, write_groundtruth,
 };
 pub use noise::DepthNoise;
 pub use render::{scene_views, write_scene_clip};
