@@ -1,7 +1,9 @@
 //! `ecmsim reconstruct`: a scene folder (points.ply, trajectory.txt, scene.toml) from an RGB-D
-//! clip in the TUM RGB-D layout (docs/rgbd.md), by ICP odometry and fusion (`ecmsim::reconstruct`).
+//! clip in the TUM RGB-D layout (docs/rgbd.md), by ICP odometry and fusion (`ecmsim::reconstruct`),
+//! or from a rectified stereo clip, matched into one first by `ecmsim-stereo` (agents-py).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::Command;
 
 use anyhow::{Context, Result};
 use ecmsim::reconstruct::checks::FrameChecks;
@@ -12,11 +14,26 @@ use ecmsim::scene::{PlyPoints, Provenance, Scene, SceneMeta};
 
 /// Arguments of `ecmsim reconstruct`.
 #[derive(clap::Args)]
+#[command(group(clap::ArgGroup::new("clip").required(true).args(["rgbd", "stereo"])))]
 pub struct ReconstructArgs {
     /// Clip folder in the TUM RGB-D layout (rgb/, depth/, rgb.txt, depth.txt or
     /// associations.txt, intrinsics.toml; docs/rgbd.md).
     #[arg(long)]
-    pub rgbd: PathBuf,
+    pub rgbd: Option<PathBuf>,
+    /// A rectified stereo clip in SCARED's layout (data/left_finalpass, data/right_finalpass,
+    /// endoscope_calibration.yaml; docs/rgbd.md), matched into depth by --matcher first.
+    #[arg(long)]
+    pub stereo: Option<PathBuf>,
+    /// With --stereo: an endoscope_calibration.yaml to use instead of the clip's own.
+    #[arg(long, requires = "stereo")]
+    pub calibration: Option<PathBuf>,
+    /// With --stereo: the stereo matcher (default: `ecmsim-stereo` on PATH, else the project's
+    /// .venv/bin/ecmsim-stereo, which `scripts/setup_python.sh` installs).
+    #[arg(long, requires = "stereo")]
+    pub matcher: Option<PathBuf>,
+    /// With --stereo: the nearest depth matched (mm); the farthest is --far.
+    #[arg(long, default_value_t = 20.0, requires = "stereo")]
+    pub match_near: f64,
     /// Scene folder to write.
     #[arg(long)]
     pub out: PathBuf,
@@ -68,7 +85,24 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
         args.max_residual_ratio >= 1.0,
         "--max-residual-ratio must be at least 1"
     );
-    let clip = RgbdClip::open(&args.rgbd, args.intrinsics.as_deref())?;
+    let t = std::time::Instant::now();
+    // A stereo clip becomes an RGB-D clip in a temporary folder, removed when this returns.
+    let (matched, stereo_summary) = match &args.stereo {
+        Some(stereo) => {
+            let (dir, summary) = match_stereo(args, stereo)?;
+            (Some(dir), Some(summary))
+        }
+        None => (None, None),
+    };
+    let (source, rgbd) = match (&matched, &args.rgbd, &args.stereo) {
+        (Some(dir), _, Some(stereo)) => (
+            format!("stereo clip {}", stereo.display()),
+            dir.path().join("rgbd"),
+        ),
+        (_, Some(rgbd), _) => (rgbd.display().to_string(), rgbd.clone()),
+        _ => unreachable!("clap requires --rgbd or --stereo"),
+    };
+    let clip = RgbdClip::open(&rgbd, args.intrinsics.as_deref())?;
     let cfg = ReconstructConfig {
         near_mm: args.near,
         far_mm: args.far,
@@ -86,7 +120,6 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
             .progress_chars("=> "),
     );
     bar.set_prefix("reconstructing");
-    let t = std::time::Instant::now();
     let r = run(&clip, &cfg, |f| {
         if let Some(why) = &f.skipped {
             // `suspend`, not `println`: a hidden bar (no terminal) drops what `println` gives it.
@@ -118,7 +151,7 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
             30.0
         },
         provenance: Provenance {
-            source: format!("reconstructed from {}", args.rgbd.display()),
+            source: format!("reconstructed from {source}"),
             generator: Some(format!("ecmsim {} reconstruct", env!("CARGO_PKG_VERSION"))),
             seed: None,
             notes: Some(format!(
@@ -156,8 +189,13 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
         .map(|(estimate, truth)| trajectory_error(estimate, truth));
     let paired_count = paired.as_ref().map(|(estimate, _)| estimate.len());
     let skipped = r.frames.len() - r.kept.len();
+    let what = if args.stereo.is_some() {
+        "matched and reconstructed"
+    } else {
+        "reconstructed"
+    };
     eprintln!(
-        "reconstructed {} frames ({skipped} skipped) in {seconds:.1} s ({:.1} frames/s): ICP residual median \
+        "{what} {} frames ({skipped} skipped) in {seconds:.1} s ({:.1} frames/s): ICP residual median \
          {median:.3} mm, worst {worst:.3} mm, lowest inlier ratio {:.0} %; {} points kept (voxel {:.3} mm, {} \
          outliers removed) in {}",
         r.frames.len(),
@@ -208,8 +246,78 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
             "seconds": seconds,
             "trajectory_error": error,
             "groundtruth_paired": paired_count,
+            "stereo": stereo_summary,
         });
         println!("{}", serde_json::to_string_pretty(&summary)?);
     }
     Ok(())
+}
+
+/// The stereo matcher to run: `--matcher`, else `ecmsim-stereo` on PATH, else the project's
+/// `.venv` (beside the working folder, or two levels above this binary: `target/release/`).
+fn find_matcher(args: &ReconstructArgs) -> Result<PathBuf> {
+    if let Some(m) = &args.matcher {
+        return Ok(m.clone());
+    }
+    const NAME: &str = "ecmsim-stereo";
+    let on_path = std::env::var_os("PATH")
+        .into_iter()
+        .flat_map(|p| std::env::split_paths(&p).collect::<Vec<_>>())
+        .map(|d| d.join(NAME));
+    let exe_root = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent()?.parent()?.parent().map(Path::to_path_buf));
+    let venvs = [Some(PathBuf::from(".")), exe_root]
+        .into_iter()
+        .flatten()
+        .map(|root| root.join(".venv/bin").join(NAME));
+    on_path.chain(venvs).find(|p| p.is_file()).with_context(|| {
+        format!(
+            "--stereo needs the stereo matcher `{NAME}`, which comes with agents-py (`bash scripts/setup_python.sh` \
+             installs it in .venv/bin); it is not on PATH nor in .venv/bin: give it with --matcher PATH"
+        )
+    })
+}
+
+/// Runs the matcher on `stereo` into `<temporary folder>/rgbd`; returns the folder (deleted when
+/// dropped) and the matcher's stereo.json. Its errors (the clip's, in its words) end the command.
+fn match_stereo(args: &ReconstructArgs, stereo: &Path) -> Result<(tempfile::TempDir, serde_json::Value)> {
+    let matcher = find_matcher(args)?;
+    anyhow::ensure!(
+        args.match_near > 0.0 && args.match_near < args.far,
+        "--match-near {} must be in (0, --far {})",
+        args.match_near,
+        args.far
+    );
+    let dir = tempfile::Builder::new()
+        .prefix("ecmsim-stereo-")
+        .tempdir()
+        .context("creating a temporary folder for the matched clip")?;
+    let out = dir.path().join("rgbd");
+    let mut cmd = Command::new(&matcher);
+    cmd.arg("depth")
+        .arg(stereo)
+        .arg("--out")
+        .arg(&out)
+        .args(["--near-mm", &args.match_near.to_string()])
+        .args(["--far-mm", &args.far.to_string()])
+        .args(["--max-skipped", &args.max_skipped.to_string()]);
+    if let Some(c) = &args.calibration {
+        cmd.arg("--calibration").arg(c);
+    }
+    // The matcher's own messages (skipped pairs, its errors) go straight to stderr.
+    let status = cmd
+        .status()
+        .with_context(|| format!("running the stereo matcher {}", matcher.display()))?;
+    anyhow::ensure!(
+        status.success(),
+        "the stereo matcher failed ({status}) on {}; no scene was written",
+        stereo.display()
+    );
+    let summary_path = out.join("stereo.json");
+    let summary = std::fs::read_to_string(&summary_path)
+        .map_err(anyhow::Error::from)
+        .and_then(|t| Ok(serde_json::from_str(&t)?))
+        .with_context(|| format!("reading the matcher's {}", summary_path.display()))?;
+    Ok((dir, summary))
 }

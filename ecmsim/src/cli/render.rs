@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use ecmsim::picture::{colorize_depth, contact_sheet, write_rgb_png};
 use ecmsim::pose::{Pose, pose_from_tum};
 use ecmsim::render::{RendererKind, RgbdBatch, create};
-use ecmsim::rgbd::{DepthNoise, scene_views, write_scene_clip};
+use ecmsim::rgbd::{DepthNoise, ImageNoise, scene_views, write_scene_clip, write_stereo_clip};
 use ecmsim::scene::Scene;
 
 /// Arguments of `ecmsim render`.
@@ -47,9 +47,17 @@ pub struct RenderArgs {
     /// edges, dropout; docs/rgbd.md), seeded by --noise-seed.
     #[arg(long)]
     pub depth_noise: bool,
-    /// Seed of `--depth-noise`.
+    /// Seed of `--depth-noise` and `--image-noise`.
     #[arg(long, default_value_t = 0)]
     pub noise_seed: u64,
+    /// With `--format stereo`: the distance between the two cameras (mm; a da Vinci Xi
+    /// endoscope's is about 5).
+    #[arg(long, default_value_t = 5.0)]
+    pub baseline_mm: f64,
+    /// With `--format stereo`: sensor noise in each camera and specular highlights from a light
+    /// between the lenses (docs/rgbd.md), seeded by --noise-seed.
+    #[arg(long)]
+    pub image_noise: bool,
 }
 
 /// Output of `ecmsim render --trajectory`.
@@ -59,6 +67,10 @@ pub enum RenderFormat {
     Png,
     /// The TUM RGB-D layout.
     TumRgbd,
+    /// A rectified stereo pair per frame in SCARED's layout (data/left_finalpass,
+    /// data/right_finalpass, endoscope_calibration.yaml, stereo.txt, groundtruth.txt in metres;
+    /// docs/rgbd.md), which `ecmsim reconstruct --stereo` reads.
+    Stereo,
 }
 
 /// Parses `--pose`: 7 numbers "tx ty tz qx qy qz qw" (mm, a unit quaternion), separated by
@@ -82,6 +94,35 @@ fn parse_pose(s: &str) -> Result<Pose> {
 /// Renders the chosen views and writes the PNG files.
 pub fn render(args: &RenderArgs) -> Result<()> {
     let scene = Scene::load(&args.scene)?;
+    if args.image_noise && args.format != RenderFormat::Stereo {
+        bail!("--image-noise needs --format stereo");
+    }
+    if args.format == RenderFormat::Stereo {
+        if !args.trajectory || args.depth_noise {
+            bail!("--format stereo needs --trajectory, and its noise is --image-noise, not --depth-noise");
+        }
+        let mut renderer = create(args.renderer, args.width, args.height)?;
+        let noise = args.image_noise.then_some(ImageNoise {
+            seed: args.noise_seed,
+            ..ImageNoise::default()
+        });
+        let n = write_stereo_clip(
+            &scene,
+            renderer.as_mut(),
+            args.baseline_mm,
+            noise.as_ref(),
+            &args.out,
+        )?;
+        eprintln!(
+            "wrote a {n}-frame rectified stereo clip ({}×{}, baseline {} mm{}) to {}",
+            args.width,
+            args.height,
+            args.baseline_mm,
+            if noise.is_some() { ", image noise" } else { "" },
+            args.out.display()
+        );
+        return Ok(());
+    }
     if args.format == RenderFormat::TumRgbd || args.depth_noise {
         if !args.trajectory || args.format != RenderFormat::TumRgbd {
             bail!("--format tum-rgbd needs --trajectory, and --depth-noise needs --format tum-rgbd");

@@ -16,11 +16,15 @@
 //! within 20 ms (associate.py's default), each RGB frame used once. Ground-truth poses are paired
 //! with frames the same way (`associate`), by time, not by index. `groundtruth.txt` is in metres,
 //! as TUM defines it; the clip holds it in mm, the project's unit.
+//!
+//! `stereo`: rectified stereo clips in SCARED's layout, what `ecmsim render --format stereo`
+//! writes and `ecmsim reconstruct --stereo` reads (through the `ecmsim-stereo` matcher).
 
 pub mod layout;
 pub mod noise;
 mod png16;
 pub mod render;
+pub mod stereo;
 
 pub use layout::{
     ClipFrame, FrameImages, MAX_ASSOCIATION_GAP_S, MAX_GROUNDTRUTH_EXTENT_M, MM_PER_M, RgbdClip, RgbdError,
@@ -28,3 +32,4 @@ pub use layout::{
 };
 pub use noise::DepthNoise;
 pub use render::{scene_views, write_scene_clip};
+pub use stereo::{ImageNoise, write_stereo_clip};

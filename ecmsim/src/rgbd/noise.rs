@@ -50,7 +50,7 @@ impl Default for DepthNoise {
 }
 
 /// One standard normal draw (Box–Muller; `rand` alone has no normal distribution).
-fn normal(rng: &mut Pcg64) -> f64 {
+pub(crate) fn normal(rng: &mut Pcg64) -> f64 {
     let u1: f64 = rng.random::<f64>().max(f64::MIN_POSITIVE);
     let u2: f64 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()

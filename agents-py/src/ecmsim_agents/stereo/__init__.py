@@ -1,0 +1,13 @@
+"""Depth from rectified stereo laparoscope clips, the first step of ``ecmsim reconstruct --stereo``.
+
+The paper builds each scene from stereo endoscope video: depth by stereo matching, then ICP and
+fusion. This package is the matching: a clip in SCARED's layout (``clip``) goes through OpenCV's
+semi-global matcher with its left-right check and confidence masks (``matcher``) into an RGB-D clip
+in the TUM layout (``cli``, the ``ecmsim-stereo`` command), which ``ecmsim reconstruct`` aligns and
+fuses as it does any RGB-D clip. docs/rgbd.md, "Stereo clips", describes the layout and the masks.
+"""
+
+from .clip import StereoCalibration, StereoClip, StereoError, StereoPair
+from .matcher import MatcherConfig, StereoMatcher
+
+__all__ = ["MatcherConfig", "StereoCalibration", "StereoClip", "StereoError", "StereoMatcher", "StereoPair"]

@@ -1,0 +1,168 @@
+"""Stereo reconstruction end to end: ``ecmsim render --format stereo`` writes a rectified clip in
+SCARED's layout, ``ecmsim-stereo`` matches it (OpenCV's SGBM), ``ecmsim reconstruct --stereo``
+fuses it; depth against the renderer's own, the trajectory against ground truth with evo; and the
+clips a user could get wrong, each refused with its reason and nothing written."""
+
+import json
+import shutil
+import subprocess
+
+import cv2
+import numpy as np
+import pytest
+from evo.core import metrics
+from evo.tools import file_interface
+
+from ecmsim_agents.server import find_ecmsim
+from ecmsim_agents.stereo import MatcherConfig, StereoCalibration, StereoClip, StereoError, StereoMatcher
+from ecmsim_agents.stereo.cli import main as stereo_main
+
+
+def ecmsim(*args, check=True):
+    return subprocess.run([str(find_ecmsim()), *args], check=check, capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def clips(tmp_path_factory):
+    """A generated scene's expert clip as stereo pairs (clean and with image noise) and as RGB-D
+    (the renderer's exact depth of the left camera, the reference)."""
+    root = tmp_path_factory.mktemp("stereo")
+    ecmsim("scenes", "generate", "--count", "1", "--test", "0", "--seed", "11", "--out", str(root / "set"))
+    render = ["render", "--scene", str(root / "set" / "scene-000"), "--trajectory", "--width", "320"]
+    render += ["--height", "256", "--renderer", "cpu"]
+    ecmsim(*render, "--format", "stereo", "--out", str(root / "clean"))
+    ecmsim(*render, "--format", "stereo", "--image-noise", "--out", str(root / "noisy"))
+    ecmsim(*render, "--format", "tum-rgbd", "--out", str(root / "rgbd"))
+    return root
+
+
+def depth_errors(matched, reference):
+    """Relative depth errors of the matched clip's pixels with depth, against the reference clip."""
+    errors = []
+    for a, b in zip(sorted((matched / "depth").iterdir()), sorted((reference / "depth").iterdir()), strict=True):
+        assert a.name == b.name, "frames named by the same timestamps"
+        z, truth = (cv2.imread(str(p), cv2.IMREAD_UNCHANGED).astype(np.float64) / 5.0 for p in (a, b))
+        ok = (z > 0) & (truth > 0)
+        assert ok.mean() > 0.5, f"{a.name}: {ok.mean():.2f} of the pixels have depth"
+        errors.append(np.abs(z - truth)[ok] / truth[ok])
+    return np.concatenate(errors)
+
+
+@pytest.mark.parametrize("kind", ["clean", "noisy"])
+def test_stereo_depth_is_within_one_percent_and_the_trajectory_within_a_millimetre(clips, tmp_path, kind):
+    assert stereo_main(["depth", str(clips / kind), "--out", str(tmp_path / "rgbd")]) == 0
+    summary = json.loads((tmp_path / "rgbd" / "stereo.json").read_text())
+    assert summary["matched"] == summary["pairs"] > 3 and summary["vertical_disparity_px"] < 0.5
+    errors = depth_errors(tmp_path / "rgbd", clips / "rgbd")
+    assert np.median(errors) <= 0.01, np.median(errors)
+    # The matched clip's calibration is the renderer's camera.
+    k = StereoCalibration.read(clips / kind / "endoscope_calibration.yaml")
+    assert (k.fx, k.width, k.height, k.baseline_mm, k.cx_offset) == (250.0, 320, 256, 5.0, 0.0)
+
+    out = ecmsim("reconstruct", "--stereo", str(clips / kind), "--out", str(tmp_path / "scene"), "--json")
+    ours = json.loads(out.stdout)
+    assert ours["stereo"]["matched"] == summary["pairs"] and ours["skipped"] == 0
+    assert ours["trajectory_error"]["ate_rmse_mm"] <= 1.0
+    assert "reconstructed from stereo clip" in (tmp_path / "scene" / "scene.toml").read_text()
+    # evo, on the TUM files: groundtruth.txt in metres, the scene's trajectory in mm.
+    ref = file_interface.read_tum_trajectory_file(str(clips / kind / "groundtruth.txt"))
+    ref.scale(1000.0)
+    est = file_interface.read_tum_trajectory_file(str(tmp_path / "scene" / "trajectory.txt"))
+    est.align(ref, correct_scale=False)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    np.testing.assert_allclose(
+        ours["trajectory_error"]["ate_rmse_mm"], ape.get_statistic(metrics.StatisticsType.rmse), rtol=1e-3
+    )
+
+
+def test_the_matcher_keeps_what_it_can_trust():
+    k = StereoCalibration(fx=250.0, fy=250.0, cx=79.5, cy=63.5, width=160, height=128, baseline_mm=5.0)
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur((rng.random((128, 240)) * 255).astype(np.uint8), (3, 3), 0)
+    # A fronto-parallel plane at 50 mm: disparity 25 px everywhere.
+    left = np.repeat(texture[:, 40:200, None], 3, axis=2).copy()
+    right = np.repeat(texture[:, 65:225, None], 3, axis=2).copy()
+    # A flat grey patch (no texture) and a white one (a highlight) in both images.
+    for image, x0 in ((left, 90), (right, 65)):
+        image[10:40, x0 : x0 + 30] = 128
+        image[80:110, x0 : x0 + 30] = 255
+    m = StereoMatcher(k, MatcherConfig(near_mm=20.0, far_mm=250.0))
+    z = m.depth_mm(left, right)
+    inner = z[:, m.min_disparity + m.num_disparities :]
+    good = inner[inner > 0]
+    assert good.size > 0.5 * inner.size
+    np.testing.assert_allclose(np.median(good), 50.0, rtol=1e-3)
+    assert np.all(z[15:35, 95:115] == 0), "no texture, no depth"
+    assert np.all(z[78:112, 88:122] == 0), "saturated pixels and their neighbours have no depth"
+    with pytest.raises(ValueError, match="matching range"):
+        StereoMatcher(k, MatcherConfig(near_mm=300.0, far_mm=250.0))
+
+
+def refused(clip, tmp_path, capsys, match, *extra):
+    """The matcher and `ecmsim reconstruct --stereo` both refuse the clip, and write nothing."""
+    assert stereo_main(["depth", str(clip), "--out", str(tmp_path / "rgbd"), *extra]) == 2
+    err = capsys.readouterr().err
+    assert match in err, err
+    assert not (tmp_path / "rgbd").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".rgbd.")], "no staging folder left"
+    out = ecmsim("reconstruct", "--stereo", str(clip), "--out", str(tmp_path / "scene"), *extra, check=False)
+    assert out.returncode != 0 and match in out.stderr, out.stderr
+    assert not (tmp_path / "scene").exists()
+    return err
+
+
+def copy(clips, tmp_path, kind="clean"):
+    dst = tmp_path / "clip"
+    shutil.copytree(clips / kind, dst)
+    return dst
+
+
+def test_pairs_of_different_sizes_are_refused(clips, tmp_path, capsys):
+    clip = copy(clips, tmp_path)
+    right = clip / "data" / "right_finalpass" / "000002.png"
+    cv2.imwrite(str(right), cv2.resize(cv2.imread(str(right)), (160, 128)))
+    err = refused(clip, tmp_path, capsys, "must be of one size")
+    assert "000002.png is 320×256" in err and "is 160×128" in err
+
+
+def test_a_missing_calibration_names_the_option(clips, tmp_path, capsys):
+    clip = copy(clips, tmp_path)
+    (clip / "endoscope_calibration.yaml").unlink()
+    refused(clip, tmp_path, capsys, "--calibration FILE")
+    # Given with --calibration, the clip is matched.
+    calib = str(clips / "clean" / "endoscope_calibration.yaml")
+    assert stereo_main(["depth", str(clip), "--out", str(tmp_path / "rgbd"), "--calibration", calib]) == 0
+
+
+def test_pairs_that_are_not_rectified_are_refused(clips, tmp_path, capsys):
+    clip = copy(clips, tmp_path)
+    # The right camera 4 px lower: every point 4 px apart vertically.
+    for f in (clip / "data" / "right_finalpass").iterdir():
+        cv2.imwrite(str(f), np.roll(cv2.imread(str(f)), 4, axis=0))
+    err = refused(clip, tmp_path, capsys, "not rectified")
+    assert "4.0 px apart vertically" in err
+    # A calibration with a rotation between the cameras is not a rectified pair's either.
+    clip2 = tmp_path / "rotated"
+    shutil.copytree(clips / "clean", clip2)
+    yaml = clip2 / "endoscope_calibration.yaml"
+    text = yaml.read_text()
+    start = text.index("R: !!opencv-matrix")
+    yaml.write_text(text[:start] + text[start:].replace("1.000000000e0", "9.990000000e-1", 1))
+    with pytest.raises(StereoError, match="R is not the identity"):
+        StereoClip.open(clip2)
+
+
+def test_an_unreadable_pair_is_skipped_with_its_reason_and_too_many_are_an_error(clips, tmp_path, capsys):
+    clip = copy(clips, tmp_path)
+    bad = clip / "data" / "left_finalpass" / "000001.png"
+    bad.write_bytes(bad.read_bytes()[:100])  # truncated
+    assert stereo_main(["depth", str(clip), "--out", str(tmp_path / "rgbd")]) == 0
+    err = capsys.readouterr().err
+    assert "pair 1 skipped" in err and "000001.png" in err
+    summary = json.loads((tmp_path / "rgbd" / "stereo.json").read_text())
+    assert summary["matched"] == summary["pairs"] - 1 and summary["skipped"][0]["pair"] == 1
+    out = ecmsim("reconstruct", "--stereo", str(clip), "--out", str(tmp_path / "scene"), "--json")
+    assert json.loads(out.stdout)["stereo"]["matched"] == summary["pairs"] - 1
+    (tmp_path / "strict").mkdir()
+    refused(clip, tmp_path / "strict", capsys, "more than --max-skipped", "--max-skipped", "0")
