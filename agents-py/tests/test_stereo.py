@@ -99,6 +99,26 @@ def test_the_matcher_keeps_what_it_can_trust():
         StereoMatcher(k, MatcherConfig(near_mm=300.0, far_mm=250.0))
 
 
+def test_the_refinement_step_removes_the_sub_pixel_bias():
+    """A smooth texture shifted by a non-integer, varying disparity: SGBM's parabola fit leaves
+    errors of a tenth of a pixel, one Gauss-Newton step less than half of that."""
+    k = StereoCalibration(fx=250.0, fy=250.0, cx=159.5, cy=127.5, width=320, height=256, baseline_mm=5.0)
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur((rng.random((256, 400)) * 255).astype(np.float32), (0, 0), 1.2)
+    texture = (texture - texture.min()) / np.ptp(texture) * 255
+    xs, ys = np.meshgrid(np.arange(320, dtype=np.float32), np.arange(256, dtype=np.float32))
+    truth = (25.3 + 3 * np.sin(ys / 40)).astype(np.float32)
+    left, right = (cv2.remap(texture, xs + 40 + shift, ys, cv2.INTER_CUBIC) for shift in (0, truth))
+    left, right = (np.repeat(im.clip(0, 255).astype(np.uint8)[..., None], 3, axis=2) for im in (left, right))
+    errors = {}
+    for steps in (0, 1):
+        d = StereoMatcher(k, MatcherConfig(refine_iterations=steps)).disparity(left, right)
+        ok = np.isfinite(d)
+        assert ok.mean() > 0.7
+        errors[steps] = np.median(np.abs(d - truth)[ok])
+    assert errors[0] > 0.1 and errors[1] < 0.45 * errors[0], errors
+
+
 def refused(clip, tmp_path, capsys, match, *extra):
     """The matcher and `ecmsim reconstruct --stereo` both refuse the clip, and write nothing."""
     assert stereo_main(["depth", str(clip), "--out", str(tmp_path / "rgbd"), *extra]) == 2

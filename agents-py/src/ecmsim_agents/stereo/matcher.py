@@ -13,7 +13,16 @@ what a matcher gets wrong:
 - **low texture**: where the grey level's standard deviation over the block is below
   ``min_texture`` levels, matching has nothing to go on;
 - **saturation**: pixels white in every channel (specular highlights, which lie on a different
-  surface point in each view) and those next to them.
+  surface point in each view) and those next to them;
+- **occlusion edges**: a matcher's window straddling an instrument's edge gives the tissue beside
+  it the instrument's disparity ("foreground fattening"). A pixel more than ``edge_jump_px`` above
+  the smallest disparity within ``edge_px`` of it is on the near side of a depth edge, and dropped.
+
+SGBM's sub-pixel disparity (a parabola through three costs) is biased towards whole pixels, and
+the bias is the same over a patch: depth errors that ICP cannot average away. One Gauss-Newton
+step of brightness constancy over a ``refine_window`` window, the right image warped by the
+current disparity, moves each disparity to where the two windows agree (``refine_iterations``;
+more steps oscillate on rendered pairs).
 """
 
 from __future__ import annotations
@@ -40,10 +49,18 @@ class MatcherConfig:
     speckle_range: int = 2
     min_texture: float = 2.0
     saturation: int = 250
+    edge_px: int = 4
+    edge_jump_px: float = 1.0
+    refine_iterations: int = 1
+    refine_window: int = 7
 
     def as_dict(self) -> dict:
         """The fields, for stereo.json."""
         return asdict(self)
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    return (cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image).astype(np.float32)
 
 
 class StereoMatcher:
@@ -78,11 +95,11 @@ class StereoMatcher:
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """Disparity (px, float32) of each left pixel; NaN where it is not trusted."""
+        cfg = self.config
         raw = self._sgbm.compute(left, right)
         d = raw.astype(np.float32) / 16.0
         bad = raw < self.min_disparity * 16
-        cfg = self.config
-        grey = cv2.cvtColor(left, cv2.COLOR_BGR2GRAY).astype(np.float32) if left.ndim == 3 else left.astype(np.float32)
+        grey = _grey(left)
         box = (cfg.block_size, cfg.block_size)
         mean = cv2.blur(grey, box)
         var = cv2.blur(grey * grey, box) - mean * mean
@@ -90,7 +107,35 @@ class StereoMatcher:
         white = (left.min(axis=2) if left.ndim == 3 else left) >= cfg.saturation
         bad |= cv2.dilate(white.astype(np.uint8), self._dilate) > 0
         d[bad] = np.nan
+        if cfg.refine_iterations > 0:
+            d = self._refine(grey, right, d)
+        if cfg.edge_px > 0:
+            far = np.where(np.isfinite(d), d, np.float32(np.inf))
+            nearest_far = cv2.erode(far, np.ones((2 * cfg.edge_px + 1,) * 2, np.uint8))
+            d[d - nearest_far > cfg.edge_jump_px] = np.nan
         return d
+
+    def _refine(self, grey_left: np.ndarray, right: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Sub-pixel refinement: Gauss-Newton steps of the window's brightness constancy along x."""
+        cfg = self.config
+        grey_right = _grey(right)
+        h, w = d.shape
+        xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        gx_right = cv2.Sobel(grey_right, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+        ok = np.isfinite(d)
+        cur = np.where(ok, d, 0).astype(np.float32)
+        box = (cfg.refine_window, cfg.refine_window)
+        l_mean = cv2.blur(grey_left, box)
+        for _ in range(cfg.refine_iterations):
+            mx = xs - cur
+            warped = cv2.remap(grey_right, mx, ys, cv2.INTER_LINEAR)
+            gx = cv2.remap(gx_right, mx, ys, cv2.INTER_LINEAR)
+            e = (grey_left - l_mean) - (warped - cv2.blur(warped, box))
+            num = cv2.blur(np.where(ok, gx * e, 0).astype(np.float32), box)
+            den = cv2.blur(np.where(ok, gx * gx, 0).astype(np.float32), box)
+            step = np.where(den > 1e-3, -num / np.maximum(den, 1e-3), 0)
+            cur = cur + np.clip(step, -0.5, 0.5).astype(np.float32)
+        return np.where(ok & (np.abs(cur - np.nan_to_num(d)) <= 1.0), cur, np.nan).astype(np.float32)
 
     def depth_mm(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """Depth (mm, float32) of each left pixel within the matching range; 0 = no measurement."""
