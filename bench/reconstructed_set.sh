@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Issue 14's round trip on a whole split: every scene of SPLIT (test) in SCENES (out/benchmark)
-# rendered at 320×256 as a TUM RGB-D clip (clean, or with stereo noise with NOISE=1),
+# rendered at 320×256 as a TUM RGB-D clip (clean, or with stereo noise with NOISE=1), or with
+# STEREO=1 as a rectified stereo clip (NOISE=1: --image-noise) reconstructed with --stereo,
 # reconstructed, and gathered into a scene set of the same names in OUT (out/recon-test); then
-# the expert, and each trained run given in RUNS, evaluated there from the canonical starts, beside
-# the same on the original scenes.
+# the expert, the image-only servo and each trained run given in RUNS, evaluated there from the
+# canonical starts, beside the same on the original scenes.
 #
 #   RUNS="out/v2-learning/illc-s0 out/v2-learning/illc-s1" bash bench/reconstructed_set.sh
+#   STEREO=1 RUNS=out/v2/closed-loop-s0 bash bench/reconstructed_set.sh
 #
 # Prints one markdown row per method and set. EPISODES: per scene (50).
 set -euo pipefail
@@ -18,7 +20,8 @@ bin=target/release/ecmsim
 scenes=${SCENES:-out/benchmark}
 split=${SPLIT:-test}
 suffix=""
-[ "${NOISE:-0}" != 1 ] || suffix=-noisy
+[ "${STEREO:-0}" != 1 ] || suffix=-stereo
+[ "${NOISE:-0}" != 1 ] || suffix=$suffix-noisy
 dst=${OUT:-out/recon-$split$suffix}
 episodes=${EPISODES:-50}
 names=$("$ECMSIM_VENV/bin/python" -c "import sys, tomllib; print(' '.join(tomllib.load(open(sys.argv[1], 'rb'))['splits'][sys.argv[2]]))" "$scenes/manifest.toml" "$split")
@@ -26,6 +29,13 @@ mkdir -p "$dst/clips"
 for s in $names; do
   [ -f "$dst/$s/points.ply" ] && continue
   noise=()
+  if [ "${STEREO:-0}" = 1 ]; then
+    [ "${NOISE:-0}" = 1 ] && noise=(--image-noise)
+    "$bin" render --scene "$scenes/$s" --trajectory --format stereo --width 320 --height 256 \
+      --renderer cpu "${noise[@]}" --out "$dst/clips/$s" > /dev/null
+    "$bin" reconstruct --stereo "$dst/clips/$s" --out "$dst/$s" 2>&1 | grep -v '^$' | tail -1
+    continue
+  fi
   [ "${NOISE:-0}" = 1 ] && noise=(--depth-noise)
   "$bin" render --scene "$scenes/$s" --trajectory --format tum-rgbd --width 320 --height 256 \
     --renderer cpu "${noise[@]}" --out "$dst/clips/$s" > /dev/null
@@ -49,6 +59,8 @@ f = lambda k: s[k]['mean'] if s[k]['mean'] is not None else float('nan')
 print(f'| {sys.argv[2]} | {sys.argv[3]} | {f(\"success_rate\"):.2f} | {f(\"action_efficiency\"):.2f} | {f(\"steps\"):.2f} |')" "$@"; }
 "$illc" eval --baseline expert --split "$split" --episodes "$episodes" --server "$endpoint" --out "$dst/eval-expert" > /dev/null
 row "$dst/eval-expert/eval.json" expert reconstructed
+"$illc" eval --baseline servo --split "$split" --episodes "$episodes" --server "$endpoint" --out "$dst/eval-servo" > /dev/null
+row "$dst/eval-servo/eval.json" servo reconstructed
 for run in ${RUNS:-}; do
   slug=$(echo "$run" | tr '/' '_')
   "$illc" eval --run "$run" --split "$split" --episodes "$episodes" --server "$endpoint" --out "$dst/eval-$slug" > /dev/null
