@@ -53,8 +53,8 @@ fn create_reset_step_close() {
 
     let p = reset_all(&c, g.group);
     let r = p.step_reply().unwrap();
-    assert_eq!(r.obs.rgb.dtype, DType::Uint8);
-    assert_eq!(r.obs.rgb.shape, vec![4, 48, 64, 3]);
+    assert_eq!(r.obs.rgb.as_ref().unwrap().dtype, DType::Uint8);
+    assert_eq!(r.obs.rgb.as_ref().unwrap().shape, vec![4, 48, 64, 3]);
     let depth = r.obs.depth.as_ref().expect("depth on by default");
     assert_eq!(
         (depth.dtype, depth.shape.clone()),
@@ -150,7 +150,7 @@ fn expert_succeeds_and_autoreset_modes_behave() {
         let finals = r.final_envs.as_ref().unwrap().to_u32().unwrap();
         assert_eq!(finals, ended.iter().map(|&e| e as u32).collect::<Vec<_>>());
         let fo = r.final_obs.as_ref().unwrap();
-        assert_eq!(fo.rgb.shape[0], ended.len() as u64);
+        assert_eq!(fo.rgb.as_ref().unwrap().shape[0], ended.len() as u64);
         for &e in &ended {
             assert!(bools(&r.info.success)[e], "final info is the ending step's");
             assert!(bools(&r.info.reset)[e]);
@@ -195,7 +195,7 @@ fn trace(c: &Client, envs: u64) -> Vec<(Vec<u8>, Vec<u8>, Vec<f64>)> {
     let p = reset_all(c, g);
     let r = p.step_reply().unwrap();
     out.push((
-        r.obs.rgb.data.to_vec(),
+        r.obs.rgb.as_ref().unwrap().data.to_vec(),
         r.obs.depth.unwrap().data.to_vec(),
         r.info.pose.to_f64().unwrap(),
     ));
@@ -206,7 +206,7 @@ fn trace(c: &Client, envs: u64) -> Vec<(Vec<u8>, Vec<u8>, Vec<f64>)> {
         let p = c.step(g, &a).unwrap();
         let r = p.step_reply().unwrap();
         out.push((
-            r.obs.rgb.data.to_vec(),
+            r.obs.rgb.as_ref().unwrap().data.to_vec(),
             r.obs.depth.unwrap().data.to_vec(),
             r.info.pose.to_f64().unwrap(),
         ));
@@ -273,9 +273,9 @@ fn depth_encodings_and_scene_choice() {
         .unwrap()
     };
     let (f, u, n) = (
-        make(DepthEncoding::Float32),
-        make(DepthEncoding::Uint16),
-        make(DepthEncoding::None),
+        make(Some(DepthEncoding::Float32)),
+        make(Some(DepthEncoding::Uint16)),
+        make(Some(DepthEncoding::None)),
     );
     assert_eq!(u.depth_u16_scale_mm, 1.0 / 64.0);
     let pf = reset_all(&c, f.group);
@@ -330,7 +330,10 @@ fn demonstrations_are_served() {
         assert_eq!(d.poses.shape[0], d.actions.shape[0] + 1);
         assert!(d.actions.to_f32().unwrap().iter().all(|v| v.abs() <= 1.0 + 1e-6));
     }
-    assert_eq!(r.obs.as_ref().unwrap().rgb.shape, vec![states, 24, 32, 3]);
+    assert_eq!(
+        r.obs.as_ref().unwrap().rgb.as_ref().unwrap().shape,
+        vec![states, 24, 32, 3]
+    );
     // Past the end: an empty page, not an error.
     let p = c
         .demos(&protocol::DemosRequest {
@@ -416,4 +419,104 @@ fn the_catalog_renders_at_its_level_of_detail() {
         .unwrap()
         .with_detail(Detail::Lod);
     assert!(lod.renderer(16, 8).unwrap().name().contains("lod"));
+}
+
+/// The state observation mode: the goal relative to the camera, no images, and the same episodes
+/// as an image group of the same size and seed.
+#[test]
+fn state_groups_observe_the_goal_and_run_the_image_groups_episodes() {
+    let server = ServerProcess::start(&[]);
+    let c = server.client();
+    let make = |observation| {
+        c.create(&CreateGroup {
+            num_envs: 3,
+            split: Some("train".into()),
+            width: Some(64),
+            height: Some(48),
+            seed: 9,
+            autoreset: Autoreset::SameStep,
+            observation,
+            ..Default::default()
+        })
+        .expect("create")
+    };
+    let (state, images) = (
+        make(protocol::ObservationKind::State),
+        make(protocol::ObservationKind::Images),
+    );
+    assert_eq!(state.observation, protocol::ObservationKind::State);
+    assert_eq!(state.depth, DepthEncoding::None);
+    let (mut ps, mut pi) = (reset_all(&c, state.group), reset_all(&c, images.group));
+    let mut ended = 0;
+    for step in 0..40 {
+        let action = {
+            let (rs, ri) = (ps.step_reply().unwrap(), pi.step_reply().unwrap());
+            assert!(rs.obs.rgb.is_none() && rs.obs.depth.is_none());
+            assert!(ri.obs.state.is_none() && ri.obs.rgb.is_some());
+            let s = rs.obs.state.as_ref().expect("state").to_f32().unwrap();
+            assert_eq!(rs.obs.state.as_ref().unwrap().shape, vec![3, 6]);
+            // The same episodes: poses, rewards and ends to the bit.
+            assert_eq!(rs.info.pose.data, ri.info.pose.data, "step {step}");
+            assert_eq!(rs.reward.data, ri.reward.data);
+            assert_eq!(rs.terminated.data, ri.terminated.data);
+            // The state is the motion to the goal: its translation's norm is the position error
+            // (of the env's obs, so not where same-step autoreset started a new episode).
+            let errors = rs.info.position_error_mm.to_f32().unwrap();
+            let reset = bools(&rs.info.reset);
+            for e in (0..3).filter(|&e| !reset[e] || step == 0) {
+                let norm = s[6 * e..6 * e + 3].iter().map(|v| v * v).sum::<f32>().sqrt();
+                assert!(
+                    (norm - errors[e]).abs() < 1e-3 * errors[e].max(1.0),
+                    "{norm} vs {}",
+                    errors[e]
+                );
+            }
+            if let Some(fe) = &rs.final_envs {
+                let k = fe.to_u32().unwrap().len();
+                ended += k;
+                let fo = rs.final_obs.as_ref().unwrap();
+                assert_eq!(fo.state.as_ref().unwrap().shape, vec![k as u64, 6]);
+                assert!(fo.rgb.is_none());
+            }
+            // The state alone drives a policy: its motion, divided by the limits and clipped.
+            s.chunks(6)
+                .flat_map(|m| {
+                    let lim = [
+                        1.5,
+                        1.5,
+                        1.5,
+                        3f32.to_radians(),
+                        3f32.to_radians(),
+                        3f32.to_radians(),
+                    ];
+                    (0..6)
+                        .map(move |i| (m[i] / lim[i]).clamp(-1.0, 1.0))
+                        .collect::<Vec<_>>()
+                })
+                .collect::<Vec<f32>>()
+        };
+        (ps, pi) = (
+            c.step(state.group, &action).unwrap(),
+            c.step(images.group, &action).unwrap(),
+        );
+    }
+    assert!(ended > 0, "episodes ended and restarted");
+    // A state group takes no depth encoding: it sends no images.
+    let r = c.create(&CreateGroup {
+        num_envs: 1,
+        observation: protocol::ObservationKind::State,
+        depth: Some(DepthEncoding::Uint16),
+        ..Default::default()
+    });
+    match r {
+        Err(ClientError::Server(e)) => {
+            assert_eq!(e.code, ErrorCode::BadRequest);
+            assert!(
+                e.message.contains("a state group sends no images"),
+                "{}",
+                e.message
+            );
+        }
+        other => panic!("expected bad_request, got {:?}", other.map(|g| g.group)),
+    }
 }

@@ -248,7 +248,7 @@ fn same_step_final_frames_and_scenes_describe_the_ended_episodes() {
         .unwrap();
     let r: StepReply<'_> = p.step_reply().unwrap();
     assert_eq!(
-        r.final_obs.as_ref().unwrap().rgb.shape,
+        r.final_obs.as_ref().unwrap().rgb.as_ref().unwrap().shape,
         vec![0, 8, 16, 3],
         "empty, with the frame size"
     );
@@ -261,7 +261,7 @@ fn same_step_final_frames_and_scenes_describe_the_ended_episodes() {
         let finals = rs.final_envs.as_ref().unwrap().to_u32().unwrap();
         let fo = rs.final_obs.as_ref().unwrap();
         assert_eq!(
-            fo.rgb.shape,
+            fo.rgb.as_ref().unwrap().shape,
             vec![finals.len() as u64, 8, 16, 3],
             "no stale frames"
         );

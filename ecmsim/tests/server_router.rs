@@ -47,7 +47,7 @@ fn clients_reach_two_servers_through_one_router() {
     let reply = ca.step(g, &[0.0; 18]).unwrap();
     let step = reply.step_reply().unwrap();
     assert_eq!(step.reward.shape, vec![3]);
-    assert_eq!(step.obs.rgb.shape, vec![3, 24, 32, 3]);
+    assert_eq!(step.obs.rgb.as_ref().unwrap().shape, vec![3, 24, 32, 3]);
 
     // The client's liveliness token also travels through the router: when the client goes, the
     // server frees its group.

@@ -162,6 +162,18 @@ pub enum DepthEncoding {
     None,
 }
 
+/// What a group observes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObservationKind {
+    /// RGB (and depth, as `depth` asks) frames.
+    #[default]
+    Images,
+    /// No images: the goal's pose relative to the camera, float32 `[n, 6]` (§3.3): a sanity mode
+    /// that separates a learning algorithm from vision.
+    State,
+}
+
 /// `create` request: a new env group.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 // `client_id` and `num_envs` are required (a request without them is `malformed`); the rest
@@ -179,9 +191,11 @@ pub struct CreateGroup {
     pub width: Option<u64>,
     /// Image height.
     pub height: Option<u64>,
-    /// Depth encoding.
+    /// Depth encoding (default float32; a state group takes none).
+    pub depth: Option<DepthEncoding>,
+    /// Images (default) or state.
     #[serde(default, deserialize_with = "nil_is_default")]
-    pub depth: DepthEncoding,
+    pub observation: ObservationKind,
     /// Steps before truncation (1..=1024).
     pub max_steps: Option<u64>,
     /// Success position threshold (mm).
@@ -222,6 +236,10 @@ pub struct GroupCreated {
     pub episode: EpisodeLimits,
     /// Autoreset mode.
     pub autoreset: Autoreset,
+    /// What the group observes. A server that predates the field leaves it out (images), which a
+    /// client that asked for state must refuse.
+    #[serde(default)]
+    pub observation: ObservationKind,
     /// Pinhole intrinsics of each of `scenes` at the group's image size: what a policy needs
     /// to turn depth into 3-D points. Empty from servers older than protocol 2's v2 benchmark.
     #[serde(default)]
@@ -273,15 +291,20 @@ pub struct Step<'a> {
     pub actions: Tensor<'a>,
 }
 
-/// Images of some envs.
+/// Observations of some envs: images, or (a state group) the goal relative to the camera.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Obs<'a> {
-    /// uint8 `[n, height, width, 3]`.
-    #[serde(borrow)]
-    pub rgb: Tensor<'a>,
+    /// uint8 `[n, height, width, 3]`; absent in a state group.
+    #[serde(borrow, default, skip_serializing_if = "Option::is_none")]
+    pub rgb: Option<Tensor<'a>>,
     /// float32 mm or uint16 `[n, height, width]` (0 = no point); absent when depth is off.
     #[serde(borrow)]
     pub depth: Option<Tensor<'a>>,
+    /// float32 `[n, 6]`, a state group's only observation: the goal's pose in the camera's frame
+    /// as the motion that reaches it, `tx ty tz` (mm) and the Euler angles `α β γ` (rad) of the
+    /// action's convention (DESIGN.md §2). Absent in an image group.
+    #[serde(borrow, default, skip_serializing_if = "Option::is_none")]
+    pub state: Option<Tensor<'a>>,
 }
 
 /// Per-env facts, one entry per env (struct of arrays).

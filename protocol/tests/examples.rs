@@ -95,6 +95,7 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                     success_deg: 5.0,
                 },
                 autoreset: Autoreset::NextStep,
+                observation: ObservationKind::Images,
                 env_offset: 0,
                 intrinsics: vec![CameraIntrinsics {
                     fx: 6.25,
@@ -125,8 +126,13 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
             "step-reply",
             encode(&StepReply {
                 obs: Obs {
-                    rgb: Tensor::from_bytes(DType::Uint8, &[1, 8, 8, 3], (0..192).collect::<Vec<u8>>()),
+                    rgb: Some(Tensor::from_bytes(
+                        DType::Uint8,
+                        &[1, 8, 8, 3],
+                        (0..192).collect::<Vec<u8>>(),
+                    )),
                     depth: Some(Tensor::from_f32(&[1, 8, 8], &example_depth())),
+                    state: None,
                 },
                 reward: Tensor::from_f32(&[1], &[0.125]),
                 terminated: Tensor::from_bool(&[false]),

@@ -239,7 +239,7 @@ fn measure(
                         split: Some("train".into()),
                         width: Some(args.width.into()),
                         height: Some(args.height.into()),
-                        depth,
+                        depth: Some(depth),
                         seed: k as u64,
                         ..Default::default()
                     })?;

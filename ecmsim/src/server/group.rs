@@ -5,8 +5,8 @@ use std::borrow::Cow;
 use std::time::Instant;
 
 use protocol::{
-    Autoreset, DEPTH_U16_SCALE_MM, DType, DepthEncoding, EnvInfo, ErrorCode, ErrorReply, Obs, StepReply,
-    Tensor, Timing,
+    Autoreset, DEPTH_U16_SCALE_MM, DType, DepthEncoding, EnvInfo, ErrorCode, ErrorReply, Obs,
+    ObservationKind, StepReply, Tensor, Timing,
 };
 
 use rayon::prelude::*;
@@ -15,10 +15,14 @@ use super::catalog::Catalog;
 use crate::episode::{
     EnvBatch, EnvReset, EpisodeConfig, EpisodeError, OutOfScene, StepInfo, eval_start_seed, mix,
 };
+use crate::pose::motion_of;
 use crate::render::RgbdBatch;
 
 /// Salt that separates an episode's scene draw from its start draw.
 const SCENE_SALT: u64 = 0x5CE7_E5A1_7000_0001;
+
+/// Numbers in a state group's observation of one env (`Obs::state`).
+pub const STATE_LEN: usize = 6;
 
 /// What a group was created with (validated by the `create` handler against the limits).
 #[derive(Debug, Clone)]
@@ -34,6 +38,9 @@ pub struct GroupSpec {
     pub width: u32,
     pub height: u32,
     pub depth: DepthEncoding,
+    /// Images, or state. A state group still draws each frame at its size, for the out-of-scene
+    /// rule: its episodes are those of an image group of that size, to the bit.
+    pub observation: ObservationKind,
     pub episode: EpisodeConfig,
     /// The seed at creation; a reset with a seed replaces the group's current one, not this.
     pub seed: u64,
@@ -60,6 +67,9 @@ pub struct Group {
     final_scenes: Vec<u32>,
     final_obs: RgbdBatch,
     final_u16: Vec<u16>,
+    /// A state group's observations (`STATE_LEN` per env), and those of `final_envs`.
+    state: Vec<f32>,
+    final_state: Vec<f32>,
     render_ms: f64,
 }
 
@@ -89,6 +99,8 @@ impl Group {
             final_scenes: Vec::new(),
             final_obs: RgbdBatch::default(),
             final_u16: Vec::new(),
+            state: Vec::new(),
+            final_state: Vec::new(),
             render_ms: 0.0,
             batch,
             spec,
@@ -261,6 +273,7 @@ impl Group {
     fn clear_final(&mut self) {
         self.final_envs.clear();
         self.final_scenes.clear();
+        self.final_state.clear();
         let (w, h) = (self.spec.width, self.spec.height);
         self.final_obs.reset(w, h, 0);
     }
@@ -273,12 +286,16 @@ impl Group {
         if ended.is_empty() {
             return Ok(());
         }
-        let obs = self.batch.observation();
-        self.final_obs.reset(obs.width, obs.height, ended.len());
-        let (px, rgb_px) = (obs.pixels(), obs.pixels() * 3);
-        for (k, &e) in ended.iter().enumerate() {
-            self.final_obs.rgb[k * rgb_px..(k + 1) * rgb_px].copy_from_slice(obs.rgb_frame(e));
-            self.final_obs.depth[k * px..(k + 1) * px].copy_from_slice(obs.depth_frame(e));
+        if self.spec.observation == ObservationKind::State {
+            self.final_state = ended.iter().flat_map(|&e| self.state_of(e)).collect();
+        } else {
+            let obs = self.batch.observation();
+            self.final_obs.reset(obs.width, obs.height, ended.len());
+            let (px, rgb_px) = (obs.pixels(), obs.pixels() * 3);
+            for (k, &e) in ended.iter().enumerate() {
+                self.final_obs.rgb[k * rgb_px..(k + 1) * rgb_px].copy_from_slice(obs.rgb_frame(e));
+                self.final_obs.depth[k * px..(k + 1) * px].copy_from_slice(obs.depth_frame(e));
+            }
         }
         let scenes: Vec<u32> = ended.iter().map(|&e| self.batch.envs()[e].task as u32).collect();
         let resets: Vec<_> = ended.iter().map(|&e| self.next_episode(e, None)).collect();
@@ -304,13 +321,33 @@ impl Group {
             .collect()
     }
 
+    /// Env `env`'s state observation: the motion from its camera to its goal (mm, rad).
+    fn state_of(&self, env: usize) -> [f32; STATE_LEN] {
+        let e = &self.batch.envs()[env];
+        let goal = self.batch.tasks()[e.task].goal();
+        motion_of(&(e.pose.inverse() * goal)).map(|v| v as f32)
+    }
+
     /// The reply to the last reset or step, borrowing the group's buffers.
     pub fn reply(&mut self, total_ms: f64) -> StepReply<'_> {
         let enc = self.spec.depth;
-        let obs = encode_obs(self.batch.observation(), enc, &mut self.depth_u16);
+        let n = self.len();
+        let state_mode = self.spec.observation == ObservationKind::State;
+        if state_mode {
+            self.state = (0..n).flat_map(|e| self.state_of(e)).collect();
+        }
+        let state_obs = |values: &[f32]| Obs {
+            rgb: None,
+            depth: None,
+            state: Some(Tensor::from_f32(&[values.len() / STATE_LEN, STATE_LEN], values)),
+        };
+        let obs = if state_mode {
+            state_obs(&self.state)
+        } else {
+            encode_obs(self.batch.observation(), enc, &mut self.depth_u16)
+        };
         let infos = &self.infos;
         let per = |f: &dyn Fn(&StepInfo) -> f32| infos.iter().map(f).collect::<Vec<f32>>();
-        let n = infos.len();
         let bools =
             |f: &dyn Fn(&StepInfo) -> bool| Tensor::from_bool(&infos.iter().map(f).collect::<Vec<_>>());
         let reset = &self.reset;
@@ -353,7 +390,11 @@ impl Group {
             let k = self.final_envs.len();
             (
                 Some(Tensor::from_u32(&[k], &self.final_envs)),
-                Some(encode_obs(&self.final_obs, enc, &mut self.final_u16)),
+                Some(if state_mode {
+                    state_obs(&self.final_state)
+                } else {
+                    encode_obs(&self.final_obs, enc, &mut self.final_u16)
+                }),
             )
         } else {
             (None, None)
@@ -412,7 +453,11 @@ pub fn encode_obs<'a>(batch: &'a RgbdBatch, enc: DepthEncoding, u16_buf: &'a mut
             Some(Tensor::from_bytes(DType::Uint16, &[n, h, w], le_bytes(u16_buf)))
         }
     };
-    Obs { rgb, depth }
+    Obs {
+        rgb: Some(rgb),
+        depth,
+        state: None,
+    }
 }
 
 // Tensors borrow the render buffers as they are, which is the wire's byte order only on

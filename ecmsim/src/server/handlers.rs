@@ -5,14 +5,14 @@ use std::time::Instant;
 use protocol::{
     ActionSpec, Autoreset, CameraIntrinsics, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DType,
     DemoRecord, DemosReply, DemosRequest, DepthEncoding, Envelope, EpisodeLimits, ErrorCode, ErrorReply,
-    ExpertReply, ExpertRequest, GroupCreated, Info, Limits, Load, ObservationSpec, PROTOCOL_VERSION, Pong,
-    Reset, SceneInfo, Step, Tensor, keys,
+    ExpertReply, ExpertRequest, GroupCreated, Info, Limits, Load, ObservationKind, ObservationSpec,
+    PROTOCOL_VERSION, Pong, Reset, SceneInfo, Step, Tensor, keys,
 };
 use serde::{Deserialize, Serialize};
 
 use super::Server;
 use super::deadline::Deadline;
-use super::group::{GroupSpec, bad, encode_obs, episode_error};
+use super::group::{GroupSpec, STATE_LEN, bad, encode_obs, episode_error};
 use crate::augment::{demonstrations, path_seed};
 use crate::episode::EpisodeConfig;
 use crate::pose::pose_to_tum;
@@ -250,6 +250,16 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
         .catalog
         .select(req.scenes.as_deref(), req.split.as_deref())?;
     let (width, height) = image_size(server, req.width, req.height)?;
+    let depth = match (req.observation, req.depth) {
+        (ObservationKind::State, Some(d)) if d != DepthEncoding::None => {
+            return Err(bad(format!(
+                "depth = {}: a state group sends no images; leave depth out, or create an image group",
+                serde_json::to_string(&d).unwrap_or_default()
+            )));
+        }
+        (ObservationKind::State, _) => DepthEncoding::None,
+        (ObservationKind::Images, d) => d.unwrap_or_default(),
+    };
     // A step reply holds every env's frame (and, same-step, up to as many final frames): sized
     // here, so that no reset or step of the group can outgrow the budget.
     let frames = req.num_envs
@@ -258,10 +268,14 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
         } else {
             1
         };
+    let per_frame = match req.observation {
+        ObservationKind::Images => frame_bytes(width, height, depth),
+        ObservationKind::State => STATE_LEN as u64 * DType::Float32.size() as u64,
+    };
     check_reply_size(
         server,
         "a step reply of this group",
-        frames * frame_bytes(width, height, req.depth) + req.num_envs * INFO_BYTES_PER_ENV,
+        frames * per_frame + req.num_envs * INFO_BYTES_PER_ENV,
     )?;
     let mut episode = EpisodeConfig::default();
     if let Some(m) = req.max_steps {
@@ -281,7 +295,8 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
         num_envs: req.num_envs as usize,
         width,
         height,
-        depth: req.depth,
+        depth,
+        observation: req.observation,
         episode,
         seed: req.seed,
         autoreset: req.autoreset,
@@ -317,6 +332,7 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
         depth_u16_scale_mm: DEPTH_U16_SCALE_MM,
         episode: limits_of(&spec.episode),
         autoreset: spec.autoreset,
+        observation: spec.observation,
         env_offset: spec.env_offset,
         intrinsics: spec
             .scenes
