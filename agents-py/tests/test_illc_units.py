@@ -275,6 +275,11 @@ def test_across_runs_is_the_spread_of_run_means(tmp_path, capsys):
         main(["summarize", f"X={tmp_path / 'missing'}"])
     with pytest.raises(SystemExit, match="expected NAME=EVAL"):
         main(["summarize", "no-name"])
+    # A state group's evaluation (PROTOCOL.md §3.7) never joins a table of image results.
+    (tmp_path / "state").mkdir()
+    (tmp_path / "state" / "eval.json").write_text(json.dumps({**runs[0], "observation": "state"}))
+    with pytest.raises(SystemExit, match="mix state and image"):
+        main(["summarize", f"X={tmp_path / 'r0'}", f"S={tmp_path / 'state'}"])
 
 
 def test_reward_scale_stays_finite_when_d_is_constant():

@@ -132,7 +132,7 @@ class StepResult:
     """A ``reset``/``step`` reply as numpy arrays (views of the received payload, read-only).
 
     Attributes:
-        rgb: uint8 ``[N, H, W, 3]``.
+        rgb: uint8 ``[N, H, W, 3]`` (None in a state group).
         depth: float32 mm or uint16 ``[N, H, W]`` (0 = no point), or None when depth is off.
         reward: float32 ``[N]``.
         terminated: bool ``[N]``.
@@ -143,9 +143,12 @@ class StepResult:
         final_rgb: Their last RGB frames.
         final_depth: Their last depth frames.
         timing: Server-side ``{render_ms, total_ms}``.
+        state: A state group's observation, float32 ``[N, 6]``: the motion from each camera to its
+            goal (mm, rad; PROTOCOL.md §3.7); None in an image group.
+        final_state: The ended envs' last states (same-step autoreset, state groups).
     """
 
-    rgb: np.ndarray
+    rgb: np.ndarray | None
     depth: np.ndarray | None
     reward: np.ndarray
     terminated: np.ndarray
@@ -155,6 +158,8 @@ class StepResult:
     final_rgb: np.ndarray | None = None
     final_depth: np.ndarray | None = None
     timing: dict[str, float] = field(default_factory=dict)
+    state: np.ndarray | None = None
+    final_state: np.ndarray | None = None
 
     @classmethod
     def from_message(cls, m: dict) -> "StepResult":
@@ -168,17 +173,22 @@ class StepResult:
     def _from_message(cls, m: dict) -> "StepResult":
         obs = m["obs"]
         final = m.get("final_obs")
+        arr = lambda d, k: wire.to_array(d[k]) if d and d.get(k) is not None else None  # noqa: E731
+        if obs.get("rgb") is None and obs.get("state") is None:
+            raise KeyError("obs has neither rgb nor state")
         return cls(
-            rgb=wire.to_array(obs["rgb"]),
+            rgb=arr(obs, "rgb"),
             depth=wire.to_array(obs["depth"]) if obs.get("depth") is not None else None,
             reward=wire.to_array(m["reward"]),
             terminated=wire.to_array(m["terminated"]),
             truncated=wire.to_array(m["truncated"]),
             info={k: wire.to_array(v) for k, v in m["info"].items()},
             final_envs=wire.to_array(m["final_envs"]) if m.get("final_envs") is not None else None,
-            final_rgb=wire.to_array(final["rgb"]) if final else None,
+            final_rgb=arr(final, "rgb"),
             final_depth=wire.to_array(final["depth"]) if final and final.get("depth") is not None else None,
             timing=dict(m.get("timing") or {}),
+            state=arr(obs, "state"),
+            final_state=arr(final, "state"),
         )
 
 
@@ -271,10 +281,18 @@ class Client:
 
     def create_group(self, num_envs: int, **options: Any) -> "Group":
         """Creates an env group (options as in PROTOCOL.md ``create``: split, scenes, width,
-        height, depth, max_steps, success_mm, success_deg, seed, autoreset, env_offset)."""
+        height, depth, observation, max_steps, success_mm, success_deg, seed, autoreset,
+        env_offset)."""
         message = {"client_id": self.id, "num_envs": int(num_envs)}
         message.update({k: v for k, v in options.items() if v is not None})
-        return Group(self, self.call("create", message))
+        group = Group(self, self.call("create", message))
+        wanted = options.get("observation") or "images"
+        if group.observation != wanted:
+            group.close()
+            raise ECMSimError(
+                f"asked for a {wanted} group, the server made an {group.observation} one: it predates state groups"
+            )
+        return group
 
     def env_group(
         self,
@@ -370,6 +388,7 @@ class Group:
         depth_scale_mm: mm per unit of uint16 depth.
         autoreset: ``"next_step"``, ``"same_step"`` or ``"disabled"``.
         episode: ``{max_steps, success_mm, success_deg}``.
+        observation: ``"images"`` or ``"state"`` (PROTOCOL.md §3.7).
     """
 
     def __init__(self, client: Client, created: dict):
@@ -383,6 +402,8 @@ class Group:
         self.depth_scale_mm = float(created["depth_u16_scale_mm"])
         self.autoreset = created["autoreset"]
         self.episode = dict(created["episode"])
+        # A server older than state groups leaves the field out: its groups observe images.
+        self.observation = created.get("observation", "images")
         #: ``{fx, fy, cx, cy}`` (px, at the group's image size) per scene of ``scenes``.
         self.intrinsics = [dict(k) for k in created.get("intrinsics", [])]
         #: Env ``i`` is seeded as env ``env_offset + i`` (-1: a server older than the field).

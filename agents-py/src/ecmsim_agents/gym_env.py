@@ -8,6 +8,11 @@ over ``0..depth_max_mm`` (an image to Stable-Baselines3's CNNs). Arrays are read
 received reply (uint8 depth excepted); copy to modify.
 Actions are ``Box(-1, 1, (6,))``: camera translation and rotation in the current camera frame,
 scaled to 1.5 mm and 3° (PROTOCOL.md §3.1).
+
+With ``observation="state"`` the envs observe no images: the Dict holds ``state``, float32 ``(6,)``,
+the motion from the camera to the goal (mm, rad; PROTOCOL.md §3.7). The episodes are those of an
+image env of the same size and seed. A sanity mode for learning algorithms, which no image result
+may mix with.
 """
 
 from __future__ import annotations
@@ -101,8 +106,29 @@ class DepthCodec:
         return depth[..., None]
 
 
-def observation_space(width: int, height: int, depth: bool | str | DepthCodec) -> spaces.Dict:
+#: What an env can observe: images (the default) or the state of PROTOCOL.md §3.7.
+OBSERVATIONS = ("images", "state")
+
+#: A state env's observation: the motion to the goal, translation (mm) and Euler angles (rad).
+STATE_SPACE = spaces.Box(-np.inf, np.inf, (6,), np.float32)
+
+
+def _check_observation(observation: str, depth: bool | str, render_mode: str | None) -> None:
+    if observation not in OBSERVATIONS:
+        raise ValueError(f"observation must be one of {OBSERVATIONS}, not {observation!r}")
+    if observation == "state":
+        if depth not in (True, False, "none"):
+            raise ValueError(f"depth={depth!r}: a state env observes no images; leave depth out")
+        if render_mode is not None:
+            raise ValueError("a state env has no images to render: render_mode must be None")
+
+
+def observation_space(
+    width: int, height: int, depth: bool | str | DepthCodec, observation: str = "images"
+) -> spaces.Dict:
     """The single-env observation space (``depth``: a :class:`DepthCodec` or its ``depth`` argument)."""
+    if observation == "state":
+        return spaces.Dict({"state": STATE_SPACE})
     codec = depth if isinstance(depth, DepthCodec) else DepthCodec(depth)
     parts: dict[str, spaces.Space] = {"rgb": spaces.Box(0, 255, (height, width, 3), np.uint8)}
     if codec.on:
@@ -120,6 +146,8 @@ ACTION_SPACE = spaces.Box(-1.0, 1.0, (6,), np.float32)
 
 
 def _obs(r: StepResult, group: Group, codec: DepthCodec) -> dict[str, np.ndarray]:
+    if r.state is not None:
+        return {"state": r.state}
     out = {"rgb": r.rgb}
     depth = codec.convert(r.depth, group.depth_scale_mm)
     if depth is not None:
@@ -128,11 +156,13 @@ def _obs(r: StepResult, group: Group, codec: DepthCodec) -> dict[str, np.ndarray
 
 
 def _create(client: Client, num_envs: int, split, scenes, width, height, codec: DepthCodec, max_steps, autoreset,
-            seed: int = 0) -> Group:  # fmt: skip
+            seed: int = 0, observation: str = "images") -> Group:  # fmt: skip
     """The group behind an env: named scenes, else a split; depth as ``codec`` asks the server."""
+    state = observation == "state"
     return client.create_group(
         num_envs, split=None if scenes else split, scenes=list(scenes) if scenes else None, width=width,
-        height=height, depth=codec.request, max_steps=max_steps, seed=seed, autoreset=autoreset,
+        height=height, depth="none" if state else codec.request, max_steps=max_steps, seed=seed,
+        autoreset=autoreset, observation="state" if state else None,
     )  # fmt: skip
 
 
@@ -159,6 +189,7 @@ class ECMSimEnv(gym.Env):
         client: An existing :class:`Client` to share (else one is opened and owned).
         config_file: Zenoh JSON5 config for an owned client.
         depth_max_mm: With ``depth="uint8"``: the depth shown as 255 (farther points too).
+        observation: ``"images"`` or ``"state"`` (the goal relative to the camera, no images).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -176,11 +207,15 @@ class ECMSimEnv(gym.Env):
         client: Client | None = None,
         config_file: str | None = None,
         depth_max_mm: float = DEPTH_UINT8_MAX_MM,
+        observation: str = "images",
     ):
+        _check_observation(observation, depth, render_mode)
         self._depth = DepthCodec(depth, depth_max_mm)
         self.client, self._owns_client = _connect(client, endpoint, config_file)
-        self.group = _create(self.client, 1, split, scenes, width, height, self._depth, max_steps, "disabled")
-        self.observation_space = observation_space(width, height, self._depth)
+        self.group = _create(
+            self.client, 1, split, scenes, width, height, self._depth, max_steps, "disabled", 0, observation
+        )
+        self.observation_space = observation_space(width, height, self._depth, observation)
         self.action_space = ACTION_SPACE
         self.render_mode = render_mode
         self._last: StepResult | None = None
@@ -212,7 +247,7 @@ class ECMSimEnv(gym.Env):
 
     def render(self):
         """The current RGB frame (``rgb_array``)."""
-        if self._last is None:
+        if self._last is None or self._last.rgb is None:
             return None
         return np.array(self._last.rgb[0])
 
@@ -260,6 +295,7 @@ class ECMSimVectorEnv(VectorEnv):
             (a restart, a router restart) before :class:`~ecmsim_agents.client.NoServerError`;
             the default is ``illc train --grace``'s. The wait is logged as a warning.
         depth_max_mm: With ``depth="uint8"``: the depth shown as 255.
+        observation: ``"images"`` or ``"state"`` (one server's group; not with ``pool``).
     """
 
     def __init__(
@@ -280,9 +316,13 @@ class ECMSimVectorEnv(VectorEnv):
         pool: bool = False,
         grace_s: float = POOL_GRACE_S,
         depth_max_mm: float = DEPTH_UINT8_MAX_MM,
+        observation: str = "images",
     ):
         mode = AutoresetMode(autoreset_mode)
+        _check_observation(observation, depth, render_mode)
         self._depth = DepthCodec(depth, depth_max_mm)
+        if pool and observation == "state":
+            raise ValueError("a pool spreads image groups; a state env is one server's group (pool=False)")
         if pool:
             if scenes or client:
                 raise ValueError("a pool draws from a split over its own sessions: no scenes, no client")
@@ -297,12 +337,13 @@ class ECMSimVectorEnv(VectorEnv):
         else:
             self.client, self._owns_client = _connect(client, endpoint, config_file)
             self.group = _create(
-                self.client, num_envs, split, scenes, width, height, self._depth, max_steps, _AUTORESET[mode], seed
-            )
+                self.client, num_envs, split, scenes, width, height, self._depth, max_steps, _AUTORESET[mode], seed,
+                observation,
+            )  # fmt: skip
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": mode, "render_modes": ["rgb_array"]}
         self.render_mode = render_mode
-        self.single_observation_space = observation_space(width, height, self._depth)
+        self.single_observation_space = observation_space(width, height, self._depth, observation)
         self.single_action_space = ACTION_SPACE
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -340,6 +381,9 @@ class ECMSimVectorEnv(VectorEnv):
             final_obs = np.empty(self.num_envs, dtype=object)
             final_depth = self._depth.convert(r.final_depth, self.group.depth_scale_mm)
             for k, e in enumerate(r.final_envs):
+                if r.final_state is not None:
+                    final_obs[e] = {"state": r.final_state[k]}
+                    continue
                 o = {"rgb": r.final_rgb[k]}
                 if final_depth is not None:
                     o["depth"] = final_depth[k]
@@ -354,7 +398,7 @@ class ECMSimVectorEnv(VectorEnv):
 
     def render(self):
         """The RGB frames of all envs (``(N, H, W, 3)``)."""
-        return None if self._last is None else np.array(self._last.rgb)
+        return None if self._last is None or self._last.rgb is None else np.array(self._last.rgb)
 
     def close_extras(self, **kwargs):
         """Closes the group (and the client if this env opened it)."""

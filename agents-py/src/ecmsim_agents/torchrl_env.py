@@ -6,6 +6,9 @@ per-env facts ``success``, ``position_error_mm``, ``rotation_error_deg`` (``[N, 
 ``episode_steps`` (int64 ``[N, 1]``). Action: float32 ``[N, 6]`` in [-1, 1]. The server's autoreset
 is disabled: TorchRL resets finished envs itself through ``"_reset"`` (partial resets), which
 become one masked ``reset`` call.
+
+With ``observation="state"`` there are no ``rgb`` and ``depth``: ``state`` float32 ``[N, 6]`` is the
+motion from each camera to its goal (mm, rad; PROTOCOL.md §3.7).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .client import Client, StepResult
-from .gym_env import DEPTH_UINT8_MAX_MM, DepthCodec, _create
+from .gym_env import DEPTH_UINT8_MAX_MM, DepthCodec, _check_observation, _create
 
 # torch's uint16 has no comparisons (which specs need): uint16 depth arrives as int32, the same units.
 _TORCH_DTYPES = {"float32": torch.float32, "uint16": torch.int32, "uint8": torch.uint8}
@@ -46,6 +49,7 @@ class ECMSimTorchEnv(EnvBase):
             ``num_envs`` envs with autoreset ``disabled`` and depth as ``depth`` asks the
             server (``DepthCodec(depth).request``), and the env closes it.
         depth_max_mm: With ``depth="uint8"``: the depth shown as 255.
+        observation: ``"images"`` or ``"state"`` (no images: the goal relative to the camera).
     """
 
     def __init__(
@@ -64,12 +68,17 @@ class ECMSimTorchEnv(EnvBase):
         device: str | torch.device = "cpu",
         group=None,
         depth_max_mm: float = DEPTH_UINT8_MAX_MM,
+        observation: str = "images",
     ):
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
-        self._depth = DepthCodec(depth, depth_max_mm)
+        _check_observation(observation, depth, None)
+        self._state = observation == "state"
+        self._depth = DepthCodec(False if self._state else depth, depth_max_mm)
         if group is not None:
             if group.num_envs != num_envs or group.autoreset != "disabled":
                 raise ValueError("the group must have num_envs envs with autoreset 'disabled'")
+            if getattr(group, "observation", "images") != observation:
+                raise ValueError(f"observation {observation!r} needs a group that observes {observation!r}")
             if group.depth != self._depth.request:
                 raise ValueError(f"depth {self._depth.mode!r} needs a group with depth {self._depth.request!r}")
             self._owns_client, self.client, self.group = False, None, group
@@ -77,12 +86,17 @@ class ECMSimTorchEnv(EnvBase):
             self._owns_client = client is None
             self.client = client if client is not None else Client(endpoint, config_file=config_file)
             self.group = _create(
-                self.client, num_envs, split, scenes, width, height, self._depth, max_steps, "disabled", seed
-            )
+                self.client, num_envs, split, scenes, width, height, self._depth, max_steps, "disabled", seed,
+                observation,
+            )  # fmt: skip
         self._pending_seed: int | None = None
         n = (num_envs,)
+        if self._state:
+            seen = {"state": Unbounded(shape=n + (6,), dtype=torch.float32, device=device)}
+        else:
+            seen = {"rgb": Bounded(0, 255, shape=n + (height, width, 3), dtype=torch.uint8, device=device)}
         obs = {
-            "rgb": Bounded(0, 255, shape=n + (height, width, 3), dtype=torch.uint8, device=device),
+            **seen,
             "success": Categorical(2, shape=n + (1,), dtype=torch.bool, device=device),
             "position_error_mm": Unbounded(shape=n + (1,), dtype=torch.float32, device=device),
             "rotation_error_deg": Unbounded(shape=n + (1,), dtype=torch.float32, device=device),
@@ -104,8 +118,9 @@ class ECMSimTorchEnv(EnvBase):
         def col(a: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
             return torch.as_tensor(np.array(a), device=dev).to(dtype).reshape(-1, 1)
 
+        seen = r.state if self._state else r.rgb
         out = {
-            "rgb": torch.as_tensor(np.array(r.rgb), device=dev),
+            ("state" if self._state else "rgb"): torch.as_tensor(np.array(seen), device=dev),
             "success": col(r.info["success"], torch.bool),
             "position_error_mm": col(r.info["position_error_mm"], torch.float32),
             "rotation_error_deg": col(r.info["rotation_error_deg"], torch.float32),

@@ -163,6 +163,8 @@ def evaluate(
     scene_metrics = {s: metrics(eps) for s, eps in per_scene.items()}
     out = {
         "split": split,
+        # What the policy saw: a state group's result (PROTOCOL.md §3.7) never joins an image table.
+        "observation": group.observation,
         "episodes_per_scene": episodes,
         "per_scene": {s: m.as_dict() for s, m in scene_metrics.items()},
         # Episode k of each scene, in order: (success, steps), comparable with `ecmsim expert --json`.

@@ -49,6 +49,11 @@ def summarize_runs(rows: list[str], compare: list[str] | None = None) -> str:
                 raise SystemExit(f"{row!r}: cannot read {file}: {e}") from e
         lines.append(runs_row(name, results))
         by_name[name] = results
+    # Results of state groups and of image groups measure different things: one table is one kind.
+    seen = {r.get("observation", "images") for results in by_name.values() for r in results}
+    if len(seen) > 1:
+        kinds = {n: sorted({r.get("observation", "images") for r in rs}) for n, rs in by_name.items()}
+        raise SystemExit(f"the rows mix state and image evaluations ({kinds}): one table is one kind")
     if compare:
         from ..stats import paired_difference, probability_of_improvement
 
