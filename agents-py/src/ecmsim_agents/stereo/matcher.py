@@ -5,8 +5,9 @@ field's classic pipelines; the paper's HSM network needs a GPU and weights we ca
 disparity is kept only where it can be trusted, so that reconstruction skips, rather than fuses,
 what a matcher gets wrong:
 
-- **left-right check** (``disp12MaxDiff``): the right image's own disparity must agree within
-  ``lr_max_diff`` px, which removes occluded pixels and most mismatches;
+- **left-right check**: the right image's own disparity, matched on the mirrored pair, must point
+  back within ``lr_max_diff`` px, which removes occluded pixels and most mismatches (OpenCV's
+  built-in ``disp12MaxDiff`` check as well);
 - **uniqueness**: the best match must beat the second best by ``uniqueness_ratio`` %;
 - **speckles**: connected blobs of fewer than ``speckle_window`` px that differ from their
   surroundings are dropped;
@@ -17,6 +18,10 @@ what a matcher gets wrong:
 - **occlusion edges**: a matcher's window straddling an instrument's edge gives the tissue beside
   it the instrument's disparity ("foreground fattening"). A pixel more than ``edge_jump_px`` above
   the smallest disparity within ``edge_px`` of it is on the near side of a depth edge, and dropped.
+
+Both images are padded on the left by the disparity range before matching: OpenCV leaves a band
+that wide unmatched at the left border (21 % of a 320-px image), where every point the right
+camera also sees can be matched. The left-right check rejects the rest of the band.
 
 SGBM's sub-pixel disparity (a parabola through three costs) is biased towards whole pixels, and
 the bias is the same over a patch: depth errors that ICP cannot average away. One Gauss-Newton
@@ -49,7 +54,7 @@ class MatcherConfig:
     speckle_range: int = 2
     min_texture: float = 2.0
     saturation: int = 250
-    edge_px: int = 4
+    edge_px: int = 2
     edge_jump_px: float = 1.0
     refine_iterations: int = 1
     refine_window: int = 7
@@ -96,7 +101,7 @@ class StereoMatcher:
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """Disparity (px, float32) of each left pixel; NaN where it is not trusted."""
         cfg = self.config
-        raw = self._sgbm.compute(left, right)
+        raw = self._padded_match(left, right)
         d = raw.astype(np.float32) / 16.0
         bad = raw < self.min_disparity * 16
         grey = _grey(left)
@@ -109,6 +114,18 @@ class StereoMatcher:
         d[bad] = np.nan
         if cfg.refine_iterations > 0:
             d = self._refine(grey, right, d)
+        # The left-right check, in full: the right image's own disparity at the matched pixel
+        # must point back. It is what rejects the padded band's pixels whose point the right
+        # camera does not see, and whose best match is therefore wrong.
+        rd = self._right_disparity(left, right)
+        h, w = d.shape
+        xs, ys = np.meshgrid(np.arange(w), np.arange(h))
+        xr = np.rint(xs - np.nan_to_num(d, nan=1e6)).astype(np.int64)
+        inside = (xr >= 0) & (xr < w)
+        back = np.full(d.shape, np.nan, np.float32)
+        back[inside] = rd[ys[inside], xr[inside]]
+        d[~(np.abs(back - d) <= cfg.lr_max_diff)] = np.nan
+        d[xs - d < cfg.block_size] = np.nan  # matched into the padding
         if cfg.edge_px > 0:
             far = np.where(np.isfinite(d), d, np.float32(np.inf))
             nearest_far = cv2.erode(far, np.ones((2 * cfg.edge_px + 1,) * 2, np.uint8))
@@ -136,6 +153,20 @@ class StereoMatcher:
             step = np.where(den > 1e-3, -num / np.maximum(den, 1e-3), 0)
             cur = cur + np.clip(step, -0.5, 0.5).astype(np.float32)
         return np.where(ok & (np.abs(cur - np.nan_to_num(d)) <= 1.0), cur, np.nan).astype(np.float32)
+
+    def _padded_match(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """SGBM's fixed-point disparity of ``left`` against ``right``, both padded on the left by
+        the disparity range (OpenCV leaves that band unmatched otherwise), then cropped."""
+        p = self.min_disparity + self.num_disparities
+        wide = [cv2.copyMakeBorder(im, 0, 0, p, 0, cv2.BORDER_CONSTANT, value=0) for im in (left, right)]
+        return np.ascontiguousarray(self._sgbm.compute(wide[0], wide[1])[:, p:])
+
+    def _right_disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """The right image's disparity (px; NaN where none), matched on the mirrored pair."""
+        raw = cv2.flip(self._padded_match(cv2.flip(right, 1), cv2.flip(left, 1)), 1)
+        d = raw.astype(np.float32) / 16.0
+        d[raw < self.min_disparity * 16] = np.nan
+        return d
 
     def depth_mm(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """Depth (mm, float32) of each left pixel within the matching range; 0 = no measurement."""
