@@ -14,8 +14,8 @@ from evo.core import metrics
 from evo.tools import file_interface
 
 from ecmsim_agents.server import find_ecmsim
-from ecmsim_agents.stereo import MatcherConfig, StereoCalibration, StereoClip, StereoError, StereoMatcher
-from ecmsim_agents.stereo.cli import main as stereo_main
+from ecmsim_stereo import MatcherConfig, StereoCalibration, StereoClip, StereoError, StereoMatcher
+from ecmsim_stereo.cli import main as stereo_main
 
 
 def ecmsim(*args, check=True):
