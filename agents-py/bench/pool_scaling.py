@@ -1,12 +1,17 @@
-"""Scale-out on one machine: env-steps/s of one trainer over a pool of 1 or 2 servers, each server
-pinned to its own core with ``taskset``, behind an ``ecmsim router``; and the router's cost
+"""Scale-out on one machine: env-steps/s of one trainer over a pool of 1, 2, … servers, each server
+pinned to a core of its own with ``taskset``, behind an ``ecmsim router``; and the router's cost
 against a direct connection to one server.
 
-    python agents-py/bench/pool_scaling.py --scenes out/benchmark [--envs 32] [--steps 200]
+    python agents-py/bench/pool_scaling.py --scenes out/benchmark [--servers 1,2] [--envs 32] [--steps 200]
+    python agents-py/bench/pool_scaling.py --scenes S --servers 1,2,4,8 --envs-per-server 32   # 16 cores
 
-Each configuration steps random actions (no policy: the trainer's side is only the protocol)
-for ``--steps`` steps after ``--warmup``; the medians of ``--repeats`` runs are printed, with the
-ratio of 2 servers to 1, measured in the same run. Needs ``taskset`` and at least 2 cores.
+Server k runs on core k. With cores to spare, the router gets the next core and the trainer (this
+process) the rest, so that neither takes a server's. ``--envs`` is the pool's size whatever the
+number of servers (strong scaling); ``--envs-per-server`` grows it with them (weak scaling: each
+server keeps its batch). Each configuration steps random actions (no policy: the trainer's side
+is only the protocol) for ``--steps`` steps after ``--warmup``; the medians of ``--repeats`` runs
+are printed, with each count's ratio to one server, measured in the same run. Needs ``taskset``
+and a core per server.
 """
 
 from __future__ import annotations
@@ -59,7 +64,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", type=Path, required=True)
     ap.add_argument("--split", default="train")
-    ap.add_argument("--envs", type=int, default=32)
+    ap.add_argument("--servers", default="1,2", help="comma-separated server counts, ascending")
+    ap.add_argument("--envs", type=int, default=32, help="the pool's envs, whatever the number of servers")
+    ap.add_argument("--envs-per-server", type=int, help="instead of --envs: this many envs per server")
     ap.add_argument("--width", type=int, default=80)
     ap.add_argument("--height", type=int, default=64)
     ap.add_argument("--steps", type=int, default=200)
@@ -67,54 +74,74 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    counts = sorted({int(c) for c in args.servers.split(",")})
     cores = sorted(os.sched_getaffinity(0))
-    if len(cores) < 2:
-        raise SystemExit("needs at least 2 cores")
+    most = counts[-1]
+    if counts[0] < 1 or len(cores) < max(2, most):
+        raise SystemExit(f"{most} servers need {max(2, most)} cores (a core each); this process has {len(cores)}")
+    spare = cores[most:]
+    router_core = spare[0] if spare else None
+    if len(spare) > 1:
+        os.sched_setaffinity(0, spare[1:])  # the trainer off the servers' and the router's cores
     exe = str(find_ecmsim())
     router = f"tcp/127.0.0.1:{free_port()}"
-    procs = [start([exe, "router", "--listen", router], None)]
+    procs = [start([exe, "router", "--listen", router], router_core)]
     opts = dict(width=args.width, height=args.height, depth="float32", seed=1)
-    results: dict[str, list[float]] = {"1 server": [], "2 servers": [], "direct": [], "via router": []}
+    results: dict[str, list[float]] = {f"{n} server{'s' if n > 1 else ''}": [] for n in counts}
+    results.update({"direct": [], "via router": []})
+    direct = f"tcp/127.0.0.1:{free_port()}"
     try:
-        direct = [f"tcp/127.0.0.1:{free_port()}" for _ in range(2)]
-        for k in range(2):
-            serve = [exe, "serve", "--scenes", str(args.scenes), "--listen", direct[k], "--connect", router]
-            procs.append(start([*serve, "--namespace", f"s{k}", "--renderer", "cpu"], cores[k]))
-        wait_servers(router, 2)
-        for _ in range(args.repeats):
-            # One server: a pool restricted to s0 is a plain group on it, through the router.
-            with Client(router, namespace="s0") as c, c.create_group(args.envs, split=args.split, **opts) as g:
-                results["1 server"].append(steps_per_s(g, args.envs, args.steps, args.warmup))
-            with GroupPool(router, args.envs, split=args.split, **opts) as pool:
-                assert len(pool.groups) == 2, pool.sizes
-                results["2 servers"].append(steps_per_s(pool, args.envs, args.steps, args.warmup))
-            with Client(direct[0], namespace="s0") as c, c.create_group(args.envs, split=args.split, **opts) as g:
-                results["direct"].append(steps_per_s(g, args.envs, args.steps, args.warmup))
-            with Client(router, namespace="s0") as c, c.create_group(args.envs, split=args.split, **opts) as g:
-                results["via router"].append(steps_per_s(g, args.envs, args.steps, args.warmup))
+        started = 0
+        for n in counts:
+            # The servers of this count join the router: server k on core k (s0 also listens directly).
+            for k in range(started, n):
+                serve = [exe, "serve", "--scenes", str(args.scenes), "--connect", router, "--namespace", f"s{k}"]
+                serve += ["--listen", direct if k == 0 else f"tcp/127.0.0.1:{free_port()}", "--renderer", "cpu"]
+                procs.append(start(serve, cores[k]))
+            started = n
+            wait_servers(router, n)
+            envs = n * args.envs_per_server if args.envs_per_server else args.envs
+            for _ in range(args.repeats):
+                with GroupPool(router, envs, split=args.split, **opts) as pool:
+                    assert len(pool.groups) == n, pool.sizes
+                    results[f"{n} server{'s' if n > 1 else ''}"].append(
+                        steps_per_s(pool, envs, args.steps, args.warmup)
+                    )
+            if n == counts[0]:
+                # The router's cost, on s0 alone, while only the first count's servers run.
+                for _ in range(args.repeats):
+                    with Client(direct, namespace="s0") as c, c.create_group(args.envs, split=args.split, **opts) as g:
+                        results["direct"].append(steps_per_s(g, args.envs, args.steps, args.warmup))
+                    with Client(router, namespace="s0") as c, c.create_group(args.envs, split=args.split, **opts) as g:
+                        results["via router"].append(steps_per_s(g, args.envs, args.steps, args.warmup))
     finally:
         for p in procs:
             p.terminate()
         for p in procs:
             p.wait(10)
     med = {k: statistics.median(v) for k, v in results.items()}
+    one = med[f"{counts[0]} server{'s' if counts[0] > 1 else ''}"]
     summary = {
         "envs": args.envs,
+        "envs_per_server": args.envs_per_server,
         "size": f"{args.width}x{args.height}",
+        "cores": len(cores),
         "env_steps_per_s_median": med,
         "runs": results,
-        "two_over_one": med["2 servers"] / med["1 server"],
+        "over_first_count": {str(n): med[f"{n} server{'s' if n > 1 else ''}"] / one for n in counts},
         "router_over_direct": med["via router"] / med["direct"],
     }
     if args.json:
         print(json.dumps(summary, indent=2))
         return
-    print(f"{args.envs} envs at {args.width}×{args.height}, {args.steps} steps, medians of {args.repeats}:\n")
+    size = f"{args.envs_per_server} envs a server" if args.envs_per_server else f"{args.envs} envs"
+    print(f"{size} at {args.width}×{args.height}, {args.steps} steps, medians of {args.repeats}:\n")
     print("| configuration | env-steps/s (median) | runs |")
     print("|---|---|---|")
     for k, v in results.items():
         print(f"| {k} | {med[k]:.0f} | {', '.join(f'{x:.0f}' for x in v)} |")
-    print(f"\n2 servers / 1 server: {summary['two_over_one']:.2f}×")
+    for n, r in summary["over_first_count"].items():
+        print(f"\n{n} server(s) / {counts[0]}: {r:.2f}×")
     print(f"via router / direct: {summary['router_over_direct']:.2f}×")
 
 
