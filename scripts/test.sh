@@ -23,5 +23,5 @@ ECMSIM_BIN="$PWD/target/release/ecmsim" "$ECMSIM_VENV/bin/pytest" -q agents-py
 
 echo "== system tests (tests/): the protocol conformance suite against a real server" >&2
 ECMSIM_BIN="$PWD/target/release/ecmsim" "$ECMSIM_VENV/bin/pytest" -q -p no:cacheprovider tests/conformance
-echo "== system tests (tests/): a router, servers and trainers as processes (kills, restarts); the GPU check, stage 1" >&2
+echo "== system tests (tests/): a router, servers and trainers as processes (kills, restarts); the GPU check, stages 1–2" >&2
 ECMSIM_BIN="$PWD/target/release/ecmsim" "$ECMSIM_VENV/bin/pytest" -q -p no:cacheprovider tests/system
