@@ -6,9 +6,10 @@ semi-global matcher with its left-right check and confidence masks (``matcher``)
 in the TUM layout (``cli``, the ``ecmsim-stereo`` command), which ``ecmsim reconstruct`` aligns and
 fuses as it does any RGB-D clip. docs/rgbd.md, "Stereo clips", describes the layout and the masks.
 
-A package of its own beside ``ecmsim_agents``: ``ecmsim reconstruct --stereo`` starts it once per
-clip, and importing ``ecmsim_agents`` (gymnasium, zenoh) would add a quarter of a second to each.
-It needs OpenCV and numpy only.
+A package of its own beside ``ecmsim_agents``: it needs OpenCV and numpy only, not gymnasium,
+zenoh or torch, so that preparing scenes from video does not need the learner's stack.
+``ecmsim reconstruct --stereo`` starts it once per clip: 0.27 s (median of 5, warm), against
+0.29 s when ``ecmsim_agents`` comes along.
 """
 
 from .clip import StereoCalibration, StereoClip, StereoError, StereoPair
