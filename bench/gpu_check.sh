@@ -24,8 +24,11 @@ cleanup() {
 trap cleanup EXIT
 bin=${ECMSIM_BIN:-.gpu/ecmsim}
 [ -x "$bin" ] || { echo "gpu_check: no $bin: run bench/gpu_pack.sh first and carry .gpu" >&2; exit 2; }
-if ! ldconfig -p | grep -q libvulkan.so.1; then
-  for f in .gpu/deb/*.deb; do dpkg -x "$f" /; done
+# grep reads all of ldconfig's output: with -q it stops early and pipefail sees ldconfig's SIGPIPE.
+if ! ldconfig -p | grep libvulkan.so.1 > /dev/null; then
+  debs=(.gpu/deb/*.deb)
+  [ -e "${debs[0]}" ] || { echo "gpu_check: no Vulkan loader here and no .gpu/deb to unpack" >&2; exit 2; }
+  for f in "${debs[@]}"; do dpkg -x "$f" /; done
   ldconfig
 fi
 icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json

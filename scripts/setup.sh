@@ -24,7 +24,7 @@ if ! command -v cargo >/dev/null 2>&1; then
   exit 1
 fi
 for c in clippy rustfmt; do
-  rustup component list --installed 2>/dev/null | grep -q "^$c" || rustup component add "$c"
+  rustup component list --installed 2>/dev/null | grep "^$c" > /dev/null || rustup component add "$c"
 done
 
 # Vulkan (lavapipe) warns on every start unless XDG_RUNTIME_DIR is a private directory.
