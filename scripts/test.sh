@@ -17,8 +17,8 @@ cargo test --release --workspace
 
 echo "== python (agents-py): ruff, pytest against a real server" >&2
 source scripts/setup_python.sh
-"$ECMSIM_VENV/bin/ruff" check agents-py tests
-"$ECMSIM_VENV/bin/ruff" format --check agents-py tests
+"$ECMSIM_VENV/bin/ruff" check agents-py tests bench/imitation
+"$ECMSIM_VENV/bin/ruff" format --check agents-py tests bench/imitation
 ECMSIM_BIN="$PWD/target/release/ecmsim" "$ECMSIM_VENV/bin/pytest" -q agents-py
 
 echo "== system tests (tests/): the protocol conformance suite against a real server" >&2

@@ -96,12 +96,15 @@ def evaluate(
     record=None,
     values=None,
     rewards=None,
+    observation: str = "images",
 ) -> dict:
     """Runs ``episodes`` episodes in every scene of ``split`` (or of ``scenes``, a list of names);
     returns per-scene and overall metrics (and, with ``trace``, every episode's poses). ``show``:
     a progress bar. ``record``: an :class:`~ecmsim_agents.viewer.EpisodeRecorder` that logs some
     episodes to rerun, with ``values(result)`` (the critic's value per env) and
-    ``rewards(before, actions, after)`` (the discriminator's reward per env) when given."""
+    ``rewards(before, actions, after)`` (the discriminator's reward per env) when given.
+    ``observation="state"``: a state group (PROTOCOL.md §3.7; ``result.state``, no images), whose
+    episodes are an image group's of the same size, and whose result says so."""
     names = list(scenes) if scenes else client.info()["splits"][split]
     jobs = [(s, k) for s in names for k in range(episodes)]
     outcomes: dict[tuple[str, int], Episode] = {}
@@ -112,7 +115,8 @@ def evaluate(
             scenes=names,
             width=width,
             height=height,
-            depth="float32" if depth else "none",
+            depth="float32" if depth and observation == "images" else "none",
+            observation=None if observation == "images" else observation,
             # Finished envs restart by themselves and run on uncounted until their wave ends.
             autoreset="next_step",
         ) as group,

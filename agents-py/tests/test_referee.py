@@ -1,0 +1,99 @@
+"""The referee's parts that run in this venv (bench/imitation, whose trainer needs its own): the
+state a demonstration pose gets, checked against a real server's state group, the evaluation of
+a state policy, and the comparison's refusals."""
+
+from __future__ import annotations
+
+import copy
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench" / "imitation"))
+
+import compare  # noqa: E402
+from states import observe, path_states  # noqa: E402
+
+from ecmsim_agents.illc.evaluate import evaluate  # noqa: E402
+
+
+def test_a_demonstration_pose_gets_the_servers_state(client):
+    names = client.info()["splits"]["train"][:2]
+    page = client.demos(scenes=names, rate=1, seed=3, start=0, count=8)
+    goal = {d["scene"]: np.array(d["poses"][-1]) for d in page["demos"] if d["path"] == 0}
+    path = page["demos"][0]
+    states = path_states(path["poses"], goal[path["scene"]])
+    assert states.shape == (len(path["poses"]), 6) and np.abs(states[-1]).max() < 1e-6
+    with client.create_group(4, scenes=names, width=48, height=40, depth="none", observation="state", seed=1) as g:
+        r = g.reset(seed=1)
+        for i in range(4):
+            scene = g.scenes[int(r.info["scene"][i])]
+            mine = path_states(np.array(r.info["pose"][i : i + 1]), goal[scene])[0]
+            np.testing.assert_allclose(mine, observe(r.state[i : i + 1])[0], atol=1e-5)
+
+
+def test_a_state_policy_is_evaluated_from_the_canonical_starts(client):
+    def towards_goal(r, group):
+        return np.clip(observe(r.state), -1.0, 1.0)
+
+    kw = dict(split="val", episodes=3, num_envs=8, width=48, height=40, show=False)
+    out = evaluate(client, towards_goal, observation="state", **kw)
+    again = evaluate(client, towards_goal, observation="state", **kw)
+    assert out["observation"] == "state" and out["episodes"] == again["episodes"]
+    assert out["summary"]["success_rate"]["mean"] > 50.0
+
+
+def _result(impl: str, algo: str, seed: int, sr: float, prior: float | None = None) -> dict:
+    val = {"final": {"summary": {"success_rate": {"mean": sr, "std": 0.0}}, "episodes": {}}}
+    if prior is not None:
+        val["prior"] = {"summary": {"success_rate": {"mean": prior, "std": 0.0}}, "episodes": {}}
+    return {
+        "impl": impl, "algo": algo, "seed": seed, "observation": "state", "frames": 4096 if algo != "bc" else 0,
+        "bc_epochs": 50, "demos": {"scenes": 4, "rate": 0, "seed": seed, "trajectories": 4, "transitions": 32},
+        "val": val,
+    }  # fmt: skip
+
+
+def _runs() -> list[dict]:
+    return [
+        _result(impl, algo, s, 30.0 + s + (5 if algo == "airl" else 0), 30.0 + s if algo == "airl" else None)
+        for impl in ("imitation", "ecmsim")
+        for algo in ("bc", "airl")
+        for s in (0, 1, 2)
+    ]
+
+
+def test_the_comparison_pairs_by_seed_and_each_airl_against_its_prior():
+    text = compare.table(compare.check(_runs()))
+    assert "| imitation | airl | 3 | 35.0, 36.0, 37.0 | 36.00 ± 1.00 |" in text
+    assert "| ecmsim | airl − prior | +5.00 | [+5.00, +5.00] |" in text
+
+
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        (lambda r: r["demos"].update(rate=32), "other demonstrations"),
+        (lambda r: r["demos"].update(trajectories=5), "demonstrations differ"),
+        (lambda r: r.update(observation="images"), "differ in observation"),
+        (lambda r: r.update(frames=8192), "differ in frames"),
+        (lambda r: r.update(seed=7), "not run on the same seeds"),
+    ],
+)
+def test_the_comparison_refuses_runs_that_differ(change, reason):
+    runs = copy.deepcopy(_runs())
+    change(runs[-1])  # ecmsim airl, seed 2
+    with pytest.raises(compare.Refused, match=reason):
+        compare.check(runs)
+
+
+def test_the_comparison_refuses_two_runs_of_one_seed(tmp_path, capsys):
+    runs = _runs() + [_result("ecmsim", "bc", 0, 10.0)]
+    files = []
+    for i, r in enumerate(runs):
+        files.append(tmp_path / f"{i}.json")
+        files[-1].write_text(json.dumps(r))
+    assert compare.main([str(f) for f in files]) == 2
+    assert "two runs of seed 0" in capsys.readouterr().err

@@ -1,0 +1,207 @@
+r"""Trains the `imitation` library's BC, GAIL or AIRL on ECMSim's state groups and scores it with
+agents-py's evaluation on ``val``: the referee that our own BC, GAIL and AIRL are set beside.
+
+    bench/imitation/.venv/bin/python bench/imitation/train.py --algo airl --seed 0 \\
+        --server tcp/127.0.0.1:7452 --out out/referee/imitation-airl-s0 [--demo-scenes 4 --rate 0]
+
+* ``bc``: imitation's BC on the demonstrations (SB3's MLP actor-critic policy, NLL loss).
+* ``gail``: SB3 PPO against imitation's GAIL (``BasicRewardNet`` over state and action,
+  normalized), from random weights, as the paper's GAIL baseline.
+* ``airl``: the paper's order: the BC prior as ``bc`` trains it (same seed, same epochs), then
+  SB3 PPO against imitation's AIRL (``BasicShapedRewardNet``, γ-shaped), starting from that prior.
+  The prior's own ``val`` score is in the result, so that AIRL − prior is paired within a run.
+
+``result.json`` holds what the comparison (``compare.py``) checks before it pairs two runs: the
+implementation, the algorithm, the seed, the demonstrations, the frame budget, and the ``val``
+evaluations (``illc eval``'s ``eval.json`` layout), with the discriminator's accuracy on expert and
+policy samples over the second half of training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ecmsim_sb3 import Client, DemoSpec, StateVecEnv, demonstrations, evaluate_policy
+
+ALGOS = ("bc", "gail", "airl")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--algo", choices=ALGOS, required=True)
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="torch, SB3, the env group and the SPTA paths",
+    )
+    p.add_argument(
+        "--server",
+        default="tcp/127.0.0.1:7452",
+        help="a running `ecmsim serve` endpoint",
+    )
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument(
+        "--demo-scenes",
+        type=int,
+        default=0,
+        help="the first K training scenes (0: all)",
+    )
+    p.add_argument(
+        "--rate",
+        type=int,
+        default=32,
+        help="SPTA paths per scene beside the expert's (0: none)",
+    )
+    p.add_argument(
+        "--frames",
+        type=int,
+        default=204_800,
+        help="environment steps of the adversarial phase",
+    )
+    p.add_argument(
+        "--envs",
+        type=int,
+        default=64,
+        help="envs of the training group (x n_steps = 4096)",
+    )
+    p.add_argument("--bc-epochs", type=int, default=50)
+    p.add_argument("--ppo-lr", type=float, default=3e-4)
+    p.add_argument("--val-episodes", type=int, default=20, help="episodes per val scene")
+    return p.parse_args(argv)
+
+
+def make_policy_algo(venv, seed: int, lr: float, n_steps: int):
+    """SB3 PPO with the MLP actor-critic that BC trains too (two 256-unit layers, as our MLP)."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    return PPO(
+        ActorCriticPolicy, venv, n_steps=n_steps, batch_size=64, n_epochs=10, learning_rate=lr, gamma=0.99,
+        gae_lambda=0.95, ent_coef=0.0, clip_range=0.2, seed=seed, device="cpu",
+        policy_kwargs={"net_arch": [256, 256]},
+    )  # fmt: skip
+
+
+def train_bc(policy, venv, trajectories, rng, epochs: int, out: Path):
+    """Imitation's BC, fitting ``policy`` (a PPO's, so that AIRL can go on from it)."""
+    from imitation.algorithms import bc
+    from imitation.util import logger
+
+    trainer = bc.BC(
+        observation_space=venv.observation_space, action_space=venv.action_space, demonstrations=trajectories,
+        policy=policy, rng=rng, batch_size=min(64, sum(len(t.acts) for t in trajectories)), device="cpu",
+        custom_logger=logger.configure(str(out / "bc_log"), ["csv"]),
+    )  # fmt: skip
+    trainer.train(n_epochs=epochs, progress_bar=False)
+    return trainer.policy
+
+
+def disc_means(log_dir: Path) -> dict:
+    """The discriminator's mean accuracy on expert and policy samples over the second half of
+    its training rounds (imitation's ``progress.csv``), and D's gap as the issue's check reads it."""
+    rows = list(csv.DictReader((log_dir / "progress.csv").open()))
+    key_e, key_g = "mean/disc/disc_acc_expert", "mean/disc/disc_acc_gen"
+    rows = [r for r in rows if r.get(key_e) not in (None, "")]
+    half = rows[len(rows) // 2 :]
+    if not half:
+        return {}
+    acc_e = float(np.mean([float(r[key_e]) for r in half]))
+    acc_g = float(np.mean([float(r[key_g]) for r in half]))
+    return {
+        "rounds": len(rows),
+        "acc_expert_second_half": acc_e,
+        "acc_policy_second_half": acc_g,
+    }
+
+
+def main(argv=None) -> None:
+    args = parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    spec = DemoSpec(args.demo_scenes, args.rate, args.seed)
+    started = time.perf_counter()
+    with Client(args.server) as client:
+        trajectories = demonstrations(client, spec)
+        # A few raw paths hold fewer transitions than a minibatch: the minibatch is then all of them.
+        transitions = int(sum(len(t.acts) for t in trajectories))
+        venv = StateVecEnv(client, args.envs, split="train", seed=args.seed)
+        n_steps = max(1, 4096 // args.envs)
+        algo = make_policy_algo(venv, args.seed, args.ppo_lr, n_steps)
+
+        def act(obs):
+            return algo.policy.predict(obs, deterministic=True)[0]
+
+        val = {}
+        if args.algo in ("bc", "airl"):
+            train_bc(algo.policy, venv, trajectories, rng, args.bc_epochs, args.out)
+            val["prior"] = evaluate_policy(client, act, episodes=args.val_episodes)
+        if args.algo in ("gail", "airl"):
+            from imitation.algorithms.adversarial.airl import AIRL
+            from imitation.algorithms.adversarial.gail import GAIL
+            from imitation.rewards.reward_nets import (
+                BasicRewardNet,
+                BasicShapedRewardNet,
+            )
+            from imitation.util import logger
+            from imitation.util.networks import RunningNorm
+
+            log_dir = args.out / "adversarial_log"
+            common = {
+                "demonstrations": trajectories, "demo_batch_size": min(1024, transitions),
+                "gen_replay_buffer_capacity": 2 * 4096, "n_disc_updates_per_round": 16, "venv": venv,
+                "gen_algo": algo, "allow_variable_horizon": True,
+                "custom_logger": logger.configure(str(log_dir), ["csv"]),
+            }  # fmt: skip
+            if args.algo == "gail":
+                net = BasicRewardNet(
+                    venv.observation_space,
+                    venv.action_space,
+                    normalize_input_layer=RunningNorm,
+                )
+                trainer = GAIL(reward_net=net, **common)
+            else:
+                net = BasicShapedRewardNet(
+                    venv.observation_space,
+                    venv.action_space,
+                    normalize_input_layer=RunningNorm,
+                )
+                trainer = AIRL(reward_net=net, **common)
+            trainer.train(args.frames)
+            val["final"] = evaluate_policy(client, act, episodes=args.val_episodes)
+            disc = disc_means(log_dir)
+        else:
+            val["final"] = val["prior"]
+            disc = {}
+        venv.close()
+    result = {
+        "impl": "imitation",
+        "algo": args.algo,
+        "seed": args.seed,
+        "demos": {
+            **spec.as_dict(),
+            "trajectories": len(trajectories),
+            "transitions": transitions,
+        },
+        "frames": args.frames if args.algo != "bc" else 0,
+        "bc_epochs": args.bc_epochs if args.algo != "gail" else 0,
+        "observation": "state",
+        "val": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in val.items()},
+        "discriminator": disc,
+        "minutes": (time.perf_counter() - started) / 60,
+    }
+    (args.out / "result.json").write_text(json.dumps(result, indent=2))
+    sr = {k: round(v["summary"]["success_rate"]["mean"], 2) for k, v in val.items()}
+    print(json.dumps({"algo": args.algo, "seed": args.seed, "val_success_rate": sr, **disc}))
+
+
+if __name__ == "__main__":
+    main()
