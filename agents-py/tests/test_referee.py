@@ -97,3 +97,11 @@ def test_the_comparison_refuses_two_runs_of_one_seed(tmp_path, capsys):
         files[-1].write_text(json.dumps(r))
     assert compare.main([str(f) for f in files]) == 2
     assert "two runs of seed 0" in capsys.readouterr().err
+
+
+def test_a_variant_is_a_method_of_its_own():
+    slow = [{**_result("imitation", "airl", s, 31.0 + s, 30.0 + s), "variant": "ppo_lr=1e-05"} for s in (0, 1, 2)]
+    runs = _runs() + slow
+    methods = compare.check(runs)
+    assert ("imitation", "airl (ppo_lr=1e-05)") in methods and len(methods[("imitation", "airl")]) == 3
+    assert "| imitation | airl (ppo_lr=1e-05) − prior | +1.00 |" in compare.table(methods)

@@ -47,7 +47,7 @@ def check(results: list[dict]) -> dict[tuple[str, str], dict[int, dict]]:
             raise Refused(f"seed {seed}: the runs' demonstrations differ (demo seed, paths): {sorted(same)}")
     methods: dict[tuple[str, str], dict[int, dict]] = defaultdict(dict)
     for r in results:
-        key = (r["impl"], r["algo"])
+        key = (r["impl"], r["algo"] + (f" ({r['variant']})" if r.get("variant") else ""))
         if r["seed"] in methods[key]:
             raise Refused(f"{key[0]} {key[1]}: two runs of seed {r['seed']}")
         methods[key][r["seed"]] = r

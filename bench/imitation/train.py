@@ -73,8 +73,15 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="envs of the training group (x n_steps = 4096)",
     )
     p.add_argument("--bc-epochs", type=int, default=50)
-    p.add_argument("--ppo-lr", type=float, default=3e-4)
+    p.add_argument("--ppo-lr", type=float, default=3e-4, help="SB3's default; the paper's is 1e-5")
+    p.add_argument(
+        "--reward-sees-action",
+        choices=("yes", "no"),
+        default="yes",
+        help="AIRL's reward net takes the action (imitation's default) or the state alone (ours)",
+    )
     p.add_argument("--val-episodes", type=int, default=20, help="episodes per val scene")
+    p.add_argument("--val-every", type=int, default=10, help="adversarial rounds between validations (the curve)")
     return p.parse_args(argv)
 
 
@@ -120,6 +127,16 @@ def disc_means(log_dir: Path) -> dict:
         "acc_expert_second_half": acc_e,
         "acc_policy_second_half": acc_g,
     }
+
+
+def variant(args: argparse.Namespace) -> str:
+    """The run's departures from the referee's defaults, e.g. ``ppo_lr=1e-05`` ("" = none)."""
+    parts = []
+    if args.algo != "bc" and args.ppo_lr != 3e-4:
+        parts.append(f"ppo_lr={args.ppo_lr:g}")
+    if args.algo == "airl" and args.reward_sees_action == "no":
+        parts.append("reward_sees_action=no")
+    return ",".join(parts)
 
 
 def main(argv=None) -> None:
@@ -175,7 +192,16 @@ def main(argv=None) -> None:
                     normalize_input_layer=RunningNorm,
                 )
                 trainer = AIRL(reward_net=net, **common)
-            trainer.train(args.frames)
+            curve = val["curve"] = []
+
+            def validate(round_num: int) -> None:
+                # The curve is a record, not a choice: the run keeps its last round whatever it shows.
+                if (round_num + 1) % args.val_every == 0:
+                    sr = evaluate_policy(client, act, episodes=args.val_episodes)["summary"]["success_rate"]["mean"]
+                    curve.append({"round": round_num + 1, "frames": (round_num + 1) * 4096, "success_rate": sr})
+                    (args.out / "curve.json").write_text(json.dumps(curve))
+
+            trainer.train(args.frames, callback=validate)
             val["final"] = evaluate_policy(client, act, episodes=args.val_episodes)
             disc = disc_means(log_dir)
         else:
@@ -194,12 +220,15 @@ def main(argv=None) -> None:
         "frames": args.frames if args.algo != "bc" else 0,
         "bc_epochs": args.bc_epochs if args.algo != "gail" else 0,
         "observation": "state",
-        "val": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in val.items()},
+        # What departs from the referee's defaults: the run is a method of its own in compare.py.
+        "variant": variant(args),
+        "val": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in val.items() if k != "curve"},
+        "curve": val.get("curve", []),
         "discriminator": disc,
         "minutes": (time.perf_counter() - started) / 60,
     }
     (args.out / "result.json").write_text(json.dumps(result, indent=2))
-    sr = {k: round(v["summary"]["success_rate"]["mean"], 2) for k, v in val.items()}
+    sr = {k: round(v["summary"]["success_rate"]["mean"], 2) for k, v in val.items() if k != "curve"}
     print(json.dumps({"algo": args.algo, "seed": args.seed, "val_success_rate": sr, **disc}))
 
 

@@ -33,3 +33,16 @@ pub use layout::{
 pub use noise::DepthNoise;
 pub use render::{scene_views, write_scene_clip};
 pub use stereo::{ImageNoise, write_stereo_clip};
+
+/// A square-pixel camera of 100 px focal length centred on a `w`×`h` image (unit tests).
+#[cfg(test)]
+pub(crate) fn test_camera(w: u32, h: u32) -> crate::camera::Intrinsics {
+    crate::camera::Intrinsics {
+        fx: 100.0,
+        fy: 100.0,
+        cx: (w as f64 - 1.0) / 2.0,
+        cy: (h as f64 - 1.0) / 2.0,
+        width: w,
+        height: h,
+    }
+}

@@ -139,17 +139,7 @@ impl DepthNoise {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn camera(w: u32, h: u32) -> Intrinsics {
-        Intrinsics {
-            fx: 100.0,
-            fy: 100.0,
-            cx: (w as f64 - 1.0) / 2.0,
-            cy: (h as f64 - 1.0) / 2.0,
-            width: w,
-            height: h,
-        }
-    }
+    use crate::rgbd::test_camera as camera;
 
     #[test]
     fn error_grows_with_depth_squared_and_is_unbiased() {

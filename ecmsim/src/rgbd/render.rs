@@ -5,8 +5,31 @@ use std::path::Path;
 use std::sync::Arc;
 
 use super::{DepthNoise, RgbdError, RgbdIntrinsics, TUM_DEPTH_UNITS_PER_MM, write_clip};
+use crate::camera::Intrinsics;
 use crate::render::{RenderError, Renderer, RgbdBatch, View};
 use crate::scene::Scene;
+
+/// The error of a render call made while writing the clip at `dir`.
+pub(super) fn render_error(dir: &Path) -> impl Fn(RenderError) -> RgbdError + Copy + '_ {
+    move |e| RgbdError::Image {
+        path: dir.to_owned(),
+        message: format!("rendering: {e}"),
+    }
+}
+
+/// Adds `scene` to `renderer` to write a clip to `dir`: its slot, and its camera scaled to the
+/// renderer's size.
+pub(super) fn add_clip_scene(
+    scene: &Scene,
+    renderer: &mut dyn Renderer,
+    dir: &Path,
+) -> Result<(usize, Intrinsics), RgbdError> {
+    let (w, h) = renderer.size();
+    let slot = renderer
+        .add_scene(Arc::new(scene.cloud.clone()))
+        .map_err(render_error(dir))?;
+    Ok((slot, scene.meta.intrinsics.scaled_to(w, h)))
+}
 
 /// The views of `poses` in the scene at renderer slot `slot`, with the scene's camera scaled to
 /// `width`×`height` and its clipping planes.
@@ -40,14 +63,8 @@ pub fn write_scene_clip(
     dir: &Path,
 ) -> Result<usize, RgbdError> {
     let (w, h) = renderer.size();
-    let render_err = |e: RenderError| RgbdError::Image {
-        path: dir.to_owned(),
-        message: format!("rendering: {e}"),
-    };
-    let slot = renderer
-        .add_scene(Arc::new(scene.cloud.clone()))
-        .map_err(render_err)?;
-    let intrinsics = scene.meta.intrinsics.scaled_to(w, h);
+    let (slot, intrinsics) = add_clip_scene(scene, renderer, dir)?;
+    let render_err = render_error(dir);
     let views = scene_views(scene, slot, &scene.trajectory.poses, w, h);
     let (mut rgb, mut depth) = (Vec::with_capacity(views.len()), Vec::with_capacity(views.len()));
     let mut batch = RgbdBatch::default();

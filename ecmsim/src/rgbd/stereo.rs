@@ -23,7 +23,6 @@
 
 use std::fmt::Write as _;
 use std::path::Path;
-use std::sync::Arc;
 
 use nalgebra::{Translation3, Vector3};
 use rand::SeedableRng;
@@ -34,7 +33,7 @@ use super::{RgbdError, write_groundtruth};
 use crate::camera::Intrinsics;
 use crate::episode::mix;
 use crate::pose::Pose;
-use crate::render::{RenderError, Renderer, RgbdBatch};
+use crate::render::{Renderer, RgbdBatch};
 use crate::scene::Scene;
 
 /// Folder of the left images, under the clip.
@@ -173,14 +172,8 @@ pub fn write_stereo_clip(
         });
     }
     let (w, h) = renderer.size();
-    let render_err = |e: RenderError| RgbdError::Image {
-        path: dir.to_owned(),
-        message: format!("rendering: {e}"),
-    };
-    let slot = renderer
-        .add_scene(Arc::new(scene.cloud.clone()))
-        .map_err(render_err)?;
-    let k = scene.meta.intrinsics.scaled_to(w, h);
+    let (slot, k) = super::render::add_clip_scene(scene, renderer, dir)?;
+    let render_err = super::render::render_error(dir);
     for sub in [LEFT_DIR, RIGHT_DIR] {
         let p = dir.join(sub);
         std::fs::create_dir_all(&p).map_err(|e| RgbdError::io(&p, e))?;
@@ -239,17 +232,7 @@ pub fn write_stereo_clip(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn camera(w: u32, h: u32) -> Intrinsics {
-        Intrinsics {
-            fx: 100.0,
-            fy: 100.0,
-            cx: (w as f64 - 1.0) / 2.0,
-            cy: (h as f64 - 1.0) / 2.0,
-            width: w,
-            height: h,
-        }
-    }
+    use crate::rgbd::test_camera as camera;
 
     #[test]
     fn the_right_camera_is_a_baseline_along_the_left_ones_x_axis() {
