@@ -98,7 +98,8 @@ def table(methods: dict[tuple[str, str], dict[int, dict]]) -> str:
             continue
         d = np.array([success(runs[s]) - success(runs[s], "prior") for s in sorted(runs)])
         lo, hi = paired_ci(d, rng)
-        lines.append(f"| {impl} | {algo} − prior | {d.mean():+.2f} | [{lo:+.2f}, {hi:+.2f}] |")
+        ci = f"[{lo:+.2f}, {hi:+.2f}]" if len(d) > 1 else "– (one seed)"
+        lines.append(f"| {impl} | {algo} − prior | {d.mean():+.2f} | {ci} |")
     return "\n".join(lines)
 
 
