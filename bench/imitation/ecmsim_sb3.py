@@ -127,14 +127,7 @@ def demonstrations(client: Client, spec: DemoSpec) -> list:
             if d["path"] == 0:
                 goal[d["scene"]] = np.array(d["poses"][-1])
             obs = path_states(d["poses"], goal[d["scene"]])
-            out.append(
-                Trajectory(
-                    obs=obs,
-                    acts=np.array(d["actions"], np.float32),
-                    infos=None,
-                    terminal=True,
-                )
-            )
+            out.append(Trajectory(obs=obs, acts=np.array(d["actions"], np.float32), infos=None, terminal=True))
         start += len(page["demos"])
         if not page["demos"] or start >= page["total"]:
             return out

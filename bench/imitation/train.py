@@ -35,53 +35,21 @@ ALGOS = ("bc", "gail", "airl")
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--algo", choices=ALGOS, required=True)
-    p.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="torch, SB3, the env group and the SPTA paths",
-    )
-    p.add_argument(
-        "--server",
-        default="tcp/127.0.0.1:7452",
-        help="a running `ecmsim serve` endpoint",
-    )
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument(
-        "--demo-scenes",
-        type=int,
-        default=0,
-        help="the first K training scenes (0: all)",
-    )
-    p.add_argument(
-        "--rate",
-        type=int,
-        default=32,
-        help="SPTA paths per scene beside the expert's (0: none)",
-    )
-    p.add_argument(
-        "--frames",
-        type=int,
-        default=204_800,
-        help="environment steps of the adversarial phase",
-    )
-    p.add_argument(
-        "--envs",
-        type=int,
-        default=64,
-        help="envs of the training group (x n_steps = 4096)",
-    )
-    p.add_argument("--bc-epochs", type=int, default=50)
-    p.add_argument("--ppo-lr", type=float, default=3e-4, help="SB3's default; the paper's is 1e-5")
-    p.add_argument(
-        "--reward-sees-action",
-        choices=("yes", "no"),
-        default="yes",
-        help="AIRL's reward net takes the action (imitation's default) or the state alone (ours)",
-    )
-    p.add_argument("--val-episodes", type=int, default=20, help="episodes per val scene")
-    p.add_argument("--val-every", type=int, default=10, help="adversarial rounds between validations (the curve)")
+    arg = p.add_argument
+    arg("--algo", choices=ALGOS, required=True)
+    arg("--seed", type=int, default=0, help="torch, SB3, the env group and the SPTA paths")
+    arg("--server", default="tcp/127.0.0.1:7452", help="a running `ecmsim serve` endpoint")
+    arg("--out", type=Path, required=True)
+    arg("--demo-scenes", type=int, default=0, help="the first K training scenes (0: all)")
+    arg("--rate", type=int, default=32, help="SPTA paths per scene beside the expert's (0: none)")
+    arg("--frames", type=int, default=204_800, help="environment steps of the adversarial phase")
+    arg("--envs", type=int, default=64, help="envs of the training group (x n_steps = 4096)")
+    arg("--bc-epochs", type=int, default=50)
+    arg("--ppo-lr", type=float, default=3e-4, help="SB3's default; the paper's is 1e-5")
+    arg("--reward-sees-action", choices=("yes", "no"), default="yes",
+        help="AIRL's reward net takes the action (imitation's default) or the state alone (ours)")  # fmt: skip
+    arg("--val-episodes", type=int, default=20, help="episodes per val scene")
+    arg("--val-every", type=int, default=10, help="adversarial rounds between validations (the curve)")
     return p.parse_args(argv)
 
 
@@ -97,14 +65,14 @@ def make_policy_algo(venv, seed: int, lr: float, n_steps: int):
     )  # fmt: skip
 
 
-def train_bc(policy, venv, trajectories, rng, epochs: int, out: Path):
+def train_bc(policy, venv, trajectories, transitions: int, rng, epochs: int, out: Path):
     """Imitation's BC, fitting ``policy`` (a PPO's, so that AIRL can go on from it)."""
     from imitation.algorithms import bc
     from imitation.util import logger
 
     trainer = bc.BC(
         observation_space=venv.observation_space, action_space=venv.action_space, demonstrations=trajectories,
-        policy=policy, rng=rng, batch_size=min(64, sum(len(t.acts) for t in trajectories)), device="cpu",
+        policy=policy, rng=rng, batch_size=min(64, transitions), device="cpu",
         custom_logger=logger.configure(str(out / "bc_log"), ["csv"]),
     )  # fmt: skip
     trainer.train(n_epochs=epochs, progress_bar=False)
@@ -113,7 +81,7 @@ def train_bc(policy, venv, trajectories, rng, epochs: int, out: Path):
 
 def disc_means(log_dir: Path) -> dict:
     """The discriminator's mean accuracy on expert and policy samples over the second half of
-    its training rounds (imitation's ``progress.csv``), and D's gap as the issue's check reads it."""
+    its training rounds (imitation's ``progress.csv``)."""
     rows = list(csv.DictReader((log_dir / "progress.csv").open()))
     key_e, key_g = "mean/disc/disc_acc_expert", "mean/disc/disc_acc_gen"
     rows = [r for r in rows if r.get(key_e) not in (None, "")]
@@ -157,9 +125,9 @@ def main(argv=None) -> None:
         def act(obs):
             return algo.policy.predict(obs, deterministic=True)[0]
 
-        val = {}
+        val, curve = {}, []
         if args.algo in ("bc", "airl"):
-            train_bc(algo.policy, venv, trajectories, rng, args.bc_epochs, args.out)
+            train_bc(algo.policy, venv, trajectories, transitions, rng, args.bc_epochs, args.out)
             val["prior"] = evaluate_policy(client, act, episodes=args.val_episodes)
         if args.algo in ("gail", "airl"):
             from imitation.algorithms.adversarial.airl import AIRL
@@ -187,12 +155,10 @@ def main(argv=None) -> None:
                 trainer = GAIL(reward_net=net, **common)
             else:
                 net = BasicShapedRewardNet(
-                    venv.observation_space,
-                    venv.action_space,
-                    normalize_input_layer=RunningNorm,
-                )
+                    venv.observation_space, venv.action_space, normalize_input_layer=RunningNorm,
+                    use_action=args.reward_sees_action == "yes",
+                )  # fmt: skip
                 trainer = AIRL(reward_net=net, **common)
-            curve = val["curve"] = []
 
             def validate(round_num: int) -> None:
                 # The curve is a record, not a choice: the run keeps its last round whatever it shows.
@@ -222,13 +188,13 @@ def main(argv=None) -> None:
         "observation": "state",
         # What departs from the referee's defaults: the run is a method of its own in compare.py.
         "variant": variant(args),
-        "val": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in val.items() if k != "curve"},
-        "curve": val.get("curve", []),
+        "val": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in val.items()},
+        "curve": curve,
         "discriminator": disc,
         "minutes": (time.perf_counter() - started) / 60,
     }
     (args.out / "result.json").write_text(json.dumps(result, indent=2))
-    sr = {k: round(v["summary"]["success_rate"]["mean"], 2) for k, v in val.items() if k != "curve"}
+    sr = {k: round(v["summary"]["success_rate"]["mean"], 2) for k, v in val.items()}
     print(json.dumps({"algo": args.algo, "seed": args.seed, "val_success_rate": sr, **disc}))
 
 
