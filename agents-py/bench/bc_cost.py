@@ -77,7 +77,9 @@ def main() -> None:
         net.train()
 
         def step():
-            objective = bc_loss(net, rgb, depth, labels[:, :6], "mse", goal=labels[:, 6:], goal_coef=1.0)[0]
+            objective = bc_loss(
+                net, {"rgb": rgb, "depth": depth}, labels[:, :6], "mse", goal=labels[:, 6:], goal_coef=1.0
+            )[0]
             opt.zero_grad()
             objective.backward()
             opt.step()

@@ -107,8 +107,8 @@ def main() -> None:
     }
     print(f"data in {time.monotonic() - t0:.0f} s: " + ", ".join(
         f"{k} {len(e)} expert / {len(p)} policy" for k, (e, p) in groups.items()))  # fmt: skip
-    expert_all = {k: expert_transitions(e.as_tensordict(), net, d) for k, (e, _) in groups.items()}
-    policy_all = {k: rollout_transitions(p, d) for k, (_, p) in groups.items()}
+    expert_all = {k: expert_transitions(e.as_tensordict(), net) for k, (e, _) in groups.items()}
+    policy_all = {k: rollout_transitions(p, net.obs_keys) for k, (_, p) in groups.items()}
     err = {k: -p["next", "position_error_mm"].reshape(-1).numpy() for k, (_, p) in groups.items()}
     fit_e, fit_p = groups["fit"]
     rb_e = fit_e.replay_buffer(batch_size=cfg.batch_size, seed=0)
@@ -122,8 +122,8 @@ def main() -> None:
         t1 = time.monotonic()
         rows = []
         for step in range(1, args.steps + 1):
-            e = expert_transitions(rb_e.sample(), net, d)
-            p = rollout_transitions(fit_p[torch.randint(len(fit_p), (cfg.batch_size,))], d)
+            e = expert_transitions(rb_e.sample(), net)
+            p = rollout_transitions(fit_p[torch.randint(len(fit_p), (cfg.batch_size,))], net.obs_keys)
             loss = discriminator_loss(disc.logits(e), disc.logits(p))
             if args.gp > 0 and kind == "small":
                 loss = loss + args.gp * gradient_penalty(disc, e)

@@ -46,8 +46,9 @@ def main() -> None:
     for _ in range(args.batches):
         b = demos[torch.randint(len(demos), (cfg.batch_size,))]
         rgb, depth, action = b["rgb"], b.get("depth") if cfg.net.use_depth else None, b["action"]
+        obs = {"rgb": rgb, "depth": depth}
         with torch.no_grad():
-            _, u, logp_old, value = net.act(rgb, depth)
+            _, u, logp_old, value = net.act(obs)
         n = len(u)
         batch = TensorDict(
             {"rgb": rgb, "u": u, "sample_log_prob": logp_old, "advantage": torch.randn(n), "value_target": value},
@@ -55,9 +56,9 @@ def main() -> None:
         )
         if depth is not None:
             batch["depth"] = depth
-        norms["ppo surrogate"].append(norm(ppo_loss(net, batch, cfg, cfg.net.use_depth)[0]))
-        norms["bc mse"].append(norm(bc_loss(net, rgb, depth, action, "mse", fit_std=False)[0]))
-        norms["bc nll"].append(norm(bc_loss(net, rgb, depth, action, "nll")[0]))
+        norms["ppo surrogate"].append(norm(ppo_loss(net, batch, cfg)[0]))
+        norms["bc mse"].append(norm(bc_loss(net, obs, action, "mse", fit_std=False)[0]))
+        norms["bc nll"].append(norm(bc_loss(net, obs, action, "nll")[0]))
     base = statistics.median(norms["ppo surrogate"])
     for name, v in norms.items():
         m = statistics.median(v)

@@ -24,11 +24,10 @@ def main() -> None:
     args = ap.parse_args()
     torch.manual_seed(args.seed)
     client = Client(args.endpoint)
-    for spec, net, cfg, td in policies_on_demos(client, args.weights):
-        depth = td["depth"] if cfg.net.use_depth else None
+    for spec, net, _cfg, td in policies_on_demos(client, args.weights):
         with torch.no_grad():
-            mu, log_std, _ = net(td["rgb"], depth)
-            expert = net.log_prob(td["rgb"], depth, td["action"])
+            mu, log_std, _ = net(td)
+            expert = net.log_prob(td, td["action"])
             own = net.log_prob_u(mu, log_std, mu + torch.exp(log_std) * torch.randn_like(mu))
             mse = ((torch.tanh(mu) - td["action"]) ** 2).mean()
         print(

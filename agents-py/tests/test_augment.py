@@ -86,20 +86,21 @@ def test_mirror_average_policy_is_equivariant_and_the_mean_of_both_views():
     net = make_net(cfg)
     rgb = torch.randint(0, 256, (5, 16, 16, 3), dtype=torch.uint8)
     depth = 40 + 10 * torch.rand(5, 16, 16, 1)
-    plain = net.act(rgb, depth, deterministic=True)[0]
-    plain_mirrored = net.act(rgb.flip(2), depth.flip(2), deterministic=True)[0]
+    view, flipped = {"rgb": rgb, "depth": depth}, {"rgb": rgb.flip(2), "depth": depth.flip(2)}
+    plain = net.act(view, deterministic=True)[0]
+    plain_mirrored = net.act(flipped, deterministic=True)[0]
     # An untrained net is not equivariant by itself, so the average has something to do.
     assert not torch.allclose(plain_mirrored, mirror_action(plain), atol=1e-3)
     net.mirror_average = True
-    a = net.act(rgb, depth, deterministic=True)[0]
+    a = net.act(view, deterministic=True)[0]
     assert torch.allclose(a, 0.5 * (plain + mirror_action(plain_mirrored)), atol=1e-6)
-    assert torch.allclose(net.act(rgb.flip(2), depth.flip(2), deterministic=True)[0], mirror_action(a), atol=1e-6)
+    assert torch.allclose(net.act(flipped, deterministic=True)[0], mirror_action(a), atol=1e-6)
     # Sampled actions (PPO's) are the network's own.
     torch.manual_seed(1)
-    sampled = net.act(rgb, depth)[0]
+    sampled = net.act(view)[0]
     net.mirror_average = False
     torch.manual_seed(1)
-    assert torch.equal(sampled, net.act(rgb, depth)[0])
+    assert torch.equal(sampled, net.act(view)[0])
 
 
 def test_mirror_average_acts_where_the_config_says(tmp_path):

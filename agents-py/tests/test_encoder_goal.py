@@ -27,17 +27,17 @@ def test_encoder_shapes(pool):
                       strides=[2, 1, 1, 1, 1, 1], goal_head=True)  # fmt: skip
     rgb, depth = obs()
     o = {"rgb": rgb, "depth": depth}
-    mu, log_std, v = net(rgb, depth)
+    mu, log_std, v = net(o)
     assert mu.shape == (3, 6) and log_std.shape == (3, 6) and v.shape == (3,)
-    assert net.goal(net.features(rgb, depth)).shape == (3, 6)
+    assert net.goal(net.features(o)).shape == (3, 6)
     # Spatial keypoints: x, y, depth per last-layer channel, and the channel means.
     if pool == "spatial":
         assert net.encoder.mlp[0].in_features == 4 * 16
     # Without depth the keypoints have no depth to read.
     rgb_only = ActorCritic(False, [8] * 6, 32, size=(32, 40), pool=pool)
-    assert rgb_only(rgb, None)[0].shape == (3, 6)
+    assert rgb_only({"rgb": rgb})[0].shape == (3, 6)
     depth_only = ActorCritic(True, [8] * 6, 32, size=(32, 40), pool=pool, use_rgb=False)
-    assert depth_only.encoder.conv[0].in_channels == 1 and depth_only(rgb, depth)[0].shape == (3, 6)
+    assert depth_only.encoder.conv[0].in_channels == 1 and depth_only(o)[0].shape == (3, 6)
     # The discriminators' small nets pool the same way.
     assert AIRL(True, 0.9, size=(32, 40), pool=pool).f(Transitions(o, o, torch.zeros(3), None, None)).shape == (3,)
 
@@ -99,19 +99,20 @@ def test_goal_loss_and_what_it_trains():
     torch.manual_seed(0)
     net = ActorCritic(True, [8] * 6, 32, size=(32, 40), pool="spatial", goal_head=True)
     rgb, depth = obs()
+    o = {"rgb": rgb, "depth": depth}
     action = torch.zeros(3, 6)
     with torch.no_grad():
-        exact = net.goal(net.features(rgb, depth))
-    assert goal_loss(net, net.features(rgb, depth), exact).item() == pytest.approx(0.0, abs=1e-10)
+        exact = net.goal(net.features(o))
+    assert goal_loss(net, net.features(o), exact).item() == pytest.approx(0.0, abs=1e-10)
     # Huber with δ = 1: an error of 0.5 costs 0.125, one of 3 costs 2.5.
-    z = net.features(rgb, depth)
+    z = net.features(o)
     off = exact.clone()
     off[:, 0] += 0.5
     off[:, 1] += 3.0
     assert goal_loss(net, z, off).item() == pytest.approx((0.125 + 2.5) / 6, rel=1e-4)
     # The objective adds coef × goal loss; the goal term trains the goal head and the encoder only.
-    base = bc_loss(net, rgb, depth, action, "mse", fit_std=False)
-    with_goal = bc_loss(net, rgb, depth, action, "mse", fit_std=False, goal=off, goal_coef=2.0)
+    base = bc_loss(net, o, action, "mse", fit_std=False)
+    with_goal = bc_loss(net, o, action, "mse", fit_std=False, goal=off, goal_coef=2.0)
     assert with_goal.objective.item() == pytest.approx(base.objective.item() + 2.0 * with_goal.goal.item(), rel=1e-5)
     net.zero_grad()
     with_goal.goal.backward()

@@ -34,7 +34,7 @@ def test_airl_logit_reward_and_terminal_masking():
     s, s2 = obs(fill=10), obs(fill=200)
     term = torch.tensor([0.0, 1.0, 0.0, 1.0])
     log_pi = torch.tensor([0.0, 0.0, -2.0, -2.0])
-    rb, h, h2 = airl.r_b(s["rgb"], s["depth"]), airl.h(s["rgb"], s["depth"]), airl.h(s2["rgb"], s2["depth"])
+    rb, h, h2 = airl.r_b(s), airl.h(s), airl.h(s2)
     batch = Transitions(s, s2, term, log_pi, torch.zeros(4, 6))
     f = airl.f(batch)
     # f = r_b(s) + γ (1 − terminated) h(s') − h(s): the potential of s' is masked at true terminals.
@@ -145,7 +145,7 @@ def test_bc_fits_expert_actions():
         assert hist[-1]["nll"] < hist[0]["nll"] - 3, (loss, hist)
         if loss == "mse":
             assert hist[-1]["mse"] < 0.2 * hist[0]["mse"], hist
-            a, *_ = net.act(ds.rgb, ds.depth, deterministic=True)
+            a, *_ = net.act({"rgb": ds.rgb, "depth": ds.depth}, deterministic=True)
             assert torch.equal(torch.sign(a[:, 0]), action[:, 0])
 
 
@@ -222,12 +222,12 @@ def test_bc_loss_terms_and_which_heads_they_train():
     net = ActorCritic(True, [8] * 6, 32, size=(16, 16))
     o = obs()
     action = torch.tensor([[1.0, -1.0, 0.5, 0.0, 0.2, -0.3]]).repeat(4, 1)
-    z = net.features(o["rgb"], o["depth"])
+    z = net.features(o)
     mse_ref = ((torch.tanh(net.mu(z)) - action) ** 2).mean()
 
     def grads(loss, fit_std):
         net.zero_grad()
-        objective, mse, nll, _ = bc_loss(net, o["rgb"], o["depth"], action, loss, fit_std)
+        objective, mse, nll, _ = bc_loss(net, o, action, loss, fit_std)
         objective.backward()
         std = sum(float(p.grad.abs().sum()) for p in net.log_std.parameters() if p.grad is not None)
         mu = sum(float(p.grad.abs().sum()) for p in net.mu.parameters() if p.grad is not None)

@@ -6,6 +6,10 @@ protocol). Each item is a transition: ``rgb`` uint8 ``[H, W, 3]``, ``depth`` flo
 ``next_rgb``, ``next_depth``, ``action`` float32 ``[6]``, ``done`` bool, ``scene``, ``demo``, ``step``
 and, where the states' poses are known, ``goal`` float32 ``[6]``: the demonstration's last pose (the
 goal) relative to the state's camera, as an action (``goal_action``).
+
+Demonstrations for a state policy (``observation="state"``) hold ``state`` and ``next_state``
+float32 ``[6]`` in place of the images: what a state group observes there (PROTOCOL.md §3.7), the
+motion from the camera to the scene's expert endpoint in mm and rad (``pose_states``).
 """
 
 from __future__ import annotations
@@ -36,6 +40,14 @@ def goal_action(poses: np.ndarray, limits: tuple[float, float] = ACTION_LIMITS) 
     goal_rot, goal_t = rot[-1], poses[-1, :3]
     t = rot.inv().apply(goal_t - poses[:, :3])
     return motion_action(t, rot.inv() * goal_rot, limits).astype(np.float32)
+
+
+def pose_states(poses: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """``[T, 6]`` float32: a state group's observation at each TUM pose ``[T, 7]`` of a scene whose
+    goal (its expert endpoint) is the TUM pose ``goal``: the motion from the camera to the goal,
+    in mm and the Euler angles (rad) of the action's convention, as the server computes it."""
+    path = np.concatenate([np.asarray(poses, np.float64), np.asarray(goal, np.float64)[None]])
+    return goal_action(path, limits=(1.0, 1.0))[:-1]
 
 
 def _goal_labels(state_pose: np.ndarray, obs: np.ndarray, next_obs: np.ndarray, done: np.ndarray) -> np.ndarray:
@@ -73,8 +85,9 @@ class DemoDataset(Dataset):
     States are stored once; ``__getitem__`` gathers a transition's two states.
 
     Attributes:
-        rgb: uint8 ``[S, H, W, 3]`` states.
+        rgb: uint8 ``[S, H, W, 3]`` states (None in state demonstrations).
         depth: float32 ``[S, H, W, 1]`` (mm), or None.
+        state: float32 ``[S, 6]`` (mm, rad; ``pose_states``) in state demonstrations, else None.
         obs, next_obs: int64 ``[N]`` state indices of each transition.
         action: float32 ``[N, 6]``.
         done: bool ``[N]``: last transition of its demonstration.
@@ -85,9 +98,14 @@ class DemoDataset(Dataset):
             known (from the server); labels states that are not the demonstrations' (DAgger).
     """
 
-    def __init__(self, rgb, depth, obs, next_obs, action, done, scene, demo, step, scenes, goal=None, goal_pose=None):
-        self.rgb = torch.as_tensor(rgb)
+    def __init__(
+        self, rgb, depth, obs, next_obs, action, done, scene, demo, step, scenes, goal=None, goal_pose=None, state=None
+    ):
+        self.rgb = None if rgb is None else torch.as_tensor(rgb)
         self.depth = None if depth is None else torch.as_tensor(depth, dtype=torch.float32).reshape(*rgb.shape[:3], 1)
+        self.state = None if state is None else torch.as_tensor(state, dtype=torch.float32)
+        if (self.rgb is None) == (self.state is None):
+            raise ValueError("demonstrations hold images (rgb) or states, one of the two")
         self.obs = torch.as_tensor(obs, dtype=torch.int64)
         self.next_obs = torch.as_tensor(next_obs, dtype=torch.int64)
         self.action = torch.as_tensor(action, dtype=torch.float32)
@@ -131,12 +149,17 @@ class DemoDataset(Dataset):
         height: int = 128,
         depth: bool = True,
         page: int = 64,
+        observation: str = "images",
     ) -> "DemoDataset":
         """Downloads rendered demonstrations page by page over the protocol (same seeding as files).
 
         A first pass without observations counts the states, so that the frames are stored once:
         each page is copied into storage allocated for all of them, and the page is dropped
-        (the memory held is the dataset plus one page, not the pages and their concatenation)."""
+        (the memory held is the dataset plus one page, not the pages and their concatenation).
+        ``observation="state"``: no frames are rendered; each state is computed from its pose and
+        the scene's expert endpoint (the last pose of its path 0, ``pose_states``)."""
+        if observation == "state":
+            return cls._states_from_server(client, split, scenes, rate, seed, page)
         req = {
             "split": None if scenes else split,
             "scenes": scenes,
@@ -190,12 +213,44 @@ class DemoDataset(Dataset):
             goal_pose,
         )
 
+    @classmethod
+    def _states_from_server(cls, client: Client, split, scenes, rate: int, seed: int, page: int) -> "DemoDataset":
+        """:meth:`from_server` for a state policy: one pass of poses, no frames."""
+        req = {"split": None if scenes else split, "scenes": scenes, "rate": rate, "seed": seed, "depth": "none"}
+        states, obs, nxt, act, done, scn, dem, stp, names, goal = [], [], [], [], [], [], [], [], [], []
+        goal_pose: dict[str, np.ndarray] = {}
+        base = 0
+        for p in _pages(client, page, observations=False, **req):
+            for d in p["demos"]:
+                poses, t = np.array(d["poses"], dtype=np.float64), d["actions"].shape[0]
+                if d["scene"] not in goal_pose:
+                    # Scene-major, path 0 first (PROTOCOL.md `demos`): the expert's endpoint is the goal.
+                    if d["path"] != 0:
+                        raise RuntimeError(f"the server's demos of {d['scene']} do not begin with the expert's path")
+                    goal_pose[d["scene"]] = poses[-1]
+                    names.append(d["scene"])
+                states.append(pose_states(poses, goal_pose[d["scene"]]))
+                obs.append(base + np.arange(t))
+                nxt.append(base + 1 + np.arange(t))
+                act.append(np.array(d["actions"]))
+                goal.append(goal_action(poses)[:t])
+                done.append(np.arange(t) == t - 1)
+                scn.append(np.full(t, names.index(d["scene"])))
+                dem.append(np.full(t, d["path"]))
+                stp.append(np.arange(t))
+                base += t + 1
+        cat = np.concatenate
+        return cls(
+            None, None, cat(obs), cat(nxt), cat(act), cat(done), cat(scn), cat(dem), cat(stp), names, cat(goal),
+            goal_pose, state=cat(states),
+        )  # fmt: skip
+
     def _masked(self, m: torch.Tensor, scene: torch.Tensor, scenes: list[str], goal_pose) -> "DemoDataset":
         """The transitions where ``m`` holds (states kept as they are), with their scene indices
         ``scene`` into ``scenes``."""
         return DemoDataset(
             self.rgb, self.depth, self.obs[m], self.next_obs[m], self.action[m], self.done[m], scene, self.demo[m],
-            self.step[m], scenes, None if self.goal is None else self.goal[m], goal_pose,
+            self.step[m], scenes, None if self.goal is None else self.goal[m], goal_pose, self.state,
         )  # fmt: skip
 
     def subset(self, scenes: list[str]) -> "DemoDataset":
@@ -227,6 +282,8 @@ class DemoDataset(Dataset):
         concatenating it first; a generator of blocks is never held whole. Raises ValueError when
         the blocks hold other than ``count`` states, or lack (or add) depth or goal labels the
         dataset has (or lacks)."""
+        if self.rgb is None:
+            raise ValueError("states are added to image demonstrations only (closed-loop and DART render them)")
         s0 = int(self.rgb.shape[0])
         rgb = torch.empty((s0 + count, *self.rgb.shape[1:]), dtype=self.rgb.dtype)
         rgb[:s0] = self.rgb
@@ -277,9 +334,11 @@ class DemoDataset(Dataset):
 
     def __getitem__(self, i):
         o, n = self.obs[i], self.next_obs[i]
+        seen = "state" if self.rgb is None else "rgb"
+        store = self.state if self.rgb is None else self.rgb
         item = {
-            "rgb": self.rgb[o],
-            "next_rgb": self.rgb[n],
+            seen: store[o],
+            f"next_{seen}": store[n],
             "action": self.action[i],
             "done": self.done[i],
             "scene": self.scene[i],
@@ -296,14 +355,15 @@ class DemoDataset(Dataset):
         """Every transition as one TensorDict (TorchRL layout: ``next`` holds the next state)."""
         idx = torch.arange(len(self))
         item = self[idx]
+        seen = "state" if self.rgb is None else "rgb"
         td = {
-            "rgb": item["rgb"],
+            seen: item[seen],
             "action": item["action"],
             "scene": item["scene"],
             "demo": item["demo"],
             "step": item["step"],
             **({"goal": item["goal"]} if self.goal is not None else {}),
-            "next": {"rgb": item["next_rgb"], "done": item["done"].unsqueeze(-1)},
+            "next": {seen: item[f"next_{seen}"], "done": item["done"].unsqueeze(-1)},
         }
         if self.depth is not None:
             td["depth"] = item["depth"]

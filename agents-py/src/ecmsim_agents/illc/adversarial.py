@@ -37,14 +37,15 @@ from tensordict import TensorDict
 from torch import nn
 from torch.nn import functional as F
 
-from .nets import DEPTH_SCALE_MM, ActorCritic, SmallNet
+from .nets import DEPTH_SCALE_MM, STATE_UNITS, ActorCritic, SmallNet
 
 
 @dataclass
 class Transitions:
-    """A batch of transitions as the discriminators read them. ``obs``/``next_obs``: ``{"rgb",
-    "depth"}`` (depth None without it); ``terminated``: bool ``[B]`` (a true terminal, whose next
-    state's potential is masked); ``log_pi``: log π(a|s) under the current policy; ``action``."""
+    """A batch of transitions as the discriminators read them. ``obs``/``next_obs``: the
+    observation entries (``{"rgb", "depth"}``, or ``{"state"}``); ``terminated``: bool ``[B]``
+    (a true terminal, whose next state's potential is masked); ``log_pi``: log π(a|s) under the
+    current policy; ``action``."""
 
     obs: dict
     next_obs: dict
@@ -53,25 +54,29 @@ class Transitions:
     action: torch.Tensor
 
 
-def _obs(td: TensorDict, use_depth: bool) -> dict:
-    return {"rgb": td["rgb"], "depth": td["depth"] if use_depth else None}
+def _obs(td: TensorDict, keys: tuple[str, ...]) -> dict:
+    return {k: td[k] for k in keys}
 
 
-def expert_transitions(e: TensorDict, net: ActorCritic, use_depth: bool) -> Transitions:
+def expert_transitions(e: TensorDict, net: ActorCritic) -> Transitions:
     """Expert transitions of a demonstration sample (its last one reaches the goal: terminated),
-    with log π of the expert's actions under ``net``."""
+    with log π of the expert's actions under ``net``, observed as ``net`` observes."""
     with torch.no_grad():
-        log_pi = net.log_prob(e["rgb"], e["depth"] if use_depth else None, e["action"])
-    return Transitions(_obs(e, use_depth), _obs(e["next"], use_depth), e["next", "done"].reshape(-1), log_pi,
-                       e["action"])  # fmt: skip
+        log_pi = net.log_prob(e, e["action"])
+    keys = net.obs_keys
+    return Transitions(_obs(e, keys), _obs(e["next"], keys), e["next", "done"].reshape(-1), log_pi, e["action"])
 
 
-def rollout_transitions(p: TensorDict, use_depth: bool) -> Transitions:
-    """Policy transitions of a (flattened) rollout, with the log π recorded when they were sampled."""
+def rollout_transitions(p: TensorDict, keys: tuple[str, ...]) -> Transitions:
+    """Policy transitions of a (flattened) rollout, observed by the entries ``keys``, with the
+    log π recorded when they were sampled."""
     return Transitions(
-        _obs(p, use_depth), _obs(p["next"], use_depth), p["next", "terminated"].reshape(-1), p["sample_log_prob"],
-        p["action"],
-    )  # fmt: skip
+        _obs(p, keys), _obs(p["next"], keys), p["next", "terminated"].reshape(-1), p["sample_log_prob"], p["action"]
+    )
+
+
+# What each observation entry is divided by on its way into a network (nets.obs_tensor).
+INPUT_SCALE = {"rgb": 255.0, "depth": DEPTH_SCALE_MM, "state": STATE_UNITS}
 
 
 def discriminator_loss(expert_logits: torch.Tensor, policy_logits: torch.Tensor) -> torch.Tensor:
@@ -88,19 +93,20 @@ def policy_reward(logits: torch.Tensor) -> torch.Tensor:
 
 def gradient_penalty(disc: nn.Module, t: Transitions) -> torch.Tensor:
     """R1 (Mescheder et al. 2018): the mean over the batch of the squared norm of the logit's
-    gradient with respect to the input images, in the units the nets see (RGB / 255, depth /
-    100 mm), at expert transitions. Keeps the discriminator smooth where the expert is, so that
-    its reward does not jump at the first pixel that tells the two apart."""
+    gradient with respect to the inputs, in the units the nets see (RGB / 255, depth / 100 mm,
+    the state in action units), at expert transitions. Keeps the discriminator smooth where the expert
+    is, so that its reward does not jump at the first pixel that tells the two apart."""
     leaves: list[torch.Tensor] = []
 
     def scaled(o: dict) -> dict:
-        rgb = (o["rgb"].float() / 255.0).requires_grad_(True)
-        leaves.append(rgb)
-        out = {"rgb": rgb * 255.0, "depth": None}
-        if o["depth"] is not None:
-            depth = (o["depth"].float() / DEPTH_SCALE_MM).requires_grad_(True)
-            leaves.append(depth)
-            out["depth"] = depth * DEPTH_SCALE_MM
+        out = {}
+        for k, v in o.items():
+            if v is None:
+                out[k] = None
+                continue
+            leaf = (v.float() / INPUT_SCALE[k]).requires_grad_(True)
+            leaves.append(leaf)
+            out[k] = leaf * INPUT_SCALE[k]
         return out
 
     logits = disc.logits(Transitions(scaled(t.obs), scaled(t.next_obs), t.terminated, t.log_pi, t.action))
@@ -192,7 +198,7 @@ class RunningStd:
 def shaped_rewards(
     disc: nn.Module,
     flat: TensorDict,
-    use_depth: bool,
+    keys: tuple[str, ...],
     scale: RunningStd,
     norm: str,
     clip: float,
@@ -200,13 +206,13 @@ def shaped_rewards(
 ) -> torch.Tensor:
     """The policy's reward of every transition of a flattened rollout, as PPO sees it.
 
-    ``log D`` ≤ 0 under the updated discriminator, divided by its running scale (``norm``; not
-    centred: its sign is what makes reaching the goal early worth it) and clipped at ``-clip``
-    (it spans orders of magnitude as D sharpens). Absorbing terminals: success ends the
-    (non-positive) rewards; leaving the scene costs ``clip`` for every step left to
-    ``max_steps``, so it is never a way out. ``scale`` is updated with this rollout first.
+    ``log D`` ≤ 0 under the updated discriminator (observations: the entries ``keys``), divided
+    by its running scale (``norm``; not centred: its sign is what makes reaching the goal early
+    worth it) and clipped at ``-clip`` (it spans orders of magnitude as D sharpens). Absorbing
+    terminals: success ends the (non-positive) rewards; leaving the scene costs ``clip`` for every
+    step left to ``max_steps``, so it is never a way out. ``scale`` is updated with this rollout first.
     """
-    reward = rollout_reward(disc, rollout_transitions(flat, use_depth))
+    reward = rollout_reward(disc, rollout_transitions(flat, keys))
     scale.update(reward)
     reward = (reward / scale.scale(norm)).clamp(min=-clip)
     nxt = flat["next"]
@@ -225,10 +231,11 @@ class AIRL(nn.Module):
         size: tuple[int, int] = (128, 160),
         pool: str = "flatten",
         logpi_weight: float = 1.0,
+        observation: str = "images",
     ):
         super().__init__()
-        self.r_b = SmallNet(use_depth, size=size, pool=pool)
-        self.h = SmallNet(use_depth, size=size, pool=pool)
+        self.r_b = SmallNet(use_depth, size=size, pool=pool, observation=observation)
+        self.h = SmallNet(use_depth, size=size, pool=pool, observation=observation)
         self.gamma = gamma
         self.logpi_weight = logpi_weight
 
@@ -236,11 +243,7 @@ class AIRL(nn.Module):
         """``r_b(s) + γ (1 − terminated) h(s') − h(s)``."""
         s, s_next = t.obs, t.next_obs
         keep = 1.0 - t.terminated.float().reshape(-1)
-        return (
-            self.r_b(s["rgb"], s.get("depth"))
-            + self.gamma * keep * self.h(s_next["rgb"], s_next.get("depth"))
-            - self.h(s["rgb"], s.get("depth"))
-        )
+        return self.r_b(s) + self.gamma * keep * self.h(s_next) - self.h(s)
 
     def logits(self, t: Transitions) -> torch.Tensor:
         """The discriminator's logit ``f − β·log π`` (D = sigmoid of it; β = 1 is AIRL)."""
@@ -255,13 +258,15 @@ class AIRL(nn.Module):
 class GAIL(nn.Module):
     """A discriminator on (s, a)."""
 
-    def __init__(self, use_depth: bool, size: tuple[int, int] = (128, 160), pool: str = "flatten"):
+    def __init__(
+        self, use_depth: bool, size: tuple[int, int] = (128, 160), pool: str = "flatten", observation: str = "images"
+    ):
         super().__init__()
-        self.d = SmallNet(use_depth, extra=6, size=size, pool=pool)
+        self.d = SmallNet(use_depth, extra=6, size=size, pool=pool, observation=observation)
 
     def logits(self, t: Transitions) -> torch.Tensor:
         """The logit of D(s, a)."""
-        return self.d(t.obs["rgb"], t.obs.get("depth"), t.action)
+        return self.d(t.obs, t.action)
 
     @torch.no_grad()
     def reward(self, t: Transitions) -> torch.Tensor:

@@ -50,10 +50,10 @@ LOG_FIELDS = [
 
 def make_discriminator(cfg: Config):
     """The phase's discriminator of ``cfg``: AIRL (illc) or GAIL (gail)."""
-    size = (cfg.net.height, cfg.net.width)
+    size, seen = (cfg.net.height, cfg.net.width), cfg.net.observation
     if cfg.algo == "gail":
-        return GAIL(cfg.net.use_depth, size, cfg.net.pool)
-    return AIRL(cfg.net.use_depth, cfg.ppo.gamma, size, cfg.net.pool, cfg.adversarial.airl_logpi_weight)
+        return GAIL(cfg.net.use_depth, size, cfg.net.pool, seen)
+    return AIRL(cfg.net.use_depth, cfg.ppo.gamma, size, cfg.net.pool, cfg.adversarial.airl_logpi_weight, seen)
 
 
 @dataclass
@@ -103,31 +103,31 @@ def iteration(p: Phase, td: TensorDict) -> dict:
     then its advantages, then PPO's update (value only during ``adversarial.value_warmup``, with
     ILLC's BC term on the demonstrations). Returns the iteration's log row."""
     cfg, net = p.run.cfg, p.run.net
-    d, n, t = cfg.net.use_depth, cfg.rollout.num_envs, cfg.rollout.steps
+    keys, n, t = net.obs_keys, cfg.rollout.num_envs, cfg.rollout.steps
     flat = td.reshape(-1)
     disc_stats = update_discriminator(
         p.disc,
         p.opt_d,
-        lambda: expert_transitions(p.expert.sample(), net, d),
-        lambda: rollout_transitions(flat[torch.randint(len(flat), (cfg.batch_size,))], d),
+        lambda: expert_transitions(p.expert.sample(), net),
+        lambda: rollout_transitions(flat[torch.randint(len(flat), (cfg.batch_size,))], keys),
         cfg.adversarial.disc_steps,
         cfg.adversarial.disc_gp,
     )
     reward = shaped_rewards(
-        p.disc, flat, d, p.reward_scale, cfg.adversarial.reward_norm, cfg.adversarial.reward_clip,
+        p.disc, flat, keys, p.reward_scale, cfg.adversarial.reward_norm, cfg.adversarial.reward_clip,
         p.env.group.episode["max_steps"],
     )  # fmt: skip
-    set_advantages(net, flat, reward, (n, t), cfg.ppo.gamma, cfg.ppo.lmbda, d)
+    set_advantages(net, flat, reward, (n, t), cfg.ppo.gamma, cfg.ppo.lmbda)
     # ILLC's BC term on the demonstrations (a departure from the paper); GAIL has no prior to keep.
     bc_coef = cfg.adversarial.bc_coef if cfg.algo == "illc" else 0.0
 
     def bc_term() -> tuple[torch.Tensor, dict]:
         e = p.expert.sample()
-        bc, mse, *_ = bc_loss(net, e["rgb"], e["depth"] if d else None, e["action"], cfg.bc.loss, False)
+        bc, mse, *_ = bc_loss(net, e, e["action"], cfg.bc.loss, False)
         return bc_coef * bc, {"bc_mse": mse.item()}
 
     ppo_stats = ppo_update(
-        net, p.opt_pi, flat, cfg, d, value_only=p.iteration < cfg.adversarial.value_warmup,
+        net, p.opt_pi, flat, cfg, value_only=p.iteration < cfg.adversarial.value_warmup,
         extra_loss=bc_term if bc_coef > 0 else None,
     )  # fmt: skip
     done = flat["next", "done"].reshape(-1)
@@ -242,6 +242,7 @@ def checkpoint_hook(p: Phase, row: dict) -> None:
 def _env(run: Run, start: int) -> tuple[ECMSimTorchEnv, GroupPool | None]:
     cfg = run.cfg
     group = None
+    images = cfg.net.observation == "images"
     if run.pool:
         group = GroupPool(
             run.pool, cfg.rollout.num_envs, split="train", width=cfg.net.width, height=cfg.net.height,
@@ -251,7 +252,7 @@ def _env(run: Run, start: int) -> tuple[ECMSimTorchEnv, GroupPool | None]:
         run.log(f"[{cfg.algo}] rollouts over {len(group.groups)} servers: {group.sizes} envs")
     env = ECMSimTorchEnv(
         cfg.rollout.num_envs, client=run.client, split="train", width=cfg.net.width, height=cfg.net.height,
-        depth=cfg.net.use_depth, seed=cfg.seed + start, group=group,
+        depth=cfg.net.use_depth and images, seed=cfg.seed + start, group=group, observation=cfg.net.observation,
     )  # fmt: skip
     return env, group
 

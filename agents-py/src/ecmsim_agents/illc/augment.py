@@ -60,3 +60,16 @@ def augment(
         x = x * u(b, 1, 1, 1) * (1.0 + 0.5 * (u(b, 1, 1, 3) - 1.0))
         x = x.clamp(0.0, 255.0)
     return x, depth, action
+
+
+def augment_state(state: torch.Tensor, action: torch.Tensor, mirror: bool = True, generator=None):
+    """:func:`augment` for state observations ``[B, 6]`` (the goal relative to the camera, in action
+    units): half of the samples mirrored with their actions, the state as the motion it is. States
+    have no colour to jitter. Returns the states and actions."""
+    if not mirror:
+        return state, action
+    flip = torch.rand(state.shape[0], generator=generator) < 0.5
+    return (
+        torch.where(flip[:, None], mirror_action(state), state),
+        torch.where(flip[:, None], mirror_action(action), action),
+    )

@@ -24,7 +24,7 @@ import torch
 from torch.nn import functional as F
 
 from ..demos import DemoDataset
-from .augment import augment
+from .augment import augment, augment_state
 from .nets import ActorCritic
 from .progress import bar
 
@@ -46,15 +46,15 @@ def goal_loss(net: ActorCritic, z: torch.Tensor, goal: torch.Tensor) -> torch.Te
 
 def bc_loss(
     net: ActorCritic,
-    rgb: torch.Tensor,
-    depth: torch.Tensor | None,
+    obs,
     action: torch.Tensor,
     loss: str = "mse",
     fit_std: bool = True,
     goal: torch.Tensor | None = None,
     goal_coef: float = 0.0,
 ) -> BCLoss:
-    """``(objective, mse, nll, goal)`` of one batch of expert transitions under ``loss``.
+    """``(objective, mse, nll, goal)`` of one batch of expert transitions (observations ``obs``, a
+    mapping the net reads its ``obs_keys`` from) under ``loss``.
 
     ``mse`` is that of the mean action ``tanh(μ)`` (mean over dimensions), ``nll`` that of the
     expert actions under the tanh-Gaussian. With ``loss="mse"`` the objective is the MSE plus, if
@@ -62,7 +62,7 @@ def bc_loss(
     With ``goal`` labels and a goal head, ``goal_coef`` × ``goal_loss`` is added (``goal`` is 0
     otherwise).
     """
-    z = net.features(rgb, depth)
+    z = net.features(obs)
     aux = goal_loss(net, z, goal) if goal is not None and net.goal is not None and goal_coef else torch.zeros(())
     mu = net.mu(z)
     u = net.u_of_action(action)
@@ -168,12 +168,17 @@ def train_bc(
         net.train()
         sums, n = {"nll": 0.0, "mse": 0.0, "goal": 0.0}, 0
         for batch in loader:
-            depth = batch.get("depth") if net.use_depth else None
             # The goal label is mirrored with the action (the same units).
             labels = torch.cat([batch["action"], batch["goal"]], dim=1) if use_goal else batch["action"]
-            rgb, depth, labels = augment(batch["rgb"], depth, labels, mirror=mirror, jitter=jitter)
+            if net.observation == "state":
+                state, labels = augment_state(batch["state"], labels, mirror=mirror)
+                obs = {"state": state}
+            else:
+                depth = batch.get("depth") if net.use_depth else None
+                rgb, depth, labels = augment(batch["rgb"], depth, labels, mirror=mirror, jitter=jitter)
+                obs = {"rgb": rgb, "depth": depth}
             action, goal = labels[:, :6], (labels[:, 6:] if use_goal else None)
-            objective, mse, nll, aux = bc_loss(net, rgb, depth, action, loss, goal=goal, goal_coef=goal_coef)
+            objective, mse, nll, aux = bc_loss(net, obs, action, loss, goal=goal, goal_coef=goal_coef)
             sums["goal"] += aux.item() * len(action)
             opt.zero_grad()
             objective.backward()

@@ -24,14 +24,22 @@ from .progress import bar
 Policy = Callable[[object, object], np.ndarray]
 
 
+def result_obs(result, net: ActorCritic) -> dict:
+    """A step or reset result's observation as ``net`` reads it (its ``obs_keys``)."""
+    if net.observation == "state":
+        if result.state is None:
+            raise ValueError("a state policy needs a state group (observation='state')")
+        return {"state": torch.as_tensor(np.array(result.state))}
+    depth = torch.as_tensor(np.array(result.depth)).unsqueeze(-1) if net.use_depth else None
+    return {"rgb": torch.as_tensor(np.array(result.rgb)), "depth": depth}
+
+
 def net_policy(net: ActorCritic) -> Policy:
     """The deterministic policy ``tanh(μ(s))`` of a network."""
 
     def act(result, group) -> np.ndarray:
-        rgb = torch.as_tensor(np.array(result.rgb))
-        depth = torch.as_tensor(np.array(result.depth)).unsqueeze(-1) if net.use_depth else None
         with torch.no_grad():
-            a, *_ = net.act(rgb, depth, deterministic=True)
+            a, *_ = net.act(result_obs(result, net), deterministic=True)
         return a.numpy()
 
     return act
@@ -47,10 +55,8 @@ def goal_head_policy(net: ActorCritic) -> Policy:
         raise ValueError("the network has no goal head (train with bc.goal_coef > 0)")
 
     def act(result, group) -> np.ndarray:
-        rgb = torch.as_tensor(np.array(result.rgb))
-        depth = torch.as_tensor(np.array(result.depth)).unsqueeze(-1) if net.use_depth else None
         with torch.no_grad():
-            g = net.goal(net.features(rgb, depth))
+            g = net.goal(net.features(result_obs(result, net)))
         return (g / g.abs().amax(1, keepdim=True).clamp(min=1.0)).numpy()
 
     return act

@@ -75,7 +75,7 @@ def rollout(client: Client, policy, scene: str, cfg, seed: int, net: ActorCritic
         with torch.no_grad():
             rgb = torch.as_tensor(np.stack(frames))
             depth = torch.as_tensor(np.stack(depths)).unsqueeze(-1) if net.use_depth else None
-            values = net(rgb, depth)[2].numpy()
+            values = net({"rgb": rgb, "depth": depth})[2].numpy()
     return {
         "poses": np.stack(poses),
         "frames": np.stack(frames),
@@ -152,7 +152,7 @@ def tsne(client: Client, net: ActorCritic, cfg, out: Path, scenes: list[str], se
             r = rollout(client, policy, scene, cfg, seed + k)
             with torch.no_grad():
                 depth = torch.as_tensor(r["depths"]).unsqueeze(-1) if net.use_depth else None
-                feats.append(net.features(torch.as_tensor(r["frames"]), depth).numpy())
+                feats.append(net.features({"rgb": torch.as_tensor(r["frames"]), "depth": depth}).numpy())
             labels += [name] * len(r["frames"])
     x = np.concatenate(feats)
     emb = TSNE(n_components=2, perplexity=min(30, len(x) // 4), random_state=0, init="pca").fit_transform(x)

@@ -1,9 +1,15 @@
 """Networks: the shared-encoder actor-critic (tanh-squashed Gaussian policy head of 6, value head),
 AIRL's reward ``r_b(s)`` and shaping ``h(s)`` nets, and a GAIL discriminator on (s, a).
 
-Observations enter as ``rgb`` uint8 ``[B, H, W, 3]`` and ``depth`` float32 mm ``[B, H, W, 1]``; they
-become a ``[B, 4, H, W]`` float tensor (RGB / 255, depth / 100 mm), or ``[B, 3, H, W]`` without depth
-(the "w/o depth" ablation).
+Every network takes an observation as a mapping (a dict, a TensorDict, a batch of the
+demonstrations) and reads the keys of its ``obs_keys`` from it:
+
+* ``images``: ``rgb`` uint8 ``[B, H, W, 3]`` and ``depth`` float32 mm ``[B, H, W, 1]``, which become
+  a ``[B, 4, H, W]`` float tensor (RGB / 255, depth / 100 mm), or ``[B, 3, H, W]`` without depth
+  (the "w/o depth" ablation);
+* ``state``: ``state`` float32 ``[B, 6]``, the goal relative to the camera (mm, rad: a state
+  group's observation, PROTOCOL.md §3.7), divided by ``STATE_UNITS`` and read by MLPs in place of
+  the convolutions: the sanity task that separates the learning algorithm from vision.
 """
 
 from __future__ import annotations
@@ -13,9 +19,17 @@ import math
 import torch
 from torch import nn
 
+from ..motion import ACTION_LIMITS
 from .augment import mirror_action
 
 DEPTH_SCALE_MM = 100.0
+OBSERVATIONS = ("images", "state")
+"""What a network sees (``net.observation``)."""
+STATE_SIZE = 6
+"""Numbers in a state observation."""
+STATE_UNITS = torch.tensor([ACTION_LIMITS[0]] * 3 + [ACTION_LIMITS[1]] * 3, dtype=torch.float32)
+"""What a state (mm, rad, as the server sends it) is divided by on its way in: the action limits,
+so that the input is the goal in action units (a step's worth is 1)."""
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
 # An action on a ±1 limit (a split expert step; rare: waypoints are 1 mm apart, two thirds of a
 # step) has an infinite pre-tanh value: it is taken at ±(1 − ACTION_EPS) so that its
@@ -36,6 +50,39 @@ def obs_tensor(
     if not parts:
         raise ValueError("a network needs RGB, depth or both")
     return torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+
+
+def obs_keys(observation: str, use_depth: bool = True) -> tuple[str, ...]:
+    """The observation keys a network of ``observation`` reads (``rgb`` alone without depth)."""
+    if observation == "state":
+        return ("state",)
+    if observation != "images":
+        raise ValueError(f"observation {observation!r}: expected one of {', '.join(OBSERVATIONS)}")
+    return ("rgb", "depth") if use_depth else ("rgb",)
+
+
+def state_input(state: torch.Tensor) -> torch.Tensor:
+    """A state (mm, rad) as the networks read it: in action units."""
+    return state.float() / STATE_UNITS
+
+
+def mirrored(obs, keys: tuple[str, ...]) -> dict:
+    """The left–right mirror of an observation (illc/augment.py): images flipped along their width,
+    a state mirrored as the motion it is (``mirror_action``)."""
+    out = {}
+    for k in keys:
+        out[k] = mirror_action(obs[k]) if k == "state" else obs[k].flip(2)
+    return out
+
+
+def mlp(sizes: list[int], last_relu: bool = True) -> nn.Sequential:
+    """Linear layers of ``sizes`` with ReLU between them (and after the last, when ``last_relu``)."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layers.append(nn.Linear(a, b))
+        if last_relu or i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
 
 
 POOLS = ("flatten", "spatial")
@@ -149,7 +196,7 @@ class Encoder(nn.Module):
         self.conv = _conv_stack(c0, channels, strides)
         self.keypoints = SpatialSoftmax() if pool == "spatial" else None
         n = _pooled_size(self.conv, c0, size, pool)
-        self.mlp = nn.Sequential(nn.Linear(n, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        self.mlp = mlp([n, hidden, hidden])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Features of a ``[B, C, H, W]`` input (depth, if any, is channel ``depth_channel``)."""
@@ -157,11 +204,25 @@ class Encoder(nn.Module):
         return self.mlp(_pooled(h, x, self.pool, self.keypoints, self.depth_channel))
 
 
+class StateEncoder(nn.Module):
+    """The state observation's encoder: an MLP of two ``hidden`` layers over its 6 numbers, in
+    place of the convolutions (the same heads follow)."""
+
+    def __init__(self, hidden: int):
+        super().__init__()
+        self.mlp = mlp([STATE_SIZE, hidden, hidden])
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        """Features of a ``[B, 6]`` state."""
+        return self.mlp(state_input(state))
+
+
 class ActorCritic(nn.Module):
     """Policy and value over one shared encoder.
 
     The policy is a Gaussian over pre-tanh actions ``u`` with state-dependent mean and std; the
-    action is ``tanh(u)`` in [-1, 1] (the server scales it to 1.5 mm / 3°).
+    action is ``tanh(u)`` in [-1, 1] (the server scales it to 1.5 mm / 3°). Observations are
+    mappings holding ``obs_keys`` (the module's docstring).
     """
 
     def __init__(
@@ -177,29 +238,38 @@ class ActorCritic(nn.Module):
         goal_head: bool = False,
         use_rgb: bool = True,
         mirror_average: bool = False,
+        observation: str = "images",
     ):
         super().__init__()
-        self.use_depth = use_depth
+        self.observation = observation
+        self.obs_keys = obs_keys(observation, use_depth)
+        self.use_depth = use_depth and observation == "images"
         self.mirror_average = mirror_average
         self.use_rgb = use_rgb
-        in_ch = 3 * use_rgb + use_depth
-        depth_channel = (3 if use_rgb else 0) if use_depth else None
         # The critic reads the shared features but does not train them (docs/decisions.md): the
         # encoder is the prior's, and value gradients from the first, noisy adversarial returns
         # overwrote it (rollout SR 46 % → 0 % in 3 value-only iterations when they flowed).
         self.detach_value = detach_value
-        self.encoder = Encoder(
-            in_ch, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool, coord_conv, strides, depth_channel
-        )
+        if observation == "state":
+            self.encoder: nn.Module = StateEncoder(hidden)
+        else:
+            in_ch = 3 * use_rgb + use_depth
+            depth_channel = (3 if use_rgb else 0) if use_depth else None
+            self.encoder = Encoder(
+                in_ch, channels or [32, 32, 64, 64, 128, 128], hidden, size, pool, coord_conv, strides, depth_channel
+            )
         self.mu = nn.Linear(hidden, 6)
         self.log_std = nn.Linear(hidden, 6)
         self.value = nn.Linear(hidden, 1)
         # The auxiliary head: the goal's pose relative to the camera, in action units (bc.py).
         self.goal = nn.Linear(hidden, 6) if goal_head else None
 
-    def features(self, rgb, depth) -> torch.Tensor:
+    def features(self, obs) -> torch.Tensor:
         """The last shared layer's features (t-SNE, Fig. 6a)."""
-        return self.encoder(obs_tensor(rgb, depth, self.use_depth, self.use_rgb))
+        if self.observation == "state":
+            return self.encoder(obs["state"])
+        depth = obs["depth"] if self.use_depth else None
+        return self.encoder(obs_tensor(obs["rgb"], depth, self.use_depth, self.use_rgb))
 
     def bounded_log_std(self, z: torch.Tensor) -> torch.Tensor:
         """The log-std head squashed smoothly into [LOG_STD_MIN, LOG_STD_MAX], 0 at a raw 0.
@@ -210,9 +280,9 @@ class ActorCritic(nn.Module):
         span = LOG_STD_MAX - LOG_STD_MIN
         return LOG_STD_MIN + span * torch.sigmoid(self.log_std(z) + math.log(-LOG_STD_MIN / LOG_STD_MAX))
 
-    def forward(self, rgb, depth):
+    def forward(self, obs):
         """Returns ``(mu, log_std, value)`` of pre-tanh actions."""
-        z = self.features(rgb, depth)
+        z = self.features(obs)
         log_std = self.bounded_log_std(z)
         v = self.value(z.detach() if self.detach_value else z).squeeze(-1)
         return self.mu(z), log_std, v
@@ -231,23 +301,23 @@ class ActorCritic(nn.Module):
         """Pre-tanh value of an action in [-1, 1] (clamped inside the open interval)."""
         return torch.atanh(a.clamp(-1 + ACTION_EPS, 1 - ACTION_EPS))
 
-    def log_prob(self, rgb, depth, actions) -> torch.Tensor:
+    def log_prob(self, obs, actions) -> torch.Tensor:
         """Log π(a | s) of given actions (e.g. expert ones)."""
-        mu, log_std, _ = self(rgb, depth)
+        mu, log_std, _ = self(obs)
         return self.log_prob_u(mu, log_std, self.u_of_action(actions))
 
     @torch.no_grad()
-    def act(self, rgb, depth, deterministic: bool = False):
+    def act(self, obs, deterministic: bool = False):
         """Samples actions; returns ``(action, u, log_prob, value)``.
 
-        With ``mirror_average`` the deterministic action is the mean of ``tanh(μ)`` on the view and
-        of the mirrored view's ``tanh(μ)`` mirrored back (``augment.mirror_action``): a policy that
-        is exactly left–right equivariant, as the task is, at twice the forward cost. Sampled
-        actions (PPO's rollouts) are left as they are, so that their log-probabilities stay the
-        network's own."""
-        mu, log_std, v = self(rgb, depth)
+        With ``mirror_average`` the deterministic action is the mean of ``tanh(μ)`` on the
+        observation and of the mirrored one's ``tanh(μ)`` mirrored back (``mirrored``,
+        ``augment.mirror_action``): a policy that is exactly left–right equivariant, as the task
+        is, at twice the forward cost. Sampled actions (PPO's rollouts) are left as they are, so
+        that their log-probabilities stay the network's own."""
+        mu, log_std, v = self(obs)
         if deterministic and self.mirror_average:
-            mu_m, _, _ = self(rgb.flip(2), None if depth is None else depth.flip(2))
+            mu_m, _, _ = self(mirrored(obs, self.obs_keys))
             a = 0.5 * (torch.tanh(mu) + mirror_action(torch.tanh(mu_m)))
             u = self.u_of_action(a)
             return a, u, self.log_prob_u(mu, log_std, u), v
@@ -257,7 +327,8 @@ class ActorCritic(nn.Module):
 
 class SmallNet(nn.Module):
     """2 conv layers followed by an MLP [32, 32, 1] (the paper's r_b and h); ``extra`` inputs (the
-    action, for GAIL) join after the convolutions."""
+    action, for GAIL) join after the convolutions. A ``state`` observation goes straight into the
+    MLP."""
 
     def __init__(
         self,
@@ -266,25 +337,36 @@ class SmallNet(nn.Module):
         extra: int = 0,
         size: tuple[int, int] = (128, 160),
         pool: str = "flatten",
+        observation: str = "images",
     ):
         super().__init__()
-        self.use_depth = use_depth
+        self.observation = observation
+        self.use_depth = use_depth and observation == "images"
         self.pool = pool
-        c0 = 4 if use_depth else 3
-        self.conv = nn.Sequential(
-            nn.Conv2d(c0, channels[0], 5, stride=2, padding=2),
-            nn.ReLU(),
-            nn.Conv2d(channels[0], channels[1], 5, stride=2, padding=2),
-            nn.ReLU(),
-        )
-        self.keypoints = SpatialSoftmax() if pool == "spatial" else None
-        n = _pooled_size(self.conv, c0, size, pool)
-        self.mlp = nn.Sequential(nn.Linear(n + extra, 32), nn.ReLU(), nn.Linear(32, 32), nn.ReLU(), nn.Linear(32, 1))
+        if observation == "state":
+            self.conv = None
+            self.keypoints = None
+            n = STATE_SIZE
+        else:
+            obs_keys(observation)  # refuses an unknown one
+            c0 = 4 if use_depth else 3
+            self.conv = nn.Sequential(
+                nn.Conv2d(c0, channels[0], 5, stride=2, padding=2),
+                nn.ReLU(),
+                nn.Conv2d(channels[0], channels[1], 5, stride=2, padding=2),
+                nn.ReLU(),
+            )
+            self.keypoints = SpatialSoftmax() if pool == "spatial" else None
+            n = _pooled_size(self.conv, c0, size, pool)
+        self.mlp = mlp([n + extra, 32, 32, 1], last_relu=False)
 
-    def forward(self, rgb, depth, extra: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, obs, extra: torch.Tensor | None = None) -> torch.Tensor:
         """One scalar per observation."""
-        x = obs_tensor(rgb, depth, self.use_depth)
-        z = _pooled(self.conv(x), x, self.pool, self.keypoints, 3 if self.use_depth else None)
+        if self.conv is None:
+            z = state_input(obs["state"])
+        else:
+            x = obs_tensor(obs["rgb"], obs["depth"] if self.use_depth else None, self.use_depth)
+            z = _pooled(self.conv(x), x, self.pool, self.keypoints, 3 if self.use_depth else None)
         if extra is not None:
             z = torch.cat([z, extra], dim=-1)
         return self.mlp(z).squeeze(-1)

@@ -22,20 +22,17 @@ class _Act(nn.Module):
         super().__init__()
         self.net = net
 
-    def forward(self, rgb, depth=None):
-        """Samples an action."""
-        return self.net.act(rgb, depth)
+    def forward(self, *obs):
+        """Samples an action for the observation entries of ``net.obs_keys``, in order."""
+        return self.net.act(dict(zip(self.net.obs_keys, obs, strict=True)))
 
 
 def collector_policy(net: ActorCritic) -> TensorDictModule:
-    """``rgb``/``depth`` → ``action``, ``u`` (pre-tanh), ``sample_log_prob``, ``state_value``."""
-    in_keys = ["rgb", "depth"] if net.use_depth else ["rgb"]
-    return TensorDictModule(_Act(net), in_keys=in_keys, out_keys=["action", "u", "sample_log_prob", "state_value"])
-
-
-def obs_of(td: TensorDict, use_depth: bool) -> dict:
-    """The observation entries of a tensordict (``rgb`` and maybe ``depth``)."""
-    return {"rgb": td["rgb"], "depth": td["depth"] if use_depth else None}
+    """The observation (``net.obs_keys``) → ``action``, ``u`` (pre-tanh), ``sample_log_prob``,
+    ``state_value``."""
+    return TensorDictModule(
+        _Act(net), in_keys=list(net.obs_keys), out_keys=["action", "u", "sample_log_prob", "state_value"]
+    )
 
 
 def gae(
@@ -70,12 +67,11 @@ def set_advantages(
     shape: tuple[int, int],
     gamma: float,
     lmbda: float,
-    use_depth: bool,
 ) -> None:
     """Writes ``advantage`` and ``value_target`` into a flattened ``[N·T]`` rollout of ``shape``
     ``(N, T)`` with its ``reward``, bootstrapping from ``net``'s value of each next state."""
     n, t = shape
-    next_value = net(flat["next", "rgb"], flat["next", "depth"] if use_depth else None)[2]
+    next_value = net(flat["next"])[2]
     adv, target = gae(
         reward.view(n, t),
         flat["state_value"].view(n, t),
@@ -88,9 +84,9 @@ def set_advantages(
     flat["advantage"], flat["value_target"] = adv.reshape(-1), target.reshape(-1)
 
 
-def ppo_loss(net: ActorCritic, batch: TensorDict, cfg, use_depth: bool, value_only: bool = False):
+def ppo_loss(net: ActorCritic, batch: TensorDict, cfg, value_only: bool = False):
     """The clipped surrogate + value loss (+ entropy bonus) of one minibatch; returns (loss, stats)."""
-    mu, log_std, v = net(batch["rgb"], batch["depth"] if use_depth else None)
+    mu, log_std, v = net(batch)
     logp = net.log_prob_u(mu, log_std, batch["u"])
     ratio = torch.exp(logp - batch["sample_log_prob"])
     adv = batch["advantage"]
@@ -116,7 +112,6 @@ def ppo_update(
     opt: torch.optim.Optimizer,
     flat: TensorDict,
     cfg,
-    use_depth: bool,
     value_only: bool = False,
     extra_loss: Callable[[], tuple[torch.Tensor, dict]] | None = None,
 ) -> dict:
@@ -130,7 +125,7 @@ def ppo_update(
     for _ in range(cfg.ppo.epochs):
         kl_sum, kl_n = 0.0, 0
         for idx in torch.randperm(len(flat)).split(cfg.batch_size):
-            loss, stats = ppo_loss(net, flat[idx], cfg, use_depth, value_only=value_only)
+            loss, stats = ppo_loss(net, flat[idx], cfg, value_only=value_only)
             if extra_loss is not None and not value_only:
                 extra, extra_stats = extra_loss()
                 loss = loss + extra

@@ -1,5 +1,6 @@
 """Training configs and presets: ``paper`` (the paper's sizes, for a GPU), ``cpu`` (sized for a
-2-core machine) and ``tiny`` (seconds; CI smoke runs).
+2-core machine), ``state`` (the state-mode sanity task beside the referee, bench/imitation/) and
+``tiny`` (seconds; CI smoke runs).
 
 A :class:`Config` is a few run-wide fields and one section per part of the learner (``net``,
 ``bc``, ``val``, ``rollout``, ``rounds``, ``adversarial``, ``ppo``, ``eval``); a field is named
@@ -36,6 +37,10 @@ REMOVED_AT = "tag rejected-options-2026-12-23 (commit 336de10)"
 class Net:
     """The actor-critic's shape (illc/nets.py); a prior must share it with the run that loads it."""
 
+    observation: str = "images"
+    """``images`` (RGB-D, the task) or ``state`` (the goal relative to the camera, six numbers, no
+    images: PROTOCOL.md §3.7, the sanity task that separates the learning algorithm from vision;
+    MLPs in place of the convolutions, whose fields it ignores). A state run's evaluations say so."""
     width: int = 160
     """Image width."""
     height: int = 128
@@ -64,6 +69,10 @@ class BC:
     spta_rate: int = 32
     """SPTA paths per training scene in the offline demonstrations (0 = the expert's path only);
     ``closed-loop`` reads ``rounds.offline_spta`` first."""
+    demo_scenes: int = 0
+    """Demonstrations of the first K training scenes only (0 = all): fewer demonstrations, so that
+    BC falls short of the expert (the regime where GAIL and AIRL are known to beat it). Rollouts
+    still start in every training scene."""
     epochs: int = 50
     """Epochs over the demonstrations (0 = "w/o prior policy")."""
     lr: float = 3e-4
@@ -385,6 +394,37 @@ PRESETS: dict[str, Config] = {
             "ppo.epochs": 4,
             "ppo.target_kl": 0.02,
             "eval.episodes": 50,
+            "eval.mirror_average": "eval",
+        }
+    ),  # fmt: skip
+    # The state-mode sanity task beside the referee (bench/imitation/, docs/experiments/
+    # 2026-12-24-imitation-referee.md): the cpu preset's learner on the goal-relative state, with
+    # the referee's demonstrations (the expert's raw paths of 4 training scenes), BC epochs, rollout
+    # buffer (64 envs × 64 steps = 4096) and frame budget (50 iterations = 204 800 frames). Nothing
+    # here was chosen on a result: each value is the referee's.
+    "state": _preset(
+        **{
+            "net.observation": "state",
+            "net.hidden": 256,
+            "bc.spta_rate": 0,
+            "bc.demo_scenes": 4,
+            "bc.epochs": 50,
+            "bc.lr": 1e-3,
+            "bc.weight_decay": 0.01,
+            "bc.mirror": True,
+            "bc.select": "last",
+            "val.episodes": 8,
+            "val.every": 10,
+            "rollout.num_envs": 64,
+            "rollout.steps": 64,
+            "adversarial.iterations": 50,
+            "adversarial.bc_coef": 100.0,
+            "adversarial.disc_steps": 16,
+            "adversarial.disc_gp": 10.0,
+            "adversarial.value_warmup": 5,
+            "ppo.lr": 3e-5,
+            "ppo.epochs": 4,
+            "ppo.target_kl": 0.02,
             "eval.mirror_average": "eval",
         }
     ),  # fmt: skip

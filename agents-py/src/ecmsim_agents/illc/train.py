@@ -46,6 +46,7 @@ def make_net(cfg: Config) -> ActorCritic:
         strides=list(cfg.net.strides) or None,
         goal_head=cfg.bc.goal_coef > 0,
         use_rgb=cfg.net.use_rgb,
+        observation=cfg.net.observation,
     )
 
 
@@ -120,22 +121,31 @@ def validation_sr(client: Client, net: ActorCritic, cfg: Config, scenes: list[st
     net.eval()
     r = evaluate(
         client, net_policy(net), episodes=cfg.val.episodes, num_envs=cfg.eval.envs, width=cfg.net.width,
-        height=cfg.net.height, depth=cfg.net.use_depth, scenes=scenes, show=False,
+        height=cfg.net.height, depth=cfg.net.use_depth, scenes=scenes, show=False, observation=cfg.net.observation,
     )  # fmt: skip
     return float(r["summary"]["success_rate"]["mean"])
 
 
 def load_demos(client: Client, cfg: Config) -> DemoDataset:
     """The training split's expert + SPTA demonstrations (``cfg.demo_spta_rate`` SPTA paths per
-    scene), rendered by the server."""
+    scene; the first ``bc.demo_scenes`` scenes when it is set), rendered by the server (or, for a
+    state run, their states)."""
+    scenes = None
+    if cfg.bc.demo_scenes:
+        train_scenes = client.info()["splits"].get("train", [])
+        if cfg.bc.demo_scenes > len(train_scenes):
+            raise ValueError(f"bc.demo_scenes={cfg.bc.demo_scenes}: the server has {len(train_scenes)} training scenes")
+        scenes = list(train_scenes[: cfg.bc.demo_scenes])
     return DemoDataset.from_server(
         client,
         split="train",
+        scenes=scenes,
         rate=cfg.demo_spta_rate,
         seed=cfg.seed,
         width=cfg.net.width,
         height=cfg.net.height,
         depth=cfg.net.use_depth,
+        observation=cfg.net.observation,
     )
 
 
@@ -176,12 +186,20 @@ def check_config(cfg: Config) -> None:
     for name in CHOICES:
         check_choice(cfg, name)
     check_settings(cfg, cfg.rounds.count)
+    if cfg.net.observation == "state":
+        if cfg.algo == "closed-loop":
+            raise ValueError("net.observation='state' trains bc, gail and illc (closed-loop labels rendered frames)")
+        if cfg.bc.jitter:
+            raise ValueError(f"bc.jitter={cfg.bc.jitter}: colour jitter needs images (net.observation='state')")
+    if cfg.bc.demo_scenes < 0:
+        raise ValueError(f"bc.demo_scenes={cfg.bc.demo_scenes}: need ≥ 0 (0 = every training scene)")
     if cfg.rounds.offline_spta < -1:
         raise ValueError(f"rounds.offline_spta={cfg.rounds.offline_spta}: need ≥ 0, or −1 for bc.spta_rate")
 
 
 # The string options and the values each may take, checked before anything trains.
 CHOICES = {
+    "net.observation": ("images", "state"),
     "bc.select": ("validation", "last"),
     "bc.loss": ("mse", "nll"),
     "net.pool": ("flatten", "spatial"),
@@ -258,6 +276,10 @@ PHASE_STEPS: dict[str, Callable[[Run], Run]] = {
 def _start(cfg: Config, client: Client, out: Path, log, pool: str | None, grace: float, scalars: Scalars) -> Run:
     """The run's state at the phase its checkpoint names (``bc`` for a new run)."""
     check_config(cfg)
+    if pool and cfg.net.observation == "state":
+        raise ValueError(
+            "net.observation='state' trains on one server: a pool's groups serve images (leave --pool out)"
+        )
     val = validation_scenes(client, cfg)
     files = RunFiles(out, cfg)
     files.config()

@@ -21,6 +21,7 @@ from ..evaluate import (
     markdown_row,
     net_policy,
     random_policy_factory,
+    result_obs,
     write_eval,
 )
 from ..presets import PRESETS, Config, preset
@@ -155,10 +156,8 @@ def eval_run(
         mirror_suffix = "-mirror" if net.mirror_average else "-nomirror"
 
     def values(r) -> np.ndarray:
-        rgb = torch.as_tensor(np.array(r.rgb))
-        depth = torch.as_tensor(np.array(r.depth)).unsqueeze(-1) if net.use_depth else None
         with torch.no_grad():
-            return net(rgb, depth)[2].numpy()
+            return net(result_obs(r, net))[2].numpy()
 
     rewards = disc_rewards(run, net, cfg) if record is not None else None
     result = evaluate(
@@ -170,6 +169,7 @@ def eval_run(
         width=cfg.net.width,
         height=cfg.net.height,
         depth=cfg.net.use_depth,
+        observation=cfg.net.observation,
         record=record,
         values=values,
         rewards=rewards,
@@ -191,14 +191,10 @@ def disc_rewards(run: Path, net, cfg: Config):
     disc.load_state_dict(state["disc"])
     disc.eval()
 
-    def obs(r) -> dict:
-        depth = torch.as_tensor(np.array(r.depth)).unsqueeze(-1) if cfg.net.use_depth else None
-        return {"rgb": torch.as_tensor(np.array(r.rgb)), "depth": depth}
-
     def rewards(before, actions, after) -> np.ndarray:
-        s, s2, a = obs(before), obs(after), torch.as_tensor(actions)
+        s, s2, a = result_obs(before, net), result_obs(after, net), torch.as_tensor(actions)
         with torch.no_grad():
-            log_pi = net.log_prob(s["rgb"], s["depth"], a)
+            log_pi = net.log_prob(s, a)
             t = Transitions(s, s2, torch.as_tensor(np.array(after.terminated)), log_pi, a)
             return disc.reward(t).numpy()
 

@@ -42,6 +42,8 @@ def run(args, client: Client, found: list[dict]) -> int:
     if args.scene and args.scene not in names:
         raise SystemExit(f"--scene {args.scene}: no such scene on the server; give one of {', '.join(test)}")
     net, cfg = load_policy(args.run)
+    if cfg.net.observation == "state":
+        raise SystemExit(f"{args.run} is a state run: the figures draw what a policy sees, and it sees no images")
     out = args.out or args.run / "figures"
     out.mkdir(parents=True, exist_ok=True)
     paths = [learning_curves(args.run, out)]

@@ -1,0 +1,126 @@
+r"""Our learner (``illc train``) on the referee's state-mode task, written as the referee writes its
+runs, so that ``compare.py`` sets them side by side. Runs in agents-py's venv, not the referee's.
+
+    .venv/bin/python bench/imitation/ours.py --algo airl --seed 0 \\
+        --server tcp/127.0.0.1:7452 --out out/referee/ecmsim-airl-s0 [--set ppo.lr=3e-4]
+
+* ``bc``: our BC (``illc train --algo bc``) with the ``state`` preset: the referee's
+  demonstrations (the expert's raw paths of the first 4 training scenes), BC epochs, rollout
+  buffer and frame budget, and the cpu preset's learner otherwise.
+* ``gail``: ``--algo gail`` (PPO against our GAIL discriminator, from random weights).
+* ``airl``: ``--algo illc`` (the BC prior, then PPO against our AIRL).
+
+The final policy is the phase's last iterate (``policy_last.pt``), as the referee's is its last
+round: the guard's choice (``policy.pt``) reads the same ``val`` split that this comparison
+reports, so it is not what is scored.
+``--set`` changes a config field; a run with any is a method of its own (``variant``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ecmsim_agents import Client
+from ecmsim_agents.illc.commands.common import apply_sets
+from ecmsim_agents.illc.evaluate import evaluate, net_policy
+from ecmsim_agents.illc.presets import preset
+from ecmsim_agents.illc.train import load_policy, train
+
+ALGOS = {"bc": "bc", "gail": "gail", "airl": "illc"}
+"""The referee's names and ours."""
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    arg = p.add_argument
+    arg("--algo", choices=tuple(ALGOS), required=True)
+    arg("--seed", type=int, default=0, help="the run's seed (torch, the env group, the demonstrations)")
+    arg("--server", default="tcp/127.0.0.1:7452", help="a running `ecmsim serve` endpoint")
+    arg("--out", type=Path, required=True)
+    arg("--set", action="append", default=[], metavar="FIELD=VALUE", help="a config field, as illc train's")
+    arg("--val-episodes", type=int, default=20, help="episodes per val scene (the referee's 20)")
+    return p.parse_args(argv)
+
+
+def score(client: Client, run: Path, file: str, episodes: int) -> dict:
+    """``val`` evaluation of a run's weights ``file``, from the referee's canonical starts."""
+    net, _ = load_policy(run, file)
+    return evaluate(client, net_policy(net), split="val", episodes=episodes, observation="state", show=False)
+
+
+def second_half(log: Path) -> dict:
+    """D's mean on expert and policy samples over the second half of the iterations (log.csv)."""
+    rows = list(csv.DictReader(log.open()))
+    half = rows[len(rows) // 2 :]
+    if not half:
+        return {}
+    return {
+        "iterations": len(rows),
+        "d_expert_second_half": float(np.mean([float(r["d_expert"]) for r in half])),
+        "d_policy_second_half": float(np.mean([float(r["d_policy"]) for r in half])),
+    }
+
+
+def curve(log: Path, frames_per_iteration: int) -> list[dict]:
+    """The validation SR the run logged (``val.every`` iterations apart; a record, not a choice)."""
+    return [
+        {"round": int(r["iteration"]), "frames": int(r["iteration"]) * frames_per_iteration,
+         "success_rate": float(r["val_sr"])}
+        for r in csv.DictReader(log.open())
+        if r.get("val_sr")
+    ]  # fmt: skip
+
+
+def main(argv=None) -> None:
+    args = parse_args(argv)
+    cfg = apply_sets(preset("state").updated({"algo": ALGOS[args.algo], "seed": args.seed}), args.set)
+    run = args.out / "run"
+    started = time.perf_counter()
+    with Client(args.server, timeout=60.0) as client:
+        train(cfg, client, run)
+        from ecmsim_agents.demos import DemoDataset
+
+        demos = DemoDataset.from_server(
+            client, scenes=client.info()["splits"]["train"][: cfg.bc.demo_scenes], rate=cfg.bc.spta_rate,
+            seed=cfg.seed, observation="state",
+        )  # fmt: skip
+        val = {}
+        if args.algo != "gail":
+            val["prior"] = score(client, run, "prior.pt", args.val_episodes)
+        if args.algo == "bc":
+            val["final"] = val["prior"]
+        else:
+            val["final"] = score(client, run, "policy_last.pt", args.val_episodes)
+    per_iteration = cfg.rollout.num_envs * cfg.rollout.steps
+    adversarial = args.algo != "bc"
+    result = {
+        "impl": "ecmsim",
+        "algo": args.algo,
+        "seed": args.seed,
+        "demos": {
+            "scenes": cfg.bc.demo_scenes, "rate": cfg.bc.spta_rate, "seed": cfg.seed,
+            "trajectories": int(len(set(zip(demos.scene.tolist(), demos.demo.tolist(), strict=True)))),
+            "transitions": len(demos),
+        },  # fmt: skip
+        "frames": cfg.adversarial.iterations * per_iteration if adversarial else 0,
+        "bc_epochs": cfg.bc.epochs if args.algo != "gail" else 0,
+        "observation": "state",
+        "variant": ",".join(args.set),
+        "val": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in val.items()},
+        "curve": curve(run / "log.csv", per_iteration) if adversarial else [],
+        "discriminator": second_half(run / "log.csv") if adversarial else {},
+        "minutes": (time.perf_counter() - started) / 60,
+    }
+    (args.out / "result.json").write_text(json.dumps(result, indent=2))
+    sr = {k: round(v["summary"]["success_rate"]["mean"], 2) for k, v in val.items()}
+    print(json.dumps({"impl": "ecmsim", "algo": args.algo, "seed": args.seed, "val_success_rate": sr}))
+
+
+if __name__ == "__main__":
+    main()
