@@ -1,6 +1,6 @@
 """The referee's parts that run in this venv (bench/imitation, whose trainer needs its own): the
 state a demonstration pose gets, checked against a real server's state group, the evaluation of
-a state policy, and the comparison's refusals."""
+a state policy, the comparison's refusals, and our learner's runs written as the referee's."""
 
 from __future__ import annotations
 
@@ -105,3 +105,25 @@ def test_a_variant_is_a_method_of_its_own():
     methods = compare.check(runs)
     assert ("imitation", "airl (ppo_lr=1e-05)") in methods and len(methods[("imitation", "airl")]) == 3
     assert "| imitation | airl (ppo_lr=1e-05) − prior | +1.00 |" in compare.table(methods)
+
+
+def test_our_learners_run_is_written_as_the_referees(server, tmp_path):
+    import ours
+
+    shrink = ["adversarial.iterations=1", "bc.epochs=1", "rollout.num_envs=4", "rollout.steps=4", "val.episodes=1",
+              "bc.demo_scenes=2", "eval.envs=8"]  # fmt: skip
+    out = tmp_path / "ecmsim-airl-s0"
+    ours.main(["--algo", "airl", "--seed", "0", "--server", server.endpoint, "--out", str(out), "--val-episodes", "1",
+               *(a for s in shrink for a in ("--set", s))])  # fmt: skip
+    mine = json.loads((out / "result.json").read_text())
+    assert (mine["impl"], mine["algo"], mine["observation"], mine["frames"]) == ("ecmsim", "airl", "state", 16)
+    assert {k: mine["demos"][k] for k in ("scenes", "rate", "seed", "trajectories")} == {
+        "scenes": 2, "rate": 0, "seed": 0, "trajectories": 2,
+    }  # fmt: skip
+    assert mine["demos"]["transitions"] > 0
+    assert set(mine["val"]) == {"prior", "final"} and mine["variant"] == ",".join(shrink)
+    assert mine["discriminator"]["iterations"] == 1
+    # It pairs with a referee run of the same demonstrations and frames, seed by seed.
+    theirs = {**_result("imitation", "airl", 0, 50.0, 40.0), "frames": 16, "demos": mine["demos"]}
+    methods = compare.check([mine, theirs])
+    assert set(methods) == {("ecmsim", f"airl ({mine['variant']})"), ("imitation", "airl")}
