@@ -57,3 +57,37 @@ def test_depth_encodings(server):
     env = ECMSimTorchEnv(2, endpoint=server.endpoint, width=32, height=24, depth="none")
     assert "depth" not in env.observation_spec.keys() and "depth" not in env.reset().keys()
     env.close()
+
+
+def test_same_step_restarts_match_masked_resets_without_a_reset_call(server):
+    # The env's own group autoresets in the same step; the twin's group is `disabled`, whose
+    # partial resets are masked `reset` calls (TorchRL's way). Same seed, same actions: the same
+    # rollout, entry for entry, and the same-step env never calls `reset` after the first.
+    from ecmsim_agents import Client
+
+    with Client(server.endpoint) as c:
+        disabled = c.create_group(4, split="train", width=32, height=24, depth="float32", seed=5, autoreset="disabled")
+        twin = ECMSimTorchEnv(4, client=c, width=32, height=24, group=disabled)
+        env = ECMSimTorchEnv(4, client=c, width=32, height=24, seed=5)
+        assert env.group.autoreset == "same_step"
+        calls = []
+        reset = env.group.reset
+        env.group.reset = lambda *a, **k: calls.append(k) or reset(*a, **k)
+        torch.manual_seed(0)
+        actions = torch.rand(30, 4, 6) * 2 - 1
+
+        def rollout(e):
+            td, out = e.reset(), []
+            for t in range(30):
+                td["action"] = actions[t]
+                step, td = e.step_and_maybe_reset(td)
+                out.append(step.clone())
+            return torch.stack(out, dim=1)
+
+        mine, theirs = rollout(env), rollout(twin)
+        assert mine["next", "done"].any(), "random actions end some episodes within 30 steps"
+        for key in theirs.keys(include_nested=True, leaves_only=True):
+            assert torch.equal(mine[key], theirs[key]), key
+        assert len(calls) == 1, "only the first reset reaches the server"
+        env.close()
+        twin.close()

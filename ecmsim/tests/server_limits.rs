@@ -268,7 +268,36 @@ fn same_step_final_frames_and_scenes_describe_the_ended_episodes() {
         // The ended env's info (scene included) is its ended episode's, as in the twin.
         assert_eq!(rs.info.scene.to_u32().unwrap(), rn.info.scene.to_u32().unwrap());
         assert_eq!(rs.info.pose.to_f64().unwrap(), rn.info.pose.to_f64().unwrap());
+        let starts = rs
+            .reset_info
+            .as_ref()
+            .expect("same_step replies carry reset_info");
+        assert_eq!(starts.scene.to_u32().unwrap().len(), finals.len());
         if !finals.is_empty() {
+            // The twin starts the same next episode one step later (next_step): its info then
+            // is what reset_info said at once.
+            let b = c.expert(next).unwrap();
+            let pn = c.step(next, &b).unwrap();
+            let later: StepReply<'_> = pn.step_reply().unwrap();
+            let (scene, pose) = (
+                later.info.scene.to_u32().unwrap(),
+                later.info.pose.to_f64().unwrap(),
+            );
+            let (err, success) = (
+                later.info.position_error_mm.to_f32().unwrap(),
+                later.info.success.to_bool().unwrap(),
+            );
+            let (s_scene, s_pose) = (starts.scene.to_u32().unwrap(), starts.pose.to_f64().unwrap());
+            let (s_err, s_success) = (
+                starts.position_error_mm.to_f32().unwrap(),
+                starts.success.to_bool().unwrap(),
+            );
+            for (k, &e) in finals.iter().enumerate() {
+                let e = e as usize;
+                assert_eq!(s_scene[k], scene[e]);
+                assert_eq!(s_pose[k * 7..k * 7 + 7], pose[e * 7..e * 7 + 7]);
+                assert_eq!((s_err[k], s_success[k]), (err[e], success[e]));
+            }
             ended_some = true;
             break;
         }

@@ -372,8 +372,33 @@ pub struct StepReply<'a> {
     /// Their last observations, in `final_envs` order.
     #[serde(borrow)]
     pub final_obs: Option<Obs<'a>>,
+    /// The first state of the episodes they started, in `final_envs` order: what `info` says of
+    /// an env after a `reset` (same-step autoreset only; a server that predates it leaves it out).
+    #[serde(borrow, default)]
+    pub reset_info: Option<ResetInfo<'a>>,
     /// Server timing.
     pub timing: Timing,
+}
+
+/// The first state of the episodes a same-step autoreset started (`StepReply::reset_info`), one
+/// entry per env of `final_envs`; their `steps` are 0 and their `reset` true.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ResetInfo<'a> {
+    /// bool `[K]`: within both thresholds at the start.
+    #[serde(borrow)]
+    pub success: Tensor<'a>,
+    /// float32 `[K]`.
+    #[serde(borrow)]
+    pub position_error_mm: Tensor<'a>,
+    /// float32 `[K]`.
+    #[serde(borrow)]
+    pub rotation_error_deg: Tensor<'a>,
+    /// float64 `[K, 7]`: TUM poses.
+    #[serde(borrow)]
+    pub pose: Tensor<'a>,
+    /// uint32 `[K]`: index into the group's scenes.
+    #[serde(borrow)]
+    pub scene: Tensor<'a>,
 }
 
 /// `expert` request: the expert's action for each env's current pose.

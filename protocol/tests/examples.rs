@@ -140,6 +140,7 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                 info: env_info,
                 final_envs: None,
                 final_obs: None,
+                reset_info: None,
                 timing: Timing {
                     render_ms: 0.5,
                     total_ms: 0.75,

@@ -169,6 +169,16 @@ def test_autoreset_modes(wire, split, mode):
         assert array(r["final_envs"]).tolist() == list(range(n))
         assert array(r["final_obs"]["rgb"]).shape == (n, H, W, 3)
         assert array(r["info"]["reset"]).all()
+        # reset_info: the new episodes' first state, as a reset of a twin group reports it.
+        starts = r["reset_info"]
+        assert array(starts["pose"]).shape == (n, 7) and array(starts["scene"]).shape == (n,)
+        twin = wire.create(num_envs=n, split=split, width=W, height=H, seed=8, max_steps=1, autoreset="disabled")
+        wire.call("reset", {"group": twin["group"]})
+        step(wire, twin["group"], zero)
+        t = wire.call("reset", {"group": twin["group"]} | {"mask": [True] * n})
+        for key in ("success", "position_error_mm", "rotation_error_deg", "pose", "scene"):
+            assert np.array_equal(array(starts[key]), array(t["info"][key])), key
+        wire.call("close", {"group": twin["group"]})
     else:
         assert wire.error("step", {"group": gid, "actions": tensor(zero.astype(np.float32))}).code == "needs_reset"
         wire.call("reset", {"group": gid, "mask": [True, False]})

@@ -146,6 +146,9 @@ class StepResult:
         state: A state group's observation, float32 ``[N, 6]``: the motion from each camera to its
             goal (mm, rad; PROTOCOL.md §3.7); None in an image group.
         final_state: The ended envs' last states (same-step autoreset, state groups).
+        reset_info: The first state of the episodes those envs started (same-step autoreset):
+            ``success``, ``position_error_mm``, ``rotation_error_deg``, ``pose`` ``[K, 7]`` and
+            ``scene``, in ``final_envs`` order; None otherwise (or from a server before it).
     """
 
     rgb: np.ndarray | None
@@ -160,6 +163,7 @@ class StepResult:
     timing: dict[str, float] = field(default_factory=dict)
     state: np.ndarray | None = None
     final_state: np.ndarray | None = None
+    reset_info: dict[str, np.ndarray] | None = None
 
     @classmethod
     def from_message(cls, m: dict) -> "StepResult":
@@ -189,6 +193,7 @@ class StepResult:
             timing=dict(m.get("timing") or {}),
             state=arr(obs, "state"),
             final_state=arr(final, "state"),
+            reset_info={k: wire.to_array(v) for k, v in m["reset_info"].items()} if m.get("reset_info") else None,
         )
 
 

@@ -65,6 +65,10 @@ def patiently(call: Callable[[], Any], grace: float, log: Callable[[str], None],
             time.sleep(min(2.0, max(0.0, deadline - time.monotonic())))
 
 
+RESET_INFO_KEYS = ("success", "position_error_mm", "rotation_error_deg", "pose", "scene")
+"""What a same-step reply says of the episodes it started (``StepResult.reset_info``)."""
+
+
 def _names(names) -> str:
     """Server names for a message: each once, in first-seen order; ``none`` when there are none."""
     return ", ".join(dict.fromkeys(names)) or "none"
@@ -474,7 +478,7 @@ class GroupPool:
         return StepResult(
             rgb=new.rgb, depth=new.depth, reward=cut.reward, terminated=cut.terminated, truncated=cut.truncated,
             info=info, final_envs=np.arange(n, dtype=np.uint32), final_rgb=cut.rgb, final_depth=cut.depth,
-            timing=new.timing,
+            timing=new.timing, reset_info={k: new.info[k] for k in RESET_INFO_KEYS},
         )  # fmt: skip
 
     def expert(self) -> np.ndarray:
@@ -520,5 +524,10 @@ class GroupPool:
             final_envs=cat([e for e, _ in finals]).astype(np.uint32) if finals else None,
             final_rgb=cat([p.final_rgb for _, p in finals]) if finals else None,
             final_depth=cat([p.final_depth for _, p in finals]) if finals and depth_finals else None,
+            reset_info=(
+                {k: cat([p.reset_info[k] for _, p in finals]) for k in RESET_INFO_KEYS}
+                if finals and all(p.reset_info is not None for _, p in finals)
+                else None
+            ),
             timing={k: max(p.timing.get(k, 0.0) for p in parts) for k in ("render_ms", "total_ms")},
         )

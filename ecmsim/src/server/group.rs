@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use protocol::{
     Autoreset, DEPTH_U16_SCALE_MM, DType, DepthEncoding, EnvInfo, ErrorCode, ErrorReply, Obs,
-    ObservationKind, StepReply, Tensor, Timing,
+    ObservationKind, ResetInfo, StepReply, Tensor, Timing,
 };
 
 use rayon::prelude::*;
@@ -67,6 +67,9 @@ pub struct Group {
     final_scenes: Vec<u32>,
     final_obs: RgbdBatch,
     final_u16: Vec<u16>,
+    /// The first state of the episodes `final_envs` started (same order), and their scenes.
+    final_resets: Vec<StepInfo>,
+    final_new_scenes: Vec<u32>,
     /// A state group's observations (`STATE_LEN` per env), and those of `final_envs`.
     state: Vec<f32>,
     final_state: Vec<f32>,
@@ -99,6 +102,8 @@ impl Group {
             final_scenes: Vec::new(),
             final_obs: RgbdBatch::default(),
             final_u16: Vec::new(),
+            final_resets: Vec::new(),
+            final_new_scenes: Vec::new(),
             state: Vec::new(),
             final_state: Vec::new(),
             render_ms: 0.0,
@@ -274,6 +279,8 @@ impl Group {
         self.final_envs.clear();
         self.final_scenes.clear();
         self.final_state.clear();
+        self.final_resets.clear();
+        self.final_new_scenes.clear();
         let (w, h) = (self.spec.width, self.spec.height);
         self.final_obs.reset(w, h, 0);
     }
@@ -300,8 +307,9 @@ impl Group {
         let scenes: Vec<u32> = ended.iter().map(|&e| self.batch.envs()[e].task as u32).collect();
         let resets: Vec<_> = ended.iter().map(|&e| self.next_episode(e, None)).collect();
         let t = Instant::now();
-        self.batch.reset(&resets).map_err(episode_error)?;
+        self.final_resets = self.batch.reset(&resets).map_err(episode_error)?;
         self.render_ms += t.elapsed().as_secs_f64() * 1e3;
+        self.final_new_scenes = ended.iter().map(|&e| self.batch.envs()[e].task as u32).collect();
         self.final_envs = ended.iter().map(|&e| e as u32).collect();
         self.final_scenes = scenes;
         Ok(())
@@ -386,8 +394,9 @@ impl Group {
                     .collect::<Vec<_>>(),
             ),
         };
-        let (final_envs, final_obs) = if self.spec.autoreset == Autoreset::SameStep {
+        let (final_envs, final_obs, reset_info) = if self.spec.autoreset == Autoreset::SameStep {
             let k = self.final_envs.len();
+            let starts = &self.final_resets;
             (
                 Some(Tensor::from_u32(&[k], &self.final_envs)),
                 Some(if state_mode {
@@ -395,9 +404,28 @@ impl Group {
                 } else {
                     encode_obs(&self.final_obs, enc, &mut self.final_u16)
                 }),
+                Some(ResetInfo {
+                    success: Tensor::from_bool(&starts.iter().map(|i| i.success).collect::<Vec<_>>()),
+                    position_error_mm: Tensor::from_f32(
+                        &[k],
+                        &starts
+                            .iter()
+                            .map(|i| i.position_error_mm as f32)
+                            .collect::<Vec<_>>(),
+                    ),
+                    rotation_error_deg: Tensor::from_f32(
+                        &[k],
+                        &starts
+                            .iter()
+                            .map(|i| i.rotation_error_rad.to_degrees() as f32)
+                            .collect::<Vec<_>>(),
+                    ),
+                    pose: Tensor::from_f64(&[k, 7], &starts.iter().flat_map(|i| i.pose).collect::<Vec<_>>()),
+                    scene: Tensor::from_u32(&[k], &self.final_new_scenes),
+                }),
             )
         } else {
-            (None, None)
+            (None, None, None)
         };
         StepReply {
             obs,
@@ -407,6 +435,7 @@ impl Group {
             info,
             final_envs,
             final_obs,
+            reset_info,
             timing: Timing {
                 render_ms: self.render_ms,
                 total_ms,

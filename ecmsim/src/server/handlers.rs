@@ -97,8 +97,9 @@ fn frame_bytes(width: u32, height: u32, depth: DepthEncoding) -> u64 {
     width as u64 * height as u64 * (3 + d as u64)
 }
 
-/// Reply bytes per env besides its frame (info fields, reward, flags; generous).
-const INFO_BYTES_PER_ENV: u64 = 160;
+/// Reply bytes per env besides its frame (info fields, reward, flags, and same-step's
+/// `final_envs` and `reset_info`; generous).
+const INFO_BYTES_PER_ENV: u64 = 224;
 
 /// `too_large`, with the numbers, when a reply of `bytes` would exceed the server's budget.
 fn check_reply_size(server: &Server, what: &str, bytes: u64) -> Result<(), ErrorReply> {

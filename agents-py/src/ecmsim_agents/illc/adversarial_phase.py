@@ -246,7 +246,7 @@ def _env(run: Run, start: int) -> tuple[ECMSimTorchEnv, GroupPool | None]:
     if run.pool:
         group = GroupPool(
             run.pool, cfg.rollout.num_envs, split="train", width=cfg.net.width, height=cfg.net.height,
-            depth="float32" if cfg.net.use_depth else "none", seed=cfg.seed + start, autoreset="disabled",
+            depth="float32" if cfg.net.use_depth else "none", seed=cfg.seed + start, autoreset="same_step",
             grace=run.grace, log=run.log,
         )  # fmt: skip
         run.log(f"[{cfg.algo}] rollouts over {len(group.groups)} servers: {group.sizes} envs")
