@@ -1,5 +1,8 @@
 """How much the Python side adds to a step: gymnasium VectorEnv (and TorchRL env) step latency
-against the Rust client's, same server, same group size, measured alternately in one run.
+against the Rust client's, same server, same group size, measured alternately in one run. The
+TorchRL env is measured twice: as it is (same-step autoreset: ended envs restart in the step's
+reply) and over a group with autoreset ``disabled`` (TorchRL's partial reset: a masked ``reset``
+call and a masked merge after every step that ends an episode), the way it worked before.
 
 Usage: python agents-py/bench/bench_client.py --scenes /tmp/bench95 [--envs 64] [--seconds 5]
 """
@@ -14,7 +17,7 @@ import time
 import numpy as np
 import torch
 
-from ecmsim_agents import ECMSimVectorEnv
+from ecmsim_agents import Client, ECMSimVectorEnv
 from ecmsim_agents.server import ServerProcess, find_ecmsim
 from ecmsim_agents.torchrl_env import ECMSimTorchEnv
 
@@ -72,20 +75,27 @@ def main() -> None:
     with ServerProcess(args.scenes, args=("--renderer", "cpu")) as server:
         gym_env = ECMSimVectorEnv(args.envs, endpoint=server.endpoint)
         trl_env = ECMSimTorchEnv(args.envs, endpoint=server.endpoint)
+        client = Client(server.endpoint)
+        masked = client.create_group(args.envs, split="train", width=160, height=128, depth="float32",
+                                     autoreset="disabled")  # fmt: skip
+        trl_masked = ECMSimTorchEnv(args.envs, client=client, group=masked)
         for _ in range(args.rounds):
             rust = rust_step_ms(server.endpoint, args.envs, args.seconds)
             gym_ms, n_gym = python_step_ms(gym_env, args.seconds, torchrl=False)
             trl_ms, n_trl = python_step_ms(trl_env, args.seconds, torchrl=True)
-            rows.append(
-                {"rust_ms": rust, "gym_ms": gym_ms, "torchrl_ms": trl_ms, "gym_steps": n_gym, "torchrl_steps": n_trl}
-            )
+            masked_ms, n_masked = python_step_ms(trl_masked, args.seconds, torchrl=True)
+            rows.append({"rust_ms": rust, "gym_ms": gym_ms, "torchrl_ms": trl_ms, "masked_ms": masked_ms,
+                         "gym_steps": n_gym, "torchrl_steps": n_trl, "masked_steps": n_masked})  # fmt: skip
         gym_env.close()
         trl_env.close()
+        trl_masked.close()
+        client.close()
     for r in rows:
         print(
             f"{args.envs} envs 160x128 float32: rust client p50 {r['rust_ms']:.2f} ms | gymnasium VectorEnv "
             f"{r['gym_ms']:.2f} ms (+{100 * (r['gym_ms'] / r['rust_ms'] - 1):.1f} %) | TorchRL EnvBase "
-            f"{r['torchrl_ms']:.2f} ms (+{100 * (r['torchrl_ms'] / r['rust_ms'] - 1):.1f} %)"
+            f"{r['torchrl_ms']:.2f} ms (+{100 * (r['torchrl_ms'] / r['gym_ms'] - 1):.1f} % over VectorEnv) | "
+            f"TorchRL, masked resets {r['masked_ms']:.2f} ms (+{100 * (r['masked_ms'] / r['gym_ms'] - 1):.1f} %)"
         )
 
 

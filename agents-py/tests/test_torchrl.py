@@ -1,6 +1,8 @@
+import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
+from ecmsim_agents.client import ECMSimError
 from ecmsim_agents.torchrl_env import ECMSimTorchEnv
 
 
@@ -89,5 +91,18 @@ def test_same_step_restarts_match_masked_resets_without_a_reset_call(server):
         for key in theirs.keys(include_nested=True, leaves_only=True):
             assert torch.equal(mine[key], theirs[key]), key
         assert len(calls) == 1, "only the first reset reaches the server"
-        env.close()
-        twin.close()
+        # A server that predates reset_info cannot say where the new episodes start: a clear
+        # error, not facts of the ended ones.
+        old = ECMSimTorchEnv(4, client=c, width=32, height=24, seed=5)
+        step = old.group.step
+
+        def without_reset_info(*a, **k):
+            r = step(*a, **k)
+            r.reset_info = None
+            return r
+
+        old.group.step = without_reset_info
+        with pytest.raises(ECMSimError, match="predates it"):
+            rollout(old)
+        for e in (env, twin, old):
+            e.close()

@@ -179,6 +179,12 @@ def test_autoreset_modes(wire, split, mode):
         for key in ("success", "position_error_mm", "rotation_error_deg", "pose", "scene"):
             assert np.array_equal(array(starts[key]), array(t["info"][key])), key
         wire.call("close", {"group": twin["group"]})
+        # From then on the restarted envs' state is their new episode's: a reset that leaves
+        # every env alone (an all-false mask) reports it.
+        now = wire.call("reset", {"group": gid, "mask": [False] * n})
+        for key in ("success", "position_error_mm", "rotation_error_deg", "pose", "scene"):
+            assert np.array_equal(array(starts[key]), array(now["info"][key])), key
+        assert array(now["info"]["steps"]).tolist() == [0] * n and not array(now["terminated"]).any()
     else:
         assert wire.error("step", {"group": gid, "actions": tensor(zero.astype(np.float32))}).code == "needs_reset"
         wire.call("reset", {"group": gid, "mask": [True, False]})

@@ -127,6 +127,10 @@ def zenoh_config(
     return conf
 
 
+RESET_INFO_KEYS = ("success", "position_error_mm", "rotation_error_deg", "pose", "scene")
+"""What a same-step reply says of the episodes it started (``StepResult.reset_info``)."""
+
+
 @dataclass
 class StepResult:
     """A ``reset``/``step`` reply as numpy arrays (views of the received payload, read-only).

@@ -26,7 +26,17 @@ from typing import Any
 
 import numpy as np
 
-from .client import Client, ECMSimError, Group, NoServerError, ServerError, StepResult, TransportError, discover
+from .client import (
+    RESET_INFO_KEYS,
+    Client,
+    ECMSimError,
+    Group,
+    NoServerError,
+    ServerError,
+    StepResult,
+    TransportError,
+    discover,
+)
 
 
 class PoolError(ECMSimError):
@@ -63,10 +73,6 @@ def patiently(call: Callable[[], Any], grace: float, log: Callable[[str], None],
                 raise NoServerError(f"{what}: no server answered within {grace:.0f} s ({e})") from e
             log(f"{what}: {e}; trying again for up to {deadline - time.monotonic():.0f} s")
             time.sleep(min(2.0, max(0.0, deadline - time.monotonic())))
-
-
-RESET_INFO_KEYS = ("success", "position_error_mm", "rotation_error_deg", "pose", "scene")
-"""What a same-step reply says of the episodes it started (``StepResult.reset_info``)."""
 
 
 def _names(names) -> str:

@@ -199,9 +199,13 @@ class ECMSimTorchEnv(EnvBase):
         """Same-step autoreset: the state every env starts its next step from, and ``out`` made
         the step's own result, in which the ended envs show their last frames (``final_obs``;
         their facts are the ending step's already)."""
-        if r.reset_info is None:
-            raise ECMSimError("a same-step reply without reset_info: the server predates it (use autoreset 'disabled')")
         dev = self.device
+        starts = r.reset_info
+        if starts is None:
+            raise ECMSimError(
+                "a same-step reply without reset_info (the new episodes' first state): the server predates it; "
+                "update it, or give the env a group with autoreset 'disabled'"
+            )
         ended = torch.as_tensor(np.asarray(r.final_envs, np.int64), device=dev)
         started: dict[str, torch.Tensor] = {}
         for key, last in self._frames(r.final_state, r.final_rgb, r.final_depth).items():
@@ -211,7 +215,7 @@ class ECMSimTorchEnv(EnvBase):
         facts = {"success": torch.bool, "position_error_mm": torch.float32, "rotation_error_deg": torch.float32}
         for key, dtype in facts.items():
             started[key] = out[key].clone()
-            started[key][ended] = torch.as_tensor(np.array(r.reset_info[key]), device=dev).to(dtype).reshape(-1, 1)
+            started[key][ended] = torch.as_tensor(np.array(starts[key]), device=dev).to(dtype).reshape(-1, 1)
         started["episode_steps"] = out["episode_steps"].clone()
         started["episode_steps"][ended] = 0
         not_done = torch.zeros_like(out["done"])

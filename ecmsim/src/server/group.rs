@@ -156,6 +156,7 @@ impl Group {
                 m.len()
             )));
         }
+        self.settle_restarts();
         let envs: Vec<usize> = (0..n).filter(|&e| mask.is_none_or(|m| m[e])).collect();
         if let Some(s) = scenes
             && s.len() != envs.len()
@@ -271,6 +272,14 @@ impl Group {
             self.same_step_reset()?;
         }
         Ok(())
+    }
+
+    /// After a same-step reply, the restarted envs' current state is their new episode's first:
+    /// from here on `info` describes that (a masked `reset` that leaves them alone reports it).
+    fn settle_restarts(&mut self) {
+        for (&e, start) in self.final_envs.iter().zip(self.final_resets.drain(..)) {
+            self.infos[e as usize] = start;
+        }
     }
 
     /// No env ended in this call: no final frames (an empty `[0, H, W]` batch, not the last
