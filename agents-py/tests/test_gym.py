@@ -73,6 +73,9 @@ def test_vector_same_step_autoreset(server):
             for e in np.flatnonzero(done):
                 assert info["final_obs"][e]["rgb"].shape == (24, 32, 3)
                 assert info["reset"][e] and info["final_info"]["success"][e]
+                # The info beside the new observation is the new episode's (gymnasium's SAME_STEP).
+                assert info["steps"][e] == 0 and info["final_info"]["steps"][e] > 0
+                assert not np.array_equal(info["pose"][e], info["final_info"]["pose"][e])
     assert seen
     env.close()
 

@@ -26,7 +26,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .client import Client, Group, StepResult
+from .client import RESET_INFO_KEYS, Client, Group, StepResult
 
 _INFO_KEYS = (
     "success",
@@ -272,7 +272,8 @@ class ECMSimVectorEnv(VectorEnv):
     Autoreset is gymnasium's ``NEXT_STEP`` (the default) or ``SAME_STEP``/``DISABLED``, declared in
     ``metadata["autoreset_mode"]`` and implemented by the server with the same semantics. In
     ``SAME_STEP`` the ended envs' last observations are in ``info["final_obs"]`` (with
-    ``info["_final_obs"]`` as mask) and their infos in ``info["final_info"]``.
+    ``info["_final_obs"]`` as mask) and their infos in ``info["final_info"]``; ``info`` itself
+    describes the new episodes' first state, as the observation beside it does.
 
     Args:
         num_envs: N.
@@ -390,6 +391,15 @@ class ECMSimVectorEnv(VectorEnv):
                 final_obs[e] = o
             infos["final_obs"], infos["_final_obs"] = final_obs, mask
             infos["final_info"], infos["_final_info"] = {k: r.info[k] for k in _INFO_KEYS}, mask
+            if r.reset_info is not None:
+                # As gymnasium's SAME_STEP: the info beside an observation describes it, the new
+                # episode's first state (reset_info); the ended step's is in final_info.
+                for k in RESET_INFO_KEYS:
+                    infos[k] = np.array(infos[k])
+                    infos[k][r.final_envs] = r.reset_info[k]
+                for k, start in (("steps", 0), ("clipped", False), ("out_of_scene", 0)):
+                    infos[k] = np.array(infos[k])
+                    infos[k][r.final_envs] = start
         return _obs(r, self.group, self._depth), r.reward, r.terminated, r.truncated, infos
 
     def expert_actions(self) -> np.ndarray:
