@@ -356,78 +356,73 @@ def _preset(**changes: Any) -> Config:
     return Config().updated(changes)
 
 
+# Sized for 2 cores (docs/decisions.md, "Preset fields": each field, and whether `val` chose it
+# or a test split did before the val split existed, in which case it awaits its confirmation on val).
+_CPU = _preset(
+    **{
+        "net.width": 80,
+        "net.height": 64,
+        "net.channels": [16, 16, 32, 32, 32, 32],
+        "net.hidden": 128,
+        "net.pool": "spatial",
+        "net.coord_conv": True,
+        "net.strides": [2, 1, 2, 1, 1, 1],
+        "bc.epochs": 10,
+        "bc.lr": 1e-3,
+        "bc.goal_coef": 1.0,
+        "bc.mirror": True,
+        "bc.jitter": 0.2,
+        "bc.weight_decay": 0.01,
+        "bc.select": "last",
+        "val.episodes": 8,
+        "val.every": 10,
+        "rollout.num_envs": 32,
+        "rollout.steps": 32,
+        "rounds.count": 32,
+        "rounds.offline_spta": 0,
+        "rounds.average_last": 8,
+        "adversarial.iterations": 10,
+        "adversarial.max_minutes": 10.0,  # a guard for slower machines: 10 iterations take ≈ 3 min alone here
+        "adversarial.bc_coef": 100.0,
+        "adversarial.disc_steps": 16,
+        "adversarial.disc_gp": 10.0,
+        "adversarial.value_warmup": 5,
+        "ppo.lr": 3e-5,
+        "ppo.epochs": 4,
+        "ppo.target_kl": 0.02,
+        "eval.episodes": 50,
+        "eval.mirror_average": "eval",
+    }
+)  # fmt: skip
+
+# The state-mode sanity task beside the referee (bench/imitation/, docs/experiments/
+# 2026-12-24-imitation-referee.md): the cpu preset's learner on the goal-relative state, with the
+# referee's demonstrations (the expert's raw paths of 4 training scenes), BC epochs, episodes
+# (160×128), rollout buffer (64 envs × 64 steps = 4096) and frame budget (50 iterations = 204 800
+# frames). Nothing here was chosen on a result: each value is the referee's, or says that images
+# are not there (no colour jitter, no goal head: the state is the goal).
+_STATE = _CPU.updated(
+    {
+        "net.observation": "state",
+        "net.width": 160,
+        "net.height": 128,
+        "net.hidden": 256,
+        "bc.spta_rate": 0,
+        "bc.demo_scenes": 4,
+        "bc.epochs": 50,
+        "bc.goal_coef": 0.0,
+        "bc.jitter": 0.0,
+        "rollout.num_envs": 64,
+        "rollout.steps": 64,
+        "adversarial.iterations": 50,
+        "adversarial.max_minutes": 0.0,
+    }
+)
+
 PRESETS: dict[str, Config] = {
     "paper": Config(),
-    # Sized for 2 cores (docs/decisions.md, "Preset fields": each field, and whether `val`
-    # chose it or a test split did before the val split existed, in which case it awaits its
-    # confirmation on val).
-    "cpu": _preset(
-        **{
-            "net.width": 80,
-            "net.height": 64,
-            "net.channels": [16, 16, 32, 32, 32, 32],
-            "net.hidden": 128,
-            "net.pool": "spatial",
-            "net.coord_conv": True,
-            "net.strides": [2, 1, 2, 1, 1, 1],
-            "bc.epochs": 10,
-            "bc.lr": 1e-3,
-            "bc.goal_coef": 1.0,
-            "bc.mirror": True,
-            "bc.jitter": 0.2,
-            "bc.weight_decay": 0.01,
-            "bc.select": "last",
-            "val.episodes": 8,
-            "val.every": 10,
-            "rollout.num_envs": 32,
-            "rollout.steps": 32,
-            "rounds.count": 32,
-            "rounds.offline_spta": 0,
-            "rounds.average_last": 8,
-            "adversarial.iterations": 10,
-            "adversarial.max_minutes": 10.0,  # a guard for slower machines: 10 iterations take ≈ 3 min alone here
-            "adversarial.bc_coef": 100.0,
-            "adversarial.disc_steps": 16,
-            "adversarial.disc_gp": 10.0,
-            "adversarial.value_warmup": 5,
-            "ppo.lr": 3e-5,
-            "ppo.epochs": 4,
-            "ppo.target_kl": 0.02,
-            "eval.episodes": 50,
-            "eval.mirror_average": "eval",
-        }
-    ),  # fmt: skip
-    # The state-mode sanity task beside the referee (bench/imitation/, docs/experiments/
-    # 2026-12-24-imitation-referee.md): the cpu preset's learner on the goal-relative state, with
-    # the referee's demonstrations (the expert's raw paths of 4 training scenes), BC epochs, rollout
-    # buffer (64 envs × 64 steps = 4096) and frame budget (50 iterations = 204 800 frames). Nothing
-    # here was chosen on a result: each value is the referee's.
-    "state": _preset(
-        **{
-            "net.observation": "state",
-            "net.hidden": 256,
-            "bc.spta_rate": 0,
-            "bc.demo_scenes": 4,
-            "bc.epochs": 50,
-            "bc.lr": 1e-3,
-            "bc.weight_decay": 0.01,
-            "bc.mirror": True,
-            "bc.select": "last",
-            "val.episodes": 8,
-            "val.every": 10,
-            "rollout.num_envs": 64,
-            "rollout.steps": 64,
-            "adversarial.iterations": 50,
-            "adversarial.bc_coef": 100.0,
-            "adversarial.disc_steps": 16,
-            "adversarial.disc_gp": 10.0,
-            "adversarial.value_warmup": 5,
-            "ppo.lr": 3e-5,
-            "ppo.epochs": 4,
-            "ppo.target_kl": 0.02,
-            "eval.mirror_average": "eval",
-        }
-    ),  # fmt: skip
+    "cpu": _CPU,
+    "state": _STATE,
     "tiny": _preset(
         **{
             "net.width": 16,
