@@ -70,6 +70,8 @@ def test_the_comparison_pairs_by_seed_and_each_airl_against_its_prior():
     text = compare.table(compare.check(_runs()))
     assert "| imitation | airl | 3 | 35.0, 36.0, 37.0 | 36.00 ± 1.00 |" in text
     assert "| ecmsim | airl − prior | +5.00 | [+5.00, +5.00] |" in text
+    # Each method both implementations ran, ours against the referee's, seed by seed.
+    assert "| airl | +0.00 | [+0.00, +0.00] |" in text and "| bc | +0.00 |" in text
 
 
 @pytest.mark.parametrize(

@@ -77,7 +77,8 @@ def paired_ci(diffs: np.ndarray, rng: np.random.Generator, n: int = 10_000) -> t
 
 def table(methods: dict[tuple[str, str], dict[int, dict]]) -> str:
     """The markdown tables: SR per seed and mean ± std per method; then each adversarial method
-    against its own prior, where the run holds one (AIRL − its BC prior, paired within runs)."""
+    against its own prior, where the run holds one (AIRL − its BC prior, paired within runs); then
+    each method run by both implementations, ours against the referee's, paired by seed."""
     rng = np.random.default_rng(0)
     lines = [
         "| implementation | method | seeds | val SR per seed (%) | val SR (%) |",
@@ -100,6 +101,20 @@ def table(methods: dict[tuple[str, str], dict[int, dict]]) -> str:
         lo, hi = paired_ci(d, rng)
         ci = f"[{lo:+.2f}, {hi:+.2f}]" if len(d) > 1 else "– (one seed)"
         lines.append(f"| {impl} | {algo} − prior | {d.mean():+.2f} | {ci} |")
+    by_impl = {impl: {algo for i, algo in methods if i == impl} for impl in ("ecmsim", "imitation")}
+    pairs = sorted(by_impl["ecmsim"] & by_impl["imitation"])
+    if pairs:
+        lines += [
+            "",
+            "| method | ecmsim − imitation, paired by seed (pts) | 95 % CI |",
+            "|---|---|---|",
+        ]
+    for algo in pairs:
+        ours, theirs = methods[("ecmsim", algo)], methods[("imitation", algo)]
+        d = np.array([success(ours[s]) - success(theirs[s]) for s in sorted(ours)])
+        lo, hi = paired_ci(d, rng)
+        ci = f"[{lo:+.2f}, {hi:+.2f}]" if len(d) > 1 else "– (one seed)"
+        lines.append(f"| {algo} | {d.mean():+.2f} | {ci} |")
     return "\n".join(lines)
 
 
