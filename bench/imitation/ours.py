@@ -104,7 +104,9 @@ def main(argv=None) -> None:
         "algo": args.algo,
         "seed": args.seed,
         "demos": {
-            "scenes": cfg.bc.demo_scenes, "rate": cfg.bc.spta_rate, "seed": cfg.seed,
+            "scenes": cfg.bc.demo_scenes,
+            "rate": cfg.bc.spta_rate,
+            "seed": cfg.seed,
             "trajectories": int(len(set(zip(demos.scene.tolist(), demos.demo.tolist(), strict=True)))),
             "transitions": len(demos),
         },  # fmt: skip
