@@ -35,8 +35,9 @@ def test_a_state_vector_env_runs_the_image_envs_episodes(server):
             np.testing.assert_array_equal(infos["pose"], infoi["pose"])
             np.testing.assert_array_equal(rs, ri)
             np.testing.assert_array_equal(ts, ti)
-            successes += int(infos["success"][ts].sum())
             if "final_obs" in infos:
+                # SAME_STEP: the ended episodes' own info is final_info (info is the new ones').
+                successes += int(infos["final_info"]["success"][ts].sum())
                 for e in np.flatnonzero(infos["_final_obs"]):
                     assert infos["final_obs"][e]["state"].shape == (6,)
                     finals += 1
