@@ -79,6 +79,52 @@ def _pages(client: Client, page: int, **request) -> Iterator[dict]:
         start += len(p["demos"])
 
 
+class _DemoIndex:
+    """The per-transition arrays of demonstrations that arrive page by page (``from_server``):
+    each demo's states are numbered on from the last (``base``), its last state ends it."""
+
+    def __init__(self) -> None:
+        self.base = 0
+        self.names: list[str] = []
+        self.goal_pose: dict[str, np.ndarray] = {}
+        self.parts: dict[str, list[np.ndarray]] = {k: [] for k in _INDEX_FIELDS}
+
+    def add(self, d: dict) -> np.ndarray:
+        """Numbers one demo of a ``demos`` page; returns its poses (float64 ``[T+1, 7]``)."""
+        poses, t = np.array(d["poses"], dtype=np.float64), d["actions"].shape[0]
+        if d["scene"] not in self.goal_pose:
+            # Scene-major, path 0 first (PROTOCOL.md `demos`): the expert's endpoint is the goal.
+            if d["path"] != 0:
+                raise RuntimeError(f"the server's demos of {d['scene']} do not begin with the expert's path")
+            self.goal_pose[d["scene"]] = poses[-1]
+            self.names.append(d["scene"])
+        steps = np.arange(t)
+        for key, value in (
+            ("obs", self.base + steps),
+            ("next_obs", self.base + 1 + steps),
+            ("action", np.array(d["actions"])),
+            ("done", steps == t - 1),
+            ("scene", np.full(t, self.names.index(d["scene"]))),
+            ("demo", np.full(t, d["path"])),
+            ("step", steps),
+            ("goal", goal_action(poses)[:t]),
+        ):
+            self.parts[key].append(value)
+        self.base += t + 1
+        return poses
+
+    def dataset(self, rgb, depth, state=None) -> "DemoDataset":
+        """The dataset of the demos added, over these frames (or states)."""
+        cat = {k: np.concatenate(v) for k, v in self.parts.items()}
+        return DemoDataset(
+            rgb, depth, cat["obs"], cat["next_obs"], cat["action"], cat["done"], cat["scene"], cat["demo"],
+            cat["step"], self.names, cat["goal"], self.goal_pose, state=state,
+        )  # fmt: skip
+
+
+_INDEX_FIELDS = ("obs", "next_obs", "action", "done", "scene", "demo", "step", "goal")
+
+
 class DemoDataset(Dataset):
     """Transitions of expert (and SPTA-augmented) demonstrations, held in memory.
 
@@ -172,78 +218,32 @@ class DemoDataset(Dataset):
         states = sum(d["poses"].shape[0] for p in _pages(client, page, observations=False, **req) for d in p["demos"])
         rgb = np.empty((states, height, width, 3), np.uint8)
         dep = np.empty((states, height, width, 1), np.float32) if depth else None
-        obs, nxt, act, done, scn, dem, stp, names, goal = [], [], [], [], [], [], [], [], []
-        goal_pose: dict[str, np.ndarray] = {}
-        base = 0
+        index = _DemoIndex()
         for p in _pages(client, page, observations=True, **req):
-            n = p["rgb"].shape[0]
+            n, base = p["rgb"].shape[0], index.base
             if base + n > states or n != sum(d["poses"].shape[0] for d in p["demos"]):
                 raise RuntimeError(f"the server's demonstrations changed while they were downloaded ({states} states)")
             rgb[base : base + n] = p["rgb"]
             if dep is not None:
                 dep[base : base + n] = p["depth"].reshape(n, height, width, 1)
             for d in p["demos"]:
-                t = d["actions"].shape[0]
-                if d["scene"] not in names:
-                    names.append(d["scene"])
-                obs.append(base + np.arange(t))
-                nxt.append(base + 1 + np.arange(t))
-                act.append(np.array(d["actions"]))
-                goal.append(goal_action(np.array(d["poses"]))[:t])
-                goal_pose.setdefault(d["scene"], np.array(d["poses"][-1], dtype=np.float64))
-                done.append(np.arange(t) == t - 1)
-                scn.append(np.full(t, names.index(d["scene"])))
-                dem.append(np.full(t, d["path"]))
-                stp.append(np.arange(t))
-                base += t + 1
-        if base != states:
-            raise RuntimeError(f"the server's demonstrations changed while they were downloaded ({base} of {states})")
-        return cls(
-            rgb,
-            dep,
-            np.concatenate(obs),
-            np.concatenate(nxt),
-            np.concatenate(act),
-            np.concatenate(done),
-            np.concatenate(scn),
-            np.concatenate(dem),
-            np.concatenate(stp),
-            names,
-            np.concatenate(goal),
-            goal_pose,
-        )
+                index.add(d)
+        if index.base != states:
+            raise RuntimeError(
+                f"the server's demonstrations changed while they were downloaded ({index.base} of {states})"
+            )
+        return index.dataset(rgb, dep)
 
     @classmethod
     def _states_from_server(cls, client: Client, split, scenes, rate: int, seed: int, page: int) -> "DemoDataset":
         """:meth:`from_server` for a state policy: one pass of poses, no frames."""
         req = {"split": None if scenes else split, "scenes": scenes, "rate": rate, "seed": seed, "depth": "none"}
-        states, obs, nxt, act, done, scn, dem, stp, names, goal = [], [], [], [], [], [], [], [], [], []
-        goal_pose: dict[str, np.ndarray] = {}
-        base = 0
+        index, states = _DemoIndex(), []
         for p in _pages(client, page, observations=False, **req):
             for d in p["demos"]:
-                poses, t = np.array(d["poses"], dtype=np.float64), d["actions"].shape[0]
-                if d["scene"] not in goal_pose:
-                    # Scene-major, path 0 first (PROTOCOL.md `demos`): the expert's endpoint is the goal.
-                    if d["path"] != 0:
-                        raise RuntimeError(f"the server's demos of {d['scene']} do not begin with the expert's path")
-                    goal_pose[d["scene"]] = poses[-1]
-                    names.append(d["scene"])
-                states.append(pose_states(poses, goal_pose[d["scene"]]))
-                obs.append(base + np.arange(t))
-                nxt.append(base + 1 + np.arange(t))
-                act.append(np.array(d["actions"]))
-                goal.append(goal_action(poses)[:t])
-                done.append(np.arange(t) == t - 1)
-                scn.append(np.full(t, names.index(d["scene"])))
-                dem.append(np.full(t, d["path"]))
-                stp.append(np.arange(t))
-                base += t + 1
-        cat = np.concatenate
-        return cls(
-            None, None, cat(obs), cat(nxt), cat(act), cat(done), cat(scn), cat(dem), cat(stp), names, cat(goal),
-            goal_pose, state=cat(states),
-        )  # fmt: skip
+                poses = index.add(d)
+                states.append(pose_states(poses, index.goal_pose[d["scene"]]))
+        return index.dataset(None, None, state=np.concatenate(states))
 
     def _masked(self, m: torch.Tensor, scene: torch.Tensor, scenes: list[str], goal_pose) -> "DemoDataset":
         """The transitions where ``m`` holds (states kept as they are), with their scene indices

@@ -97,8 +97,8 @@ class ECMSimTorchEnv(EnvBase):
                 observation,
             )  # fmt: skip
         self._same_step = self.group.autoreset == "same_step"
-        # Same-step autoreset: the state every env starts its next step from, when some ended.
-        self._started: TensorDict | None = None
+        # After a same-step reply: the new episodes' first state, and which envs ended.
+        self._started: tuple[TensorDict, np.ndarray] | None = None
         self._pending_seed: int | None = None
         n = (num_envs,)
         if self._state:
@@ -164,9 +164,9 @@ class ECMSimTorchEnv(EnvBase):
         started, self._started = self._started, None
         if started is not None and mask is not None and self._pending_seed is None:
             # The server restarted these envs in the step that ended them: nothing to ask it.
-            ended = ~started["_continuing"].reshape(-1).cpu().numpy()
+            first, ended = started
             if np.array_equal(mask, ended):
-                return started.exclude("_continuing")
+                return first
         seed, self._pending_seed = self._pending_seed, None
         r = self.group.reset(mask=mask, seed=seed)
         return TensorDict(self._tensors(r, done=False), batch_size=self.batch_size, device=self.device)
@@ -182,7 +182,7 @@ class ECMSimTorchEnv(EnvBase):
         if started is None:
             return tensordict
         out = tensordict.copy()
-        out.update(started.exclude("_continuing"))
+        out.update(started[0])
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -195,10 +195,10 @@ class ECMSimTorchEnv(EnvBase):
             self._started = self._restarted(r, out)
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
-    def _restarted(self, r: StepResult, out: dict[str, torch.Tensor]) -> TensorDict:
-        """Same-step autoreset: the state every env starts its next step from, and ``out`` made
-        the step's own result, in which the ended envs show their last frames (``final_obs``;
-        their facts are the ending step's already)."""
+    def _restarted(self, r: StepResult, out: dict[str, torch.Tensor]) -> tuple[TensorDict, np.ndarray]:
+        """Same-step autoreset: the state every env starts its next step from and which envs
+        ended (a bool mask), with ``out`` made the step's own result, in which the ended envs
+        show their last frames (``final_obs``; their facts are the ending step's already)."""
         dev = self.device
         starts = r.reset_info
         if starts is None:
@@ -220,10 +220,9 @@ class ECMSimTorchEnv(EnvBase):
         started["episode_steps"][ended] = 0
         not_done = torch.zeros_like(out["done"])
         started.update(done=not_done, terminated=not_done.clone(), truncated=not_done.clone())
-        continuing = torch.ones_like(not_done)
-        continuing[ended] = False
-        started["_continuing"] = continuing
-        return TensorDict(started, batch_size=self.batch_size, device=dev)
+        mask = np.zeros(self.batch_size[0], bool)
+        mask[np.asarray(r.final_envs, np.int64)] = True
+        return TensorDict(started, batch_size=self.batch_size, device=dev), mask
 
     def _set_seed(self, seed: int | None) -> None:
         self._pending_seed = None if seed is None else int(seed)
