@@ -7,6 +7,10 @@
 /// bounding boxes (24 bytes a chunk) cost nothing.
 pub const CHUNK: usize = 512;
 
+/// Points per block: the finer frustum test inside a chunk that the frustum cuts (the exact
+/// renderer skips blocks wholly outside; 24 bytes of bounds a block, 0.375 a point).
+pub const BLOCK: usize = 64;
+
 /// Axis-aligned bounding box of one chunk of points (mm).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Aabb {
@@ -39,6 +43,8 @@ pub struct PointCloud {
     /// Packed colour `r | g << 8 | b << 16` (alpha byte unused).
     rgb: Vec<u32>,
     chunks: Vec<Aabb>,
+    /// Bounding boxes of consecutive runs of [`BLOCK`] points (a chunk holds `CHUNK / BLOCK`).
+    blocks: Vec<Aabb>,
     /// The surface each chunk's points sample ([`Surface::of`]), for the level of detail
     /// (`render::lod`).
     surfaces: Vec<Surface>,
@@ -81,6 +87,7 @@ impl PointCloud {
             z: Vec::with_capacity(n),
             rgb: Vec::with_capacity(n),
             chunks: Vec::with_capacity(n.div_ceil(CHUNK)),
+            blocks: Vec::with_capacity(n.div_ceil(BLOCK)),
             surfaces: Vec::with_capacity(n.div_ceil(CHUNK)),
         };
         for &i in &order {
@@ -94,6 +101,9 @@ impl PointCloud {
         cloud.chunks = chunks
             .clone()
             .map(|c| cloud.bounds_of(cloud.chunk_range(c)))
+            .collect();
+        cloud.blocks = (0..n.div_ceil(BLOCK))
+            .map(|b| cloud.bounds_of(b * BLOCK..((b + 1) * BLOCK).min(n)))
             .collect();
         cloud.surfaces = chunks.map(|c| cloud.surface_of(cloud.chunk_range(c))).collect();
         cloud
@@ -170,6 +180,12 @@ impl PointCloud {
         &self.chunks
     }
 
+    /// Bounding boxes of consecutive runs of [`BLOCK`] points; block `b` holds storage indices
+    /// `b * BLOCK..` (the last one may be short).
+    pub fn blocks(&self) -> &[Aabb] {
+        &self.blocks
+    }
+
     /// Storage indices of chunk `c`'s points (the last chunk may be short).
     pub fn chunk_range(&self, c: usize) -> std::ops::Range<usize> {
         let start = (c * CHUNK).min(self.len());
@@ -200,9 +216,11 @@ impl PointCloud {
         )
     }
 
-    /// Bytes held in memory for the points (excluding the small chunk table).
+    /// Bytes held in memory for the points, their chunks' and blocks' tables included.
     pub fn resident_bytes(&self) -> usize {
-        self.len() * 16 + self.chunks.len() * (std::mem::size_of::<Aabb>() + std::mem::size_of::<Surface>())
+        self.len() * 16
+            + self.chunks.len() * (std::mem::size_of::<Aabb>() + std::mem::size_of::<Surface>())
+            + self.blocks.len() * std::mem::size_of::<Aabb>()
     }
 }
 
@@ -271,6 +289,13 @@ mod tests {
         assert_eq!(cloud.chunks().len(), 2000usize.div_ceil(CHUNK));
         for (c, b) in cloud.chunks().iter().enumerate() {
             for i in c * CHUNK..((c + 1) * CHUNK).min(2000) {
+                let p = cloud.position(i);
+                assert!((0..3).all(|k| b.min[k] <= p[k] && p[k] <= b.max[k]));
+            }
+        }
+        assert_eq!(cloud.blocks().len(), 2000usize.div_ceil(BLOCK));
+        for (j, b) in cloud.blocks().iter().enumerate() {
+            for i in j * BLOCK..((j + 1) * BLOCK).min(2000) {
                 let p = cloud.position(i);
                 assert!((0..3).all(|k| b.min[k] <= p[k] && p[k] <= b.max[k]));
             }

@@ -7,7 +7,7 @@ use ecmsim::camera::Intrinsics;
 use ecmsim::generate::{CLOSEST_WORKING_DISTANCE_MM, GenerateConfig, generate_scene};
 use ecmsim::points::{PointCloud, unpack_rgb};
 use ecmsim::pose::{Pose, look_at};
-use ecmsim::render::cpu::{filled_key, key_depth, resolve, splat, zbuf_len};
+use ecmsim::render::cpu::{TRASH_SLOTS, filled_key, key_depth, resolve, splat, zbuf_len};
 use ecmsim::render::{
     CpuRenderer, Detail, EMPTY_KEY, RenderError, Renderer, RgbdBatch, View, ViewParams, parity,
 };
@@ -83,7 +83,9 @@ fn known_points_land_on_hand_computed_pixels() {
     splat(&cloud, &ViewParams::new(&view(0, Pose::identity())), &mut z);
     // Z-buffer pixel (x + 2, y + 2) holds image pixel (x, y): the guard band is two pixels.
     let zw = W as usize + 4;
-    let hits: Vec<usize> = (0..z.len() - 1).filter(|&i| z[i] != EMPTY_KEY).collect();
+    let hits: Vec<usize> = (0..z.len() - TRASH_SLOTS)
+        .filter(|&i| z[i] != EMPTY_KEY)
+        .collect();
     assert_eq!(hits, vec![66 * zw + 61, 66 * zw + 102]);
 
     // A point just outside the image (u = −0.7, in the guard band) still fills the border pixels.
@@ -144,7 +146,7 @@ fn scene(i: usize) -> (PointCloud, ecmsim::generate::GeneratedScene) {
 /// Reference splat without culling, blocks or tricks (z-buffer with its guard band).
 fn reference_zbuf(cloud: &PointCloud, p: &ViewParams) -> Vec<u64> {
     let zw = p.width as usize;
-    let mut z = vec![EMPTY_KEY; zbuf_len(W, H) - 1];
+    let mut z = vec![EMPTY_KEY; zbuf_len(W, H) - TRASH_SLOTS];
     for i in 0..cloud.len() {
         let [x, y, zz] = cloud.position(i);
         let [r0, r1, r2] = p.rows;
@@ -175,7 +177,11 @@ fn culling_and_blocking_never_change_a_pixel() {
             let p = ViewParams::new(&view(0, pose));
             let mut z = vec![EMPTY_KEY; zbuf_len(W, H)];
             splat(&cloud, &p, &mut z);
-            assert_eq!(&z[..z.len() - 1], &reference_zbuf(&cloud, &p)[..], "scene {s}");
+            assert_eq!(
+                &z[..z.len() - TRASH_SLOTS],
+                &reference_zbuf(&cloud, &p)[..],
+                "scene {s}"
+            );
             // resolve() is the separable form of the reference filled_key().
             let (mut rgb, mut depth) = (vec![0u8; (W * H * 3) as usize], vec![0f32; (W * H) as usize]);
             resolve(

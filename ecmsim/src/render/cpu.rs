@@ -7,10 +7,12 @@ use rayon::prelude::*;
 
 use super::lod::{self, CULLED, Detail};
 use super::{
-    EMPTY_KEY, FILL_RATIO, GUARD, Inspect, RenderError, Renderer, RgbdBatch, View, ViewParams, check_views,
-    zbuf_size,
+    EMPTY_KEY, FILL_RATIO, Frustum, GUARD, Inspect, RenderError, Renderer, RgbdBatch, View, ViewParams,
+    check_views, zbuf_size,
 };
-use crate::points::{PointCloud, unpack_rgb};
+// Points are projected a block at a time: branch-free over the block (so it vectorizes), then a
+// scalar loop scatters it into the z-buffer.
+use crate::points::{BLOCK, PointCloud, unpack_rgb};
 
 /// Renders on the CPU with rayon (the fast path on machines without a GPU).
 #[derive(Debug)]
@@ -88,16 +90,16 @@ impl Renderer for CpuRenderer {
     }
 }
 
-/// Points projected per block: the projection runs branch-free over a block (so it vectorizes),
-/// then a scalar loop scatters the block into the z-buffer.
-const BLOCK: usize = 64;
+/// Slots past the end of the z-buffer that rejected points are sent to, which keeps the scatter
+/// loop free of unpredictable branches. Point k of a block goes to slot `k % TRASH_SLOTS`, so
+/// that successive rejected points do not wait on each other's write to one slot.
+pub const TRASH_SLOTS: usize = 8;
 
 /// Length of the z-buffer [`splat`] needs for a `width`×`height` image: the image with its guard
-/// band, plus one slot past the end that rejected points are sent to (which keeps the scatter
-/// loop free of unpredictable branches).
+/// band, then the [`TRASH_SLOTS`].
 pub fn zbuf_len(width: u32, height: u32) -> usize {
     let (zw, zh) = zbuf_size(width, height);
-    zw as usize * zh as usize + 1
+    zw as usize * zh as usize + TRASH_SLOTS
 }
 
 /// Splats every visible point of `cloud` into `zbuf` (cleared first, [`zbuf_len`] long, row
@@ -133,50 +135,65 @@ fn splat_avx2(cloud: &PointCloud, p: &ViewParams, strides: &[u32], zbuf: &mut [u
 #[inline(always)]
 fn splat_portable(cloud: &PointCloud, p: &ViewParams, strides: &[u32], zbuf: &mut [u64]) {
     zbuf.fill(EMPTY_KEY);
-    let trash = (zbuf.len() - 1) as u32;
-    let (xs, ys, zs) = (cloud.xs(), cloud.ys(), cloud.zs());
-    let mut pixel = [0u32; BLOCK];
-    let mut depth = [0u32; BLOCK];
+    let trash = (zbuf.len() - TRASH_SLOTS) as u32;
+    let frustum = p.frustum();
+    let blocks = cloud.blocks();
     for (c, &stride) in strides.iter().enumerate() {
         if stride == CULLED {
             continue;
         }
         let chunk = cloud.chunk_range(c);
-        let (start, end) = (chunk.start, chunk.end);
         if stride > 1 {
-            splat_thinned(cloud, p, start..end, stride as usize, trash, zbuf);
+            splat_thinned(cloud, p, chunk, stride as usize, trash, zbuf);
             continue;
         }
-        for block in (start..end).step_by(BLOCK) {
-            let n = (end - block).min(BLOCK);
-            if n == BLOCK {
-                let r = block..block + BLOCK;
-                let (x, y, z) = (&xs[r.clone()], &ys[r.clone()], &zs[r]);
-                project_block(
-                    p,
-                    trash,
-                    [x, y, z].map(|a| a.try_into().expect("full block")),
-                    &mut pixel,
-                    &mut depth,
-                );
-            } else {
-                // The tail: pad with NaN points, which every frustum test rejects.
-                let pad = |a: &[f32]| {
-                    let mut b = [f32::NAN; BLOCK];
-                    b[..n].copy_from_slice(&a[block..block + n]);
-                    b
-                };
-                let (x, y, z) = (pad(xs), pad(ys), pad(zs));
-                project_block(p, trash, [&x, &y, &z], &mut pixel, &mut depth);
-            }
-            for k in 0..n {
-                let key = (depth[k] as u64) << 32 | (block + k) as u64;
-                let slot = &mut zbuf[pixel[k] as usize];
-                *slot = (*slot).min(key);
+        // The blocks of a chunk the frustum cuts are tested against the planes that cut it:
+        // those wholly outside would only feed the trash slots (measured: 29 % of the points
+        // of the chunks kept).
+        let Some(cut) = frustum.cuts(&cloud.chunks()[c], Frustum::ALL) else {
+            continue;
+        };
+        for start in chunk.step_by(BLOCK) {
+            if cut == 0 || frustum.cuts(&blocks[start / BLOCK], cut).is_some() {
+                splat_block(cloud, p, start, trash, zbuf);
             }
         }
     }
-    zbuf[trash as usize] = EMPTY_KEY;
+    zbuf[trash as usize..].fill(EMPTY_KEY);
+}
+
+/// Splats the block of (at most [`BLOCK`]) points starting at storage index `start`.
+#[inline(always)]
+fn splat_block(cloud: &PointCloud, p: &ViewParams, start: usize, trash: u32, zbuf: &mut [u64]) {
+    let (xs, ys, zs) = (cloud.xs(), cloud.ys(), cloud.zs());
+    let mut pixel = [0u32; BLOCK];
+    let mut depth = [0u32; BLOCK];
+    let n = (cloud.len() - start).min(BLOCK);
+    if n == BLOCK {
+        let r = start..start + BLOCK;
+        let (x, y, z) = (&xs[r.clone()], &ys[r.clone()], &zs[r]);
+        project_block(
+            p,
+            trash,
+            [x, y, z].map(|a| a.try_into().expect("full block")),
+            &mut pixel,
+            &mut depth,
+        );
+    } else {
+        // The tail: pad with NaN points, which every frustum test rejects.
+        let pad = |a: &[f32]| {
+            let mut b = [f32::NAN; BLOCK];
+            b[..n].copy_from_slice(&a[start..start + n]);
+            b
+        };
+        let (x, y, z) = (pad(xs), pad(ys), pad(zs));
+        project_block(p, trash, [&x, &y, &z], &mut pixel, &mut depth);
+    }
+    for k in 0..n {
+        let key = (depth[k] as u64) << 32 | (start + k) as u64;
+        let slot = &mut zbuf[pixel[k] as usize];
+        *slot = (*slot).min(key);
+    }
 }
 
 /// Splats every `stride`-th point of `range` (a thinned chunk): gathered into one padded block,
@@ -224,7 +241,8 @@ fn splat_thinned(
     }
 }
 
-/// Projects a block of points: pixel index (or `trash` when outside the frustum) and depth bits.
+/// Projects a block of points: pixel index (or a trash slot from `trash` on, when outside the
+/// frustum) and depth bits.
 /// Fixed-size arrays let the compiler drop bounds checks and vectorize the loop.
 #[inline(always)]
 fn project_block(
@@ -248,7 +266,11 @@ fn project_block(
         let uf = u.max(0.0).min(p.width - 1.0).floor();
         let vf = v.max(0.0).min(p.height - 1.0).floor();
         let index = (vf * p.width + uf + 8_388_608.0).to_bits() - 0x4B00_0000;
-        pixel[k] = if inside { index } else { trash };
+        pixel[k] = if inside {
+            index
+        } else {
+            trash + (k % TRASH_SLOTS) as u32
+        };
         depth[k] = w.to_bits();
     }
 }
@@ -288,18 +310,55 @@ fn choose(own: u64, best: u64) -> u64 {
     }
 }
 
-/// What [`resolve`] records for a pixel showing no point.
-const NO_POINT: u32 = u32::MAX;
+/// What [`resolve`] records for a pixel showing no point: the low half of [`EMPTY_KEY`] (a
+/// cloud never holds u32::MAX points, indices being 32-bit, so it is no point's index).
+const NO_POINT: u32 = EMPTY_KEY as u32;
 
 /// Applies the fill rule and writes RGB and depth for one frame. The 3×3 minimum is separable:
 /// a horizontal 3-minimum per z-buffer row, then the minimum of three such rows; the rare pixels
 /// still empty then scan their 5×5 window. The guard band means no window is ever clipped.
 ///
-/// The colours are gathered in a second pass, from the point index each pixel shows (kept in
-/// `shown`, reused between calls): a scene's colours do not fit the core's cache, and a loop
-/// that does nothing else keeps many of those misses in flight at once, where the fill pass
-/// would wait for them one at a time (measured: the colour load was ≈ 2/3 of the pass).
+/// The colours are gathered from the point index each pixel shows (kept in `shown`, reused
+/// between calls), one row behind the fill, whose loop prefetches them: a scene's colours do
+/// not fit the core's cache, and a load that waits for its miss costs more than the rest of the
+/// pixel (measured: the colour load was ≈ 2/3 of the pass when the fill loop made it, and a
+/// third of the pass when a second loop did).
 pub fn resolve(
+    cloud: &PointCloud,
+    zbuf: &[u64],
+    width: usize,
+    height: usize,
+    shown: &mut Vec<u32>,
+    rgb: &mut [u8],
+    depth: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above; only the vector width changes.
+        #[allow(unsafe_code)]
+        unsafe {
+            return resolve_avx2(cloud, zbuf, width, height, shown, rgb, depth);
+        }
+    }
+    resolve_portable(cloud, zbuf, width, height, shown, rgb, depth)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn resolve_avx2(
+    cloud: &PointCloud,
+    zbuf: &[u64],
+    width: usize,
+    height: usize,
+    shown: &mut Vec<u32>,
+    rgb: &mut [u8],
+    depth: &mut [f32],
+) {
+    resolve_portable(cloud, zbuf, width, height, shown, rgb, depth)
+}
+
+#[inline(always)]
+fn resolve_portable(
     cloud: &PointCloud,
     zbuf: &[u64],
     width: usize,
@@ -311,11 +370,12 @@ pub fn resolve(
     let g = GUARD as usize;
     let zw = width + 2 * g;
     shown.resize(width * height, NO_POINT);
+    let colors = cloud.colors();
     // Horizontal 3-minima of z-buffer row r, for the image columns.
     let hmin = |r: usize, out: &mut [u64]| {
         let row = &zbuf[r * zw + g - 1..r * zw + g + width + 1];
-        for (x, o) in out.iter_mut().enumerate() {
-            *o = row[x].min(row[x + 1]).min(row[x + 2]);
+        for ((o, a), (b, c)) in out.iter_mut().zip(row).zip(row[1..].iter().zip(&row[2..])) {
+            *o = (*a).min(*b).min(*c);
         }
     };
     let mut rows = [
@@ -331,25 +391,64 @@ pub fn resolve(
         let own_row = &zbuf[(y + g) * zw + g..(y + g) * zw + g + width];
         let shown_row = &mut shown[y * width..(y + 1) * width];
         let depth_row = &mut depth[y * width..(y + 1) * width];
-        for x in 0..width {
-            let best = rows[0][x].min(rows[1][x]).min(rows[2][x]);
-            let mut key = choose(own_row[x], best);
-            if key == EMPTY_KEY {
-                key = filled_key(zbuf, width, x, y);
+        let mut empty = false;
+        let neighbours = rows[0].iter().zip(&rows[1]).zip(&rows[2]);
+        for ((((a, b), c), &own), (s, d)) in neighbours
+            .zip(own_row)
+            .zip(shown_row.iter_mut().zip(depth_row.iter_mut()))
+        {
+            // choose() without branches, so that the loop vectorizes.
+            let best = (*a).min(*b).min(*c);
+            let far = (own == EMPTY_KEY) | (key_depth(own) > key_depth(best) * FILL_RATIO);
+            let key = if far { best } else { own };
+            empty |= key == EMPTY_KEY;
+            *s = key as u32;
+            *d = if key == EMPTY_KEY { 0.0 } else { key_depth(key) };
+        }
+        if empty {
+            for x in 0..width {
+                if shown_row[x] == NO_POINT {
+                    let key = filled_key(zbuf, width, x, y);
+                    if key != EMPTY_KEY {
+                        shown_row[x] = key as u32;
+                        depth_row[x] = key_depth(key);
+                    }
+                }
             }
-            if key == EMPTY_KEY {
-                shown_row[x] = NO_POINT;
-                depth_row[x] = 0.0;
-            } else {
-                shown_row[x] = key as u32;
-                depth_row[x] = key_depth(key);
-            }
+        }
+        prefetch_colors(colors, shown_row);
+        if y > 0 {
+            let r = (y - 1) * width..y * width;
+            gather_colors(colors, &shown[r.clone()], &mut rgb[3 * r.start..3 * r.end]);
         }
         rows.rotate_left(1);
     }
-    let colors = cloud.colors();
-    for (&i, c) in shown.iter().zip(rgb.chunks_exact_mut(3)) {
-        // A cloud never holds u32::MAX points (indices are 32-bit), so NO_POINT is no index.
+    let r = (height.max(1) - 1) * width..height * width;
+    gather_colors(colors, &shown[r.clone()], &mut rgb[3 * r.start..3 * r.end]);
+}
+
+/// Asks the cache for the colours of `indices` ahead of [`gather_colors`] (x86; elsewhere the
+/// gather waits for them).
+#[inline(always)]
+fn prefetch_colors(colors: &[u32], indices: &[u32]) {
+    #[cfg(target_arch = "x86_64")]
+    for &i in indices {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let i = if i == NO_POINT { 0 } else { i as usize };
+        // SAFETY: a prefetch never faults; the address is within `colors` anyway.
+        #[allow(unsafe_code)]
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(colors.as_ptr().wrapping_add(i).cast());
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (colors, indices);
+}
+
+/// Writes the colour of each point of `indices` (black for [`NO_POINT`]) into `rgb`.
+#[inline(always)]
+fn gather_colors(colors: &[u32], indices: &[u32], rgb: &mut [u8]) {
+    for (&i, c) in indices.iter().zip(rgb.chunks_exact_mut(3)) {
         let packed = if i == NO_POINT { 0 } else { colors[i as usize] };
         c.copy_from_slice(&unpack_rgb(packed));
     }

@@ -30,7 +30,7 @@ pub use cpu::CpuRenderer;
 pub use gpu::GpuOptions;
 pub use gpu::GpuRenderer;
 pub use lod::Detail;
-pub use view::{View, ViewParams};
+pub use view::{Frustum, View, ViewParams};
 
 use crate::points::PointCloud;
 
