@@ -1,8 +1,10 @@
 """How much the Python side adds to a step: gymnasium VectorEnv (and TorchRL env) step latency
 against the Rust client's, same server, same group size, measured alternately in one run. The
-TorchRL env is measured twice: as it is (same-step autoreset: ended envs restart in the step's
-reply) and over a group with autoreset ``disabled`` (TorchRL's partial reset: a masked ``reset``
-call and a masked merge after every step that ends an episode), the way it worked before.
+VectorEnv and the TorchRL env are each measured with their observation arena (the default: the
+frames in shared memory, PROTOCOL.md §3.8) and without (the frames in the reply, copied out of
+Zenoh). The TorchRL env is measured once more over a group with autoreset ``disabled``
+(TorchRL's partial reset: a masked ``reset`` call and a masked merge after every step that ends
+an episode), the way it worked before same-step replies.
 
 Usage: python agents-py/bench/bench_client.py --scenes /tmp/bench95 [--envs 64] [--seconds 5]
 """
@@ -63,18 +65,44 @@ def python_step_ms(env, seconds: float, torchrl: bool) -> tuple[float, float]:
     return float(np.median(lat[2:])), len(lat)
 
 
+def interleaved_ms(envs: list, seconds: float, torchrl: bool) -> list[float]:
+    """p50 step latency of each env, stepping them in turn (one step each, round after round),
+    so that a machine whose load drifts weighs on all of them alike."""
+    rng = np.random.default_rng(0)
+    tds = [env.reset() if torchrl else env.reset(seed=0) for env in envs]
+    lat: list[list[float]] = [[] for _ in envs]
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds or len(lat[0]) < 10:
+        n = envs[0].batch_size[0] if torchrl else envs[0].num_envs
+        a = rng.uniform(-0.5, 0.5, (n, 6)).astype(np.float32)
+        for k, env in enumerate(envs):
+            t = time.perf_counter()
+            if torchrl:
+                tds[k]["action"] = torch.from_numpy(a)
+                tds[k] = env.step_and_maybe_reset(tds[k])[1]
+            else:
+                env.step(a)
+            lat[k].append((time.perf_counter() - t) * 1e3)
+    return [float(np.median(x[2:])) for x in lat]
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--scenes", required=True)
     p.add_argument("--envs", type=int, default=64)
     p.add_argument("--seconds", type=float, default=5.0)
     p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--json", action="store_true", help="also print the rows as JSON")
     args = p.parse_args()
     torch.set_num_threads(1)
     rows = []
     with ServerProcess(args.scenes, args=("--renderer", "cpu")) as server:
         gym_env = ECMSimVectorEnv(args.envs, endpoint=server.endpoint)
+        gym_plain = ECMSimVectorEnv(args.envs, endpoint=server.endpoint, arena=False)
         trl_env = ECMSimTorchEnv(args.envs, endpoint=server.endpoint)
+        trl_plain = ECMSimTorchEnv(args.envs, endpoint=server.endpoint, arena=False)
+        if gym_env.group.arena is None or trl_env.group.arena is None:
+            raise SystemExit("no observation arena here (no writable /dev/shm?): nothing to compare")
         client = Client(server.endpoint)
         masked = client.create_group(args.envs, split="train", width=160, height=128, depth="float32",
                                      autoreset="disabled")  # fmt: skip
@@ -82,21 +110,37 @@ def main() -> None:
         for _ in range(args.rounds):
             rust = rust_step_ms(server.endpoint, args.envs, args.seconds)
             gym_ms, n_gym = python_step_ms(gym_env, args.seconds, torchrl=False)
+            plain_ms, _ = python_step_ms(gym_plain, args.seconds, torchrl=False)
             trl_ms, n_trl = python_step_ms(trl_env, args.seconds, torchrl=True)
+            trl_plain_ms, _ = python_step_ms(trl_plain, args.seconds, torchrl=True)
             masked_ms, n_masked = python_step_ms(trl_masked, args.seconds, torchrl=True)
-            rows.append({"rust_ms": rust, "gym_ms": gym_ms, "torchrl_ms": trl_ms, "masked_ms": masked_ms,
-                         "gym_steps": n_gym, "torchrl_steps": n_trl, "masked_steps": n_masked})  # fmt: skip
-        gym_env.close()
-        trl_env.close()
-        trl_masked.close()
+            gym_pair = interleaved_ms([gym_env, gym_plain], args.seconds, torchrl=False)
+            trl_pair = interleaved_ms([trl_env, trl_plain], args.seconds, torchrl=True)
+            rows.append({"rust_ms": rust, "gym_ms": gym_ms, "gym_plain_ms": plain_ms, "torchrl_ms": trl_ms,
+                         "torchrl_plain_ms": trl_plain_ms, "masked_ms": masked_ms, "gym_steps": n_gym,
+                         "torchrl_steps": n_trl, "masked_steps": n_masked, "interleaved_gym_ms": gym_pair,
+                         "interleaved_torchrl_ms": trl_pair})  # fmt: skip
+        for env in (gym_env, gym_plain, trl_env, trl_plain, trl_masked):
+            env.close()
         client.close()
+    pct = lambda a, b: f"{100 * (a / b - 1):+.1f} %"  # noqa: E731
     for r in rows:
         print(
-            f"{args.envs} envs 160x128 float32: rust client p50 {r['rust_ms']:.2f} ms | gymnasium VectorEnv "
-            f"{r['gym_ms']:.2f} ms (+{100 * (r['gym_ms'] / r['rust_ms'] - 1):.1f} %) | TorchRL EnvBase "
-            f"{r['torchrl_ms']:.2f} ms (+{100 * (r['torchrl_ms'] / r['gym_ms'] - 1):.1f} % over VectorEnv) | "
-            f"TorchRL, masked resets {r['masked_ms']:.2f} ms (+{100 * (r['masked_ms'] / r['gym_ms'] - 1):.1f} %)"
+            f"{args.envs} envs 160x128 float32: rust client p50 {r['rust_ms']:.2f} ms | VectorEnv, arena "
+            f"{r['gym_ms']:.2f} ms ({pct(r['gym_ms'], r['rust_ms'])} over Rust) | VectorEnv, replies "
+            f"{r['gym_plain_ms']:.2f} ms ({pct(r['gym_plain_ms'], r['rust_ms'])}) | TorchRL, arena "
+            f"{r['torchrl_ms']:.2f} ms ({pct(r['torchrl_ms'], r['gym_ms'])} over VectorEnv, arena) | TorchRL, "
+            f"replies {r['torchrl_plain_ms']:.2f} ms ({pct(r['torchrl_plain_ms'], r['gym_plain_ms'])} over VectorEnv,"
+            f" replies) | TorchRL, masked resets {r['masked_ms']:.2f} ms ({pct(r['masked_ms'], r['gym_plain_ms'])})"
         )
+        (ga, gp), (ta, tp) = r["interleaved_gym_ms"], r["interleaved_torchrl_ms"]
+        print(
+            f"  interleaved step by step: VectorEnv arena {ga:.2f} / replies {gp:.2f} ms ({pct(ga, gp)}); "
+            f"TorchRL arena {ta:.2f} / replies {tp:.2f} ms ({pct(ta, tp)}); TorchRL arena over VectorEnv arena "
+            f"{pct(ta, ga)}"
+        )
+    if args.json:
+        print(json.dumps(rows))
 
 
 if __name__ == "__main__":

@@ -86,11 +86,12 @@ def test_vector_partial_reset_and_seeding(server):
     oa, ia = a.reset(seed=9)
     ob, ib = b.reset(seed=9)
     assert np.array_equal(oa["rgb"], ob["rgb"]) and np.array_equal(ia["pose"], ib["pose"])
+    first = oa["rgb"].copy()  # arena views last until the step after next
     actions = np.tile(np.linspace(-1, 1, 6, dtype=np.float32), (3, 1))
     ra, rb = a.step(actions), b.step(actions)
     assert np.array_equal(ra[0]["depth"], rb[0]["depth"]) and np.array_equal(ra[1], rb[1])
     oc, _ = a.reset(seed=10)
-    assert not np.array_equal(oc["rgb"], oa["rgb"])
+    assert not np.array_equal(oc["rgb"], first)
     before = np.array(a.step(actions)[4]["pose"])
     _, info = a.reset(options={"reset_mask": np.array([False, True, False])})
     assert np.array_equal(info["reset"], [False, True, False])

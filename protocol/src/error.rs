@@ -32,6 +32,9 @@ pub enum ErrorCode {
     DeadlineExceeded,
     /// A server-side failure (rendering); the group is still usable.
     Internal,
+    /// The `create` request's observation arena cannot be used (another host's file, a wrong
+    /// size, a file gone, a state group): create the group without one.
+    ArenaUnavailable,
 }
 
 /// An error reply: sent with Zenoh's `reply_err`, payload a map `{code, message}`.

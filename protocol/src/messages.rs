@@ -213,6 +213,28 @@ pub struct CreateGroup {
     /// the same episodes however the envs are split into groups. Default 0.
     #[serde(default, deserialize_with = "nil_is_default")]
     pub env_offset: u64,
+    /// An observation arena (PROTOCOL.md, "Observation arena"): the path of a shared-memory
+    /// file the client made, `/dev/shm/ecmsim-arena-` and 32 lowercase hex digits, exactly
+    /// [`arena_bytes`] long. The server renders every reply's frames into it instead of the
+    /// reply; an arena it cannot use is refused with `arena_unavailable`. Image groups only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arena: Option<String>,
+}
+
+/// Bytes of one of an arena's two slots for `num_envs` frames of `width`×`height`: the RGB
+/// (uint8 `[N, H, W, 3]`), then the depth in its encoding (`[N, H, W]`), with no padding.
+pub fn arena_slot_bytes(num_envs: u64, width: u64, height: u64, depth: DepthEncoding) -> u64 {
+    let depth_bytes = match depth {
+        DepthEncoding::Float32 => 4,
+        DepthEncoding::Uint16 => 2,
+        DepthEncoding::None => 0,
+    };
+    num_envs * width * height * (3 + depth_bytes)
+}
+
+/// Bytes of an arena file: two slots ([`arena_slot_bytes`]), written in turn.
+pub fn arena_bytes(num_envs: u64, width: u64, height: u64, depth: DepthEncoding) -> u64 {
+    2 * arena_slot_bytes(num_envs, width, height, depth)
 }
 
 /// `create` reply.
@@ -376,6 +398,10 @@ pub struct StepReply<'a> {
     /// an env after a `reset` (same-step autoreset only; a server that predates it leaves it out).
     #[serde(borrow, default)]
     pub reset_info: Option<ResetInfo<'a>>,
+    /// In a group with an arena: the slot (0 or 1) this reply's frames were written to, in
+    /// place of `obs.rgb` and `obs.depth` (absent then). `final_obs` stays in the reply.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arena_slot: Option<u32>,
     /// Server timing.
     pub timing: Timing,
 }

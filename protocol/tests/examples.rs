@@ -141,6 +141,7 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                 final_envs: None,
                 final_obs: None,
                 reset_info: None,
+                arena_slot: None,
                 timing: Timing {
                     render_ms: 0.5,
                     total_ms: 0.75,

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from . import arena as arena_mod
 from . import wire
 
 PROTOCOL_VERSION = 1
@@ -170,23 +171,32 @@ class StepResult:
     reset_info: dict[str, np.ndarray] | None = None
 
     @classmethod
-    def from_message(cls, m: dict) -> "StepResult":
-        """Builds the arrays of a decoded reply (:class:`ProtocolError` when it lacks a field)."""
+    def from_message(cls, m: dict, arena: "arena_mod.Arena | None" = None) -> "StepResult":
+        """Builds the arrays of a decoded reply (:class:`ProtocolError` when it lacks a field);
+        frames the reply puts in an arena (``arena_slot``) are read from ``arena``."""
         try:
-            return cls._from_message(m)
-        except (KeyError, TypeError, AttributeError, wire.WireError) as e:
+            return cls._from_message(m, arena)
+        except (KeyError, TypeError, AttributeError, ValueError, wire.WireError) as e:
             raise ProtocolError(f"a reset/step reply that is not the protocol's: {type(e).__name__} {e}") from e
 
     @classmethod
-    def _from_message(cls, m: dict) -> "StepResult":
+    def _from_message(cls, m: dict, arena: "arena_mod.Arena | None") -> "StepResult":
         obs = m["obs"]
         final = m.get("final_obs")
         arr = lambda d, k: wire.to_array(d[k]) if d and d.get(k) is not None else None  # noqa: E731
-        if obs.get("rgb") is None and obs.get("state") is None:
+        slot = m.get("arena_slot")
+        if slot is not None:
+            if arena is None:
+                raise KeyError("arena_slot in a reply to a group without an arena")
+            rgb, depth = arena.frames(int(slot))
+        else:
+            rgb = arr(obs, "rgb")
+            depth = wire.to_array(obs["depth"]) if obs.get("depth") is not None else None
+        if rgb is None and obs.get("state") is None:
             raise KeyError("obs has neither rgb nor state")
         return cls(
-            rgb=arr(obs, "rgb"),
-            depth=wire.to_array(obs["depth"]) if obs.get("depth") is not None else None,
+            rgb=rgb,
+            depth=depth,
             reward=wire.to_array(m["reward"]),
             terminated=wire.to_array(m["terminated"]),
             truncated=wire.to_array(m["truncated"]),
@@ -288,13 +298,39 @@ class Client:
         """An empty round trip."""
         return _decode("ping", self.call_raw("ping"))
 
-    def create_group(self, num_envs: int, **options: Any) -> "Group":
+    def create_group(self, num_envs: int, arena: bool = False, **options: Any) -> "Group":
         """Creates an env group (options as in PROTOCOL.md ``create``: split, scenes, width,
         height, depth, observation, max_steps, success_mm, success_deg, seed, autoreset,
-        env_offset)."""
+        env_offset).
+
+        ``arena=True``: an image group's frames come through an observation arena (PROTOCOL.md
+        §3.8) where the server can reach it: read-only views valid until the reply after the
+        next one. A server on another host (or one that refuses it) gives replies as without."""
         message = {"client_id": self.id, "num_envs": int(num_envs)}
         message.update({k: v for k, v in options.items() if v is not None})
-        group = Group(self, self.call("create", message))
+        shm = None
+        if arena and message.get("observation", "images") == "images" and arena_mod.available():
+            # The size the server will use: the request's, else its default (info.observation).
+            size = {} if "width" in message and "height" in message else self.info()["observation"]
+            width, height = (int(message.get(k, size.get(k, 0))) for k in ("width", "height"))
+            shm = arena_mod.Arena(int(num_envs), width, height, message.get("depth", "float32"))
+            message["arena"] = str(shm.path)
+        try:
+            created = self.call("create", message)
+        except ServerError as e:
+            if shm is None or e.code != "arena_unavailable":
+                raise
+            shm.close()
+            shm = None
+            del message["arena"]
+            created = self.call("create", message)
+        except BaseException:
+            if shm is not None:
+                shm.close()
+            raise
+        if shm is not None:
+            shm.unlink()  # mapped on both sides now: no file is left behind whoever dies
+        group = Group(self, created, shm)
         wanted = options.get("observation") or "images"
         if group.observation != wanted:
             group.close()
@@ -400,8 +436,10 @@ class Group:
         observation: ``"images"`` or ``"state"`` (PROTOCOL.md §3.7).
     """
 
-    def __init__(self, client: Client, created: dict):
+    def __init__(self, client: Client, created: dict, arena: "arena_mod.Arena | None" = None):
         self.client = client
+        #: The observation arena the frames come through (None: in replies).
+        self.arena = arena
         self.id = created["group"]
         self.num_envs = int(created["num_envs"])
         self.scenes = list(created["scenes"])
@@ -460,7 +498,7 @@ class Group:
             message["scenes"] = list(scenes)
         if episodes is not None:
             message["episodes"] = [int(k) for k in episodes]
-        return StepResult.from_message(self.client.call("reset", message))
+        return StepResult.from_message(self.client.call("reset", message), self.arena)
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Steps every env with one row of 6 actions in [-1, 1] (float32 or float64 ``[N, 6]``)."""
@@ -482,7 +520,7 @@ class Group:
         if self._pending is None:
             raise ECMSimError(f"group {self.id}: no step in flight (call step_async first)")
         pending, self._pending = self._pending, None
-        return StepResult.from_message(pending.wait())
+        return StepResult.from_message(pending.wait(), self.arena)
 
     def _idle(self, what: str) -> None:
         # A second request beside a step in flight could be served before it.
@@ -495,15 +533,19 @@ class Group:
         return wire.to_array(self.client.call("expert", {"group": self.id})["actions"])
 
     def close(self) -> None:
-        """Frees the group's envs on the server (idempotent)."""
+        """Frees the group's envs on the server (idempotent), and its arena."""
         if not self.closed:
             self.closed = True
-            if not self.client._closed:
-                try:
-                    self.client.call("close", {"group": self.id})
-                except ServerError as e:
-                    if e.code != "unknown_group":
-                        raise
+            try:
+                if not self.client._closed:
+                    try:
+                        self.client.call("close", {"group": self.id})
+                    except ServerError as e:
+                        if e.code != "unknown_group":
+                            raise
+            finally:
+                if self.arena is not None:
+                    self.arena.close()
 
 
 def discover(

@@ -5,7 +5,8 @@ Observations are a Dict: ``rgb`` uint8 ``(H, W, 3)`` and, unless depth is off, `
 (0 = no point) in the encoding the ``depth`` argument names (:data:`DEPTH_MODES`): float32 mm (the
 default), uint16 in units of ``depth_scale_mm`` (1/64 mm, as the server sends it), or uint8 scaled
 over ``0..depth_max_mm`` (an image to Stable-Baselines3's CNNs). Arrays are read-only views of the
-received reply (uint8 depth excepted); copy to modify.
+received reply (uint8 depth excepted), or of the vector env's observation arena, where they stay
+valid until the step after next; copy to modify or to keep.
 Actions are ``Box(-1, 1, (6,))``: camera translation and rotation in the current camera frame,
 scaled to 1.5 mm and 3° (PROTOCOL.md §3.1).
 
@@ -156,11 +157,13 @@ def _obs(r: StepResult, group: Group, codec: DepthCodec) -> dict[str, np.ndarray
 
 
 def _create(client: Client, num_envs: int, split, scenes, width, height, codec: DepthCodec, max_steps, autoreset,
-            seed: int = 0, observation: str = "images") -> Group:  # fmt: skip
-    """The group behind an env: named scenes, else a split; depth as ``codec`` asks the server."""
+            seed: int = 0, observation: str = "images", arena: bool = False) -> Group:  # fmt: skip
+    """The group behind an env: named scenes, else a split; depth as ``codec`` asks the server;
+    frames through an observation arena when ``arena`` and the server can reach it."""
     state = observation == "state"
     return client.create_group(
-        num_envs, split=None if scenes else split, scenes=list(scenes) if scenes else None, width=width,
+        num_envs, arena=arena and not state, split=None if scenes else split, scenes=list(scenes) if scenes else None,
+        width=width,
         height=height, depth="none" if state else codec.request, max_steps=max_steps, seed=seed,
         autoreset=autoreset, observation="state" if state else None,
     )  # fmt: skip
@@ -297,6 +300,10 @@ class ECMSimVectorEnv(VectorEnv):
             the default is ``illc train --grace``'s. The wait is logged as a warning.
         depth_max_mm: With ``depth="uint8"``: the depth shown as 255.
         observation: ``"images"`` or ``"state"`` (one server's group; not with ``pool``).
+        arena: Frames through an observation arena (PROTOCOL.md §3.8) when the server is on this
+            host: no copy of them anywhere on the client's side. The observation arrays are then
+            views of it, valid until the step after next (copy to keep them longer); elsewhere,
+            and with ``pool``, they come in replies as without.
     """
 
     def __init__(
@@ -318,6 +325,7 @@ class ECMSimVectorEnv(VectorEnv):
         grace_s: float = POOL_GRACE_S,
         depth_max_mm: float = DEPTH_UINT8_MAX_MM,
         observation: str = "images",
+        arena: bool = True,
     ):
         mode = AutoresetMode(autoreset_mode)
         _check_observation(observation, depth, render_mode)
@@ -339,7 +347,7 @@ class ECMSimVectorEnv(VectorEnv):
             self.client, self._owns_client = _connect(client, endpoint, config_file)
             self.group = _create(
                 self.client, num_envs, split, scenes, width, height, self._depth, max_steps, _AUTORESET[mode], seed,
-                observation,
+                observation, arena,
             )  # fmt: skip
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": mode, "render_modes": ["rgb_array"]}

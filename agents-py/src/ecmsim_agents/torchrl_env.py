@@ -57,6 +57,8 @@ class ECMSimTorchEnv(EnvBase):
             (``DepthCodec(depth).request``), and the env closes it.
         depth_max_mm: With ``depth="uint8"``: the depth shown as 255.
         observation: ``"images"`` or ``"state"`` (no images: the goal relative to the camera).
+        arena: Frames through an observation arena (PROTOCOL.md §3.8) when the server is on this
+            host: one copy of them (into the env's tensors) instead of two.
     """
 
     def __init__(
@@ -76,6 +78,7 @@ class ECMSimTorchEnv(EnvBase):
         group=None,
         depth_max_mm: float = DEPTH_UINT8_MAX_MM,
         observation: str = "images",
+        arena: bool = True,
     ):
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         _check_observation(observation, depth, None)
@@ -94,7 +97,7 @@ class ECMSimTorchEnv(EnvBase):
             self.client = client if client is not None else Client(endpoint, config_file=config_file)
             self.group = _create(
                 self.client, num_envs, split, scenes, width, height, self._depth, max_steps, "same_step", seed,
-                observation,
+                observation, arena,
             )  # fmt: skip
         self._same_step = self.group.autoreset == "same_step"
         # After a same-step reply: the new episodes' first state, and which envs ended.

@@ -11,6 +11,7 @@ use protocol::{
 
 use rayon::prelude::*;
 
+use super::arena::Arena;
 use super::catalog::Catalog;
 use crate::episode::{
     EnvBatch, EnvReset, EpisodeConfig, EpisodeError, OutOfScene, StepInfo, eval_start_seed, mix,
@@ -74,6 +75,8 @@ pub struct Group {
     state: Vec<f32>,
     final_state: Vec<f32>,
     render_ms: f64,
+    /// Where the frames go instead of the reply, when the client gave an arena.
+    arena: Option<Arena>,
 }
 
 impl Group {
@@ -107,9 +110,15 @@ impl Group {
             state: Vec::new(),
             final_state: Vec::new(),
             render_ms: 0.0,
+            arena: None,
             batch,
             spec,
         })
+    }
+
+    /// Sends this group's frames through `arena` from the next reply on (an image group's).
+    pub fn set_arena(&mut self, arena: Arena) {
+        self.arena = Some(arena);
     }
 
     /// The spec it was created with.
@@ -358,8 +367,16 @@ impl Group {
             depth: None,
             state: Some(Tensor::from_f32(&[values.len() / STATE_LEN, STATE_LEN], values)),
         };
+        let mut arena_slot = None;
         let obs = if state_mode {
             state_obs(&self.state)
+        } else if let Some(arena) = &mut self.arena {
+            arena_slot = Some(arena.write(self.batch.observation(), enc));
+            Obs {
+                rgb: None,
+                depth: None,
+                state: None,
+            }
         } else {
             encode_obs(self.batch.observation(), enc, &mut self.depth_u16)
         };
@@ -445,6 +462,7 @@ impl Group {
             final_envs,
             final_obs,
             reset_info,
+            arena_slot,
             timing: Timing {
                 render_ms: self.render_ms,
                 total_ms,
@@ -476,16 +494,13 @@ pub fn encode_obs<'a>(batch: &'a RgbdBatch, enc: DepthEncoding, u16_buf: &'a mut
         DepthEncoding::None => None,
         DepthEncoding::Float32 => Some(Tensor::from_bytes(DType::Float32, &[n, h, w], le_bytes(depth))),
         DepthEncoding::Uint16 => {
-            let scale = (1.0 / DEPTH_U16_SCALE_MM) as f32;
             u16_buf.resize(depth.len(), 0);
-            // `+ 0.5` then the saturating cast rounds non-negative depths (f32::round is a libm
-            // call on baseline x86-64 and made this conversion cost more than the transfer).
             u16_buf
                 .par_chunks_mut(1 << 14)
                 .zip(depth.par_chunks(1 << 14))
                 .for_each(|(out, d)| {
                     for (o, &v) in out.iter_mut().zip(d) {
-                        *o = (v * scale + 0.5) as u16;
+                        *o = depth_to_u16(v);
                     }
                 });
             Some(Tensor::from_bytes(DType::Uint16, &[n, h, w], le_bytes(u16_buf)))
@@ -496,6 +511,14 @@ pub fn encode_obs<'a>(batch: &'a RgbdBatch, enc: DepthEncoding, u16_buf: &'a mut
         depth,
         state: None,
     }
+}
+
+/// Depth (mm) as the uint16 encoding sends it. `+ 0.5` then the saturating cast rounds
+/// non-negative depths (f32::round is a libm call on baseline x86-64 and made this conversion
+/// cost more than the transfer).
+#[inline(always)]
+pub fn depth_to_u16(mm: f32) -> u16 {
+    (mm * (1.0 / DEPTH_U16_SCALE_MM) as f32 + 0.5) as u16
 }
 
 // Tensors borrow the render buffers as they are, which is the wire's byte order only on

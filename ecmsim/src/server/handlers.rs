@@ -6,11 +6,12 @@ use protocol::{
     ActionSpec, Autoreset, CameraIntrinsics, Close, Closed, CreateGroup, DEPTH_U16_SCALE_MM, DType,
     DemoRecord, DemosReply, DemosRequest, DepthEncoding, Envelope, EpisodeLimits, ErrorCode, ErrorReply,
     ExpertReply, ExpertRequest, GroupCreated, Info, Limits, Load, ObservationKind, ObservationSpec,
-    PROTOCOL_VERSION, Pong, Reset, SceneInfo, Step, Tensor, keys,
+    PROTOCOL_VERSION, Pong, Reset, SceneInfo, Step, Tensor, arena_slot_bytes, keys,
 };
 use serde::{Deserialize, Serialize};
 
 use super::Server;
+use super::arena::Arena;
 use super::deadline::Deadline;
 use super::group::{GroupSpec, STATE_LEN, bad, encode_obs, episode_error};
 use crate::augment::{demonstrations, path_seed};
@@ -291,6 +292,20 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
     if let Some(v) = req.success_deg {
         episode.success_rotation_rad = in_range("success_deg", v, 0.0, 180.0)?.to_radians();
     }
+    // Mapped before any env is reserved: a refused arena leaves nothing behind.
+    let arena = match (&req.arena, req.observation) {
+        (None, _) => None,
+        (Some(_), ObservationKind::State) => {
+            return Err(ErrorReply::new(
+                ErrorCode::ArenaUnavailable,
+                "arena: a state group sends no frames; create it without one",
+            ));
+        }
+        (Some(path), ObservationKind::Images) => Some(Arena::open(
+            path,
+            arena_slot_bytes(req.num_envs, width.into(), height.into(), depth),
+        )?),
+    };
     let spec = GroupSpec {
         scenes,
         num_envs: req.num_envs as usize,
@@ -305,7 +320,12 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
     };
     server.registry.reserve(spec.num_envs)?;
     let group = match super::group::Group::new(&server.catalog, spec.clone()) {
-        Ok(g) => g,
+        Ok(mut g) => {
+            if let Some(a) = arena {
+                g.set_arena(a);
+            }
+            g
+        }
         Err(e) => {
             server.registry.release(spec.num_envs);
             return Err(e);

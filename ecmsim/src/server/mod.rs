@@ -6,6 +6,7 @@
 //! (a large group, a demos page) occupies one worker while the others go on. Requests on one
 //! group are serialized by the group's lock; rendering of all groups shares the rayon pool.
 
+mod arena;
 mod catalog;
 mod deadline;
 mod group;
