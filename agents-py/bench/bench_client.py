@@ -65,25 +65,29 @@ def python_step_ms(env, seconds: float, torchrl: bool) -> tuple[float, float]:
     return float(np.median(lat[2:])), len(lat)
 
 
-def interleaved_ms(envs: list, seconds: float, torchrl: bool) -> list[float]:
-    """p50 step latency of each env, stepping them in turn (one step each, round after round),
-    so that a machine whose load drifts weighs on all of them alike."""
+def interleaved_ms(envs: list, seconds: float, torchrl: bool) -> list[tuple[float, float]]:
+    """(p50 step latency, p50 CPU time of this process per step) of each env, stepping them in
+    turn (one step each, round after round), so that a machine whose load drifts weighs on all of
+    them alike. The CPU time (Python and Zenoh's threads in this process) is what the client side
+    costs, which the load of the machine does not inflate."""
     rng = np.random.default_rng(0)
     tds = [env.reset() if torchrl else env.reset(seed=0) for env in envs]
     lat: list[list[float]] = [[] for _ in envs]
+    cpu: list[list[float]] = [[] for _ in envs]
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds or len(lat[0]) < 10:
         n = envs[0].batch_size[0] if torchrl else envs[0].num_envs
         a = rng.uniform(-0.5, 0.5, (n, 6)).astype(np.float32)
         for k, env in enumerate(envs):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             if torchrl:
                 tds[k]["action"] = torch.from_numpy(a)
                 tds[k] = env.step_and_maybe_reset(tds[k])[1]
             else:
                 env.step(a)
             lat[k].append((time.perf_counter() - t) * 1e3)
-    return [float(np.median(x[2:])) for x in lat]
+            cpu[k].append((time.process_time() - c) * 1e3)
+    return [(float(np.median(x[2:])), float(np.median(y[2:]))) for x, y in zip(lat, cpu, strict=True)]
 
 
 def main() -> None:
@@ -133,11 +137,11 @@ def main() -> None:
             f"replies {r['torchrl_plain_ms']:.2f} ms ({pct(r['torchrl_plain_ms'], r['gym_plain_ms'])} over VectorEnv,"
             f" replies) | TorchRL, masked resets {r['masked_ms']:.2f} ms ({pct(r['masked_ms'], r['gym_plain_ms'])})"
         )
-        (ga, gp), (ta, tp) = r["interleaved_gym_ms"], r["interleaved_torchrl_ms"]
+        ((ga, gac), (gp, gpc)), ((ta, tac), (tp, tpc)) = r["interleaved_gym_ms"], r["interleaved_torchrl_ms"]
         print(
-            f"  interleaved step by step: VectorEnv arena {ga:.2f} / replies {gp:.2f} ms ({pct(ga, gp)}); "
-            f"TorchRL arena {ta:.2f} / replies {tp:.2f} ms ({pct(ta, tp)}); TorchRL arena over VectorEnv arena "
-            f"{pct(ta, ga)}"
+            f"  interleaved step by step, wall (client CPU): VectorEnv arena {ga:.2f} ({gac:.2f}) / replies "
+            f"{gp:.2f} ({gpc:.2f}) ms, {pct(ga, gp)}; TorchRL arena {ta:.2f} ({tac:.2f}) / replies {tp:.2f} "
+            f"({tpc:.2f}) ms, {pct(ta, tp)}; TorchRL arena over VectorEnv arena {pct(ta, ga)}"
         )
     if args.json:
         print(json.dumps(rows))
