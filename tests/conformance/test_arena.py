@@ -27,11 +27,14 @@ def slot_bytes(depth: str, n: int = N) -> int:
     return n * W * H * (3 + DEPTH_BYTES[depth])
 
 
-def make_arena(size: int) -> tuple[str, mmap.mmap]:
+def make_arena(size: int, allocate: bool = True) -> tuple[str, mmap.mmap]:
     path = f"/dev/shm/ecmsim-arena-{secrets.token_hex(16)}"
     fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
     try:
-        os.ftruncate(fd, size)
+        if allocate:
+            os.posix_fallocate(fd, 0, size)
+        else:
+            os.ftruncate(fd, size)  # sparse: its pages come on first write
         return path, mmap.mmap(fd, size)
     finally:
         os.close(fd)
@@ -107,6 +110,13 @@ def test_bad_arenas_are_refused_and_change_nothing(wire, split, info):
             os.unlink(link)
     finally:
         os.unlink(path)
+        m.close()
+    sparse, m = make_arena(2 * slot_bytes("float32"), allocate=False)
+    try:
+        e = refusal(sparse)
+        assert e.code == "arena_unavailable" and "allocate" in e.message, e.message
+    finally:
+        os.unlink(sparse)
         m.close()
     gone = refusal(path)  # the file has vanished (or lives on another host)
     assert gone.code == "arena_unavailable" and "another host" in gone.message, gone.message

@@ -42,7 +42,9 @@ class Arena:
         self.path = ARENA_DIR / f"ecmsim-arena-{secrets.token_hex(16)}"
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
         try:
-            os.ftruncate(fd, 2 * self.slot_bytes)
+            # Allocated now, not on first write: on a full /dev/shm that write would be a SIGBUS
+            # (in the server); here it is an OSError (ENOSPC), and the group gets replies.
+            os.posix_fallocate(fd, 0, 2 * self.slot_bytes)
             self._map = mmap.mmap(fd, 2 * self.slot_bytes)
         except BaseException:
             self.unlink()

@@ -313,8 +313,11 @@ class Client:
             # The size the server will use: the request's, else its default (info.observation).
             size = {} if "width" in message and "height" in message else self.info()["observation"]
             width, height = (int(message.get(k, size.get(k, 0))) for k in ("width", "height"))
-            shm = arena_mod.Arena(int(num_envs), width, height, message.get("depth", "float32"))
-            message["arena"] = str(shm.path)
+            try:
+                shm = arena_mod.Arena(int(num_envs), width, height, message.get("depth", "float32"))
+                message["arena"] = str(shm.path)
+            except OSError:
+                shm = None  # /dev/shm is full (or refuses): replies, as without
         try:
             created = self.call("create", message)
         except ServerError as e:

@@ -49,7 +49,7 @@ pub fn valid_path(path: &str) -> bool {
 impl Arena {
     /// Maps the arena at `path`, which must hold two slots of `slot_bytes`. A bad name is
     /// `bad_request`; a file that is missing (another host's, or removed), not a regular file,
-    /// swapped while opened or of another size is `arena_unavailable`.
+    /// swapped while opened, of another size or not fully allocated is `arena_unavailable`.
     pub fn open(path: &str, slot_bytes: u64) -> Result<Arena, ErrorReply> {
         if !valid_path(path) {
             return Err(ErrorReply::new(
@@ -80,6 +80,14 @@ impl Arena {
             return Err(unavailable(format!(
                 "{} bytes, where this group needs {want} (two slots of {slot_bytes})",
                 meta.len()
+            )));
+        }
+        // Pages of a sparse file are allocated when first written: on a full /dev/shm (Docker
+        // gives 64 MiB) that write is a SIGBUS in the server. Only a fully allocated file is safe.
+        if meta.blocks().saturating_mul(512) < want {
+            return Err(unavailable(format!(
+                "only {} of its {want} bytes are allocated: allocate it (posix_fallocate) before create",
+                meta.blocks() * 512
             )));
         }
         if want == 0 {
