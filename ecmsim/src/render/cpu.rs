@@ -332,41 +332,54 @@ pub fn resolve(
     rgb: &mut [u8],
     depth: &mut [f32],
 ) {
+    let job = Resolve {
+        cloud,
+        zbuf,
+        width,
+        height,
+        shown,
+        rgb,
+        depth,
+    };
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above; only the vector width changes.
         #[allow(unsafe_code)]
         unsafe {
-            return resolve_avx2(cloud, zbuf, width, height, shown, rgb, depth);
+            return resolve_avx2(job);
         }
     }
-    resolve_portable(cloud, zbuf, width, height, shown, rgb, depth)
+    resolve_portable(job)
+}
+
+/// [`resolve`]'s arguments, passed on to the variant the CPU runs.
+struct Resolve<'a> {
+    cloud: &'a PointCloud,
+    zbuf: &'a [u64],
+    width: usize,
+    height: usize,
+    shown: &'a mut Vec<u32>,
+    rgb: &'a mut [u8],
+    depth: &'a mut [f32],
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn resolve_avx2(
-    cloud: &PointCloud,
-    zbuf: &[u64],
-    width: usize,
-    height: usize,
-    shown: &mut Vec<u32>,
-    rgb: &mut [u8],
-    depth: &mut [f32],
-) {
-    resolve_portable(cloud, zbuf, width, height, shown, rgb, depth)
+fn resolve_avx2(job: Resolve<'_>) {
+    resolve_portable(job)
 }
 
 #[inline(always)]
-fn resolve_portable(
-    cloud: &PointCloud,
-    zbuf: &[u64],
-    width: usize,
-    height: usize,
-    shown: &mut Vec<u32>,
-    rgb: &mut [u8],
-    depth: &mut [f32],
-) {
+fn resolve_portable(job: Resolve<'_>) {
+    let Resolve {
+        cloud,
+        zbuf,
+        width,
+        height,
+        shown,
+        rgb,
+        depth,
+    } = job;
     let g = GUARD as usize;
     let zw = width + 2 * g;
     shown.resize(width * height, NO_POINT);
