@@ -270,6 +270,10 @@ pub struct GroupCreated {
     /// leaves it out of the map, which a client that spreads envs over groups must refuse.
     #[serde(default)]
     pub env_offset: u64,
+    /// True when the group's frames go through the `create` request's arena (PROTOCOL.md §3.8).
+    /// A server that predates arenas leaves it out: its replies carry the frames.
+    #[serde(default)]
+    pub arena: bool,
 }
 
 /// Pinhole intrinsics in pixels (OpenCV: pixel centres at integers; +x right, +y down).

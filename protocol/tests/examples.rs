@@ -97,6 +97,7 @@ fn examples() -> Vec<(&'static str, Vec<u8>)> {
                 autoreset: Autoreset::NextStep,
                 observation: ObservationKind::Images,
                 env_offset: 0,
+                arena: false,
                 intrinsics: vec![CameraIntrinsics {
                     fx: 6.25,
                     fy: 7.8125,

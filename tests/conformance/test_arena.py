@@ -56,6 +56,7 @@ def test_arena_frames_are_the_replies_frames(wire, split, depth):
     with_arena = wire.create(**spec, arena=path)
     os.unlink(path)  # mapped on both sides: the file can go (§3.8, "Cleanup")
     plain = wire.create(**spec)
+    assert with_arena["arena"] is True and plain["arena"] is False
     rng = np.random.default_rng(0)
     seen = []
     try:

@@ -331,6 +331,9 @@ class Client:
             if shm is not None:
                 shm.close()
             raise
+        if shm is not None and not created.get("arena"):
+            shm.close()  # a server that predates arenas: the frames come in its replies
+            shm = None
         if shm is not None:
             shm.unlink()  # mapped on both sides now: no file is left behind whoever dies
         group = Group(self, created, shm)

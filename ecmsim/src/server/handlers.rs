@@ -319,6 +319,7 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
         env_offset: req.env_offset,
     };
     server.registry.reserve(spec.num_envs)?;
+    let with_arena = arena.is_some();
     let group = match super::group::Group::new(&server.catalog, spec.clone()) {
         Ok(mut g) => {
             if let Some(a) = arena {
@@ -355,6 +356,7 @@ fn create<E: Encoder>(server: &Server, req: CreateGroup, enc: &E) -> Result<E::O
         autoreset: spec.autoreset,
         observation: spec.observation,
         env_offset: spec.env_offset,
+        arena: with_arena,
         intrinsics: spec
             .scenes
             .iter()
