@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from ecmsim_agents import ECMSimVectorEnv, arena
+from ecmsim_agents import ECMSimVectorEnv, ServerError, arena
 from ecmsim_agents.torchrl_env import ECMSimTorchEnv
 
 pytestmark = pytest.mark.skipif(not arena.available(), reason="no writable /dev/shm here")
@@ -81,3 +81,11 @@ def test_the_vector_and_torchrl_envs_use_the_arena_with_the_same_frames(server):
     finally:
         ta.close()
         tb.close()
+
+
+def test_a_refused_create_leaves_no_arena_behind(client):
+    before = arenas()
+    with pytest.raises(ServerError) as e:
+        client.create_group(2, arena=True, split="no-such-split", width=16, height=16)
+    assert e.value.code == "unknown_split"
+    assert arenas() == before

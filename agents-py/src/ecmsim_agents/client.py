@@ -319,16 +319,17 @@ class Client:
             except OSError:
                 shm = None  # /dev/shm is full (or refuses): replies, as without
         try:
-            created = self.call("create", message)
-        except ServerError as e:
-            if shm is None or e.code != "arena_unavailable":
-                raise
-            shm.close()
-            shm = None
-            del message["arena"]
-            created = self.call("create", message)
+            try:
+                created = self.call("create", message)
+            except ServerError as e:
+                if shm is None or e.code != "arena_unavailable":
+                    raise
+                shm.close()
+                shm = None
+                del message["arena"]
+                created = self.call("create", message)
         except BaseException:
-            if shm is not None:
+            if shm is not None:  # any other failure: no file is left behind
                 shm.close()
             raise
         if shm is not None and not created.get("arena"):
