@@ -45,28 +45,14 @@ def rust_step_ms(endpoint: str, envs: int, seconds: float) -> float:
     return json.loads(out)["run"]["latency_ms_p50"]
 
 
-def python_step_ms(env, seconds: float, torchrl: bool) -> tuple[float, float]:
-    rng = np.random.default_rng(0)
-    lat = []
-    t0 = time.perf_counter()
-    td = env.reset() if torchrl else None
-    if not torchrl:
-        env.reset(seed=0)
-    while time.perf_counter() - t0 < seconds or len(lat) < 10:
-        a = rng.uniform(-0.5, 0.5, (env.num_envs if not torchrl else env.batch_size[0], 6)).astype(np.float32)
-        t = time.perf_counter()
-        if torchrl:
-            td["action"] = torch.from_numpy(a)
-            out = env.step_and_maybe_reset(td)
-            td = out[1]
-        else:
-            env.step(a)
-        lat.append((time.perf_counter() - t) * 1e3)
-    return float(np.median(lat[2:])), len(lat)
+def python_step_ms(env, seconds: float, torchrl: bool) -> tuple[float, int]:
+    """(p50 step latency, steps taken) of one env alone."""
+    wall, _, steps = interleaved_ms([env], seconds, torchrl)[0]
+    return wall, steps
 
 
-def interleaved_ms(envs: list, seconds: float, torchrl: bool) -> list[tuple[float, float]]:
-    """(p50 step latency, p50 CPU time of this process per step) of each env, stepping them in
+def interleaved_ms(envs: list, seconds: float, torchrl: bool) -> list[tuple[float, float, int]]:
+    """(p50 step latency, p50 CPU time of this process per step, steps) of each env, stepping them in
     turn (one step each, round after round), so that a machine whose load drifts weighs on all of
     them alike. The CPU time (Python and Zenoh's threads in this process) is what the client side
     costs, which the load of the machine does not inflate."""
@@ -87,7 +73,7 @@ def interleaved_ms(envs: list, seconds: float, torchrl: bool) -> list[tuple[floa
                 env.step(a)
             lat[k].append((time.perf_counter() - t) * 1e3)
             cpu[k].append((time.process_time() - c) * 1e3)
-    return [(float(np.median(x[2:])), float(np.median(y[2:]))) for x, y in zip(lat, cpu, strict=True)]
+    return [(float(np.median(x[2:])), float(np.median(y[2:])), len(x)) for x, y in zip(lat, cpu, strict=True)]
 
 
 def main() -> None:
@@ -137,7 +123,8 @@ def main() -> None:
             f"replies {r['torchrl_plain_ms']:.2f} ms ({pct(r['torchrl_plain_ms'], r['gym_plain_ms'])} over VectorEnv,"
             f" replies) | TorchRL, masked resets {r['masked_ms']:.2f} ms ({pct(r['masked_ms'], r['gym_plain_ms'])})"
         )
-        ((ga, gac), (gp, gpc)), ((ta, tac), (tp, tpc)) = r["interleaved_gym_ms"], r["interleaved_torchrl_ms"]
+        (ga, gac, _), (gp, gpc, _) = r["interleaved_gym_ms"]
+        (ta, tac, _), (tp, tpc, _) = r["interleaved_torchrl_ms"]
         print(
             f"  interleaved step by step, wall (client CPU): VectorEnv arena {ga:.2f} ({gac:.2f}) / replies "
             f"{gp:.2f} ({gpc:.2f}) ms, {pct(ga, gp)}; TorchRL arena {ta:.2f} ({tac:.2f}) / replies {tp:.2f} "
