@@ -13,15 +13,19 @@ source scripts/bench_prelude.sh
 root=${V2_ROOT:-$out/v2}
 endpoint="tcp/127.0.0.1:${ECMSIM_PORT:-7455}"
 start_server "$bench" "$endpoint" "$root/serve-${ECMSIM_PORT:-7455}.log" --renderer auto
-join() { local IFS=,; echo "$*"; }
 rows=() compare=()
 for algo in bc illc closed-loop; do
   on=() off=()
   for run in "$root/$algo"-s*/; do
     run=${run%/}
     [ -f "$run/policy.pt" ] || continue
+    # `illc eval` names the folder of the mode the run's config does not say with a suffix: with
+    # `eval` (on, the cpu preset's), eval-val is on and eval-val-nomirror off.
+    grep -q '"mirror_average": "eval"' "$run/config.json" || {
+      echo "v2_mirror_val: $run does not evaluate with eval.mirror_average = eval (a cpu-preset run)" >&2
+      exit 1
+    }
     for mode in on off; do
-      # A run's config says `eval` (on): its own folder is eval-val, the other eval-val-nomirror.
       dir="$run/eval-val"
       [ "$mode" = off ] && dir="$run/eval-val-nomirror"
       [ -f "$dir/eval.json" ] || "$illc" eval --run "$run" --split val --episodes 50 --no-prior \

@@ -75,7 +75,6 @@ for s in ${V2_SEEDS:-0 1 2 3 4}; do
   done
 done
 for p in "${pids[@]}"; do wait "$p" || failed=1; done
-join() { local IFS=,; echo "$*"; }
 # `row NAME ALGO`: a row NAME of the runs ALGO-s* that have an evaluation on this split.
 row() {
   local d found=()

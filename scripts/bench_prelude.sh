@@ -17,3 +17,5 @@ if ! grep -q '^format = 2$' "$bench/manifest.toml" 2>/dev/null || ! grep -q '^va
   rm -rf "$bench"
   "$bin" scenes generate --count 195 --test 15 --test-large 100 --val 20 --seed "$bench_seed" --out "$bench"
 fi
+# `join A B …`: the arguments joined by commas (the lists `illc summarize NAME=DIR,DIR` takes).
+join() { local IFS=,; echo "$*"; }
