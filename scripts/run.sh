@@ -12,7 +12,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
-source scripts/setup_python.sh
 source scripts/server.sh
 
 out=${ECMSIM_OUT:-out}
@@ -21,7 +20,13 @@ train_seed=${ILLC_SEED:-$seed}  # the training runs (torch, demonstrations, roll
 preset=${ILLC_PRESET:-cpu}
 episodes=${MAIN_EPISODES:-20}
 episodes_large=${MAIN_EPISODES_LARGE:-5}
-cargo build --release -p ecmsim
+# The venv (pip: mostly downloading and unpacking) is made while cargo compiles: on a fresh clone
+# they are the two longest set-up steps, and one waits on the network while the other has the cores.
+bash scripts/setup_python.sh &
+venv_job=$!
+cargo build --release -p ecmsim || { kill "$venv_job" 2>/dev/null; exit 1; }
+wait "$venv_job"
+source scripts/setup_python.sh  # installed by now: sets ECMSIM_VENV
 bin=target/release/ecmsim
 illc="$ECMSIM_VENV/bin/illc"
 
