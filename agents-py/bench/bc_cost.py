@@ -1,5 +1,5 @@
 """Where a BC minibatch's time goes, with the cpu preset's net: the loader, the augmentation, and
-the forward, backward and optimizer step, in torch's default memory layout and in channels-last.
+the forward, backward and optimizer step (the encoder's convolutions run channels-last, nets.py).
 
 Every closed-loop round and BC epoch is a pass of such minibatches
 (docs/experiments/2026-12-18-bounded-refit.md), so this says which part a faster preset must cut.
@@ -7,12 +7,14 @@ Synthetic data of the preset's shapes; no server needed. Medians of ``--repeats`
 
     python agents-py/bench/bc_cost.py [--batches 20 --repeats 5 --json out.json]
     python agents-py/bench/bc_cost.py --set 'net.channels=[16,16,32,32,32,32]'   # another net
+
+To compare two versions of the learner, run the same script with ``PYTHONPATH`` pointing at each
+one's ``agents-py/src`` (a ``git worktree``), alternately.
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import statistics
 import time
@@ -87,7 +89,6 @@ def main() -> None:
         return step
 
     net = make_net(cfg)
-    last = copy.deepcopy(net).to(memory_format=torch.channels_last)
     rows = {
         "threads": torch.get_num_threads(),
         "batch_size": cfg.batch_size,
@@ -100,9 +101,7 @@ def main() -> None:
             args.repeats,
         ),
         "train_step_ms": median_ms(step_of(net), args.batches, args.repeats),
-        "train_step_channels_last_ms": median_ms(step_of(last), args.batches, args.repeats),
     }
-    rows["channels_last_speedup"] = rows["train_step_ms"] / rows["train_step_channels_last_ms"]
     print(json.dumps(rows, indent=2))
     if args.json:
         with open(args.json, "w") as f:

@@ -193,14 +193,17 @@ class Encoder(nn.Module):
         self.pool = pool
         self.coord_conv = coord_conv
         c0 = in_ch + (2 if coord_conv else 0)
-        self.conv = _conv_stack(c0, channels, strides)
+        # Channels-last (NHWC) weights and input: oneDNN's CPU convolutions run about 6 % faster
+        # per training step in that layout (docs/benchmarks.md, "The train step's memory format").
+        self.conv = _conv_stack(c0, channels, strides).to(memory_format=torch.channels_last)
         self.keypoints = SpatialSoftmax() if pool == "spatial" else None
         n = _pooled_size(self.conv, c0, size, pool)
         self.mlp = mlp([n, hidden, hidden])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Features of a ``[B, C, H, W]`` input (depth, if any, is channel ``depth_channel``)."""
-        h = self.conv(coord_channels(x) if self.coord_conv else x)
+        x_in = coord_channels(x) if self.coord_conv else x
+        h = self.conv(x_in.contiguous(memory_format=torch.channels_last))
         return self.mlp(_pooled(h, x, self.pool, self.keypoints, self.depth_channel))
 
 
