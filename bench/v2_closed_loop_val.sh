@@ -16,7 +16,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/bench_prelude.sh
 root=${V2_ROOT:-$out/v2}
-name=${CL_NAME:?set CL_NAME, the variant's name}
+name=${CL_NAME:?set CL_NAME: the name of the variant}
 [ -n "${CL_ARGS:-}" ] || { echo "v2_closed_loop_val: CL_ARGS is empty: the variant would be the preset" >&2; exit 2; }
 endpoint="tcp/127.0.0.1:${ECMSIM_PORT:-7454}"
 start_server "$bench" "$endpoint" "$root/serve-${ECMSIM_PORT:-7454}.log" --renderer auto
