@@ -193,8 +193,8 @@ class Encoder(nn.Module):
         self.pool = pool
         self.coord_conv = coord_conv
         c0 = in_ch + (2 if coord_conv else 0)
-        # Channels-last (NHWC) weights and input: oneDNN's CPU convolutions run about 6 % faster
-        # per training step in that layout (docs/benchmarks.md, "The train step's memory format").
+        # Channels-last (NHWC) weights and input: a training step is 1.10x faster with oneDNN's CPU
+        # convolutions in that layout (docs/benchmarks.md, "The train step's memory format").
         self.conv = _conv_stack(c0, channels, strides).to(memory_format=torch.channels_last)
         self.keypoints = SpatialSoftmax() if pool == "spatial" else None
         n = _pooled_size(self.conv, c0, size, pool)
