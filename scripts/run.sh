@@ -20,13 +20,10 @@ train_seed=${ILLC_SEED:-$seed}  # the training runs (torch, demonstrations, roll
 preset=${ILLC_PRESET:-cpu}
 episodes=${MAIN_EPISODES:-20}
 episodes_large=${MAIN_EPISODES_LARGE:-5}
-# The venv (pip: mostly downloading and unpacking) is made while cargo compiles: on a fresh clone
-# they are the two longest set-up steps, and one waits on the network while the other has the cores.
-bash scripts/setup_python.sh &
-venv_job=$!
-cargo build --release -p ecmsim || { kill "$venv_job" 2>/dev/null; exit 1; }
-wait "$venv_job"
-source scripts/setup_python.sh  # installed by now: sets ECMSIM_VENV
+source scripts/venv_background.sh
+venv_start
+cargo build --release -p ecmsim
+venv_wait
 bin=target/release/ecmsim
 illc="$ECMSIM_VENV/bin/illc"
 

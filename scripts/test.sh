@@ -3,10 +3,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
-# The venv (pip: mostly downloading and unpacking) is made while cargo compiles and tests.
-bash scripts/setup_python.sh &
-venv_job=$!
-trap 'kill "$venv_job" 2>/dev/null || true' EXIT
+source scripts/venv_background.sh
+venv_start  # while cargo compiles and tests
 
 echo "== cargo fmt --check" >&2
 cargo fmt --all --check
@@ -20,8 +18,7 @@ echo "== cargo test" >&2
 cargo test --release --workspace
 
 echo "== python (agents-py): ruff, pytest against a real server" >&2
-wait "$venv_job"
-source scripts/setup_python.sh  # installed by now: sets ECMSIM_VENV
+venv_wait
 "$ECMSIM_VENV/bin/ruff" check agents-py tests bench/imitation
 "$ECMSIM_VENV/bin/ruff" format --check agents-py tests bench/imitation
 ECMSIM_BIN="$PWD/target/release/ecmsim" "$ECMSIM_VENV/bin/pytest" -q agents-py
