@@ -20,13 +20,6 @@ name=${CL_NAME:?set CL_NAME: the name of the variant}
 [ -n "${CL_ARGS:-}" ] || { echo "v2_closed_loop_val: CL_ARGS is empty: the variant would be the preset" >&2; exit 2; }
 endpoint="tcp/127.0.0.1:${ECMSIM_PORT:-7454}"
 start_server "$bench" "$endpoint" "$root/serve-${ECMSIM_PORT:-7454}.log" --renderer auto
-# `evaluate RUN [WEIGHTS]`: RUN's policy (or its snapshot WEIGHTS) on `val`, unless already done.
-evaluate() {
-  local weights=${2:-policy.pt} suffix=""
-  [ "$weights" = policy.pt ] || suffix="-${weights%.pt}"
-  [ -f "$1/eval-val$suffix/eval.json" ] || "$illc" eval --run "$1" --weights "$weights" --split val --episodes 50 \
-    --no-prior --server "$endpoint" > /dev/null 2>> "$1.log"
-}
 preset=() variant=()
 declare -A snapshots=()
 for s in ${CL_SEEDS:-1 2 3 4}; do
@@ -35,15 +28,12 @@ for s in ${CL_SEEDS:-1 2 3 4}; do
   # shellcheck disable=SC2086
   [ -f "$run/policy.pt" ] || "$illc" train --algo closed-loop --preset cpu --seed "$s" --server "$endpoint" \
     --out "$run" $CL_ARGS 2> "$run.log"
-  evaluate "$base"
-  evaluate "$run"
-  preset+=("$base/eval-val") variant+=("$run/eval-val")
+  preset+=("$(eval_val "$base")") variant+=("$(eval_val "$run")")
   for w in "$run"/policy_round*.pt; do
     [ -f "$w" ] || continue
     w=$(basename "$w")
-    evaluate "$run" "$w"
     k=${w#policy_round} k=${k%.pt}
-    snapshots[$k]="${snapshots[$k]:+${snapshots[$k]},}$run/eval-val-${w%.pt}"
+    snapshots[$k]="${snapshots[$k]:+${snapshots[$k]},}$(eval_val "$run" "$w")"
   done
 done
 rows=()

@@ -20,11 +20,7 @@ for run in "$root"/closed-loop-s*/; do
   run=${run%/}
   [ -f "$run/policy_round16.pt" ] && [ -f "$run/policy_round24.pt" ] || continue
   for w in policy_round16.pt policy_round24.pt policy.pt; do
-    suffix=""
-    [ "$w" = policy.pt ] || suffix="-${w%.pt}"
-    [ -f "$run/eval-val$suffix/eval.json" ] || "$illc" eval --run "$run" --weights "$w" --split val \
-      --episodes 50 --no-prior --server "$endpoint" > /dev/null
-    found[$w]="${found[$w]:+${found[$w]},}$run/eval-val$suffix"
+    found[$w]="${found[$w]:+${found[$w]},}$(eval_val "$run" "$w")"
   done
 done
 if [ ${#found[@]} -eq 0 ]; then

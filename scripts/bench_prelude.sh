@@ -19,3 +19,13 @@ if ! grep -q '^format = 2$' "$bench/manifest.toml" 2>/dev/null || ! grep -q '^va
 fi
 # `join A B …`: the arguments joined by commas (the lists `illc summarize NAME=DIR,DIR` takes).
 join() { local IFS=,; echo "$*"; }
+# `eval_val RUN [WEIGHTS]`: RUN's policy (or its snapshot WEIGHTS, policy_roundK.pt) on `val`, 50
+# episodes a scene, into RUN/eval-val[-policy_roundK] unless that is done; prints the folder. The
+# caller sets `endpoint`; eval's messages go to RUN.log.
+eval_val() {
+  local weights=${2:-policy.pt} suffix=""
+  [ "$weights" = policy.pt ] || suffix="-${weights%.pt}"
+  [ -f "$1/eval-val$suffix/eval.json" ] || "$illc" eval --run "$1" --weights "$weights" --split val --episodes 50 \
+    --no-prior --server "$endpoint" > /dev/null 2>> "$1.log" || return 1
+  echo "$1/eval-val$suffix"
+}
