@@ -19,6 +19,10 @@
 # extra `illc train` arguments; V2_EPISODES_LARGE: episodes per test-large scene (50);
 # V2_ILLC_PRIOR: `bc` (the bc run's prior) or `own` (ILLC trains its own, e.g. with bc.epochs=0:
 # Table III's w/o prior); ECMSIM_SEED: the benchmark's seed (bench_prelude.sh).
+#
+# Every finished evaluation is also kept in results/ROOTNAME (bench/v2_archive.sh), and restored
+# from there first: a run evaluated on every split is not trained again, so the job resumes on a
+# machine that has lost its run folders (committed, the archive is what the tables cite).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/bench_prelude.sh
@@ -27,18 +31,34 @@ mkdir -p "$root"
 endpoint="tcp/127.0.0.1:${ECMSIM_PORT:-7452}"
 start_server "$bench" "$endpoint" "$root/serve-${ECMSIM_PORT:-7452}.log" --renderer auto
 read -r -a splits <<< "${V2_SPLITS:-test test-large}"
+algos=${V2_ALGOS:-bc gail illc closed-loop}
+bash bench/v2_archive.sh restore "$root"
+# `evaluated RUN`: RUN has an evaluation on every split.
+evaluated() {
+  local split
+  for split in "${splits[@]}"; do [ -f "$1/eval-$split/eval.json" ] || return 1; done
+}
 for split in "${splits[@]}"; do
   for baseline in expert random servo; do
     [ -f "$root/$baseline-$split/eval.json" ] || "$illc" eval --baseline "$baseline" --split "$split" \
       --server "$endpoint" --out "$root/$baseline-$split" > /dev/null
   done
 done
+bash bench/v2_archive.sh save "$root"
 train_and_eval() {
   local algo=$1 s=$2 run="$root/$1-s$2" prior=()
   # ILLC's prior is the BC baseline's: trained once, by the bc job of the same seed.
   [ "$algo" = illc ] && [ "${V2_ILLC_PRIOR:-bc}" = bc ] && prior=(--prior "$root/bc-s$s/prior.pt")
+  local train=1
+  [ -f "$run/policy.pt" ] && train=0
+  if evaluated "$run"; then
+    train=0
+    # A BC run restored from the archive is trained again while its ILLC still needs its prior.
+    [ "$algo" = bc ] && [[ " $algos " == *" illc "* ]] && ! evaluated "$root/illc-s$s" \
+      && [ ! -f "$run/prior.pt" ] && train=1
+  fi
   # shellcheck disable=SC2086
-  [ -f "$run/policy.pt" ] || "$illc" train --algo "$algo" --preset cpu --seed "$s" --server "$endpoint" \
+  [ "$train" = 0 ] || "$illc" train --algo "$algo" --preset cpu --seed "$s" --server "$endpoint" \
     --out "$run" "${prior[@]}" ${V2_TRAIN_ARGS:-} 2> "$run.log"
   for split in "${splits[@]}"; do
     local episodes=50
@@ -46,6 +66,7 @@ train_and_eval() {
     [ -f "$run/eval-$split/eval.json" ] || "$illc" eval --run "$run" --split "$split" --episodes "$episodes" \
       --no-prior --server "$endpoint" > /dev/null 2>> "$run.log"
   done
+  bash bench/v2_archive.sh save "$root" 2>> "$run.log"
 }
 # Only the training jobs are waited for (a bare `wait` would wait for the server too). A job that
 # fails (killed for memory, say) does not stop the others, whose runs share this script's server:
@@ -62,14 +83,17 @@ launch() {
     pids=("${running[@]}")
   fi
 }
-algos=${V2_ALGOS:-bc gail illc closed-loop}
 for s in ${V2_SEEDS:-0 1 2 3 4}; do
   for algo in $algos; do
     if [ "$algo" = illc ] && [ "${V2_ILLC_PRIOR:-bc}" = bc ]; then
       # Its prior first: wait for the jobs in flight (the bc job of this seed among them).
       for p in "${pids[@]}"; do wait "$p" || failed=1; done
       pids=()
-      [ -f "$root/bc-s$s/prior.pt" ] || { echo "v2_results: no BC prior for seed $s" >&2; failed=1; continue; }
+      if ! evaluated "$root/illc-s$s" && [ ! -f "$root/bc-s$s/prior.pt" ]; then
+        echo "v2_results: no BC prior for seed $s" >&2
+        failed=1
+        continue
+      fi
     fi
     launch "$algo" "$s"
   done
