@@ -9,7 +9,8 @@
 #   RUNS="out/v2-learning/illc-s0 out/v2-learning/illc-s1" bash bench/reconstructed_set.sh
 #   STEREO=1 RUNS=out/v2/closed-loop-s0 bash bench/reconstructed_set.sh
 #
-# Prints one markdown row per method and set. EPISODES: per scene (50).
+# Prints one markdown row per method and set. EPISODES: per scene (50). RECON_ARGS: more
+# `ecmsim reconstruct` arguments (`--min-views 3`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
@@ -33,13 +34,15 @@ for s in $names; do
     [ "${NOISE:-0}" = 1 ] && noise=(--image-noise)
     "$bin" render --scene "$scenes/$s" --trajectory --format stereo --width 320 --height 256 \
       --renderer cpu "${noise[@]}" --out "$dst/clips/$s" > /dev/null
-    "$bin" reconstruct --stereo "$dst/clips/$s" --out "$dst/$s" 2>&1 | grep -v '^$' | tail -1
+    # shellcheck disable=SC2086
+    "$bin" reconstruct --stereo "$dst/clips/$s" --out "$dst/$s" ${RECON_ARGS:-} 2>&1 | grep -v '^$' | tail -1
     continue
   fi
   [ "${NOISE:-0}" = 1 ] && noise=(--depth-noise)
   "$bin" render --scene "$scenes/$s" --trajectory --format tum-rgbd --width 320 --height 256 \
     --renderer cpu "${noise[@]}" --out "$dst/clips/$s" > /dev/null
-  "$bin" reconstruct --rgbd "$dst/clips/$s" --out "$dst/$s" 2>&1 | grep -v '^$' | tail -1
+  # shellcheck disable=SC2086
+  "$bin" reconstruct --rgbd "$dst/clips/$s" --out "$dst/$s" ${RECON_ARGS:-} 2>&1 | grep -v '^$' | tail -1
 done
 {
   echo "format = 2"

@@ -181,3 +181,80 @@ fn a_wrong_depth_scale_and_too_many_bad_frames_are_errors() {
     assert!(text.contains("no depth (every pixel 0 or NaN)"), "{text}");
     assert_eq!(seen, n, "every frame is reported before the run fails");
 }
+
+fn read_depth(path: &std::path::Path) -> Vec<u16> {
+    let mut reader = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()))
+        .read_info()
+        .unwrap();
+    let mut bytes = vec![0; reader.output_buffer_size().unwrap()];
+    reader.next_frame(&mut bytes).unwrap();
+    bytes
+        .chunks_exact(2)
+        .map(|b| u16::from_be_bytes([b[0], b[1]]))
+        .collect()
+}
+
+/// A patch matched 20 % too near in two neighbouring frames (a stereo matcher's wrong
+/// disparities, which a similar view can repeat) floats in front of the tissue after fusion. The
+/// view check, asking three depth maps to agree, drops it, because the other frames see the tissue
+/// through it, and keeps the rest of the cloud. The statistical outlier test is off here: on this
+/// small clip it removes a one-frame patch itself, which it does not on the stereo clips.
+#[test]
+fn points_that_other_frames_contradict_are_dropped_by_the_view_check() {
+    use ecmsim::reconstruct::views::ViewCheck;
+    let set = SceneSet::load(common::scene_set()).unwrap();
+    let scene = &set.scenes[0];
+    let dir = tempfile::tempdir().unwrap();
+    let clip = small_clip(scene, dir.path());
+    let wrong = [clip.frames.len() / 2, clip.frames.len() / 2 + 1];
+    for &f in &wrong {
+        let mut depth = read_depth(&clip.frames[f].depth);
+        // The top of the view, which is tissue (the instruments enter from the bottom edge).
+        for y in 4..34 {
+            for x in 60..100 {
+                depth[y * 160 + x] = (f64::from(depth[y * 160 + x]) * 0.8) as u16;
+            }
+        }
+        write_depth(&clip.frames[f].depth, &depth);
+    }
+    let truth: Vec<[f64; 3]> = (0..scene.cloud.len())
+        .map(|i| scene.cloud.position(i).map(f64::from))
+        .collect();
+    let truth: kiddo::ImmutableKdTree<f64, 3> = kiddo::ImmutableKdTree::new_from_slice(&truth);
+    let floating = |min_views: usize| {
+        let cfg = ReconstructConfig {
+            outlier_std: 1e9,
+            views: ViewCheck {
+                min_views,
+                ..ViewCheck::default()
+            },
+            ..ReconstructConfig::default()
+        };
+        let r = reconstruct(&clip, &cfg, |_| {}).unwrap();
+        assert!(
+            wrong.iter().all(|&f| r.frames[f].skipped.is_none()),
+            "the frames themselves are kept"
+        );
+        let world = transformed(&r.positions, &scene.trajectory.poses[0]);
+        let far = world
+            .iter()
+            .filter(|p| {
+                truth
+                    .nearest_one::<kiddo::SquaredEuclidean>(&p.map(f64::from))
+                    .distance
+                    > 2.0 * 2.0
+            })
+            .count();
+        (far, r.positions.len(), r.unconfirmed_removed)
+    };
+    let (far_off, n_off, removed_off) = floating(0);
+    let (far_on, n_on, removed_on) = floating(3);
+    eprintln!("off: {far_off} of {n_off} points > 2 mm off; on: {far_on} of {n_on} ({removed_on} removed)");
+    assert_eq!(removed_off, 0);
+    assert!(far_off > 1000, "the patch should float: {far_off} points");
+    assert!(
+        far_on * 20 < far_off,
+        "{far_on} of {far_off} floating points left"
+    );
+    assert!(n_on as f64 >= 0.9 * n_off as f64, "{n_on} of {n_off} points kept");
+}

@@ -8,6 +8,7 @@ use std::process::Command;
 use anyhow::{Context, Result};
 use ecmsim::reconstruct::checks::FrameChecks;
 use ecmsim::reconstruct::eval::trajectory_error;
+use ecmsim::reconstruct::views::ViewCheck;
 use ecmsim::reconstruct::{ReconstructConfig, reconstruct as run};
 use ecmsim::rgbd::{MAX_ASSOCIATION_GAP_S, RgbdClip, associate};
 use ecmsim::scene::{PlyPoints, Provenance, Scene, SceneMeta};
@@ -60,6 +61,11 @@ pub struct ReconstructArgs {
     /// far (after the first three); raise it for clips whose quality varies a lot.
     #[arg(long, default_value_t = FrameChecks::default().max_residual_ratio)]
     pub max_residual_ratio: f64,
+    /// Drop fused points that fewer than N kept frames' depth maps agree with (theirs among them;
+    /// within 0.3 mm or 2 % of the depth): a stereo matcher's wrong disparities, which one frame
+    /// makes and the others contradict. 0: keep every point.
+    #[arg(long, default_value_t = 0)]
+    pub min_views: usize,
     /// Print the summary and per-frame reports as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -108,6 +114,10 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
         far_mm: args.far,
         point_budget: args.points,
         model_every: args.model_every,
+        views: ViewCheck {
+            min_views: args.min_views,
+            ..ViewCheck::default()
+        },
         checks: FrameChecks {
             max_skipped_fraction: args.max_skipped,
             max_residual_ratio: args.max_residual_ratio,
@@ -155,11 +165,14 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
             generator: Some(format!("ecmsim {} reconstruct", env!("CARGO_PKG_VERSION"))),
             seed: None,
             notes: Some(format!(
-                "{} frames ({} skipped); point-to-plane ICP, frame to model; voxel {:.3} mm; {} outliers removed",
+                "{} frames ({} skipped); point-to-plane ICP, frame to model; voxel {:.3} mm; {} outliers removed; \
+                 {} points removed that fewer than {} depth maps agreed with",
                 r.frames.len(),
                 r.frames.len() - r.kept.len(),
                 r.voxel_mm,
-                r.outliers_removed
+                r.outliers_removed,
+                r.unconfirmed_removed,
+                args.min_views
             )),
         },
     };
@@ -194,10 +207,18 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
     } else {
         "reconstructed"
     };
+    let unconfirmed = if args.min_views > 0 {
+        format!(
+            ", {} that fewer than {} depth maps agreed with",
+            r.unconfirmed_removed, args.min_views
+        )
+    } else {
+        String::new()
+    };
     eprintln!(
         "{what} {} frames ({skipped} skipped) in {seconds:.1} s ({:.1} frames/s): ICP residual median \
          {median:.3} mm, worst {worst:.3} mm, lowest inlier ratio {:.0} %; {} points kept (voxel {:.3} mm, {} \
-         outliers removed) in {}",
+         outliers removed{unconfirmed}) in {}",
         r.frames.len(),
         r.frames.len() as f64 / seconds,
         100.0 * min_inliers,
@@ -243,6 +264,8 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
             "points": r.positions.len(),
             "voxel_mm": r.voxel_mm,
             "outliers_removed": r.outliers_removed,
+            "unconfirmed_removed": r.unconfirmed_removed,
+            "min_views": args.min_views,
             "seconds": seconds,
             "trajectory_error": error,
             "groundtruth_paired": paired_count,

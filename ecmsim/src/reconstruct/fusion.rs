@@ -84,6 +84,25 @@ pub struct Fused {
     pub normals: Vec<Vector3<f64>>,
 }
 
+impl Fused {
+    /// Keeps the points whose `keep` is true, with what they carry; returns how many went.
+    pub fn retain(&mut self, keep: &[bool]) -> usize {
+        fn pick<T: Copy>(items: &[T], keep: &[bool]) -> Vec<T> {
+            items
+                .iter()
+                .zip(keep)
+                .filter(|(_, k)| **k)
+                .map(|(x, _)| *x)
+                .collect()
+        }
+        let before = self.positions.len();
+        self.positions = pick(&self.positions, keep);
+        self.colors = pick(&self.colors, keep);
+        self.normals = pick(&self.normals, keep);
+        before - self.positions.len()
+    }
+}
+
 impl VoxelGrid {
     /// An empty grid of `voxel_mm` voxels that averages positions and what it `carries`.
     pub fn new(voxel_mm: f64, carries: Carries) -> VoxelGrid {

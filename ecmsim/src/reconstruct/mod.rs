@@ -6,6 +6,7 @@
 //! - `frame`: back-projection with validity masks, normals from the depth map;
 //! - `icp`: the alignment, coarse to fine, Huber-weighted, against a k-d tree of the model;
 //! - `fusion`: voxel averaging to a point budget, statistical outlier removal;
+//! - `views`: multi-view consistency, which drops fused points the other frames' depth contradicts;
 //! - `neighbours`: the outlier test's k-nearest-neighbour distances, from a grid of cells;
 //! - `voxel`: the cell keys and their hasher, which `fusion` and `neighbours` share;
 //! - `eval`: ATE/RPE against ground truth, chamfer distance between clouds.
@@ -16,6 +17,7 @@ pub mod frame;
 pub mod fusion;
 pub mod icp;
 pub mod neighbours;
+pub mod views;
 mod voxel;
 
 use nalgebra::Vector3;
@@ -27,6 +29,7 @@ use checks::{AlignmentCheck, DepthStats, FrameChecks, Skip, likely_units_per_mm}
 use frame::back_project;
 use fusion::{Carries, Fused, VoxelGrid, remove_outliers};
 use icp::{IcpConfig, Model, align};
+use views::{ViewCheck, ViewSet};
 
 /// Settings of a reconstruction.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,6 +55,8 @@ pub struct ReconstructConfig {
     pub outlier_neighbours: usize,
     /// Standard deviations above the mean neighbour distance that make an outlier.
     pub outlier_std: f64,
+    /// Fused points that too few kept frames' depth maps agree with are dropped (off by default).
+    pub views: ViewCheck,
     /// Which frames are skipped, and how many may be.
     pub checks: FrameChecks,
 }
@@ -69,6 +74,7 @@ impl Default for ReconstructConfig {
             point_budget: 190_000,
             outlier_neighbours: 8,
             outlier_std: 2.0,
+            views: ViewCheck::default(),
             checks: FrameChecks::default(),
         }
     }
@@ -111,6 +117,8 @@ pub struct Reconstruction {
     pub voxel_mm: f64,
     /// Points the outlier test removed.
     pub outliers_removed: usize,
+    /// Points removed because too few depth maps agreed with them (`ReconstructConfig::views`).
+    pub unconfirmed_removed: usize,
 }
 
 fn add_frame(grid: &mut VoxelGrid, pose: &Pose, f: &frame::FramePoints) {
@@ -166,6 +174,8 @@ fn constant_velocity(poses: &[Pose], gap: f64) -> Pose {
 struct Loaded {
     points: frame::FramePoints,
     depth: DepthStats,
+    /// The measured depths (mm; 0 where out of range or masked), kept for the view check only.
+    depth_mm: Option<Vec<f32>>,
 }
 
 /// The error for a clip whose first measured frame has its depths mostly out of range.
@@ -255,7 +265,21 @@ pub fn reconstruct(
             cfg.far_mm,
             cfg.edge_mm,
         );
-        Ok(Loaded { points, depth })
+        let depth_mm = (cfg.views.min_views > 0).then(|| {
+            let mut d = images.depth_mm;
+            for (i, z) in d.iter_mut().enumerate() {
+                let z64 = f64::from(*z);
+                if !(z64 >= cfg.near_mm && z64 <= cfg.far_mm) || images.mask.as_ref().is_some_and(|m| m[i]) {
+                    *z = 0.0;
+                }
+            }
+            d
+        });
+        Ok(Loaded {
+            points,
+            depth,
+            depth_mm,
+        })
     };
     let n = clip.frames.len();
     let mut model_grid = VoxelGrid::new(cfg.model_voxel_mm, Carries::Normals);
@@ -265,12 +289,17 @@ pub fn reconstruct(
     let mut kept: Vec<usize> = Vec::with_capacity(n);
     let mut reports = Vec::with_capacity(n);
     let mut alignments = AlignmentCheck::default();
+    let mut views = ViewSet::new(cfg.views.max_views);
     let mut scale_checked = false;
     let mut next = (n > 0).then(|| load(0));
     // A frame fused into the scene's grid while the next one is aligned: ICP needs only the model.
     let mut pending: Option<(Pose, frame::FramePoints)> = None;
     for i in 0..n {
-        let Loaded { points, depth } = match next.take().expect("frame i was loaded") {
+        let Loaded {
+            points,
+            depth,
+            depth_mm,
+        } = match next.take().expect("frame i was loaded") {
             Ok(loaded) => loaded,
             Err(skip) => {
                 let report = FrameReport {
@@ -360,6 +389,9 @@ pub fn reconstruct(
                     alignments.keep(report.inlier_ratio, report.residual_mm);
                 }
                 pending = Some((pose, points));
+                if let Some(d) = &depth_mm {
+                    views.offer(&pose, d);
+                }
                 poses.push(pose);
                 kept.push(i);
             }
@@ -375,6 +407,11 @@ pub fn reconstruct(
         return Err(skipped_error(clip, &reports, cfg));
     }
     let (mut cloud, voxel_mm) = fusion_grid.to_budget(cfg.point_budget);
+    let unconfirmed_removed = if views.is_empty() {
+        0
+    } else {
+        cloud.retain(&views.agreed(&cloud.positions, &k, &cfg.views))
+    };
     let outliers_removed = remove_outliers(&mut cloud, cfg.outlier_neighbours, cfg.outlier_std, voxel_mm);
     Ok(Reconstruction {
         positions: cloud
@@ -391,6 +428,7 @@ pub fn reconstruct(
         frames: reports,
         voxel_mm,
         outliers_removed,
+        unconfirmed_removed,
     })
 }
 
