@@ -10,7 +10,7 @@
 #   STEREO=1 RUNS=out/v2/closed-loop-s0 bash bench/reconstructed_set.sh
 #
 # Prints one markdown row per method and set. EPISODES: per scene (50). RECON_ARGS: more
-# `ecmsim reconstruct` arguments (`--min-views 3`).
+# `ecmsim reconstruct` arguments (`--view-agreement 0.65`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh

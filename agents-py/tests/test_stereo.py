@@ -83,7 +83,8 @@ def test_the_matcher_keeps_what_it_can_trust():
     # A fronto-parallel plane at 50 mm: disparity 25 px everywhere.
     left = np.repeat(texture[:, 40:200, None], 3, axis=2).copy()
     right = np.repeat(texture[:, 65:225, None], 3, axis=2).copy()
-    # A flat grey patch (no texture) and a white one (a highlight) in both images.
+    # A flat grey patch (no texture: SGM carries its border's disparity in) and a white one (a
+    # highlight) in both images.
     for image, x0 in ((left, 90), (right, 65)):
         image[10:40, x0 : x0 + 30] = 128
         image[80:110, x0 : x0 + 30] = 255
@@ -93,7 +94,9 @@ def test_the_matcher_keeps_what_it_can_trust():
     good = inner[inner > 0]
     assert good.size > 0.5 * inner.size
     np.testing.assert_allclose(np.median(good), 50.0, rtol=1e-3)
-    assert np.all(z[15:35, 95:115] == 0), "no texture, no depth"
+    flat = z[15:35, 95:115]
+    assert (flat > 0).mean() > 0.9, "a uniform patch inside a surface keeps its depth"
+    np.testing.assert_allclose(flat[flat > 0], 50.0, rtol=0.02, err_msg="a uniform patch gets its border's depth")
     assert np.all(z[78:112, 88:122] == 0), "saturated pixels and their neighbours have no depth"
     with pytest.raises(ValueError, match="matching range"):
         StereoMatcher(k, MatcherConfig(near_mm=300.0, far_mm=250.0))

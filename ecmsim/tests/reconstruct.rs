@@ -196,12 +196,12 @@ fn read_depth(path: &std::path::Path) -> Vec<u16> {
 
 /// A patch matched 20 % too near in two neighbouring frames (a stereo matcher's wrong
 /// disparities, which a similar view can repeat) floats in front of the tissue after fusion. The
-/// view check, asking three depth maps to agree, drops it, because the other frames see the tissue
-/// through it, and keeps the rest of the cloud. The statistical outlier test is off here: on this
+/// view check, asking the stereo default's fraction of the depth maps to agree, drops it, because
+/// the other frames see the tissue through it, and keeps most of the cloud. The statistical outlier test is off here: on this
 /// small clip it removes a one-frame patch itself, which it does not on the stereo clips.
 #[test]
 fn points_that_other_frames_contradict_are_dropped_by_the_view_check() {
-    use ecmsim::reconstruct::views::ViewCheck;
+    use ecmsim::reconstruct::views::{STEREO_MIN_AGREEMENT, ViewCheck};
     let set = SceneSet::load(common::scene_set()).unwrap();
     let scene = &set.scenes[0];
     let dir = tempfile::tempdir().unwrap();
@@ -221,11 +221,11 @@ fn points_that_other_frames_contradict_are_dropped_by_the_view_check() {
         .map(|i| scene.cloud.position(i).map(f64::from))
         .collect();
     let truth: kiddo::ImmutableKdTree<f64, 3> = kiddo::ImmutableKdTree::new_from_slice(&truth);
-    let floating = |min_views: usize| {
+    let floating = |min_agreement: f64| {
         let cfg = ReconstructConfig {
             outlier_std: 1e9,
             views: ViewCheck {
-                min_views,
+                min_agreement,
                 ..ViewCheck::default()
             },
             ..ReconstructConfig::default()
@@ -247,8 +247,8 @@ fn points_that_other_frames_contradict_are_dropped_by_the_view_check() {
             .count();
         (far, r.positions.len(), r.unconfirmed_removed)
     };
-    let (far_off, n_off, removed_off) = floating(0);
-    let (far_on, n_on, removed_on) = floating(3);
+    let (far_off, n_off, removed_off) = floating(0.0);
+    let (far_on, n_on, removed_on) = floating(STEREO_MIN_AGREEMENT);
     eprintln!("off: {far_off} of {n_off} points > 2 mm off; on: {far_on} of {n_on} ({removed_on} removed)");
     assert_eq!(removed_off, 0);
     assert!(far_off > 1000, "the patch should float: {far_off} points");
@@ -256,5 +256,10 @@ fn points_that_other_frames_contradict_are_dropped_by_the_view_check() {
         far_on * 20 < far_off,
         "{far_on} of {far_off} floating points left"
     );
-    assert!(n_on as f64 >= 0.9 * n_off as f64, "{n_on} of {n_off} points kept");
+    // The fraction also drops what too few frames see at all (the clip's periphery): a fifth of
+    // this clip, the price docs/rgbd.md states for stereo's default.
+    assert!(
+        n_on as f64 >= 0.75 * n_off as f64,
+        "{n_on} of {n_off} points kept"
+    );
 }

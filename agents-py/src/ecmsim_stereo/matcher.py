@@ -11,13 +11,16 @@ what a matcher gets wrong:
 - **uniqueness**: the best match must beat the second best by ``uniqueness_ratio`` %;
 - **speckles**: connected blobs of fewer than ``speckle_window`` px that differ from their
   surroundings are dropped;
-- **low texture**: where the grey level's standard deviation over the block is below
-  ``min_texture`` levels, matching has nothing to go on;
 - **saturation**: pixels white in every channel (specular highlights, which lie on a different
   surface point in each view) and those next to them;
 - **occlusion edges**: a matcher's window straddling an instrument's edge gives the tissue beside
   it the instrument's disparity ("foreground fattening"). A pixel more than ``edge_jump_px`` above
   the smallest disparity within ``edge_px`` of it is on the near side of a depth edge, and dropped.
+
+Uniform regions (an instrument's black shaft) are kept: SGM's smoothness term carries the
+disparity of their borders into them, and the reconstruction's multi-view check
+(``--view-agreement``), not a texture threshold, judges what that gives. A texture mask emptied
+the shafts, and with them the view rule's instruments (docs/experiments/2026-12-24-stereo-view-check.md).
 
 Both images are padded on the left by the disparity range before matching: OpenCV leaves a band
 that wide unmatched at the left border (21 % of a 320-px image), where every point the right
@@ -52,7 +55,6 @@ class MatcherConfig:
     lr_max_diff: int = 1
     speckle_window: int = 100
     speckle_range: int = 2
-    min_texture: float = 2.0
     saturation: int = 250
     edge_px: int = 2
     edge_jump_px: float = 1.0
@@ -105,10 +107,6 @@ class StereoMatcher:
         d = raw.astype(np.float32) / 16.0
         bad = raw < self.min_disparity * 16
         grey = _grey(left)
-        box = (cfg.block_size, cfg.block_size)
-        mean = cv2.blur(grey, box)
-        var = cv2.blur(grey * grey, box) - mean * mean
-        bad |= var < cfg.min_texture**2
         white = (left.min(axis=2) if left.ndim == 3 else left) >= cfg.saturation
         bad |= cv2.dilate(white.astype(np.uint8), self._dilate) > 0
         d[bad] = np.nan

@@ -8,7 +8,7 @@ use std::process::Command;
 use anyhow::{Context, Result};
 use ecmsim::reconstruct::checks::FrameChecks;
 use ecmsim::reconstruct::eval::trajectory_error;
-use ecmsim::reconstruct::views::ViewCheck;
+use ecmsim::reconstruct::views::{STEREO_MIN_AGREEMENT, ViewCheck};
 use ecmsim::reconstruct::{ReconstructConfig, reconstruct as run};
 use ecmsim::rgbd::{MAX_ASSOCIATION_GAP_S, RgbdClip, associate};
 use ecmsim::scene::{PlyPoints, Provenance, Scene, SceneMeta};
@@ -61,11 +61,12 @@ pub struct ReconstructArgs {
     /// far (after the first three); raise it for clips whose quality varies a lot.
     #[arg(long, default_value_t = FrameChecks::default().max_residual_ratio)]
     pub max_residual_ratio: f64,
-    /// Drop fused points that fewer than N kept frames' depth maps agree with (theirs among them;
-    /// within 0.3 mm or 2 % of the depth): a stereo matcher's wrong disparities, which one frame
-    /// makes and the others contradict. 0: keep every point.
-    #[arg(long, default_value_t = 0)]
-    pub min_views: usize,
+    /// Drop fused points that fewer than this fraction of the kept frames' depth maps agree with
+    /// (theirs among them; within 0.3 mm or 2 % of the depth): a stereo matcher's wrong
+    /// disparities, which one frame makes and the others contradict. 0 keeps every point.
+    /// Default: 0.65 with --stereo (chosen on `val`: docs/rgbd.md), 0 with --rgbd.
+    #[arg(long, value_name = "FRACTION")]
+    pub view_agreement: Option<f64>,
     /// Print the summary and per-frame reports as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -91,6 +92,15 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
         args.max_residual_ratio >= 1.0,
         "--max-residual-ratio must be at least 1"
     );
+    let view_agreement = args.view_agreement.unwrap_or(if args.stereo.is_some() {
+        STEREO_MIN_AGREEMENT
+    } else {
+        0.0
+    });
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&view_agreement),
+        "--view-agreement must be a fraction in [0, 1]"
+    );
     let t = std::time::Instant::now();
     // A stereo clip becomes an RGB-D clip in a temporary folder, removed when this returns.
     let (matched, stereo_summary) = match &args.stereo {
@@ -115,7 +125,7 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
         point_budget: args.points,
         model_every: args.model_every,
         views: ViewCheck {
-            min_views: args.min_views,
+            min_agreement: view_agreement,
             ..ViewCheck::default()
         },
         checks: FrameChecks {
@@ -166,13 +176,13 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
             seed: None,
             notes: Some(format!(
                 "{} frames ({} skipped); point-to-plane ICP, frame to model; voxel {:.3} mm; {} outliers removed; \
-                 {} points removed that fewer than {} depth maps agreed with",
+                 {} points removed that fewer than {:.0} % of the depth maps agreed with",
                 r.frames.len(),
                 r.frames.len() - r.kept.len(),
                 r.voxel_mm,
                 r.outliers_removed,
                 r.unconfirmed_removed,
-                args.min_views
+                100.0 * view_agreement
             )),
         },
     };
@@ -207,10 +217,11 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
     } else {
         "reconstructed"
     };
-    let unconfirmed = if args.min_views > 0 {
+    let unconfirmed = if view_agreement > 0.0 {
         format!(
-            ", {} that fewer than {} depth maps agreed with",
-            r.unconfirmed_removed, args.min_views
+            ", {} that fewer than {:.0} % of the depth maps agreed with",
+            r.unconfirmed_removed,
+            100.0 * view_agreement
         )
     } else {
         String::new()
@@ -265,7 +276,7 @@ pub fn reconstruct(args: &ReconstructArgs) -> Result<()> {
             "voxel_mm": r.voxel_mm,
             "outliers_removed": r.outliers_removed,
             "unconfirmed_removed": r.unconfirmed_removed,
-            "min_views": args.min_views,
+            "view_agreement": view_agreement,
             "seconds": seconds,
             "trajectory_error": error,
             "groundtruth_paired": paired_count,

@@ -265,7 +265,7 @@ pub fn reconstruct(
             cfg.far_mm,
             cfg.edge_mm,
         );
-        let depth_mm = (cfg.views.min_views > 0).then(|| {
+        let depth_mm = (cfg.views.min_agreement > 0.0).then(|| {
             let mut d = images.depth_mm;
             for (i, z) in d.iter_mut().enumerate() {
                 let z64 = f64::from(*z);

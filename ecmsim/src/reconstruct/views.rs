@@ -4,7 +4,7 @@
 //! from one frame's mistake, which the other frames do not repeat: projected into the depth maps
 //! of the other kept frames, a true point lands on their measured surface, and a wrong one lands
 //! off it, often in front of a surface that frame saw through it. The check keeps a point only
-//! when at least `min_views` depth maps agree with it.
+//! when at least a fraction `min_agreement` of the depth maps held agree with it.
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
@@ -12,13 +12,18 @@ use rayon::prelude::*;
 use crate::camera::Intrinsics;
 use crate::pose::Pose;
 
+/// `ViewCheck::min_agreement` for stereo clips: of the fractions put to `val` (0.35 to 0.8), the
+/// one under which the image-only servo succeeds most often on the scenes reconstructed
+/// (docs/experiments/2026-12-24-stereo-view-check.md).
+pub const STEREO_MIN_AGREEMENT: f64 = 0.65;
+
 /// Settings of the check.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ViewCheck {
-    /// Depth maps that must agree with a point (the frames it came from among them) for it to
-    /// stay, or half the maps held where that is fewer (a short clip's points are seen by few
-    /// frames); 0 turns the check off and keeps no depth maps.
-    pub min_views: usize,
+    /// Fraction of the depth maps held that must agree with a point (the frames it came from
+    /// among them, and at least one) for it to stay; 0 turns the check off and keeps no depth
+    /// maps. A fraction rather than a count, so that a long clip asks as much as a short one.
+    pub min_agreement: f64,
     /// A depth map agrees with a point within `max(tolerance_mm, tolerance_rel · depth)`.
     pub tolerance_mm: f64,
     /// See `tolerance_mm`.
@@ -31,7 +36,7 @@ pub struct ViewCheck {
 impl Default for ViewCheck {
     fn default() -> Self {
         ViewCheck {
-            min_views: 0,
+            min_agreement: 0.0,
             tolerance_mm: 0.3,
             tolerance_rel: 0.02,
             max_views: 64,
@@ -90,6 +95,12 @@ impl ViewSet {
         });
     }
 
+    /// Maps that must agree with a point for it to stay: `fraction` of those held, rounded up,
+    /// and at least one.
+    pub fn needed(&self, fraction: f64) -> usize {
+        ((fraction * self.views.len() as f64 - 1e-9).ceil() as usize).max(1)
+    }
+
     /// Maps held.
     pub fn len(&self) -> usize {
         self.views.len()
@@ -100,13 +111,13 @@ impl ViewSet {
         self.views.is_empty()
     }
 
-    /// Which of `positions` (world, mm) at least `check.min_views` maps (or half of those held)
-    /// agree with: projected to the nearest pixel, a point agrees with a map whose depth there is
+    /// Which of `positions` (world, mm) at least `check.min_agreement` of the maps held agree
+    /// with: projected to the nearest pixel, a point agrees with a map whose depth there is
     /// within the tolerance of the point's own. A pixel without depth, or outside the image, is no
     /// evidence either way.
     pub fn agreed(&self, positions: &[Vector3<f64>], k: &Intrinsics, check: &ViewCheck) -> Vec<bool> {
         let (w, h) = (k.width as usize, k.height as usize);
-        let need = check.min_views.min(self.views.len().div_ceil(2));
+        let need = self.needed(check.min_agreement);
         positions
             .par_iter()
             .map(|p| {
@@ -165,7 +176,7 @@ mod tests {
             set.offer(&pose, &depth);
         }
         let check = ViewCheck {
-            min_views: 2,
+            min_agreement: 0.5, // two of the three maps
             ..ViewCheck::default()
         };
         let points = [
@@ -188,20 +199,21 @@ mod tests {
             holes.offer(&pose, &depth);
         }
         let three = ViewCheck {
-            min_views: 3,
+            min_agreement: 3.0 / 8.0,
             ..check
         };
         assert_eq!(holes.agreed(&points[..1], &camera(), &three), [true]);
         let four = ViewCheck {
-            min_views: 4,
+            min_agreement: 0.5,
             ..check
         };
         assert_eq!(holes.agreed(&points[..1], &camera(), &four), [false]);
     }
 
     #[test]
-    fn a_short_clip_asks_half_its_maps_to_agree() {
+    fn the_fraction_asks_as_much_of_a_short_clip_as_of_a_long_one() {
         let mut set = ViewSet::new(8);
+        assert_eq!(set.needed(0.5), 1, "at least one map, even of none");
         for x in [0.0, 1.0, 2.0, 3.0] {
             let (pose, mut depth) = view_of_plane(x);
             if x > 1.5 {
@@ -209,24 +221,24 @@ mod tests {
             }
             set.offer(&pose, &depth);
         }
-        let on_plane = [Vector3::new(1.5, 0.0, 50.0)];
-        let five = ViewCheck {
-            min_views: 5,
+        assert_eq!(
+            [0.01, 0.25, 0.5, 0.6, 1.0].map(|f| set.needed(f)),
+            [1, 1, 2, 3, 4]
+        );
+        let half = ViewCheck {
+            min_agreement: 0.5,
             ..ViewCheck::default()
         };
-        // Four maps: five cannot agree, so two (half) must; two do.
-        assert_eq!(set.agreed(&on_plane, &camera(), &five), [true]);
-        let on_the_wrong_surface = [Vector3::new(1.5, 0.0, 40.0)];
-        assert_eq!(set.agreed(&on_the_wrong_surface, &camera(), &five), [true]);
-        let mut short = ViewSet::new(8);
-        let (pose, depth) = view_of_plane(0.0);
-        short.offer(&pose, &depth);
-        for x in [1.0, 2.0] {
-            let (pose, _) = view_of_plane(x);
-            short.offer(&pose, &[40.0; 64 * 48]);
-        }
-        // Three maps: two must agree, and one does.
-        assert_eq!(short.agreed(&on_plane, &camera(), &five), [false]);
+        let most = ViewCheck {
+            min_agreement: 0.75,
+            ..half
+        };
+        // Two of four maps measure each surface.
+        let on_plane = [Vector3::new(1.5, 0.0, 50.0)];
+        let on_the_other_surface = [Vector3::new(1.5, 0.0, 40.0)];
+        assert_eq!(set.agreed(&on_plane, &camera(), &half), [true]);
+        assert_eq!(set.agreed(&on_the_other_surface, &camera(), &half), [true]);
+        assert_eq!(set.agreed(&on_plane, &camera(), &most), [false]);
     }
 
     #[test]
@@ -235,7 +247,7 @@ mod tests {
         let (pose, depth) = view_of_plane(0.0);
         set.offer(&pose, &depth);
         let check = ViewCheck {
-            min_views: 1,
+            min_agreement: 1.0,
             tolerance_mm: 0.3,
             tolerance_rel: 0.02,
             max_views: 4,
