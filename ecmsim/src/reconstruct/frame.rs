@@ -55,6 +55,14 @@ impl FramePoints {
     }
 }
 
+/// Whether pixel `i` has a measurement: depth in `[near, far]` (mm) that the mask does not
+/// exclude. Back-projection and the view check's depth maps share this rule.
+#[inline]
+pub fn measured(depth: &[f32], mask: Option<&[bool]>, near: f64, far: f64, i: usize) -> bool {
+    let z = f64::from(depth[i]);
+    z >= near && z <= far && !mask.is_some_and(|m| m[i])
+}
+
 /// Back-projects the pixels with depth in `[near, far]` (mm) that the mask does not exclude.
 /// A normal is the cross product of central differences, where all four neighbours are valid and
 /// within `edge_mm` of the pixel in depth (no normal across occlusion edges).
@@ -68,10 +76,7 @@ pub fn back_project(
     edge_mm: f64,
 ) -> FramePoints {
     let (w, h) = (k.width as usize, k.height as usize);
-    let valid = |i: usize| {
-        let z = f64::from(depth[i]);
-        z >= near && z <= far && !mask.is_some_and(|m| m[i])
-    };
+    let valid = |i: usize| measured(depth, mask, near, far, i);
     // Each pixel's ray, once: a point is then three multiplications, and a normal needs four.
     let rx: Vec<f64> = (0..w).map(|x| (x as f64 - k.cx) / k.fx).collect();
     let ry: Vec<f64> = (0..h).map(|y| (y as f64 - k.cy) / k.fy).collect();

@@ -312,25 +312,8 @@ pub fn remove_outliers(cloud: &mut Fused, k: usize, std_ratio: f64, spacing_mm: 
     let mu = mean_d.iter().sum::<f64>() / mean_d.len() as f64;
     let sd = (mean_d.iter().map(|d| (d - mu).powi(2)).sum::<f64>() / mean_d.len() as f64).sqrt();
     let limit = mu + std_ratio * sd;
-    let before = cloud.positions.len();
-    let kept = Fused {
-        positions: filter(&cloud.positions, &mean_d, limit),
-        colors: filter(&cloud.colors, &mean_d, limit),
-        normals: filter(&cloud.normals, &mean_d, limit),
-    };
-    *cloud = kept;
-    before - cloud.positions.len()
-}
-
-/// The items whose mean neighbour distance is within `limit` (none of an attribute the cloud
-/// does not carry).
-fn filter<T: Copy>(items: &[T], mean_d: &[f64], limit: f64) -> Vec<T> {
-    items
-        .iter()
-        .zip(mean_d)
-        .filter(|(_, d)| **d <= limit)
-        .map(|(x, _)| *x)
-        .collect()
+    let keep: Vec<bool> = mean_d.iter().map(|d| *d <= limit).collect();
+    cloud.retain(&keep)
 }
 
 #[cfg(test)]

@@ -267,10 +267,9 @@ pub fn reconstruct(
         );
         let depth_mm = (cfg.views.min_agreement > 0.0).then(|| {
             let mut d = images.depth_mm;
-            for (i, z) in d.iter_mut().enumerate() {
-                let z64 = f64::from(*z);
-                if !(z64 >= cfg.near_mm && z64 <= cfg.far_mm) || images.mask.as_ref().is_some_and(|m| m[i]) {
-                    *z = 0.0;
+            for i in 0..d.len() {
+                if !frame::measured(&d, images.mask.as_deref(), cfg.near_mm, cfg.far_mm, i) {
+                    d[i] = 0.0;
                 }
             }
             d
