@@ -7,7 +7,8 @@
 #   bash bench/v2_archive.sh save out/v2-seed11        # root → results/v2-seed11 (new files only)
 #   bash bench/v2_archive.sh restore out/v2-seed11     # results/v2-seed11 → root (missing ones only)
 #
-# RESULTS_DIR: the archive (results/NAME, NAME the root's folder name). Needs python3 only.
+# RESULTS_DIR: the archive (results/NAME, NAME the root's folder name; bench/v2_table3.sh sets
+# results/v2-table3/VARIANT). Needs python3 only.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mode=${1:?usage: v2_archive.sh save|restore ROOT}
@@ -20,6 +21,8 @@ case $mode in
     n=0
     for f in "$root"/*/eval.json "$root"/*/eval-*/eval.json; do
       [ -f "$f" ] || continue
+      # A baseline linked from another root (Table III's variants) is archived with that root.
+      [ -L "$(dirname "$f")" ] && continue
       rel=${f#"$root"/} rel=${rel%/eval.json}  # bc-s0/eval-test or expert-test
       case $rel in */eval-*) name="${rel%%/*}/${rel#*/eval-}.json" ;; *) name="$rel.json" ;; esac
       [ -f "$archive/$name" ] && continue

@@ -18,7 +18,8 @@
 # two jobs of two torch threads each on two cores ran 3.4 times slower than one); V2_TRAIN_ARGS:
 # extra `illc train` arguments; V2_EPISODES_LARGE: episodes per test-large scene (50);
 # V2_ILLC_PRIOR: `bc` (the bc run's prior) or `own` (ILLC trains its own, e.g. with bc.epochs=0:
-# Table III's w/o prior); ECMSIM_SEED: the benchmark's seed (bench_prelude.sh).
+# Table III's w/o prior); V2_EVAL_ALGOS: the methods evaluated on the splits (V2_ALGOS; Table III
+# evaluates only ILLC, whose BC is its prior); ECMSIM_SEED: the benchmark's seed (bench_prelude.sh).
 #
 # Every finished evaluation is also kept in results/ROOTNAME (bench/v2_archive.sh), and restored
 # from there first: a run evaluated on every split is not trained again, so the job resumes on a
@@ -32,6 +33,7 @@ endpoint="tcp/127.0.0.1:${ECMSIM_PORT:-7452}"
 start_server "$bench" "$endpoint" "$root/serve-${ECMSIM_PORT:-7452}.log" --renderer auto
 read -r -a splits <<< "${V2_SPLITS:-test test-large}"
 algos=${V2_ALGOS:-bc gail illc closed-loop}
+eval_algos=${V2_EVAL_ALGOS:-$algos}
 bash bench/v2_archive.sh restore "$root"
 # `evaluated RUN`: RUN has an evaluation on every split.
 evaluated() {
@@ -49,6 +51,8 @@ train_and_eval() {
   local algo=$1 s=$2 run="$root/$1-s$2" prior=()
   # ILLC's prior is the BC baseline's: trained once, by the bc job of the same seed.
   [ "$algo" = illc ] && [ "${V2_ILLC_PRIOR:-bc}" = bc ] && prior=(--prior "$root/bc-s$s/prior.pt")
+  # A BC run kept only as ILLC's prior is not needed once that ILLC is evaluated.
+  [ "$algo" = bc ] && [[ " $eval_algos " != *" bc "* ]] && evaluated "$root/illc-s$s" && return 0
   local train=1
   [ -f "$run/policy.pt" ] && train=0
   if evaluated "$run"; then
@@ -60,6 +64,7 @@ train_and_eval() {
   # shellcheck disable=SC2086
   [ "$train" = 0 ] || "$illc" train --algo "$algo" --preset cpu --seed "$s" --server "$endpoint" \
     --out "$run" "${prior[@]}" ${V2_TRAIN_ARGS:-} 2> "$run.log"
+  [[ " $eval_algos " == *" $algo "* ]] || return 0
   for split in "${splits[@]}"; do
     local episodes=50
     [ "$split" = test-large ] && episodes=${V2_EPISODES_LARGE:-50}
