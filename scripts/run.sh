@@ -7,7 +7,7 @@
 #
 # One seed is an anecdote: the 5-seed tables of docs/results.md come from bench/v2_results.sh
 # (≈ 1 h a seed on 2 cores, evaluations included). MAIN_EPISODES / MAIN_EPISODES_LARGE: evaluation episodes per
-# `test` / `test-large` scene (20 / 5 here, where the tables use 50, so that the job fits in 40
+# `test` / `test-large` scene (10 / 3 here, where Table II uses 50, so that the job fits in 40
 # minutes from a fresh clone).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,8 +18,8 @@ out=${ECMSIM_OUT:-out}
 seed=${ECMSIM_SEED:-0}        # the benchmark scenes
 train_seed=${ILLC_SEED:-$seed}  # the training runs (torch, demonstrations, rollouts)
 preset=${ILLC_PRESET:-cpu}
-episodes=${MAIN_EPISODES:-20}
-episodes_large=${MAIN_EPISODES_LARGE:-5}
+episodes=${MAIN_EPISODES:-10}
+episodes_large=${MAIN_EPISODES_LARGE:-3}
 source scripts/venv_background.sh
 venv_start
 cargo build --release -p ecmsim
@@ -55,33 +55,6 @@ train bc
 train illc --prior "$runs/bc-$preset-seed$train_seed/prior.pt"
 train gail
 train closed-loop
-for split in test test-large; do
-  n=$episodes
-  [ "$split" = test-large ] && n=$episodes_large
-  echo "## Evaluation on the unseen $split scenes ($n episodes a scene)"
-  for algo in bc gail illc closed-loop; do
-    "$illc" eval --run "$runs/$algo-$preset-seed$train_seed" --split "$split" --episodes "$n" --no-prior \
-      --server "$endpoint" > /dev/null
-  done
-  for baseline in expert random servo; do
-    "$illc" eval --baseline "$baseline" --preset "$preset" --split "$split" --episodes "$n" --server "$endpoint" \
-      --out "$runs/$baseline-$split" > /dev/null
-  done
-done
-"$ECMSIM_VENV/bin/python" - "$runs" "$preset-seed$train_seed" <<'PY'
-import json, sys
-from pathlib import Path
-runs, tag = Path(sys.argv[1]), sys.argv[2]
-from ecmsim_agents.illc.evaluate import TABLE_HEADER, markdown_row
-for split in ("test", "test-large"):
-    print(f"\n### {split}\n")
-    rows = [("Expert", runs / f"expert-{split}"), ("Random", runs / f"random-{split}"),
-            ("Image-only servo", runs / f"servo-{split}"),
-            ("BC", runs / f"bc-{tag}" / f"eval-{split}"), ("GAIL", runs / f"gail-{tag}" / f"eval-{split}"),
-            ("ILLC", runs / f"illc-{tag}" / f"eval-{split}"),
-            ("Closed-loop SPTA (ours)", runs / f"closed-loop-{tag}" / f"eval-{split}")]
-    print(TABLE_HEADER)
-    for name, path in rows:
-        if (path / "eval.json").exists():
-            print(markdown_row(name, json.loads((path / "eval.json").read_text())))
-PY
+# One process for the 14 evaluations and the tables (scripts/main_eval.py).
+"$ECMSIM_VENV/bin/python" scripts/main_eval.py "$runs" "$preset-seed$train_seed" "$endpoint" \
+  "$episodes" "$episodes_large" "$preset"

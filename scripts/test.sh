@@ -19,8 +19,8 @@ cargo test --release --workspace
 
 echo "== python (agents-py): ruff, pytest against a real server" >&2
 venv_wait
-"$ECMSIM_VENV/bin/ruff" check agents-py tests bench/imitation
-"$ECMSIM_VENV/bin/ruff" format --check agents-py tests bench/imitation
+"$ECMSIM_VENV/bin/ruff" check agents-py tests bench/imitation scripts
+"$ECMSIM_VENV/bin/ruff" format --check agents-py tests bench/imitation scripts
 ECMSIM_BIN="$PWD/target/release/ecmsim" "$ECMSIM_VENV/bin/pytest" -q agents-py
 
 echo "== system tests (tests/): the protocol conformance suite against a real server" >&2

@@ -51,9 +51,7 @@ class Socket:
         data = json.dumps({"id": self.n, "method": method, "params": params}).encode()
         mask = os.urandom(4)
         n = len(data)
-        head = bytes([0x81]) + (
-            bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + n.to_bytes(2, "big")
-        )
+        head = bytes([0x81]) + (bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + n.to_bytes(2, "big"))
         self.s.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
         while True:
             b0, b1 = self._read(2)
@@ -71,9 +69,7 @@ class Socket:
                     return msg["result"]
 
 
-def open_chromium(
-    port: int, size: tuple[int, int], profile: str, timeout: float = 30.0
-):
+def open_chromium(port: int, size: tuple[int, int], profile: str, timeout: float = 30.0):
     """Headless Chromium on a blank page with its DevTools on ``port``: ``(process, Socket)`` to the
     page, once DevTools answers (SystemExit after ``timeout`` s). The caller ends the process."""
     chrome = subprocess.Popen(
@@ -85,9 +81,7 @@ def open_chromium(
     deadline = time.monotonic() + timeout
     while True:
         try:
-            pages = json.load(
-                urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=2)
-            )
+            pages = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=2))
             page = next(p for p in pages if p["type"] == "page")
             return chrome, Socket(page["webSocketDebuggerUrl"])
         except (OSError, StopIteration):
@@ -102,9 +96,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("url")
     ap.add_argument("out")
-    ap.add_argument(
-        "--wait", type=float, default=40.0, help="seconds to wait after loading"
-    )
+    ap.add_argument("--wait", type=float, default=40.0, help="seconds to wait after loading")
     ap.add_argument("--size", default="1400x900")
     ap.add_argument("--port", type=int, default=9333)
     a = ap.parse_args()
