@@ -1,6 +1,6 @@
 """The main job's evaluations and tables (scripts/run.sh): each trained method and the expert,
 random and image-only servo baselines on ``test`` and ``test-large``, in one process and over one
-connection, so that the job pays for Python, torch and the session once rather than 14 times.
+connection, so that the job pays for Python, torch and the Zenoh session once rather than 14 times.
 
     python scripts/main_eval.py RUNS TAG ENDPOINT EPISODES EPISODES_LARGE [PRESET]
 
