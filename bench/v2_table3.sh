@@ -15,9 +15,10 @@
 #   noprior  w/o prior policy: bc_epochs=0, the adversarial phase from random weights
 #   nodepth  w/o depth: use_depth=false, the policy sees RGB alone
 # Seeds are the outer loop; each variant's evaluations are archived in results/v2-table3/VARIANT
-# (bench/v2_archive.sh), from which a stopped job resumes. T3_ARGS: `illc train` arguments every variant gets. V2_JOBS, V2_SPLITS, V2_EPISODES_LARGE (20
-# here), OMP_NUM_THREADS, ECMSIM_SEED: as bench/v2_results.sh. The expert, random and servo
-# baselines are evaluated once, in the first root, and linked into the others.
+# (bench/v2_archive.sh), from which a stopped job resumes. T3_ARGS: `illc train` arguments every
+# variant gets. V2_JOBS, V2_SPLITS, V2_EPISODES_LARGE (20 here), OMP_NUM_THREADS, ECMSIM_SEED: as
+# bench/v2_results.sh. The expert, random and servo baselines are evaluated once, in the first
+# root, and linked into the others.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=${T3_ROOT:-out/v2-table3}
@@ -34,20 +35,24 @@ read -r -a splits <<< "${V2_SPLITS:-test test-large}"
 for v in $variants; do
   [ -n "${args[$v]+x}" ] || { echo "error: unknown variant $v (have: ${!args[*]})" >&2; exit 2; }
 done
+# The expert, random and servo baselines: evaluated in the first root, linked into the others.
+first=""
+for v in $variants; do
+  [ "$v" = illc ] && [ -n "${T3_ILLC:-}" ] && continue
+  mkdir -p "$root/$v"
+  if [ -n "$first" ]; then
+    for b in expert random servo; do
+      for sp in "${splits[@]}"; do
+        [ -e "$root/$v/$b-$sp" ] || [ -L "$root/$v/$b-$sp" ] || ln -s "../$first/$b-$sp" "$root/$v/$b-$sp"
+      done
+    done
+  fi
+  first=${first:-$v}
+done
 # Seeds outer, variants inner: a job stopped part way leaves every row with the same seeds.
 for s in $seeds; do
-  first=""
   for v in $variants; do
     [ "$v" = illc ] && [ -n "${T3_ILLC:-}" ] && continue
-    mkdir -p "$root/$v"
-    if [ -n "$first" ]; then
-      for b in expert random servo; do
-        for sp in "${splits[@]}"; do
-          [ -e "$root/$v/$b-$sp" ] || [ -L "$root/$v/$b-$sp" ] || ln -s "../$first/$b-$sp" "$root/$v/$b-$sp"
-        done
-      done
-    fi
-    first=${first:-$v}
     own=bc
     [ "$v" = noprior ] && own=own
     # Only ILLC is evaluated: the variants' BC runs are their priors, not rows of this table.
