@@ -158,6 +158,20 @@ def test_a_missing_calibration_names_the_option(clips, tmp_path, capsys):
     assert stereo_main(["depth", str(clip), "--out", str(tmp_path / "rgbd"), "--calibration", calib]) == 0
 
 
+def test_a_rectified_clip_of_smooth_tissue_is_not_refused(tmp_path):
+    # Benchmark seed 0's val-005 at 640×512: its smooth tissue gives ORB descriptors with near
+    # twins, whose cross-checked matches (tens of pixels off) once outvoted the true ones and had
+    # the clip refused as 2.0 px apart vertically. Lowe's ratio test drops them.
+    ecmsim(
+        "scenes", "generate", "--count", "1", "--test", "0", "--val", "6", "--seed", "0", "--out", str(tmp_path / "set")
+    )
+    clip = tmp_path / "clip"
+    ecmsim("render", "--scene", str(tmp_path / "set" / "val-005"), "--trajectory", "--width", "640", "--height",
+           "512", "--renderer", "cpu", "--format", "stereo", "--out", str(clip))  # fmt: skip
+    median, matches = StereoClip.open(clip).check_rectified()
+    assert median <= 0.5 and matches >= 20, (median, matches)
+
+
 def test_pairs_that_are_not_rectified_are_refused(clips, tmp_path, capsys):
     clip = copy(clips, tmp_path)
     # The right camera 4 px lower: every point 4 px apart vertically.

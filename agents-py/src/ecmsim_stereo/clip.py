@@ -33,6 +33,8 @@ PAIRS_FILE = "stereo.txt"
 DEFAULT_FPS = 30.0
 #: Median vertical disparity (px) above which a clip is refused as not rectified.
 MAX_VERTICAL_DISPARITY_PX = 1.0
+#: Lowe's ratio: a match counts only when its descriptor is this much closer than the next best.
+MATCH_RATIO = 0.75
 
 
 class StereoError(ValueError):
@@ -175,7 +177,7 @@ class StereoClip:
         point lies on the same row in both images. A clip with too few matches to tell passes.
         """
         orb = cv2.ORB_create(nfeatures=1000)
-        bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
+        bf = cv2.BFMatcher(cv2.NORM_HAMMING)
         picks = sorted({round(i * (len(self.pairs) - 1) / max(frames - 1, 1)) for i in range(frames)})
         dy: list[float] = []
         for i in picks:
@@ -187,7 +189,12 @@ class StereoClip:
             kr, dr = orb.detectAndCompute(right, None)
             if dl is None or dr is None:
                 continue
-            for m in bf.match(dl, dr):
+            for pair in bf.knnMatch(dl, dr, k=2):
+                # Lowe's ratio test: on smooth tissue most descriptors have several near twins,
+                # and their matches, tens of pixels off in any direction, would outvote the rest.
+                if len(pair) < 2 or pair[0].distance >= MATCH_RATIO * pair[1].distance:
+                    continue
+                m = pair[0]
                 # Full-resolution keypoints only: those of coarser levels are placed to a pixel
                 # of their level, which blurs the vertical offset being measured.
                 if kl[m.queryIdx].octave != 0 or kr[m.trainIdx].octave != 0:
