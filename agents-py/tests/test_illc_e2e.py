@@ -272,6 +272,30 @@ def test_interrupted_runs_resume(client, tmp_path):
         train(cfg, client, early)
 
 
+def test_a_run_resumed_after_bc_repeats_the_uninterrupted_run(client, tmp_path, monkeypatch):
+    # Closed-loop's rounds draw from torch's random state (shuffles, augmentation): a run killed
+    # after BC and resumed must draw what the uninterrupted run drew, or no resumed run repeats.
+    from ecmsim_agents.illc import train as train_mod
+
+    cfg = preset("tiny").updated({"algo": "closed-loop"})
+    train(cfg, client, tmp_path / "whole")
+
+    def killed(run):
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(train_mod.PHASE_STEPS, "rounds", killed)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, client, tmp_path / "resumed")
+    assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=False)["phase"] == "rounds"
+    monkeypatch.undo()
+    torch.manual_seed(12345)  # whatever the process drew in between
+    train(cfg, client, tmp_path / "resumed")
+    assert (tmp_path / "resumed" / "rounds_log.csv").read_text() == (tmp_path / "whole" / "rounds_log.csv").read_text()
+    whole = torch.load(tmp_path / "whole" / "policy.pt", weights_only=False)["net"]
+    resumed = torch.load(tmp_path / "resumed" / "policy.pt", weights_only=False)["net"]
+    assert all(torch.equal(v, whole[k]) for k, v in resumed.items())
+
+
 def test_a_run_starts_from_another_runs_prior(client, tmp_path):
     cfg = preset("tiny").updated({"adversarial.iterations": 1})
     bc = train(cfg.updated({"algo": "bc"}), client, tmp_path / "bc").parent

@@ -38,7 +38,7 @@ from .bc import bc_loss
 from .ppo import collector_policy, ppo_update, set_advantages
 from .presets import Config
 from .progress import bar
-from .run import Run, RunFiles
+from .run import Run, RunFiles, restore_rng
 
 LOG_FIELDS = [
     "iteration", "frames", "minutes", "disc_loss", "d_expert", "d_policy", "adv_reward", "task_reward",
@@ -269,6 +269,9 @@ def adversarial_phase(run: Run) -> Run:
     env, group = _env(run, start)
     p = Phase(run, disc, opt_pi, opt_d, run.demos.replay_buffer(batch_size=cfg.batch_size, seed=cfg.seed), env)
     p.restore(run.resume)
+    if "disc" in run.resume:
+        # Mid-phase: the draws after the iteration checkpointed, not those of this setup.
+        restore_rng(run.resume)
     if run.validate is not None and p.best_val is None:
         p.best_val = run.validate(net)
         run.files.weights(RunFiles.BEST, net.state_dict(), iteration=p.iteration)

@@ -87,10 +87,13 @@ class RunFiles:
         return torch.load(path, weights_only=False) if path.exists() else None
 
     def checkpoint(self, phase: str, net: dict, **state) -> None:
-        """What resumes the run: the phase to run next, the net, and that phase's own ``state``."""
+        """What resumes the run: the phase to run next, the net, that phase's own ``state`` and
+        torch's random state (``torch_rng``), so that a run resumed at a phase's start draws what
+        the uninterrupted run drew there (``restore_rng``)."""
         if phase not in PHASES:
             raise ValueError(f"phase {phase!r}: expected one of {', '.join(PHASES)}")
-        save_atomic({"phase": phase, "net": net, **state}, self.path(self.CHECKPOINT))
+        saved = {"phase": phase, "net": net, **state, "torch_rng": torch.get_rng_state()}
+        save_atomic(saved, self.path(self.CHECKPOINT))
 
     def config(self) -> None:
         """Writes ``config.json``."""
@@ -131,3 +134,10 @@ class Run:
         self.files.checkpoint(phase, self.net.state_dict(), **state)
         self.phase, self.resume = phase, state
         return self
+
+
+def restore_rng(state: dict) -> None:
+    """Sets torch's random state to a checkpoint's ``torch_rng`` (a checkpoint written before it
+    was kept has none: the run then resumes on other draws, as it always did)."""
+    if state.get("torch_rng") is not None:
+        torch.set_rng_state(state["torch_rng"])

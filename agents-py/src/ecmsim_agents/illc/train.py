@@ -25,7 +25,7 @@ from .evaluate import evaluate, net_policy
 from .nets import ActorCritic
 from .presets import ALGOS, REMOVED_ALGOS, REMOVED_AT, Config
 from .progress import log_line
-from .run import PHASES, Run, RunFiles
+from .run import PHASES, Run, RunFiles, restore_rng
 from .scalars import Scalars
 
 __all__ = [
@@ -249,7 +249,7 @@ def bc_phase(run: Run) -> Run:
 def rounds_phase(run: Run) -> Run:
     """Closed-loop's rounds (illc/dagger.py), with ``rounds_log.csv`` and the weights of the rounds
     ``rounds.snapshots`` names. Not resumable mid-phase: an interrupted one starts again from the
-    prior."""
+    prior, and with the checkpoint's random state repeats what the uninterrupted run does."""
     snapshots: dict[int, dict] = {}
     rows = train_dagger(
         run.cfg, run.net, run.demos, run.client, run.demos.scenes, run.validate, run.log, snapshots=snapshots
@@ -308,6 +308,8 @@ def _start(cfg: Config, client: Client, out: Path, log, pool: str | None, grace:
             return patiently(lambda: validation_sr(client, n, cfg, val), grace, log, "validation")
 
     state = {k: v for k, v in ckpt.items() if k not in ("phase", "net")}
+    # Last, after everything the resumed start draws that the uninterrupted run drew earlier.
+    restore_rng(ckpt)
     return Run(cfg, client, files, net, demos, log, scalars, validate, pool, grace, phase, state)
 
 
