@@ -95,6 +95,8 @@ class Phase:
         self.reward_scale.__dict__.update(saved.get("reward_scale", {}))
         self.iteration = saved["iteration"]
         self.best_val = saved.get("best_val")
+        # Mid-phase: the draws after the iteration checkpointed, not those of this phase's setup.
+        restore_rng(saved)
 
 
 def iteration(p: Phase, td: TensorDict) -> dict:
@@ -269,9 +271,6 @@ def adversarial_phase(run: Run) -> Run:
     env, group = _env(run, start)
     p = Phase(run, disc, opt_pi, opt_d, run.demos.replay_buffer(batch_size=cfg.batch_size, seed=cfg.seed), env)
     p.restore(run.resume)
-    if "disc" in run.resume:
-        # Mid-phase: the draws after the iteration checkpointed, not those of this setup.
-        restore_rng(run.resume)
     if run.validate is not None and p.best_val is None:
         p.best_val = run.validate(net)
         run.files.weights(RunFiles.BEST, net.state_dict(), iteration=p.iteration)
