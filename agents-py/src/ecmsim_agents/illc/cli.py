@@ -5,6 +5,7 @@ illc eval --run RUN --split test --episodes 50 (--server ENDPOINT | --scenes DIR
 illc eval --baseline {expert,random,servo} ...
 illc experiment {compare,ablation} --preset cpu (--server ENDPOINT | --scenes DIR) --out DIR
 illc summarize "BC=RUN0/eval-test-prior,RUN1/eval-test-prior" "ILLC=RUN0/eval-test,RUN1/eval-test"
+illc ensemble --out ENS RUN0 RUN1 RUN2     # other seeds of one method acting as one policy
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ import sys
 import torch
 
 from ..client import ECMSimError
+from .commands import ensemble, experiment, plots, summarize, view
 from .commands import eval as eval_cmd
-from .commands import experiment, plots, summarize, view
 from .commands import train as train_cmd
 from .commands.common import Parser, check_paths, check_settings, config_from_args, connect, live_servers, one_line
 from .progress import plain_output
@@ -28,10 +29,11 @@ COMMANDS = {
     "experiment": experiment,
     "summarize": summarize,
     "view": view,
+    "ensemble": ensemble,
 }
 """Each subcommand's module (illc/commands/): ``add_parser(sub)``, ``run(args, ...)`` and,
 where a command refuses bad input before connecting, ``check(args)``."""
-LOCAL = ("summarize", "view")
+LOCAL = ("summarize", "view", "ensemble")
 """The commands that need no server."""
 
 

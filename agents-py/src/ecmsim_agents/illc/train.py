@@ -21,6 +21,7 @@ from ..pool import patiently
 from .adversarial_phase import adversarial_phase, make_discriminator
 from .bc import train_bc
 from .dagger import check_settings, train_dagger
+from .ensemble import load_ensemble
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic
 from .presets import ALGOS, REMOVED_ALGOS, REMOVED_AT, Config
@@ -51,8 +52,11 @@ def make_net(cfg: Config) -> ActorCritic:
 
 
 def load_policy(run: Path, file: str = "policy.pt") -> tuple[ActorCritic, Config]:
-    """The trained network of a finished run (``prior.pt``: its BC prior)."""
+    """The trained network of a finished run (``prior.pt``: its BC prior); of an ensemble's
+    folder, its :class:`~.ensemble.EnsembleNet`."""
     blob = torch.load(run / file, weights_only=False)
+    if "ensemble" in blob:  # `illc ensemble`: its members act together
+        return load_ensemble(blob, str(run / file), make_net)
     cfg = Config.from_dict(blob["config"], str(run / file))
     net = make_net(cfg)
     net.load_state_dict(blob["net"])

@@ -13,6 +13,8 @@ import torch
 from ...client import Client
 from ...servo import servo_policy
 from ..adversarial import Transitions
+from ..ensemble import EnsembleNet
+from ..ensemble import name as ensemble_name
 from ..evaluate import (
     TABLE_HEADER,
     evaluate,
@@ -97,6 +99,12 @@ def check(args) -> int | None:
         return 1
     if not (run or args.baseline):
         raise SystemExit("give --run RUN or --baseline expert|random|servo")
+    if run is not None and args.head == "goal":
+        net, cfg = load_policy(run, weights)
+        if net.goal is None:
+            why = "an ensemble" if isinstance(net, EnsembleNet) else "trained with bc.goal_coef=0"
+            print(f"illc eval: {run / weights} has no goal head ({why}): use --head action", file=sys.stderr)
+            return 1
     return None
 
 
@@ -110,8 +118,9 @@ def run(args, client: Client, found: list[dict]) -> int:
             client, args.run, args.split, args.episodes, file=args.weights, head=args.head, out=args.out,
             record=record, mirror_average=args.mirror_average,
         )  # fmt: skip
-        algo = load_policy(args.run, args.weights)[1].algo
-        name = algo + (" (goal head)" if args.head == "goal" else "")
+        net, cfg = load_policy(args.run, args.weights)
+        algo = cfg.algo
+        name = policy_name(net, cfg) + (" (goal head)" if args.head == "goal" else "")
         # The BC prior of an ILLC run is evaluated beside it (a BC run's prior is its
         # policy), and so is the prior its closed-loop rounds refined.
         beside = args.weights == "policy.pt" and not args.no_prior
@@ -176,8 +185,13 @@ def eval_run(
     )
     suffix = ("" if file == "policy.pt" else "-" + file.removesuffix(".pt")) + ("-goal-head" if head == "goal" else "")
     suffix += mirror_suffix
-    write_eval(result, (out or run) / f"eval-{split}{suffix}", name or cfg.algo)
+    write_eval(result, (out or run) / f"eval-{split}{suffix}", name or policy_name(net, cfg))
     return result
+
+
+def policy_name(net, cfg: Config) -> str:
+    """The row name of evaluated weights: the run's method, ``METHOD ×K`` for an ensemble."""
+    return ensemble_name(cfg.algo, len(net.members)) if isinstance(net, EnsembleNet) else cfg.algo
 
 
 def disc_rewards(run: Path, net, cfg: Config):
