@@ -129,3 +129,67 @@ def test_our_learners_run_is_written_as_the_referees(server, tmp_path):
     theirs = {**_result("imitation", "airl", 0, 50.0, 40.0), "frames": 16, "demos": mine["demos"]}
     methods = compare.check([mine, theirs])
     assert set(methods) == {("ecmsim", f"airl ({mine['variant']})"), ("imitation", "airl")}
+
+
+def test_image_mode_observations_are_the_groups_rgbd_channels_first(client):
+    from ecmsim_sb3 import DEPTH_MAX_MM, GroupVecEnv, image_obs
+
+    rgb = np.arange(2 * 3 * 4 * 3, dtype=np.uint8).reshape(2, 3, 4, 3)
+    depth = np.array([0.0, 0.4, 128.0, 300.0] * 6, np.float32).reshape(2, 3, 4)
+    obs = image_obs(rgb, depth)
+    assert obs.shape == (2, 4, 3, 4) and obs.dtype == np.uint8 and obs.flags.c_contiguous
+    np.testing.assert_array_equal(obs[:, :3].transpose(0, 2, 3, 1), rgb)
+    # 0 stays "no point"; ≈ 1 mm a level; depth beyond DEPTH_MAX_MM saturates.
+    assert obs[0, 3, 0].tolist() == [0, 0, 128, 255] and DEPTH_MAX_MM == 256.0
+    venv = GroupVecEnv(client, 4, split="train", seed=2, width=48, height=40, observation="images")
+    try:
+        assert venv.observation_space.shape == (4, 40, 48) and venv.observation_space.dtype == np.uint8
+        first = venv.reset()
+        assert first.shape == (4, 4, 40, 48) and venv.observation_space.contains(first[0])
+        with client.create_group(4, split="train", width=48, height=40, seed=2) as g:
+            r = g.reset(seed=2)
+            np.testing.assert_array_equal(first, image_obs(r.rgb, r.depth))
+        venv.step_async(np.zeros((4, 6), np.float32))
+        obs, rewards, dones, infos = venv.step_wait()
+        assert obs.shape == first.shape and len(infos) == 4
+    finally:
+        venv.close()
+
+
+def test_image_mode_demonstrations_hold_a_rendered_frame_per_state(client):
+    from ecmsim_sb3 import DemoSpec, demo_paths
+
+    spec = DemoSpec(scenes=2, rate=1, seed=0, observation="images", width=48, height=40)
+    paths = demo_paths(client, spec)
+    states = demo_paths(client, DemoSpec(scenes=2, rate=1, seed=0))
+    assert len(paths) == len(states) == 4
+    for (obs, acts), (s, a) in zip(paths, states, strict=True):
+        assert obs.shape == (len(acts) + 1, 4, 40, 48) and obs.dtype == np.uint8
+        np.testing.assert_array_equal(acts, a)
+        assert len(s) == len(obs)
+    with pytest.raises(ValueError, match="observation 'pixels'"):
+        DemoSpec(observation="pixels")
+
+
+def test_our_finished_image_run_is_scored_as_the_referees(server, tmp_path):
+    import ours
+
+    from ecmsim_agents import Client
+    from ecmsim_agents.illc.presets import preset
+    from ecmsim_agents.illc.train import train
+
+    run = tmp_path / "bc-s0"
+    with Client(server.endpoint, timeout=20.0) as client:
+        train(preset("tiny").updated({"algo": "bc", "val.split": ""}), client, run)
+    out = tmp_path / "ecmsim-images-bc-s0"
+    common = ["--server", server.endpoint, "--val-episodes", "1", "--observation", "images"]
+    ours.main(["--algo", "bc", "--seed", "0", "--out", str(out), "--from-run", str(run), *common])
+    mine = json.loads((out / "result.json").read_text())
+    assert (mine["observation"], mine["image_size"], mine["frames"]) == ("images", [16, 16], 0)
+    assert mine["val"]["final"]["episodes"] == mine["val"]["prior"]["episodes"]
+    # A run of another algorithm, seed or mode is refused by name; so is --set beside --from-run.
+    with pytest.raises(SystemExit, match="an image run of bc, seed 0; this comparison needs an image run of illc"):
+        ours.main(["--algo", "airl", "--seed", "0", "--out", str(tmp_path / "x"), "--from-run", str(run), *common])
+    with pytest.raises(SystemExit, match="--set would train another one"):
+        ours.main(["--algo", "bc", "--seed", "0", "--out", str(tmp_path / "y"), "--from-run", str(run), "--set",
+                   "bc.epochs=1", *common])  # fmt: skip

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-SHARED = ("observation",)
-"""Fields every run of a comparison must share."""
+SHARED = ("observation", "image_size")
+"""Fields every run of a comparison must share (a state run's image size is None)."""
 PER_METHOD = ("frames", "bc_epochs")
 """Fields the runs of one method (implementation, algorithm) must share across its seeds."""
 
@@ -35,9 +35,9 @@ def check(results: list[dict]) -> dict[tuple[str, str], dict[int, dict]]:
     if not results:
         raise Refused("no runs to compare")
     for field in SHARED:
-        values = {r[field] for r in results}
+        values = {json.dumps(r.get(field)): r.get(field) for r in results}
         if len(values) > 1:
-            raise Refused(f"the runs differ in {field}: {sorted(values)}")
+            raise Refused(f"the runs differ in {field}: {sorted(map(str, values.values()))}")
     demos = {(r["demos"]["scenes"], r["demos"]["rate"]) for r in results}
     if len(demos) > 1:
         raise Refused(f"the runs learned from other demonstrations (scenes, SPTA rate): {sorted(demos)}")

@@ -1,14 +1,20 @@
-r"""Our learner (``illc train``) on the referee's state-mode task, written as the referee writes its
-runs, so that ``compare.py`` sets them side by side. Runs in agents-py's venv, not the referee's.
+r"""Our learner (``illc train``) on the referee's task, written as the referee writes its runs, so
+that ``compare.py`` sets them side by side. Runs in agents-py's venv, not the referee's.
 
     .venv/bin/python bench/imitation/ours.py --algo airl --seed 0 \\
         --server tcp/127.0.0.1:7452 --out out/referee/ecmsim-airl-s0 [--set ppo.lr=3e-4]
+    # image mode: the cpu preset (Table II's BC, GAIL and ILLC), trained here or an existing run scored
+    .venv/bin/python bench/imitation/ours.py --observation images --algo airl --seed 0 \\
+        --server tcp/127.0.0.1:7452 --out out/referee/ecmsim-images-airl-s0 [--from-run out/v2/illc-s0]
 
 * ``bc``: our BC (``illc train --algo bc``) with the ``state`` preset: the referee's
   demonstrations (the expert's raw paths of the first 4 training scenes), BC epochs, rollout
   buffer and frame budget, and the cpu preset's learner otherwise.
 * ``gail``: ``--algo gail`` (PPO against our GAIL discriminator, from random weights).
 * ``airl``: ``--algo illc`` (the BC prior, then PPO against our AIRL).
+
+In image mode the preset is ``cpu`` (80×64 RGB-D, SPTA@32x of every training scene, 10 BC epochs,
+10 iterations of 32 envs × 32 steps), the protocol the referee's image runs copy.
 
 The final policy is the phase's last iterate (``policy_last.pt``), as the referee's is its last
 round: the guard's choice (``policy.pt``) reads the same ``val`` split that this comparison
@@ -44,14 +50,50 @@ def parse_args(argv=None) -> argparse.Namespace:
     arg("--server", default="tcp/127.0.0.1:7452", help="a running `ecmsim serve` endpoint")
     arg("--out", type=Path, required=True)
     arg("--set", action="append", default=[], metavar="FIELD=VALUE", help="a config field, as illc train's")
+    arg("--observation", choices=("state", "images"), default="state",
+        help="state: the `state` preset; images: the `cpu` preset")  # fmt: skip
+    arg("--from-run", type=Path, help="score this finished run of the same algorithm and seed instead of training one")
     arg("--val-episodes", type=int, default=20, help="episodes per val scene (the referee's 20)")
     return p.parse_args(argv)
 
 
 def score(client: Client, run: Path, file: str, episodes: int) -> dict:
-    """``val`` evaluation of a run's weights ``file``, from the referee's canonical starts."""
-    net, _ = load_policy(run, file)
-    return evaluate(client, net_policy(net), split="val", episodes=episodes, observation="state", show=False)
+    """``val`` evaluation of a run's weights ``file``, from the referee's canonical starts (a state
+    run on a state group, an image run at its own size)."""
+    net, cfg = load_policy(run, file)
+    return evaluate(
+        client, net_policy(net), split="val", episodes=episodes, observation=cfg.net.observation, show=False,
+        width=cfg.net.width, height=cfg.net.height, depth=cfg.net.use_depth,
+    )  # fmt: skip
+
+
+def demo_counts(client: Client, scenes: list[str], rate: int, seed: int) -> tuple[int, int]:
+    """How many demonstrations and transitions the server's ``demos`` holds for these scenes
+    (paged, poses only: nothing rendered)."""
+    paths = transitions = start = 0
+    while True:
+        page = client.demos(scenes=scenes, rate=rate, seed=seed, start=start, count=256)
+        paths += len(page["demos"])
+        transitions += sum(len(d["actions"]) for d in page["demos"])
+        start += len(page["demos"])
+        if not page["demos"] or start >= page["total"]:
+            return paths, transitions
+
+
+def checked_run(run: Path, algo: str, seed: int, images: bool) -> Path:
+    """``--from-run``: a finished run of ``algo`` (ours) and ``seed``, in the observation mode asked
+    for; a SystemExit names what differs."""
+    if not (run / "policy.pt").is_file():
+        raise SystemExit(f"--from-run {run}: not a finished run (no policy.pt)")
+    cfg = load_policy(run)[1]
+    want = "images" if images else "state"
+    if (cfg.algo, cfg.seed, cfg.net.observation) != (algo, seed, want):
+        kind = {"state": "a state run", "images": "an image run"}
+        raise SystemExit(
+            f"--from-run {run}: {kind[cfg.net.observation]} of {cfg.algo}, seed {cfg.seed}; this comparison needs "
+            f"{kind[want]} of {algo}, seed {seed}"
+        )
+    return run
 
 
 def second_half(log: Path) -> dict:
@@ -79,17 +121,23 @@ def curve(log: Path, frames_per_iteration: int) -> list[dict]:
 
 def main(argv=None) -> None:
     args = parse_args(argv)
-    cfg = apply_sets(preset("state").updated({"algo": ALGOS[args.algo], "seed": args.seed}), args.set)
-    run = args.out / "run"
+    if args.from_run and args.set:
+        raise SystemExit("--from-run scores a finished run as it is: --set would train another one")
+    args.out.mkdir(parents=True, exist_ok=True)
+    images = args.observation == "images"
+    base = preset("cpu" if images else "state")
+    cfg = apply_sets(base.updated({"algo": ALGOS[args.algo], "seed": args.seed}), args.set)
     started = time.perf_counter()
     with Client(args.server, timeout=60.0) as client:
-        train(cfg, client, run)
-        from ecmsim_agents.demos import DemoDataset
-
-        demos = DemoDataset.from_server(
-            client, scenes=client.info()["splits"]["train"][: cfg.bc.demo_scenes], rate=cfg.bc.spta_rate,
-            seed=cfg.seed, observation="state",
-        )  # fmt: skip
+        if args.from_run:
+            run = checked_run(args.from_run, ALGOS[args.algo], args.seed, images)
+            cfg = load_policy(run)[1]
+        else:
+            run = args.out / "run"
+            train(cfg, client, run)
+        names = client.info()["splits"]["train"]
+        names = names[: cfg.bc.demo_scenes] if cfg.bc.demo_scenes else names
+        trajectories, transitions = demo_counts(client, names, cfg.bc.spta_rate, cfg.seed)
         val = {}
         if args.algo != "gail":
             val["prior"] = score(client, run, "prior.pt", args.val_episodes)
@@ -107,12 +155,13 @@ def main(argv=None) -> None:
             "scenes": cfg.bc.demo_scenes,
             "rate": cfg.bc.spta_rate,
             "seed": cfg.seed,
-            "trajectories": int(len(set(zip(demos.scene.tolist(), demos.demo.tolist(), strict=True)))),
-            "transitions": len(demos),
+            "trajectories": trajectories,
+            "transitions": transitions,
         },  # fmt: skip
         "frames": cfg.adversarial.iterations * per_iteration if adversarial else 0,
         "bc_epochs": cfg.bc.epochs if args.algo != "gail" else 0,
-        "observation": "state",
+        "observation": cfg.net.observation,
+        "image_size": [cfg.net.width, cfg.net.height] if images else None,
         "variant": ",".join(args.set),
         "val": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in val.items()},
         "curve": curve(run / "log.csv", per_iteration) if adversarial else [],

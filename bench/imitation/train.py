@@ -1,15 +1,23 @@
-r"""Trains the `imitation` library's BC, GAIL or AIRL on ECMSim's state groups and scores it with
-agents-py's evaluation on ``val``: the referee that our own BC, GAIL and AIRL are set beside.
+r"""Trains the `imitation` library's BC, GAIL or AIRL on ECMSim's state groups (or its images) and
+scores it with agents-py's evaluation on ``val``: the referee that our own BC, GAIL and AIRL are
+set beside.
 
     bench/imitation/.venv/bin/python bench/imitation/train.py --algo airl --seed 0 \\
         --server tcp/127.0.0.1:7452 --out out/referee/imitation-airl-s0 [--demo-scenes 4 --rate 0]
+    # image mode at the cpu preset's size, demonstrations and budget (Table II's):
+    ... --observation images --demo-scenes 0 --rate 32 --bc-epochs 10 --envs 32 --n-steps 32 --frames 10240
 
-* ``bc``: imitation's BC on the demonstrations (SB3's MLP actor-critic policy, NLL loss).
+* ``bc``: imitation's BC on the demonstrations (SB3's MLP actor-critic policy, NLL loss; in
+  image mode SB3's CNN policy, NatureCNN over the RGB-D image).
 * ``gail``: SB3 PPO against imitation's GAIL (``BasicRewardNet`` over state and action,
-  normalized), from random weights, as the paper's GAIL baseline.
+  normalized), from random weights, as the paper's GAIL baseline. In image mode imitation's
+  ``CnnRewardNet`` over the state and the next state: it takes discrete actions only, so the
+  action enters through what it does to the view.
 * ``airl``: the paper's order: the BC prior as ``bc`` trains it (same seed, same epochs), then
   SB3 PPO against imitation's AIRL (``BasicShapedRewardNet``, γ-shaped), starting from that prior.
-  The prior's own ``val`` score is in the result, so that AIRL − prior is paired within a run.
+  The prior's own ``val`` score is in the result, so that AIRL − prior is paired within a run. In
+  image mode a ``ShapedRewardNet`` of a ``CnnRewardNet`` over the state and a
+  ``BasicPotentialCNN``: r(s) + γ·h(s′) − h(s), the paper's (and our) state-only form.
 
 ``result.json`` holds what the comparison (``compare.py``) checks before it pairs two runs: the
 implementation, the algorithm, the seed, the demonstrations, the frame budget, and the ``val``
@@ -28,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ecmsim_sb3 import Client, DemoSpec, StateVecEnv, demonstrations, evaluate_policy
+from ecmsim_sb3 import OBSERVATIONS, Client, DemoSpec, GroupVecEnv, demonstrations, evaluate_policy
 
 ALGOS = ("bc", "gail", "airl")
 
@@ -43,7 +51,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     arg("--demo-scenes", type=int, default=0, help="the first K training scenes (0: all)")
     arg("--rate", type=int, default=32, help="SPTA paths per scene beside the expert's (0: none)")
     arg("--frames", type=int, default=204_800, help="environment steps of the adversarial phase")
-    arg("--envs", type=int, default=64, help="envs of the training group (x n_steps = 4096)")
+    arg("--envs", type=int, default=64, help="envs of the training group")
+    arg("--n-steps", type=int, default=0, help="steps per env a round (0: 4096 / envs, the paper's buffer)")
+    arg("--observation", choices=OBSERVATIONS, default="state", help="a state group's six numbers, or RGB-D images")
+    arg("--width", type=int, default=80, help="image mode's width (the cpu preset's 80)")
+    arg("--height", type=int, default=64, help="image mode's height (the cpu preset's 64)")
     arg("--bc-epochs", type=int, default=50)
     arg("--ppo-lr", type=float, default=3e-4, help="SB3's default; the paper's is 1e-5")
     arg("--reward-sees-action", choices=("yes", "no"), default="yes",
@@ -53,16 +65,39 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def make_policy_algo(venv, seed: int, lr: float, n_steps: int):
-    """SB3 PPO with the MLP actor-critic that BC trains too (two 256-unit layers, as our MLP)."""
+def make_policy_algo(venv, seed: int, lr: float, n_steps: int, images: bool = False):
+    """SB3 PPO with the actor-critic that BC trains too: an MLP of two 256-unit layers (as our
+    MLP) on states, SB3's CNN policy (NatureCNN, its defaults) on images."""
     from stable_baselines3 import PPO
-    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy
 
+    policy, kwargs = (ActorCriticCnnPolicy, {}) if images else (ActorCriticPolicy, {"net_arch": [256, 256]})
     return PPO(
-        ActorCriticPolicy, venv, n_steps=n_steps, batch_size=64, n_epochs=10, learning_rate=lr, gamma=0.99,
-        gae_lambda=0.95, ent_coef=0.0, clip_range=0.2, seed=seed, device="cpu",
-        policy_kwargs={"net_arch": [256, 256]},
+        policy, venv, n_steps=n_steps, batch_size=64, n_epochs=10, learning_rate=lr, gamma=0.99,
+        gae_lambda=0.95, ent_coef=0.0, clip_range=0.2, seed=seed, device="cpu", policy_kwargs=kwargs,
     )  # fmt: skip
+
+
+def reward_net(algo: str, venv, images: bool, sees_action: bool):
+    """The discriminator's reward net (module docstring)."""
+    from imitation.rewards.reward_nets import (
+        BasicPotentialCNN,
+        BasicRewardNet,
+        BasicShapedRewardNet,
+        CnnRewardNet,
+        ShapedRewardNet,
+    )
+    from imitation.util.networks import RunningNorm
+
+    obs, act = venv.observation_space, venv.action_space
+    if not images:
+        if algo == "gail":
+            return BasicRewardNet(obs, act, normalize_input_layer=RunningNorm)
+        return BasicShapedRewardNet(obs, act, normalize_input_layer=RunningNorm, use_action=sees_action)
+    if algo == "gail":
+        return CnnRewardNet(obs, act, use_state=True, use_action=False, use_next_state=True, hwc_format=False)
+    base = CnnRewardNet(obs, act, use_state=True, use_action=False, hwc_format=False)
+    return ShapedRewardNet(base, BasicPotentialCNN(obs, hid_sizes=(32, 32), hwc_format=False), discount_factor=0.99)
 
 
 def train_bc(policy, venv, trajectories, transitions: int, rng, epochs: int, out: Path):
@@ -102,73 +137,75 @@ def variant(args: argparse.Namespace) -> str:
     parts = []
     if args.algo != "bc" and args.ppo_lr != 3e-4:
         parts.append(f"ppo_lr={args.ppo_lr:g}")
-    if args.algo == "airl" and args.reward_sees_action == "no":
+    if args.algo == "airl" and args.reward_sees_action == "no" and args.observation == "state":
         parts.append("reward_sees_action=no")
     return ",".join(parts)
 
 
+def check(args: argparse.Namespace) -> None:
+    """Refuses, before the server is contacted, what image mode cannot do."""
+    if args.observation == "images" and args.algo == "airl" and args.reward_sees_action == "yes":
+        raise SystemExit(
+            "--observation images: imitation's CNN reward nets take discrete actions only; "
+            "give --reward-sees-action no (the reward r(s) + γ·h(s′) − h(s))"
+        )
+    if args.observation == "images" and min(args.width, args.height) < 36:
+        raise SystemExit(f"--width/--height {args.width}x{args.height}: NatureCNN needs at least 36 x 36")
+
+
 def main(argv=None) -> None:
     args = parse_args(argv)
+    check(args)
+    images = args.observation == "images"
+    size = {"width": args.width, "height": args.height} if images else {}
     args.out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
-    spec = DemoSpec(args.demo_scenes, args.rate, args.seed)
+    spec = DemoSpec(args.demo_scenes, args.rate, args.seed, args.observation, args.width, args.height)
     started = time.perf_counter()
     with Client(args.server) as client:
         trajectories = demonstrations(client, spec)
         # A few raw paths hold fewer transitions than a minibatch: the minibatch is then all of them.
         transitions = int(sum(len(t.acts) for t in trajectories))
-        venv = StateVecEnv(client, args.envs, split="train", seed=args.seed)
-        n_steps = max(1, 4096 // args.envs)
-        algo = make_policy_algo(venv, args.seed, args.ppo_lr, n_steps)
+        venv = GroupVecEnv(client, args.envs, split="train", seed=args.seed, observation=args.observation, **size)
+        n_steps = args.n_steps or max(1, 4096 // args.envs)
+        per_round = n_steps * args.envs
+        algo = make_policy_algo(venv, args.seed, args.ppo_lr, n_steps, images)
 
         def act(obs):
             return algo.policy.predict(obs, deterministic=True)[0]
 
+        def score() -> dict:
+            return evaluate_policy(client, act, episodes=args.val_episodes, observation=args.observation, **size)
+
         val, curve = {}, []
         if args.algo in ("bc", "airl"):
             train_bc(algo.policy, venv, trajectories, transitions, rng, args.bc_epochs, args.out)
-            val["prior"] = evaluate_policy(client, act, episodes=args.val_episodes)
+            val["prior"] = score()
         if args.algo in ("gail", "airl"):
             from imitation.algorithms.adversarial.airl import AIRL
             from imitation.algorithms.adversarial.gail import GAIL
-            from imitation.rewards.reward_nets import (
-                BasicRewardNet,
-                BasicShapedRewardNet,
-            )
             from imitation.util import logger
-            from imitation.util.networks import RunningNorm
 
             log_dir = args.out / "adversarial_log"
             common = {
                 "demonstrations": trajectories, "demo_batch_size": min(1024, transitions),
-                "gen_replay_buffer_capacity": 2 * 4096, "n_disc_updates_per_round": 16, "venv": venv,
+                "gen_replay_buffer_capacity": 2 * per_round, "n_disc_updates_per_round": 16, "venv": venv,
                 "gen_algo": algo, "allow_variable_horizon": True,
                 "custom_logger": logger.configure(str(log_dir), ["csv"]),
             }  # fmt: skip
-            if args.algo == "gail":
-                net = BasicRewardNet(
-                    venv.observation_space,
-                    venv.action_space,
-                    normalize_input_layer=RunningNorm,
-                )
-                trainer = GAIL(reward_net=net, **common)
-            else:
-                net = BasicShapedRewardNet(
-                    venv.observation_space, venv.action_space, normalize_input_layer=RunningNorm,
-                    use_action=args.reward_sees_action == "yes",
-                )  # fmt: skip
-                trainer = AIRL(reward_net=net, **common)
+            net = reward_net(args.algo, venv, images, args.reward_sees_action == "yes")
+            trainer = (GAIL if args.algo == "gail" else AIRL)(reward_net=net, **common)
 
             def validate(round_num: int) -> None:
                 # The curve is a record, not a choice: the run keeps its last round whatever it shows.
                 if (round_num + 1) % args.val_every == 0:
-                    sr = evaluate_policy(client, act, episodes=args.val_episodes)["summary"]["success_rate"]["mean"]
-                    curve.append({"round": round_num + 1, "frames": (round_num + 1) * 4096, "success_rate": sr})
+                    sr = score()["summary"]["success_rate"]["mean"]
+                    curve.append({"round": round_num + 1, "frames": (round_num + 1) * per_round, "success_rate": sr})
                     (args.out / "curve.json").write_text(json.dumps(curve))
 
             trainer.train(args.frames, callback=validate)
-            val["final"] = evaluate_policy(client, act, episodes=args.val_episodes)
+            val["final"] = score()
             disc = disc_means(log_dir)
         else:
             val["final"] = val["prior"]
@@ -185,7 +222,8 @@ def main(argv=None) -> None:
         },
         "frames": args.frames if args.algo != "bc" else 0,
         "bc_epochs": args.bc_epochs if args.algo != "gail" else 0,
-        "observation": "state",
+        "observation": args.observation,
+        "image_size": [args.width, args.height] if images else None,
         # What departs from the referee's defaults: the run is a method of its own in compare.py.
         "variant": variant(args),
         "val": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in val.items()},
