@@ -81,3 +81,17 @@ def test_members_of_another_setting_or_the_same_seed_are_refused(members, tmp_pa
     err = capsys.readouterr().err
     assert err.startswith("illc ensemble: the runs repeat a seed") and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_an_ensembles_folder_is_not_a_run_to_train_plot_or_start_from(client, server, members, tmp_path, capsys):
+    ens = tmp_path / "ens"
+    write_ensemble([members / "s0", members / "s1"], ens)
+    before = (ens / "policy.pt").read_bytes()
+    cfg = preset("tiny").updated({"algo": "bc", "val.split": ""})
+    with pytest.raises(ValueError, match="an ensemble's folder"):
+        train(cfg, client, ens)
+    with pytest.raises(ValueError, match="an ensemble's weights"):
+        train(cfg.updated({"algo": "illc", "prior": str(ens / "policy.pt")}), client, tmp_path / "illc")
+    assert main(["plots", "--run", str(ens), "--server", server.endpoint]) == 1
+    assert "is an ensemble" in capsys.readouterr().err
+    assert (ens / "policy.pt").read_bytes() == before

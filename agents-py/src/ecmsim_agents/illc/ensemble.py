@@ -26,6 +26,8 @@ from .nets import ActorCritic
 from .presets import Config
 from .run import save_atomic
 
+ENSEMBLE_FILE = "ensemble.json"
+"""What marks an ensemble's folder (its members' folders, seeds and SHA-256)."""
 MEMBER_FIELDS = ("seed", "init_seed", "prior")
 """The config fields in which members may differ: a member is another seed of the same method."""
 
@@ -132,7 +134,7 @@ def write_ensemble(runs: list[Path], out: Path) -> dict:
     ]
     manifest = {"algo": cfgs[0].algo, "name": name(cfgs[0].algo, len(runs)), "members": members}
     out.mkdir(parents=True, exist_ok=True)
-    (out / "ensemble.json").write_text(json.dumps(manifest, indent=2, ensure_ascii=False) + "\n")
+    (out / ENSEMBLE_FILE).write_text(json.dumps(manifest, indent=2, ensure_ascii=False) + "\n")
     # policy.pt last: as in a run, the folder is finished when it exists.
     entries = [{"net": b["net"], **m} for b, m in zip(blobs, members, strict=True)]
     save_atomic({"config": blobs[0]["config"], "ensemble": entries}, out / "policy.pt")

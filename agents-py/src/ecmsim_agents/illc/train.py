@@ -21,7 +21,7 @@ from ..pool import patiently
 from .adversarial_phase import adversarial_phase, make_discriminator
 from .bc import train_bc
 from .dagger import check_settings, train_dagger
-from .ensemble import load_ensemble
+from .ensemble import ENSEMBLE_FILE, load_ensemble
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic
 from .presets import ALGOS, REMOVED_ALGOS, REMOVED_AT, Config
@@ -78,6 +78,8 @@ def load_prior(cfg: Config) -> dict:
         raise ValueError(f"prior {path}: no such file (a run's prior.pt)")
     try:
         blob = torch.load(path, weights_only=False)
+        if "ensemble" in blob:
+            raise ValueError(f"prior {path}: an ensemble's weights (illc ensemble); give one of its members' prior.pt")
         state = blob["net"]
         theirs = Config.from_dict(blob["config"], str(path))
     except ValueError:
@@ -172,6 +174,8 @@ def train(
     before it fails; it then goes on from the same iteration. ``logger``: ``csv`` (the CSV logs)
     or ``tensorboard`` (also their scalars as event files in ``out/tensorboard``; illc/scalars.py).
     """
+    if (out / ENSEMBLE_FILE).exists():
+        raise ValueError(f"{out} is an ensemble's folder (illc ensemble): train into a folder of its own")
     scalars = Scalars(logger, out)
     try:
         return _train(cfg, client, out, log, pool, grace, scalars)

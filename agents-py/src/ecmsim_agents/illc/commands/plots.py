@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from ...client import Client
+from ..ensemble import ENSEMBLE_FILE
 from ..train import load_policy
 from .common import server_args
 
@@ -23,6 +24,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def check(args) -> int | None:
     """Refuses a run without a trained policy before a server is contacted."""
+    if (args.run / ENSEMBLE_FILE).exists():
+        print(f"illc plots: {args.run} is an ensemble (illc ensemble), with no one network to draw: "
+              "plot one of its members", file=sys.stderr)  # fmt: skip
+        return 1
     if not (args.run / "policy.pt").is_file():
         print(f"illc plots: {args.run} holds no trained policy (no policy.pt): train it first with "
               f"`illc train --out {args.run}`", file=sys.stderr)  # fmt: skip
