@@ -95,3 +95,28 @@ def test_an_ensembles_folder_is_not_a_run_to_train_plot_or_start_from(client, se
     assert main(["plots", "--run", str(ens), "--server", server.endpoint]) == 1
     assert "is an ensemble" in capsys.readouterr().err
     assert (ens / "policy.pt").read_bytes() == before
+
+
+def test_damaged_weights_are_one_line_naming_the_file(client, server, members, tmp_path, capsys):
+    # A run whose policy.pt was cut short (a copy that stopped), or is another program's file.
+    run = tmp_path / "cut"
+    run.mkdir()
+    whole = (members / "s0" / "policy.pt").read_bytes()
+    (run / "policy.pt").write_bytes(whole[: len(whole) // 3])
+    assert main(["eval", "--run", str(run), "--episodes", "1", "--server", server.endpoint]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"illc eval: {run / 'policy.pt'}: damaged, or not a file this learner wrote")
+    assert err.count("\n") == 1 and "train the run again" in err
+    torch.save({"phase": "bc"}, run / "policy.pt")
+    assert main(["eval", "--run", str(run), "--episodes", "1", "--server", server.endpoint]) == 1
+    assert "holds no trained network" in capsys.readouterr().err
+    torch.save([1, 2], run / "policy.pt")
+    assert main(["ensemble", "--out", str(tmp_path / "e"), str(members / "s0"), str(run)]) == 1
+    assert "not a file this learner wrote (a list" in capsys.readouterr().err
+    # A damaged checkpoint stops a resumed run with the same line, not a traceback.
+    resumed = tmp_path / "resumed"
+    resumed.mkdir()
+    (resumed / "checkpoint.pt").write_bytes(b"PK\x03\x04 cut")
+    cfg = preset("tiny").updated({"algo": "bc", "val.split": ""})
+    with pytest.raises(ValueError, match="checkpoint.pt: damaged"):
+        train(cfg, client, resumed)

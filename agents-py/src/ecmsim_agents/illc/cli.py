@@ -21,6 +21,7 @@ from .commands import eval as eval_cmd
 from .commands import train as train_cmd
 from .commands.common import Parser, check_paths, check_settings, config_from_args, connect, live_servers, one_line
 from .progress import plain_output
+from .run import RunFileError
 
 COMMANDS = {
     "train": train_cmd,
@@ -56,6 +57,9 @@ def _main(argv: list[str] | None) -> int:
     args = p.parse_args(argv)
     try:
         return _command(args)
+    except RunFileError as e:  # a damaged or foreign weight file, named
+        print(f"illc {args.command}: {e}", file=sys.stderr)
+        return 1
     except SystemExit as e:
         # Each refusal names the command it ends, like argparse's own.
         if isinstance(e.code, str) and not e.code.startswith("illc "):

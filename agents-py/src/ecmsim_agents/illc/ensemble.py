@@ -24,7 +24,7 @@ from torch import nn
 
 from .nets import ActorCritic
 from .presets import Config
-from .run import save_atomic
+from .run import read_file, save_atomic
 
 ENSEMBLE_FILE = "ensemble.json"
 """What marks an ensemble's folder (its members' folders, seeds and SHA-256)."""
@@ -92,7 +92,7 @@ def _member(run: Path) -> tuple[dict, Config]:
     file = run / "policy.pt"
     if not file.is_file():
         raise ValueError(f"{run} holds no trained policy (no policy.pt)")
-    blob = torch.load(file, weights_only=False)
+    blob = read_file(file)
     if "ensemble" in blob:
         raise ValueError(f"{run} is an ensemble itself: give its members")
     return blob, Config.from_dict(blob["config"], str(file))

@@ -34,6 +34,25 @@ from .scalars import Scalars
 PHASES = ("bc", "rounds", "adversarial", "done")
 
 
+class RunFileError(ValueError):
+    """A run folder's file that cannot be read (missing, damaged, or not this learner's), named
+    with what to do; ``illc`` prints it as one line."""
+
+
+def read_file(path: Path) -> dict:
+    """A file :class:`RunFiles` wrote (weights or a checkpoint), or a :class:`RunFileError`."""
+    try:
+        blob = torch.load(path, weights_only=False)
+    except FileNotFoundError as e:
+        raise RunFileError(f"{path}: no such file") from e
+    except Exception as e:  # torch raises RuntimeError, UnpicklingError, EOFError … on a damaged file
+        why = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise RunFileError(f"{path}: damaged, or not a file this learner wrote ({why}); train the run again") from e
+    if not isinstance(blob, dict):
+        raise RunFileError(f"{path}: not a file this learner wrote (a {type(blob).__name__}, not its dict)")
+    return blob
+
+
 def save_atomic(obj, path: Path) -> None:
     """``torch.save`` to a temporary file, then rename: a crash never leaves half a file."""
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -84,7 +103,7 @@ class RunFiles:
     def load(self, name: str) -> dict | None:
         """A file written by :meth:`weights` or :meth:`checkpoint` (None if there is none)."""
         path = self.path(name)
-        return torch.load(path, weights_only=False) if path.exists() else None
+        return read_file(path) if path.exists() else None
 
     def checkpoint(self, phase: str, net: dict, **state) -> None:
         """What resumes the run: the phase to run next, the net, that phase's own ``state`` and

@@ -26,7 +26,7 @@ from .evaluate import evaluate, net_policy
 from .nets import ActorCritic
 from .presets import ALGOS, REMOVED_ALGOS, REMOVED_AT, Config
 from .progress import log_line
-from .run import PHASES, Run, RunFiles, restore_rng
+from .run import PHASES, Run, RunFileError, RunFiles, read_file, restore_rng
 from .scalars import Scalars
 
 __all__ = [
@@ -54,7 +54,9 @@ def make_net(cfg: Config) -> ActorCritic:
 def load_policy(run: Path, file: str = "policy.pt") -> tuple[ActorCritic, Config]:
     """The trained network of a finished run (``prior.pt``: its BC prior); of an ensemble's
     folder, its :class:`~.ensemble.EnsembleNet`."""
-    blob = torch.load(run / file, weights_only=False)
+    blob = read_file(run / file)
+    if "config" not in blob or not ({"net", "ensemble"} & set(blob)):
+        raise RunFileError(f"{run / file}: holds no trained network (a checkpoint, or another program's file)")
     if "ensemble" in blob:  # `illc ensemble`: its members act together
         return load_ensemble(blob, str(run / file), make_net)
     cfg = Config.from_dict(blob["config"], str(run / file))

@@ -28,6 +28,7 @@ from ..evaluate import (
 )
 from ..presets import PRESETS, Config, preset
 from ..progress import log_line
+from ..run import read_file
 from ..train import load_policy, make_discriminator
 from .common import check_split, positive, server_args
 
@@ -198,7 +199,7 @@ def disc_rewards(run: Path, net, cfg: Config):
     """``rewards(before, actions, after)``: the discriminator's reward of each env's transition,
     from the run's last checkpoint (None when it has no discriminator: BC, closed-loop)."""
     ckpt = run / "checkpoint.pt"
-    state = torch.load(ckpt, weights_only=False) if ckpt.exists() else {}
+    state = read_file(ckpt) if ckpt.exists() else {}
     if "disc" not in state:
         return None
     disc = make_discriminator(cfg)
