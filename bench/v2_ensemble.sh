@@ -52,6 +52,8 @@ for i in "${!seeds[@]}"; do
   [ -f "$ens/policy.pt" ] || "$illc" ensemble --out "$ens" "${members[@]}"
   evaluate "${members[0]}"
   evaluate "$ens"
+  # The evaluations kept in results/ROOTNAME (bench/v2_archive.sh), as the table scripts keep theirs.
+  bash bench/v2_archive.sh save "$root"
 done
 for split in "${splits[@]}"; do
   echo "### $split"
