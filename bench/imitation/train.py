@@ -60,6 +60,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     arg("--ppo-lr", type=float, default=3e-4, help="SB3's default; the paper's is 1e-5")
     arg("--reward-sees-action", choices=("yes", "no"), default="yes",
         help="AIRL's reward net takes the action (imitation's default) or the state alone (ours)")  # fmt: skip
+    arg("--disc-batch", type=int, default=0,
+        help="transitions a side in a discriminator minibatch (0: 1024 on states, 64 on images, as ours)")  # fmt: skip
     arg("--val-episodes", type=int, default=20, help="episodes per val scene")
     arg("--val-every", type=int, default=10, help="adversarial rounds between validations (the curve)")
     return p.parse_args(argv)
@@ -94,10 +96,17 @@ def reward_net(algo: str, venv, images: bool, sees_action: bool):
         if algo == "gail":
             return BasicRewardNet(obs, act, normalize_input_layer=RunningNorm)
         return BasicShapedRewardNet(obs, act, normalize_input_layer=RunningNorm, use_action=sees_action)
+    # imitation's CNNs keep the full resolution (3×3, stride 1: ≈ 100 times ours' work a sample,
+    # minutes a round on 2 cores); sized instead as our r_b, h and D: two 5×5 convolutions of
+    # stride 2, 16 and 32 channels.
+    conv = {"hid_channels": (16, 32), "kernel_size": 5, "stride": 2, "padding": 2}
     if algo == "gail":
-        return CnnRewardNet(obs, act, use_state=True, use_action=False, use_next_state=True, hwc_format=False)
-    base = CnnRewardNet(obs, act, use_state=True, use_action=False, hwc_format=False)
-    return ShapedRewardNet(base, BasicPotentialCNN(obs, hid_sizes=(32, 32), hwc_format=False), discount_factor=0.99)
+        return CnnRewardNet(obs, act, use_state=True, use_action=False, use_next_state=True, hwc_format=False, **conv)
+    base = CnnRewardNet(obs, act, use_state=True, use_action=False, hwc_format=False, **conv)
+    potential = BasicPotentialCNN(
+        obs, hid_sizes=conv["hid_channels"], hwc_format=False, kernel_size=5, stride=2, padding=2
+    )
+    return ShapedRewardNet(base, potential, discount_factor=0.99)
 
 
 def train_bc(policy, venv, trajectories, transitions: int, rng, epochs: int, out: Path):
@@ -189,7 +198,8 @@ def main(argv=None) -> None:
 
             log_dir = args.out / "adversarial_log"
             common = {
-                "demonstrations": trajectories, "demo_batch_size": min(1024, transitions),
+                "demonstrations": trajectories,
+                "demo_batch_size": min(args.disc_batch or (64 if images else 1024), transitions),
                 "gen_replay_buffer_capacity": 2 * per_round, "n_disc_updates_per_round": 16, "venv": venv,
                 "gen_algo": algo, "allow_variable_horizon": True,
                 "custom_logger": logger.configure(str(log_dir), ["csv"]),
