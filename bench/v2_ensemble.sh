@@ -50,7 +50,8 @@ for i in "${!seeds[@]}"; do
   for j in $(seq 0 $((k - 1))); do members+=("$(member $((s + j * n)))"); done
   ens="$root/closed-loop-x$k-s$s"
   [ -f "$ens/policy.pt" ] || "$illc" ensemble --out "$ens" "${members[@]}"
-  evaluate "${members[0]}"
+  # Every member alone too: the pair reads seed i's run, the members' mean says what averaging adds.
+  for m in "${members[@]}"; do evaluate "$m"; done
   evaluate "$ens"
   # The evaluations kept in results/ROOTNAME (bench/v2_archive.sh), as the table scripts keep theirs.
   bash bench/v2_archive.sh save "$root"
