@@ -139,19 +139,3 @@ def write_ensemble(runs: list[Path], out: Path) -> dict:
     entries = [{"net": b["net"], **m} for b, m in zip(blobs, members, strict=True)]
     save_atomic({"config": blobs[0]["config"], "ensemble": entries}, out / "policy.pt")
     return manifest
-
-
-def load_ensemble(blob: dict, source: str, make_net) -> tuple[EnsembleNet, Config]:
-    """The :class:`EnsembleNet` of an ensemble's ``policy.pt`` (``blob``), its members built by
-    ``make_net`` from the config they share, each as its run deploys it."""
-    cfg = Config.from_dict(blob["config"], source)
-    members = []
-    for entry in blob["ensemble"]:
-        net = make_net(cfg)
-        net.load_state_dict(entry["net"])
-        net.eval()
-        net.mirror_average = cfg.eval.mirror_average != "none"
-        members.append(net)
-    ens = EnsembleNet(members)
-    ens.eval()
-    return ens, cfg

@@ -21,7 +21,7 @@ from ..pool import patiently
 from .adversarial_phase import adversarial_phase, make_discriminator
 from .bc import train_bc
 from .dagger import check_settings, train_dagger
-from .ensemble import ENSEMBLE_FILE, load_ensemble
+from .ensemble import ENSEMBLE_FILE, EnsembleNet
 from .evaluate import evaluate, net_policy
 from .nets import ActorCritic
 from .presets import ALGOS, REMOVED_ALGOS, REMOVED_AT, Config
@@ -57,14 +57,21 @@ def load_policy(run: Path, file: str = "policy.pt") -> tuple[ActorCritic, Config
     blob = read_file(run / file)
     if "config" not in blob or not ({"net", "ensemble"} & set(blob)):
         raise RunFileError(f"{run / file}: holds no trained network (a checkpoint, or another program's file)")
-    if "ensemble" in blob:  # `illc ensemble`: its members act together
-        return load_ensemble(blob, str(run / file), make_net)
     cfg = Config.from_dict(blob["config"], str(run / file))
+    if "ensemble" in blob:  # `illc ensemble`: its members, each as deployed, act together
+        ens = EnsembleNet([deployed_net(cfg, entry["net"]) for entry in blob["ensemble"]])
+        return ens.eval(), cfg
+    return deployed_net(cfg, blob["net"]), cfg
+
+
+def deployed_net(cfg: Config, state: dict) -> ActorCritic:
+    """The network of ``cfg`` with the weights ``state``, as a finished run's policy is deployed
+    (evaluation mode, its mirrored-view average as the config says)."""
     net = make_net(cfg)
-    net.load_state_dict(blob["net"])
+    net.load_state_dict(state)
     net.eval()
-    net.mirror_average = cfg.eval.mirror_average != "none"  # a finished run's policy, as deployed
-    return net, cfg
+    net.mirror_average = cfg.eval.mirror_average != "none"
+    return net
 
 
 def load_prior(cfg: Config) -> dict:
