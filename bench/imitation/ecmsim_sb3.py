@@ -45,13 +45,19 @@ def agents() -> types.ModuleType:
 
 agents()
 from ecmsim_agents.client import Client, Group, StepResult  # noqa: E402
-from states import observe, path_states  # noqa: E402
+from states import demo_pages, observe, path_states  # noqa: E402
 
 OBSERVATION_SPACE = gym.spaces.Box(-np.inf, np.inf, (6,), np.float32)
 ACTION_SPACE = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
 OBSERVATIONS = ("state", "images")
 DEPTH_MAX_MM = 256.0
 """The depth that image mode's uint8 depth shows as 255 (agents-py's ``depth="uint8"`` default)."""
+
+
+def check_observation(observation: str) -> None:
+    """A ValueError unless ``observation`` is one of :data:`OBSERVATIONS`."""
+    if observation not in OBSERVATIONS:
+        raise ValueError(f"observation {observation!r}: expected one of {', '.join(OBSERVATIONS)}")
 
 
 def image_space(width: int, height: int) -> gym.spaces.Box:
@@ -76,8 +82,7 @@ class GroupVecEnv(VecEnv):
 
     def __init__(self, client: Client, num_envs: int, split: str = "train", seed: int = 0,
                  width: int = 160, height: int = 128, observation: str = "state"):  # fmt: skip
-        if observation not in OBSERVATIONS:
-            raise ValueError(f"observation {observation!r}: expected one of {', '.join(OBSERVATIONS)}")
+        check_observation(observation)
         self.state = observation == "state"
         self.group: Group = client.create_group(
             num_envs, split=split, width=width, height=height, depth="none" if self.state else "float32",
@@ -136,8 +141,7 @@ class DemoSpec:
 
     def __init__(self, scenes: int = 0, rate: int = 32, seed: int = 0, observation: str = "state",
                  width: int = 80, height: int = 64):  # fmt: skip
-        if observation not in OBSERVATIONS:
-            raise ValueError(f"observation {observation!r}: expected one of {', '.join(OBSERVATIONS)}")
+        check_observation(observation)
         self.scenes, self.rate, self.seed = int(scenes), int(rate), int(seed)
         self.observation, self.width, self.height = observation, int(width), int(height)
 
@@ -154,12 +158,10 @@ def demo_paths(client: Client, spec: DemoSpec) -> list[tuple[np.ndarray, np.ndar
     names = client.info()["splits"]["train"]
     names = names[: spec.scenes] if spec.scenes else names
     out, goal = [], {}
-    start = 0
-    while True:
-        request = {"scenes": names, "rate": spec.rate, "seed": spec.seed, "start": start, "count": 64}
-        if images:
-            request.update(observations=True, width=spec.width, height=spec.height, depth="float32")
-        page = client.demos(**request)
+    request = {"scenes": names, "rate": spec.rate, "seed": spec.seed}
+    if images:
+        request.update(observations=True, width=spec.width, height=spec.height, depth="float32")
+    for page in demo_pages(client, count=64, **request):
         frame = 0
         for d in page["demos"]:
             acts = np.array(d["actions"], np.float32)
@@ -172,9 +174,7 @@ def demo_paths(client: Client, spec: DemoSpec) -> list[tuple[np.ndarray, np.ndar
                     goal[d["scene"]] = np.array(d["poses"][-1])
                 obs = path_states(d["poses"], goal[d["scene"]])
             out.append((obs, acts))
-        start += len(page["demos"])
-        if not page["demos"] or start >= page["total"]:
-            return out
+    return out
 
 
 def demonstrations(client: Client, spec: DemoSpec) -> list:

@@ -37,6 +37,7 @@ from ecmsim_agents.illc.commands.common import apply_sets
 from ecmsim_agents.illc.evaluate import evaluate, net_policy
 from ecmsim_agents.illc.presets import preset
 from ecmsim_agents.illc.train import load_policy, train
+from states import demo_pages
 
 ALGOS = {"bc": "bc", "gail": "gail", "airl": "illc"}
 """The referee's names and ours."""
@@ -69,15 +70,10 @@ def score(client: Client, run: Path, file: str, episodes: int) -> dict:
 
 def demo_counts(client: Client, scenes: list[str], rate: int, seed: int) -> tuple[int, int]:
     """How many demonstrations and transitions the server's ``demos`` holds for these scenes
-    (paged, poses only: nothing rendered)."""
-    paths = transitions = start = 0
-    while True:
-        page = client.demos(scenes=scenes, rate=rate, seed=seed, start=start, count=256)
-        paths += len(page["demos"])
-        transitions += sum(len(d["actions"]) for d in page["demos"])
-        start += len(page["demos"])
-        if not page["demos"] or start >= page["total"]:
-            return paths, transitions
+    (poses only: nothing rendered)."""
+    pages = list(demo_pages(client, count=256, scenes=scenes, rate=rate, seed=seed))
+    demos = [d for page in pages for d in page["demos"]]
+    return len(demos), sum(len(d["actions"]) for d in demos)
 
 
 def checked_run(run: Path, algo: str, seed: int, images: bool) -> Path:

@@ -1,8 +1,11 @@
 """The referee's observations: a state group's states (PROTOCOL.md §3.7) in action units, and a
-demonstration pose's state computed as the server computes it. Needs numpy, scipy and agents-py's
-motion convention only, so that agents-py's tests check it against a real server."""
+demonstration pose's state computed as the server computes it; and the server's ``demos`` read
+page by page. Needs numpy, scipy and agents-py's motion convention only, so that agents-py's
+tests check it against a real server, and both venvs (ours.py's and the referee's) import it."""
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -26,3 +29,15 @@ def path_states(poses: np.ndarray, goal: np.ndarray) -> np.ndarray:
     rot, goal_rot = Rotation.from_quat(poses[:, 3:7]), Rotation.from_quat(goal[3:7])
     t = rot.inv().apply(goal[:3] - poses[:, :3])
     return motion_action(t, rot.inv() * goal_rot, ACTION_LIMITS).astype(np.float32)
+
+
+def demo_pages(client, count: int = 64, **request) -> Iterator[dict]:
+    """The server's ``demos`` replies for ``request`` (scenes, rate, seed; observations and their
+    size to render them), ``count`` demonstrations a page, until ``total`` have come."""
+    start = 0
+    while True:
+        page = client.demos(**request, start=start, count=count)
+        yield page
+        start += len(page["demos"])
+        if not page["demos"] or start >= page["total"]:
+            return
