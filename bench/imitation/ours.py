@@ -55,15 +55,17 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="state: the `state` preset; images: the `cpu` preset")  # fmt: skip
     arg("--from-run", type=Path, help="score this finished run of the same algorithm and seed instead of training one")
     arg("--val-episodes", type=int, default=20, help="episodes per val scene (the referee's 20)")
+    arg("--score-train", type=int, default=0, metavar="EPISODES",
+        help="also score each policy on `train`, EPISODES a scene (0: not), as the referee does")  # fmt: skip
     return p.parse_args(argv)
 
 
-def score(client: Client, run: Path, file: str, episodes: int) -> dict:
-    """``val`` evaluation of a run's weights ``file``, from the referee's canonical starts (a state
-    run on a state group, an image run at its own size)."""
+def score(client: Client, run: Path, file: str, episodes: int, split: str = "val") -> dict:
+    """``split``'s evaluation of a run's weights ``file``, from the referee's canonical starts (a
+    state run on a state group, an image run at its own size)."""
     net, cfg = load_policy(run, file)
     return evaluate(
-        client, net_policy(net), split="val", episodes=episodes, observation=cfg.net.observation, show=False,
+        client, net_policy(net), split=split, episodes=episodes, observation=cfg.net.observation, show=False,
         width=cfg.net.width, height=cfg.net.height, depth=cfg.net.use_depth,
     )  # fmt: skip
 
@@ -134,13 +136,14 @@ def main(argv=None) -> None:
         names = client.info()["splits"]["train"]
         names = names[: cfg.bc.demo_scenes] if cfg.bc.demo_scenes else names
         trajectories, transitions = demo_counts(client, names, cfg.bc.spta_rate, cfg.seed)
-        val = {}
+        val, fit = {}, {}
+        files = {"final": "prior.pt" if args.algo == "bc" else "policy_last.pt"}
         if args.algo != "gail":
-            val["prior"] = score(client, run, "prior.pt", args.val_episodes)
-        if args.algo == "bc":
-            val["final"] = val["prior"]
-        else:
-            val["final"] = score(client, run, "policy_last.pt", args.val_episodes)
+            files = {"prior": "prior.pt", **files}
+        for which, file in files.items():
+            val[which] = score(client, run, file, args.val_episodes)
+            if args.score_train:
+                fit[which] = score(client, run, file, args.score_train, "train")
     per_iteration = cfg.rollout.num_envs * cfg.rollout.steps
     adversarial = args.algo != "bc"
     result = {
@@ -160,13 +163,16 @@ def main(argv=None) -> None:
         "image_size": [cfg.net.width, cfg.net.height] if images else None,
         "variant": ",".join(args.set),
         "val": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in val.items()},
+        "train": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in fit.items()},
         "curve": curve(run / "log.csv", per_iteration) if adversarial else [],
         "discriminator": second_half(run / "log.csv") if adversarial else {},
         "minutes": (time.perf_counter() - started) / 60,
     }
     (args.out / "result.json").write_text(json.dumps(result, indent=2))
     sr = {k: round(v["summary"]["success_rate"]["mean"], 2) for k, v in val.items()}
-    print(json.dumps({"impl": "ecmsim", "algo": args.algo, "seed": args.seed, "val_success_rate": sr}))
+    train_sr = {k: round(v["summary"]["success_rate"]["mean"], 2) for k, v in fit.items()}
+    print(json.dumps({"impl": "ecmsim", "algo": args.algo, "seed": args.seed, "val_success_rate": sr,
+                      "train_success_rate": train_sr}))  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -64,6 +64,9 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="transitions a side in a discriminator minibatch (0: 1024 on states, 64 on images, as ours)")  # fmt: skip
     arg("--val-episodes", type=int, default=20, help="episodes per val scene")
     arg("--val-every", type=int, default=10, help="adversarial rounds between validations (the curve)")
+    arg("--score-train", type=int, default=0, metavar="EPISODES",
+        help="also score each policy on `train`, the scenes it learned from, EPISODES a scene (0: not): "
+             "a fit that does not carry to `val` is told from one that never came")  # fmt: skip
     return p.parse_args(argv)
 
 
@@ -184,13 +187,16 @@ def main(argv=None) -> None:
         def act(obs):
             return algo.policy.predict(obs, deterministic=True)[0]
 
-        def score() -> dict:
-            return evaluate_policy(client, act, episodes=args.val_episodes, observation=args.observation, **size)
+        def score(split: str = "val") -> dict:
+            episodes = args.val_episodes if split == "val" else args.score_train
+            return evaluate_policy(client, act, split=split, episodes=episodes, observation=args.observation, **size)
 
-        val, curve = {}, []
+        val, curve, fit = {}, [], {}
         if args.algo in ("bc", "airl"):
             train_bc(algo.policy, venv, trajectories, transitions, rng, args.bc_epochs, args.out)
             val["prior"] = score()
+            if args.score_train:
+                fit["prior"] = score("train")
         if args.algo in ("gail", "airl"):
             from imitation.algorithms.adversarial.airl import AIRL
             from imitation.algorithms.adversarial.gail import GAIL
@@ -216,9 +222,12 @@ def main(argv=None) -> None:
 
             trainer.train(args.frames, callback=validate)
             val["final"] = score()
+            if args.score_train:
+                fit["final"] = score("train")
             disc = disc_means(log_dir)
         else:
             val["final"] = val["prior"]
+            fit = {**fit, "final": fit["prior"]} if fit else {}
             disc = {}
         venv.close()
     result = {
@@ -237,13 +246,16 @@ def main(argv=None) -> None:
         # What departs from the referee's defaults: the run is a method of its own in compare.py.
         "variant": variant(args),
         "val": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in val.items()},
+        "train": {k: {"summary": v["summary"], "episodes": v["episodes"]} for k, v in fit.items()},
         "curve": curve,
         "discriminator": disc,
         "minutes": (time.perf_counter() - started) / 60,
     }
     (args.out / "result.json").write_text(json.dumps(result, indent=2))
     sr = {k: round(v["summary"]["success_rate"]["mean"], 2) for k, v in val.items()}
-    print(json.dumps({"algo": args.algo, "seed": args.seed, "val_success_rate": sr, **disc}))
+    train_sr = {k: round(v["summary"]["success_rate"]["mean"], 2) for k, v in fit.items()}
+    out = {"algo": args.algo, "seed": args.seed, "val_success_rate": sr, "train_success_rate": train_sr}
+    print(json.dumps({**out, **disc}))
 
 
 if __name__ == "__main__":
