@@ -35,10 +35,12 @@ member() {
     --out "$run" 2> "$run.log" >&2
   echo "$run"
 }
-# `evaluate RUN`: RUN on every split (once), 50 episodes a scene (V2_EPISODES_LARGE on test-large).
+# `evaluate RUN [val]`: RUN on every split (once; with `val`, on `val` alone if it is one of them),
+# 50 episodes a scene (V2_EPISODES_LARGE on test-large).
 evaluate() {
   local split episodes
   for split in "${splits[@]}"; do
+    [ "${2:-}" = val ] && [ "$split" != val ] && continue
     episodes=50
     [ "$split" = test-large ] && episodes=${V2_EPISODES_LARGE:-50}
     [ -f "$1/eval-$split/eval.json" ] || "$illc" eval --run "$1" --split "$split" --episodes "$episodes" \
@@ -50,8 +52,10 @@ for i in "${!seeds[@]}"; do
   for j in $(seq 0 $((k - 1))); do members+=("$(member $((s + j * n)))"); done
   ens="$root/closed-loop-x$k-s$s"
   [ -f "$ens/policy.pt" ] || "$illc" ensemble --out "$ens" "${members[@]}"
-  # Every member alone too: the pair reads seed i's run, the members' mean says what averaging adds.
-  for m in "${members[@]}"; do evaluate "$m"; done
+  # Every member alone too, on `val`: the pair reads seed i's run, the members' mean says what
+  # averaging adds. A table reads the test splits for the pair alone.
+  evaluate "${members[0]}"
+  for m in "${members[@]:1}"; do evaluate "$m" val; done
   evaluate "$ens"
   # The evaluations kept in results/ROOTNAME (bench/v2_archive.sh), as the table scripts keep theirs.
   bash bench/v2_archive.sh save "$root"
