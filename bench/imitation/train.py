@@ -227,7 +227,8 @@ def main(argv=None) -> None:
             disc = disc_means(log_dir)
         else:
             val["final"] = val["prior"]
-            fit = {**fit, "final": fit["prior"]} if fit else {}
+            if fit:
+                fit["final"] = fit["prior"]
             disc = {}
         venv.close()
     result = {
